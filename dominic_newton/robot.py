@@ -1,0 +1,152 @@
+"""Solo12: the robot description (URDF, joints, default pose, colliders, PD gains).
+
+The URDF comes from the installed ``example-robot-data`` package (never a copied file). yourdfpy reads it for the
+facts the rest of the framework needs (joint order, link names, visual meshes for the viewer); Newton loads it
+for simulation, with the STL collision meshes replaced by primitives as SPEC.md prescribes.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+import sys
+from dataclasses import dataclass, field
+
+__all__ = ["SOLO12_URDF_RELPATH", "Solo12", "Solo12Cfg", "find_solo12_urdf"]
+
+SOLO12_URDF_RELPATH = "cmeel.prefix/share/example-robot-data/robots/solo_description/robots/solo12.urdf"
+LEGS = ("FL", "FR", "HL", "HR")
+JOINT_KINDS = ("HAA", "HFE", "KFE")
+
+
+def find_solo12_urdf() -> pathlib.Path:
+    """Path of ``solo12.urdf`` inside the installed example-robot-data package.
+
+    Raises:
+        FileNotFoundError: when example-robot-data is not installed.
+    """
+    for entry in sys.path:
+        candidate = pathlib.Path(entry, SOLO12_URDF_RELPATH)
+        if candidate.is_file():
+            return candidate
+    raise FileNotFoundError(
+        "robot.urdf: solo12.urdf was not found in any sys.path entry under "
+        f"'{SOLO12_URDF_RELPATH}'; install it with `pip install example-robot-data` or pass Solo12Cfg(urdf=PATH)"
+    )
+
+
+@dataclass(kw_only=True)
+class Solo12Cfg:
+    """Physical parameters of Solo12 (SPEC.md, "Task")."""
+
+    urdf: str | None = None
+    """Path of solo12.urdf; None finds it in the installed example-robot-data package."""
+    kp: float = 2.5
+    """PD stiffness [N m / rad]."""
+    kd: float = 0.1
+    """PD damping [N m s / rad]."""
+    torque_limit: float = 2.5
+    """Symmetric joint torque limit [N m]."""
+    action_scale: float = 0.25
+    """Joint target = default pose + action_scale * action [rad]."""
+    actuator_delay_substeps: int = 3
+    """Actuator delay in physics substeps (3 x 5 ms = 15 ms); at most the decimation."""
+    armature: float = 0.01
+    """Joint armature [kg m^2] (rotor inertia), keeps the light legs numerically stiff-safe."""
+    hip_clamp: float = 0.9
+    """|HAA target| limit [rad]."""
+    thigh_clamp: float = math.pi / 2
+    """|HFE target| limit [rad]."""
+    knee_clamp: float = math.pi
+    """|KFE target| limit [rad]."""
+    spawn_height: float = 0.4
+    """Base height above the terrain at spawn [m]."""
+    base_box: tuple[float, float, float] = (0.45, 0.10, 0.04)
+    """Base collider extents [m]."""
+    foot_radius: float = 0.0175
+    """Foot sphere radius [m]."""
+    foot_offset_z: float = -0.16
+    """Foot sphere centre below the knee, in the lower-leg frame [m]."""
+    leg_capsule_radius: float = 0.012
+    """Radius of the thigh and shank capsules [m] (their contacts are penalised)."""
+
+    def __post_init__(self):
+        for name in ("kp", "kd", "torque_limit", "action_scale", "spawn_height", "foot_radius", "leg_capsule_radius"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"Solo12Cfg.{name}={value!r}: must be a finite number > 0")
+        if not (isinstance(self.actuator_delay_substeps, int) and 0 <= self.actuator_delay_substeps <= 16):
+            raise ValueError(
+                f"Solo12Cfg.actuator_delay_substeps={self.actuator_delay_substeps!r}: must be an integer in [0, 16]"
+            )
+        if self.urdf is not None and not pathlib.Path(self.urdf).is_file():
+            raise ValueError(f"Solo12Cfg.urdf={self.urdf!r}: no such file (pass a solo12.urdf path or None)")
+
+
+def default_joint_angle(joint_name: str) -> float:
+    """SPEC.md default pose: HAA 0, HFE +pi/4 front / -pi/4 hind, KFE -pi/2 front / +pi/2 hind [rad]."""
+    leg, kind = joint_name.split("_")
+    sign = 1.0 if leg.startswith("F") else -1.0
+    return {"HAA": 0.0, "HFE": sign * math.pi / 4, "KFE": -sign * math.pi / 2}[kind]
+
+
+@dataclass
+class Solo12:
+    """What the framework knows of Solo12, read from its URDF with yourdfpy.
+
+    Attributes:
+        cfg: the physical parameters.
+        urdf_path: the URDF file.
+        joint_names: the 12 actuated joints, leg-major (FL, FR, HL, HR) and HAA, HFE, KFE within a leg.
+        default_q: default joint angles [rad], same order.
+        target_clamp: |target| limit per joint [rad], same order.
+        foot_links: the four lower-leg links that carry the foot spheres.
+    """
+
+    cfg: Solo12Cfg = field(default_factory=Solo12Cfg)
+    urdf_path: pathlib.Path = field(init=False)
+    joint_names: list[str] = field(init=False)
+    default_q: list[float] = field(init=False)
+    target_clamp: list[float] = field(init=False)
+    foot_links: list[str] = field(init=False)
+
+    def __post_init__(self):
+        self.urdf_path = pathlib.Path(self.cfg.urdf) if self.cfg.urdf else find_solo12_urdf()
+        self.joint_names = [f"{leg}_{kind}" for leg in LEGS for kind in JOINT_KINDS]
+        self.default_q = [default_joint_angle(n) for n in self.joint_names]
+        clamp = {"HAA": self.cfg.hip_clamp, "HFE": self.cfg.thigh_clamp, "KFE": self.cfg.knee_clamp}
+        self.target_clamp = [clamp[n.split("_")[1]] for n in self.joint_names]
+        self.foot_links = [f"{leg}_LOWER_LEG" for leg in LEGS]
+        self._urdf = None
+
+    @property
+    def urdf(self):
+        """The yourdfpy model (parsed lazily; meshes are loaded only when the viewer asks for them)."""
+        if self._urdf is None:
+            import yourdfpy
+
+            self._urdf = yourdfpy.URDF.load(
+                str(self.urdf_path), load_meshes=False, build_scene_graph=False, filename_handler=self._mesh_path
+            )
+            actuated = [j.name for j in self._urdf.robot.joints if j.type == "revolute"]
+            if sorted(actuated) != sorted(self.joint_names):
+                raise ValueError(f"robot.urdf={self.urdf_path}: expected Solo12's 12 joints, found {actuated}")
+        return self._urdf
+
+    def _mesh_path(self, fname: str) -> str:
+        # package://example-robot-data/robots/... -> <share>/example-robot-data/robots/...
+        if fname.startswith("package://"):
+            share = self.urdf_path.parents[3]
+            return str(share / fname[len("package://") :])
+        return str(self.urdf_path.parent / fname)
+
+    def visual_meshes(self) -> dict[str, list[tuple[str, list[list[float]]]]]:
+        """Visual meshes per link: link name -> [(mesh file path, 4x4 origin in the link frame)]."""
+        out: dict[str, list[tuple[str, list[list[float]]]]] = {}
+        for link in self.urdf.robot.links:
+            for visual in link.visuals:
+                if visual.geometry is None or visual.geometry.mesh is None:
+                    continue
+                origin = visual.origin.tolist() if visual.origin is not None else None
+                out.setdefault(link.name, []).append((self._mesh_path(visual.geometry.mesh.filename), origin))
+        return out

@@ -1,0 +1,256 @@
+"""The one module that knows Newton's simulation API.
+
+``Solo12Sim`` builds ``world_count`` Solo12 worlds from one robot builder (``ModelBuilder.replicate`` with zero
+spacing: worlds never collide with each other, so robots may overlap in space), one global static terrain
+mesh, Newton's ``CollisionPipeline`` (MuJoCo would treat a concave mesh as its convex hull) and ``SolverMuJoCo``
+(MuJoCo Warp). The env drives it one physics substep at a time and writes joint torques itself (PD in a Warp
+kernel, which makes the actuator delay and the torque penalty explicit); MuJoCo's own actuators are off.
+"""
+
+from __future__ import annotations
+
+import newton
+import numpy as np
+import warp as wp
+
+from .robot import Solo12
+
+__all__ = ["Solo12Sim"]
+
+
+@wp.kernel
+def _contact_force_per_body_kernel(
+    contact_count: wp.array[wp.int32],
+    shape0: wp.array[wp.int32],
+    shape1: wp.array[wp.int32],
+    contact_f: wp.array[wp.spatial_vector],
+    shape_slot: wp.array[wp.int32],
+    # output: accumulated contact force on each robot body slot [world_count * bodies_per_world]
+    body_force: wp.array[wp.vec3],
+):
+    tid = wp.tid()
+    if tid >= contact_count[0]:
+        return
+    f = wp.spatial_top(contact_f[tid])
+    s0 = shape_slot[shape0[tid]]
+    s1 = shape_slot[shape1[tid]]
+    # the solver reports the force on shape0; shape1 receives the opposite
+    if s0 >= 0:
+        wp.atomic_add(body_force, s0, f)
+    if s1 >= 0:
+        wp.atomic_add(body_force, s1, -f)
+
+
+class Solo12Sim:
+    """Batched Solo12 worlds on a static triangle-mesh terrain.
+
+    Args:
+        robot: the robot description.
+        terrain_vertices: float32 [V, 3] terrain mesh vertices, world frame [m].
+        terrain_faces: int32 [F, 3] triangle indices.
+        world_count: number of worlds (one robot each).
+        device: Warp device string ("cpu", "cuda:0").
+        sim_dt: physics step [s].
+        friction: float [world_count] friction coefficient of each world's robot shapes.
+        added_base_mass: float [world_count] mass added to each world's base [kg].
+
+    Layout facts for the env (all per world, identical across worlds):
+        ``coords_per_world`` (7 free-joint coordinates + 12 joints), ``dofs_per_world`` (6 + 12),
+        ``bodies_per_world``, ``base_body`` (local index of base_link), ``foot_bodies`` (local indices of the four
+        lower legs carrying the foot spheres), ``joint_coord_index`` (local coordinate index of each of the
+        robot's 12 joints in ``Solo12.joint_names`` order) and ``joint_dof_index`` likewise.
+    """
+
+    def __init__(
+        self,
+        robot: Solo12,
+        terrain_vertices: np.ndarray,
+        terrain_faces: np.ndarray,
+        *,
+        world_count: int,
+        device: str,
+        sim_dt: float,
+        friction: np.ndarray,
+        added_base_mass: np.ndarray,
+    ):
+        self.robot = robot
+        self.world_count = world_count
+        self.device = wp.get_device(device)
+        self.sim_dt = sim_dt
+        with wp.ScopedDevice(self.device):
+            self._build(terrain_vertices, terrain_faces, friction, added_base_mass)
+
+    # ------------------------------------------------------------------ construction
+    def _robot_builder(self) -> newton.ModelBuilder:
+        cfg = self.robot.cfg
+        b = newton.ModelBuilder()
+        newton.solvers.SolverMuJoCo.register_custom_attributes(b)
+        b.add_urdf(
+            str(self.robot.urdf_path),
+            xform=wp.transform(wp.vec3(0.0, 0.0, cfg.spawn_height), wp.quat_identity()),
+            floating=True,
+            enable_self_collisions=False,
+            collapse_fixed_joints=True,
+            hide_visuals=True,
+        )
+        # the STL collision meshes stay out of the simulation: primitives below replace them
+        for i in range(b.shape_count):
+            b.shape_flags[i] = int(b.shape_flags[i]) & ~int(newton.ShapeFlags.COLLIDE_SHAPES)
+        first_robot_shape = b.shape_count
+        body_names = [label.split("/")[-1] for label in b.body_label]
+        self.body_names = body_names
+        base = body_names.index("base_link")
+        # massless colliders: the URDF's inertials already carry the robot's 2.5 kg
+        shape_cfg = newton.ModelBuilder.ShapeConfig(density=0.0)
+        hx, hy, hz = (0.5 * e for e in cfg.base_box)
+        b.add_shape_box(base, hx=hx, hy=hy, hz=hz, cfg=shape_cfg, label="base_collider")
+        r = cfg.leg_capsule_radius
+        for leg in ("FL", "FR", "HL", "HR"):
+            side = 1.0 if leg[1] == "L" else -1.0
+            upper = body_names.index(f"{leg}_UPPER_LEG")
+            lower = body_names.index(f"{leg}_LOWER_LEG")
+            # thigh: along -z of the HFE frame towards the knee (0.16 m), shank: from the knee towards the foot
+            b.add_shape_capsule(
+                upper,
+                xform=wp.transform(wp.vec3(0.0, side * 0.02, -0.08), wp.quat_identity()),
+                radius=r,
+                half_height=0.05,
+                cfg=shape_cfg,
+                label=f"{leg}_thigh_collider",
+            )
+            b.add_shape_capsule(
+                lower,
+                xform=wp.transform(wp.vec3(0.0, side * 0.008, -0.075), wp.quat_identity()),
+                radius=r,
+                half_height=0.045,
+                cfg=shape_cfg,
+                label=f"{leg}_shank_collider",
+            )
+            b.add_shape_sphere(
+                lower,
+                xform=wp.transform(wp.vec3(0.0, side * 0.008, cfg.foot_offset_z), wp.quat_identity()),
+                radius=cfg.foot_radius,
+                cfg=shape_cfg,
+                label=f"{leg}_foot_collider",
+            )
+        robot_shapes = list(range(first_robot_shape, b.shape_count))
+        # a robot never collides with itself (as in the original): only with the terrain
+        for i, a in enumerate(robot_shapes):
+            for c in robot_shapes[i + 1 :]:
+                b.add_shape_collision_filter_pair(a, c)
+        self.shapes_per_world = b.shape_count
+        self._robot_shape_bodies = {s: b.shape_body[s] for s in robot_shapes}
+        self._foot_shapes = {s for s in robot_shapes if b.shape_label[s].endswith("_foot_collider")}
+
+        joint_names = [label.split("/")[-1] for label in b.joint_label]
+        self.joint_coord_index = [b.joint_q_start[joint_names.index(n)] for n in self.robot.joint_names]
+        self.joint_dof_index = [b.joint_qd_start[joint_names.index(n)] for n in self.robot.joint_names]
+        for name, q0 in zip(self.robot.joint_names, self.robot.default_q, strict=True):
+            b.joint_q[b.joint_q_start[joint_names.index(name)]] = q0
+        # torques come from our PD kernel through control.joint_f: no MuJoCo actuators
+        for i in range(len(b.joint_target_ke)):
+            b.joint_target_ke[i] = 0.0
+            b.joint_target_kd[i] = 0.0
+            b.joint_armature[i] = cfg.armature
+        for i in range(len(b.joint_target_mode)):
+            b.joint_target_mode[i] = int(newton.JointTargetMode.NONE)
+        self.coords_per_world = b.joint_coord_count
+        self.dofs_per_world = b.joint_dof_count
+        self.bodies_per_world = b.body_count
+        self.base_body = base
+        self.foot_bodies = [body_names.index(f"{leg}_LOWER_LEG") for leg in ("FL", "FR", "HL", "HR")]
+        self.robot_mass = float(sum(b.body_mass))
+        return b
+
+    def _build(self, vertices, faces, friction, added_base_mass):
+        robot_builder = self._robot_builder()
+        main = newton.ModelBuilder()
+        newton.solvers.SolverMuJoCo.register_custom_attributes(main)
+        main.replicate(robot_builder, self.world_count, spacing=(0.0, 0.0, 0.0))
+        terrain = newton.Mesh(np.asarray(vertices, np.float32), np.asarray(faces, np.int32).flatten())
+        self.terrain_shape = main.add_shape_mesh(-1, mesh=terrain, label="terrain")
+        self.model = main.finalize()
+        m = self.model
+
+        # domain randomisation, fixed per world for the whole run: friction and added base mass
+        n_shapes = self.shapes_per_world
+        mu = m.shape_material_mu.numpy()
+        slot = np.full(m.shape_count, -1, np.int32)
+        for w in range(self.world_count):
+            for s, body in self._robot_shape_bodies.items():
+                mu[w * n_shapes + s] = friction[w]
+                slot[w * n_shapes + s] = w * self.bodies_per_world + body
+        m.shape_material_mu.assign(mu)
+        mass = m.body_mass.numpy()
+        inertia = m.body_inertia.numpy()
+        base_idx = np.arange(self.world_count) * self.bodies_per_world + self.base_body
+        scale = (mass[base_idx] + added_base_mass) / mass[base_idx]
+        mass[base_idx] *= scale
+        inertia[base_idx] *= scale[:, None, None]
+        m.body_mass.assign(mass)
+        m.body_inv_mass.assign(np.where(mass > 0, 1.0 / np.maximum(mass, 1e-12), 0.0).astype(np.float32))
+        m.body_inertia.assign(inertia)
+        m.body_inv_inertia.assign(np.linalg.inv(inertia.astype(np.float64)).astype(np.float32))
+        self.shape_slot = wp.array(slot, dtype=wp.int32)
+
+        self.state_0 = m.state()
+        self.state_1 = m.state()
+        self.control = m.control()
+        newton.eval_fk(m, self.state_0.joint_q, self.state_0.joint_qd, self.state_0)
+        self.collision = newton.CollisionPipeline(m)
+        self.contacts = self.collision.contacts()
+        self.solver = newton.solvers.SolverMuJoCo(
+            m,
+            use_mujoco_contacts=False,
+            solver="newton",
+            integrator="implicitfast",
+            iterations=10,
+            ls_iterations=10,
+            njmax=64,
+            nconmax=32,
+            cone="pyramidal",
+        )
+        self.solver.notify_model_changed(
+            newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES
+        )
+        self.observables = self.solver.observables({self.solver.ObservableKind.CONTACT_F}, contacts=self.contacts)
+        self.body_force = wp.zeros(self.world_count * self.bodies_per_world, dtype=wp.vec3)
+        self.articulation_mask = wp.zeros(m.articulation_count, dtype=wp.bool)
+
+    # ------------------------------------------------------------------ stepping
+    def substep(self, *, sense_contacts: bool = False):
+        """One physics step of ``sim_dt``: collide, integrate, swap states.
+
+        With ``sense_contacts`` the solver exports contact forces and ``body_force`` receives the total contact
+        force [N] on every robot body, world frame, shape [world_count * bodies_per_world].
+        """
+        self.state_0.clear_forces()
+        self.collision.collide(self.state_0, self.contacts)
+        self.solver.step(
+            self.state_0,
+            self.state_1,
+            self.control,
+            self.contacts,
+            self.sim_dt,
+            observables=self.observables if sense_contacts else None,
+        )
+        self.state_0, self.state_1 = self.state_1, self.state_0
+        if sense_contacts:
+            self.body_force.zero_()
+            c = self.contacts
+            wp.launch(
+                _contact_force_per_body_kernel,
+                dim=c.rigid_contact_max,
+                inputs=[
+                    c.rigid_contact_count,
+                    c.rigid_contact_shape0,
+                    c.rigid_contact_shape1,
+                    self.observables.contact_f,
+                    self.shape_slot,
+                ],
+                outputs=[self.body_force],
+            )
+
+    def refresh_kinematics(self, world_mask: wp.array):
+        """Recompute body poses of the masked worlds from their joint coordinates (after a reset)."""
+        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0, mask=world_mask)
