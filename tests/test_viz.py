@@ -1,0 +1,285 @@
+"""Viz without the simulator: recordings read back, the figure, the box-side classifier and the evaluation math."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from dominic_newton.viz import evaluation as ev
+from dominic_newton.viz import plot, recording
+from dominic_newton.viz.colors import SKILL_COLORS_HEX, skill_color_rgb
+
+LINKS = [f"{leg}_{part}" for leg in ("FL", "FR", "HL", "HR") for part in ("SHOULDER", "UPPER_LEG", "LOWER_LEG")]
+BODIES_MERGED_FEET = ["solo/base_link", *[f"solo/{n}" for n in LINKS]]  # feet merged into the shanks
+BODIES_ALL = ["solo/base_link", *[f"solo/{leg}_{p}" for leg in ("FL", "FR", "HL", "HR")
+                                  for p in ("SHOULDER", "UPPER_LEG", "LOWER_LEG", "FOOT")]]  # fmt: skip
+
+
+def _arc_trajectories(num_skills: int, num_seeds: int, num_steps: int):
+    """Paths from (-2, 0) to (2, 0) bulging sideways by a skill-dependent amount, yaw along the path."""
+    s = np.linspace(0.0, 1.0, num_steps)
+    xy = np.zeros((num_skills, num_seeds, num_steps, 2))
+    for z in range(num_skills):
+        for e in range(num_seeds):
+            bulge = (z - (num_skills - 1) / 2) * 0.6 + 0.05 * e
+            xy[z, e, :, 0] = -2.0 + 4.0 * s
+            xy[z, e, :, 1] = bulge * np.sin(np.pi * s)
+    d = np.gradient(xy, axis=2)
+    yaw = np.arctan2(d[..., 1], d[..., 0])
+    return xy, yaw
+
+
+def _read_rrd(path: Path) -> dict[str, list]:
+    """Entity path -> list of record batches of the first recording in an .rrd."""
+    from rerun.chunk import RrdReader
+
+    out: dict[str, list] = {}
+    for chunk in RrdReader(path).stream().to_chunks():
+        out.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
+    return out
+
+
+def _column(batches: list, name: str) -> list:
+    values = []
+    for rb in batches:
+        if name in rb.schema.names:
+            values.extend(rb.column(name).to_pylist())
+    return values
+
+
+def _rerun_cli() -> list[str]:
+    exe = Path(sys.executable).with_name("rerun")
+    if exe.exists():
+        return [str(exe)]
+    if shutil.which("rerun"):
+        return ["rerun"]
+    return [sys.executable, "-m", "rerun"]
+
+
+def test_palette_has_distinct_colours():
+    assert len(SKILL_COLORS_HEX) >= 8
+    assert len({skill_color_rgb(k) for k in range(8)}) == 8
+    assert skill_color_rgb(len(SKILL_COLORS_HEX)) == skill_color_rgb(0)
+    with pytest.raises(ValueError, match="skill"):
+        skill_color_rgb(-1)
+
+
+def test_recording_headless_verifies_and_holds_entities(tmp_path):
+    num_skills, num_seeds, num_steps, dt = 4, 2, 60, 0.02
+    xy, yaw = _arc_trajectories(num_skills, num_seeds, num_steps)
+    box = trimesh.creation.box((1.4, 1.4, 0.2))
+    box.apply_translation((0.0, 0.0, 0.1))
+    ground = trimesh.creation.box((8.0, 8.0, 0.1))
+    ground.apply_translation((0.0, 0.0, -0.05))
+    terrain = trimesh.util.concatenate([ground, box])
+    visuals = recording.load_robot_visuals(recording.find_solo12_urdf(), BODIES_MERGED_FEET)
+
+    path = tmp_path / "eval.rrd"
+    rec = recording.open_recording(path, mode="save")
+    recording.log_terrain(rec, terrain.vertices, terrain.faces, boxes=[[0.0, 0.0, 0.1, 1.4, 1.4, 0.2]])
+    recording.log_skill_trajectories(
+        rec, xy, yaw, dt=dt, z=np.full(xy.shape[:3], 0.3), targets=np.tile([2.0, 0.0], (num_skills, num_seeds, 1))
+    )
+    recording.log_skill_series(rec, {"target_distance": np.linalg.norm(xy - [2.0, 0.0], axis=-1).mean(1)}, dt=dt)
+    body_q = np.zeros((num_steps, num_seeds, len(BODIES_MERGED_FEET), 7), dtype=np.float32)
+    body_q[..., 6] = 1.0
+    for z in range(num_skills):
+        body_q[..., :2] = np.swapaxes(xy[z], 0, 1)[:, :, None, :]
+        recording.log_robot_meshes(rec, visuals, skill=z)
+        recording.log_robot_trajectory(rec, visuals, body_q, dt=dt, skill=z)
+    recording.log_training_metrics(rec, 3, {"returns/task": 1.5, "fps": float("nan")})
+    recording.close_recording(rec)
+
+    res = subprocess.run([*_rerun_cli(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr + res.stdout
+
+    data = _read_rrd(path)
+    assert "/world/terrain" in data and "/topdown/boxes" in data and "/topdown/targets" in data
+    for z in range(num_skills):
+        strips = _column(data[f"/topdown/skills/skill_{z}/path"], "LineStrips2D:strips")
+        assert len(strips) == 1 and len(strips[0]) == num_seeds  # one strip per seed, one entity per skill
+        # Stored as (x, -y) so that +y points up in Rerun's 2D view.
+        np.testing.assert_allclose(np.asarray(strips[0][1]), xy[z, 1] * [1.0, -1.0], atol=1e-6)
+        colors = _column(data[f"/topdown/skills/skill_{z}/path"], "LineStrips2D:colors")
+        r, g, b = skill_color_rgb(z)
+        assert colors[0] == [(r << 24) | (g << 16) | (b << 8) | 255]
+        assert f"/topdown/skills/skill_{z}/yaw" in data
+        for link in LINKS + ["base_link", "FL_FOOT"]:
+            assert f"/world/robots/skill_{z}/{link}" in data, link
+        poses = _column(data[f"/world/robots/skill_{z}/base_link"], "InstancePoses3D:translations")
+        assert len(poses) == num_steps and len(poses[0]) == num_seeds
+        np.testing.assert_allclose(np.asarray(poses[-1])[:, :2], xy[z, :, -1], atol=1e-6)
+    vertices = np.asarray(_column(data["/world/terrain"], "Mesh3D:vertex_positions")[0])
+    np.testing.assert_allclose(vertices, terrain.vertices, atol=1e-6)
+    assert _column(data["/training/returns/task"], "Scalars:scalars") == [[1.5]]
+    assert "/training/fps" not in data  # non-finite values are skipped
+
+    from rerun.chunk import RrdReader
+
+    assert len(RrdReader(path).blueprints()) == 1
+
+
+def test_robot_visuals_merge_fixed_links_through_joint_origin():
+    urdf = recording.find_solo12_urdf()
+    merged = {v.name: v for v in recording.load_robot_visuals(urdf, BODIES_MERGED_FEET)}
+    separate = {v.name: v for v in recording.load_robot_visuals(urdf, BODIES_ALL)}
+    assert set(merged) == set(separate) == {"base_link", *LINKS, "FL_FOOT", "FR_FOOT", "HL_FOOT", "HR_FOOT"}
+    assert merged["FL_FOOT"].body_index == BODIES_MERGED_FEET.index("solo/FL_LOWER_LEG")
+    assert separate["FL_FOOT"].body_index == BODIES_ALL.index("solo/FL_FOOT")
+    # solo12.urdf: joint FL_ANKLE (fixed) places FL_FOOT at xyz (0, 0.008, -0.16) in FL_LOWER_LEG.
+    np.testing.assert_allclose(
+        merged["FL_FOOT"].vertices, separate["FL_FOOT"].vertices + np.array([0.0, 0.008, -0.16]), atol=1e-6
+    )
+    # FL_SHOULDER's visual origin is xyz (0.0195, 0, 0): the mesh is shifted by it in the body frame.
+    raw = trimesh.load(
+        str(urdf.parents[1] / "meshes" / "stl" / "solo12" / "solo12_hip_fe_fl.stl"), force="mesh"
+    ).vertices
+    np.testing.assert_allclose(separate["FL_SHOULDER"].vertices.mean(0), raw.mean(0) + [0.0195, 0, 0], atol=1e-5)
+    n = merged["base_link"].normals
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-5)
+    with pytest.raises(ValueError, match="body_names"):
+        recording.load_robot_visuals(urdf, ["nothing"])
+
+
+def test_open_recording_rejects_bad_mode(tmp_path):
+    with pytest.raises(ValueError, match="mode"):
+        recording.open_recording(tmp_path / "x.rrd", mode="browser")
+
+
+def test_trajectory_shape_errors(tmp_path):
+    rec = recording.open_recording(tmp_path / "x.rrd")
+    with pytest.raises(ValueError, match="yaw"):
+        recording.log_skill_trajectories(rec, np.zeros((2, 1, 5, 2)), np.zeros((2, 1, 4)), dt=0.02)
+    with pytest.raises(ValueError, match="boxes"):
+        recording.log_terrain(rec, np.zeros((3, 3)), np.array([[0, 1, 2]]), boxes=np.zeros((1, 4)))
+    with pytest.raises(ValueError, match="faces"):
+        recording.log_terrain(rec, np.zeros((3, 3)), np.array([[0, 1, 3]]))
+    recording.close_recording(rec)
+
+
+def test_plot_one_line_per_skill_and_seed(tmp_path):
+    import matplotlib.image as mpimg
+    from matplotlib.quiver import Quiver
+
+    num_skills, num_seeds = 8, 3
+    xy, yaw = _arc_trajectories(num_skills, num_seeds, 100)
+    path = tmp_path / "skills.png"
+    fig = plot.plot_skill_trajectories(
+        xy, yaw, targets=np.tile([2.0, 0.0], (num_skills, num_seeds, 1)), boxes=[[0, 0, 0.1, 1.4, 1.4, 0.2]], path=path
+    )
+    ax = fig.axes[0]
+    assert len(ax.lines) == num_skills * num_seeds
+    assert sum(isinstance(c, Quiver) for c in ax.collections) == num_skills * num_seeds
+    from matplotlib.colors import to_hex
+
+    assert [to_hex(line.get_color()) for line in ax.lines[::num_seeds]] == list(SKILL_COLORS_HEX[:num_skills])
+    assert len(ax.patches) == 1  # the box
+    img = mpimg.imread(path)
+    assert img.shape[:2] == (600, 600)
+    with pytest.raises(ValueError, match="yaw"):
+        plot.plot_skill_trajectories(xy, yaw[:, :, :-1])
+
+
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+def test_classify_box_side_both_directions(direction):
+    box_c, box_s = np.zeros(2), 1.4
+    start, target = np.array([-2.0 * direction, 0.0]), np.array([2.0 * direction, 0.0])
+    s = np.linspace(0.0, 1.0, 200)[:, None]
+    straight = start + s * (target - start)
+    # A detour through y = +1.2 (outside the box's half width 0.7).
+    up = straight + np.array([0.0, 1.2]) * np.sin(np.pi * s)
+    down = straight - np.array([0.0, 1.2]) * np.sin(np.pi * s)
+    assert ev.classify_box_side(straight, box_c, box_s, start, target) == "over"
+    # Facing +x, +y is on the left; facing -x, +y is on the right.
+    assert ev.classify_box_side(up, box_c, box_s, start, target) == ("left" if direction > 0 else "right")
+    assert ev.classify_box_side(down, box_c, box_s, start, target) == ("right" if direction > 0 else "left")
+    # Stops in front of the box: never crosses its centre line.
+    assert ev.classify_box_side(straight[:50], box_c, box_s, start, target) == "none"
+
+
+def test_classify_box_side_edges():
+    start, target = np.array([-2.0, 0.0]), np.array([2.0, 0.0])
+    # Grazing just outside the footprint at y = 0.71 > 0.7 is a detour; at 0.69 it is on the box.
+    for y, side in ((0.71, "left"), (0.69, "over"), (-0.71, "right")):
+        path = np.array([[-2.0, 0.0], [-1.0, y], [1.0, y], [2.0, 0.0]])
+        assert ev.classify_box_side(path, [0, 0], [1.4, 1.4], start, target) == side
+    # A margin grows the footprint.
+    path = np.array([[-2.0, 0.0], [-1.0, 0.75], [1.0, 0.75], [2.0, 0.0]])
+    assert ev.classify_box_side(path, [0, 0], 1.4, start, target, margin=0.1) == "over"
+    # Sparse samples that jump over the centre line: the crossing is interpolated (at y = +1 here).
+    path = np.array([[-2.0, 0.0], [-1.0, 1.0], [1.0, 1.0], [2.0, 0.0]])
+    assert ev.classify_box_side(path, [0, 0], 1.4, start, target) == "left"
+    # A box rotated by 45 deg reaches sqrt(2) * 0.7 = 0.99 along y: a path at y = 0.9 touches it.
+    path = np.array([[-2.0, 0.0], [-0.5, 0.9], [0.0, 0.9], [0.5, 0.9], [2.0, 0.0]])
+    assert ev.classify_box_side(path, [0, 0], 1.4, start, target) == "left"
+    assert ev.classify_box_side(path, [0, 0], 1.4, start, target, box_yaw=np.pi / 4) == "over"
+    # Diagonal travel: start (-2, -2) -> target (2, 2); passing through (1, -1) is to the right.
+    path = np.array([[-2.0, -2.0], [1.0, -1.0], [2.0, 2.0]])
+    assert ev.classify_box_side(path, [0, 0], 1.4, [-2, -2], [2, 2]) == "right"
+    with pytest.raises(ValueError, match="target must differ"):
+        ev.classify_box_side(path, [0, 0], 1.4, [1, 1], [1, 1])
+    with pytest.raises(ValueError, match="box_size"):
+        ev.classify_box_side(path, [0, 0], -1.0, start, target)
+    with pytest.raises(ValueError, match="xy"):
+        ev.classify_box_side(np.zeros((3, 3)), [0, 0], 1.4, start, target)
+
+
+def test_discounted_return_to_go_matches_loop():
+    rng = np.random.default_rng(1)
+    r = rng.normal(size=(3, 2, 17, 3))
+    gamma = 0.9
+    got = ev.discounted_return_to_go(r, gamma)
+    for t in range(17):
+        want = sum(gamma ** (k - t) * r[:, :, k] for k in range(t, 17))
+        np.testing.assert_allclose(got[:, :, t], want, rtol=1e-12)
+    with pytest.raises(ValueError, match="gamma"):
+        ev.discounted_return_to_go(r, 1.5)
+
+
+def test_psi_diversity_nearest_neighbour():
+    psi = np.array([[0.0, 0.0], [3.0, 4.0], [0.0, 1.0]])
+    div, nearest = ev.psi_diversity(psi)
+    np.testing.assert_allclose(nearest, [1.0, np.sqrt(9 + 9), 1.0])
+    assert div == pytest.approx((2.0 + np.sqrt(18)) / 3)
+    with pytest.raises(ValueError, match="psi"):
+        ev.psi_diversity(np.zeros((1, 3)))
+
+
+def test_summarize_skills_rows_and_table():
+    from rich.console import Console
+
+    final = np.array([[0.1, 0.3, 0.2], [1.0, 2.0, 0.05]])
+    rewards = np.zeros((2, 3, 4, 3))
+    rewards[0, :, -1, 0] = 1.0  # skill 0: task reward 1 at the last of 4 steps
+    rewards[1, :, :, 1] = 1.0  # skill 1: regulariser 1 every step
+    gamma = 0.5
+    rows = ev.summarize_skills(
+        final_distance=final,
+        rewards=rewards,
+        gamma=gamma,
+        sides=[["over", "left", "over"], ["right", "none", "right"]],
+        v_star=[1.0, 2.0, 1.0],
+        psi=np.array([[0.0, 1.0], [0.0, 3.0]]),
+    )
+    assert [r.success_rate for r in rows] == pytest.approx([2 / 3, 1 / 3])
+    assert rows[0].final_distance_mean == pytest.approx(0.2)
+    # Return-to-go of a final reward 1 over 4 steps: [gamma^3, gamma^2, gamma, 1], mean over the states.
+    assert rows[0].value[0] == pytest.approx((0.125 + 0.25 + 0.5 + 1.0) / 4)
+    # Constant reward 1: [1 + g + g^2 + g^3, 1 + g + g^2, 1 + g, 1] -> mean 2.6875 / 4 * ... see below.
+    rtg = [1 + 0.5 + 0.25 + 0.125, 1 + 0.5 + 0.25, 1 + 0.5, 1.0]
+    assert rows[1].value[1] == pytest.approx(np.mean(rtg))
+    assert rows[1].value_pct[1] == pytest.approx(100 * np.mean(rtg) / 2.0)
+    assert rows[0].sides == {"over": 2, "left": 1, "right": 0, "none": 0}
+    assert rows[1].sides == {"over": 0, "left": 0, "right": 2, "none": 1}
+    assert rows[0].psi_nearest == pytest.approx(2.0)
+    console = Console(width=200, record=True)
+    console.print(ev.summary_table(rows, ("task", "regularizer", "style")))
+    text = console.export_text()
+    assert "skill 1" in text and "task [% v*]" in text and "67%" in text
+    with pytest.raises(ValueError, match="sides"):
+        ev.summarize_skills(final_distance=final, rewards=rewards, gamma=0.5, sides=[["up"] * 3, ["over"] * 3])
