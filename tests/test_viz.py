@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from dominic_newton.terrains import build_terrain, make_terrain_cfg
 from dominic_newton.viz import evaluation as ev
 from dominic_newton.viz import plot, recording
 from dominic_newton.viz.colors import SKILL_COLORS_HEX, skill_color_rgb
@@ -72,16 +73,12 @@ def test_palette_has_distinct_colours():
 def test_recording_headless_verifies_and_holds_entities(tmp_path):
     num_skills, num_seeds, num_steps, dt = 4, 2, 60, 0.02
     xy, yaw = _arc_trajectories(num_skills, num_seeds, num_steps)
-    box = trimesh.creation.box((1.4, 1.4, 0.2))
-    box.apply_translation((0.0, 0.0, 0.1))
-    ground = trimesh.creation.box((8.0, 8.0, 0.1))
-    ground.apply_translation((0.0, 0.0, -0.05))
-    terrain = trimesh.util.concatenate([ground, box])
+    terrain = build_terrain(make_terrain_cfg("eval_box"))  # the 1.4 m x 1.4 m x 0.2 m box at the origin
     visuals = recording.load_robot_visuals(recording.find_solo12_urdf(), BODIES_MERGED_FEET)
 
     path = tmp_path / "eval.rrd"
     rec = recording.open_recording(path, mode="save")
-    recording.log_terrain(rec, terrain.vertices, terrain.faces, boxes=[[0.0, 0.0, 0.1, 1.4, 1.4, 0.2]])
+    recording.log_terrain(rec, terrain.vertices, terrain.faces, boxes=terrain.boxes)
     recording.log_skill_trajectories(
         rec, xy, yaw, dt=dt, z=np.full(xy.shape[:3], 0.3), targets=np.tile([2.0, 0.0], (num_skills, num_seeds, 1))
     )
@@ -99,7 +96,9 @@ def test_recording_headless_verifies_and_holds_entities(tmp_path):
     assert res.returncode == 0, res.stderr + res.stdout
 
     data = _read_rrd(path)
-    assert "/world/terrain" in data and "/topdown/boxes" in data and "/topdown/targets" in data
+    assert "/world/terrain" in data and "/world/boxes" in data and "/topdown/targets" in data
+    outline = np.asarray(_column(data["/topdown/boxes"], "LineStrips2D:strips")[0][0])
+    np.testing.assert_allclose(outline, [[-0.7, 0.7], [0.7, 0.7], [0.7, -0.7], [-0.7, -0.7], [-0.7, 0.7]], atol=1e-6)
     for z in range(num_skills):
         strips = _column(data[f"/topdown/skills/skill_{z}/path"], "LineStrips2D:strips")
         assert len(strips) == 1 and len(strips[0]) == num_seeds  # one strip per seed, one entity per skill
@@ -157,6 +156,8 @@ def test_trajectory_shape_errors(tmp_path):
         recording.log_skill_trajectories(rec, np.zeros((2, 1, 5, 2)), np.zeros((2, 1, 4)), dt=0.02)
     with pytest.raises(ValueError, match="boxes"):
         recording.log_terrain(rec, np.zeros((3, 3)), np.array([[0, 1, 2]]), boxes=np.zeros((1, 4)))
+    with pytest.raises(ValueError, match="boxes"):
+        plot.plot_skill_trajectories(np.zeros((1, 1, 3, 2)), np.zeros((1, 1, 3)), boxes=np.zeros((1, 5)))
     with pytest.raises(ValueError, match="faces"):
         recording.log_terrain(rec, np.zeros((3, 3)), np.array([[0, 1, 3]]))
     recording.close_recording(rec)
@@ -227,6 +228,14 @@ def test_classify_box_side_edges():
         ev.classify_box_side(path, [0, 0], -1.0, start, target)
     with pytest.raises(ValueError, match="xy"):
         ev.classify_box_side(np.zeros((3, 3)), [0, 0], 1.4, start, target)
+
+
+def test_box_footprints_rotate_about_the_centre():
+    corners = ev.box_footprints([[1.0, 2.0, 0.1, 2.0, 1.0, 0.2, np.pi / 2]])[0]
+    # A 2 x 1 box turned by 90 deg spans 1 along x and 2 along y around (1, 2).
+    np.testing.assert_allclose(corners.min(0), [0.5, 1.0], atol=1e-12)
+    np.testing.assert_allclose(corners.max(0), [1.5, 3.0], atol=1e-12)
+    np.testing.assert_allclose(ev.box_footprints([[0, 0, 0, 1, 1, 1]]), ev.box_footprints([[0, 0, 0, 1, 1, 1, 0]]))
 
 
 def test_discounted_return_to_go_matches_loop():

@@ -29,6 +29,30 @@ def _as_xy(name: str, value, shape: tuple[int, ...] = (2,)) -> np.ndarray:
     return arr
 
 
+def as_boxes(boxes) -> np.ndarray:
+    """Obstacles as [K, 7] (cx, cy, cz, sx, sy, sz, yaw) (m, rad), the terrain's convention; [K, 6] means yaw 0."""
+    b = np.asarray(boxes, dtype=np.float64)
+    if b.size == 0:
+        return np.zeros((0, 7))
+    if b.ndim != 2 or b.shape[1] not in (6, 7):
+        raise ValueError(f"boxes must have shape [K, 7] (centre xyz, size xyz, yaw) or [K, 6], got {b.shape}")
+    if b.shape[1] == 6:
+        b = np.concatenate([b, np.zeros((len(b), 1))], axis=1)
+    return b
+
+
+def box_footprints(boxes) -> np.ndarray:
+    """Corners [K, 4, 2] (m, counter-clockwise) of the xy footprints of boxes [K, 7] or [K, 6]."""
+    b = as_boxes(boxes)
+    unit = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+    local = unit[None] * b[:, None, 3:5]
+    c, s = np.cos(b[:, 6])[:, None], np.sin(b[:, 6])[:, None]
+    # p_w = centre + R_z(yaw) p_local
+    x = c * local[..., 0] - s * local[..., 1] + b[:, None, 0]
+    y = s * local[..., 0] + c * local[..., 1] + b[:, None, 1]
+    return np.stack([x, y], axis=-1)
+
+
 def _polyline_hits_box(pts: np.ndarray, half: np.ndarray) -> bool:
     """Whether a polyline [T, 2] (box frame) touches the box |x| <= half[0], |y| <= half[1] (slab test)."""
     if np.any(np.all(np.abs(pts) <= half, axis=1)):

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .colors import skill_color_hex
+from .evaluation import box_footprints
 
 
 def _check_trajectories(xy, yaw) -> tuple[np.ndarray, np.ndarray]:
@@ -39,7 +40,8 @@ def plot_skill_trajectories(
         xy: base positions [S, E, T, 2] (m), S skills, E seeds, T steps.
         yaw: base yaw [S, E, T] (rad).
         targets: target positions [S, E, 2] or [K, 2] (m), drawn as black circles; None draws none.
-        boxes: axis-aligned obstacles [K, 6] as centre (x, y, z) and size (x, y, z) (m), drawn as black squares.
+        boxes: obstacles [K, 7] (cx, cy, cz, sx, sy, sz, yaw) as the terrain stores them (or [K, 6] with yaw 0),
+            drawn as black footprints.
         arrow_every: one yaw arrow every this many steps (>= 1).
         arrow_length: arrow length (m).
         title: figure title.
@@ -54,7 +56,7 @@ def plot_skill_trajectories(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
+    from matplotlib.patches import Polygon
 
     xy, yaw = _check_trajectories(xy, yaw)
     if arrow_every < 1:
@@ -63,11 +65,8 @@ def plot_skill_trajectories(
 
     fig, ax = plt.subplots(figsize=figsize, dpi=dpi)
     if boxes is not None:
-        b = np.asarray(boxes, dtype=np.float64)
-        if b.ndim != 2 or b.shape[1] != 6:
-            raise ValueError(f"boxes must have shape [K, 6] (centre xyz, size xyz), got {b.shape}")
-        for cx, cy, _, sx, sy, _ in b:
-            ax.add_patch(Rectangle((cx - sx / 2, cy - sy / 2), sx, sy, color="black", zorder=1))
+        for corners in box_footprints(boxes):
+            ax.add_patch(Polygon(corners, closed=True, color="black", zorder=1))
     for z in range(num_skills):
         color = skill_color_hex(z)
         for e in range(num_seeds):

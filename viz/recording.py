@@ -5,10 +5,10 @@ imported inside the functions, so importing this module costs nothing and works 
 
 Entity layout (what :func:`make_blueprint` shows and the tests check):
 
-- ``topdown/terrain``: the terrain's xy footprint; ``topdown/boxes``: box obstacles; ``topdown/targets``.
+- ``topdown/terrain``: the terrain's xy footprint; ``topdown/boxes``: box outlines; ``topdown/targets``.
 - ``topdown/skills/skill_{z}/path``: one line strip per seed of skill z; ``.../yaw``: yaw arrows along it;
   ``.../base``: the base position over time.
-- ``world/terrain``: the terrain mesh; ``world/skills/skill_{z}/path``: the 3D base paths;
+- ``world/terrain``: the terrain mesh; ``world/boxes``: box wireframes; ``world/skills/skill_{z}/path``: 3D paths;
   ``world/robots/skill_{z}/{link}``: the Solo12 visual meshes of skill z, one instance per seed, posed from body
   transforms over time.
 - ``series/{quantity}/skill_{z}``: per-skill time series (seed mean): target distance, base speed, reward groups.
@@ -23,6 +23,7 @@ from __future__ import annotations
 import glob
 import os
 import sys
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .colors import skill_color_rgb
+from .evaluation import as_boxes, box_footprints
 
 APPLICATION_ID: str = "dominic_newton"
 """Rerun application id of every recording this package writes (the viewer keys blueprints by it)."""
@@ -138,8 +140,14 @@ def _local_proxy(port: int) -> str:
 
 
 def close_recording(rec) -> None:
-    """Flush everything and close the sinks (the .rrd gets its footer); ``rec`` must not be used afterwards."""
-    rec.flush()
+    """Flush everything and close the sinks (the .rrd gets its footer); ``rec`` must not be used afterwards.
+
+    A viewer that never came up (``spawn`` without a display) only costs a warning: the file is still complete.
+    """
+    try:
+        rec.flush()
+    except RuntimeError as err:
+        warnings.warn(f"rerun: could not flush to every sink ({err}); the .rrd file is still written", stacklevel=2)
     rec.disconnect()
 
 
@@ -165,15 +173,6 @@ def _set_iteration(rec, iteration: int | None) -> bool:
 # --------------------------------------------------------------------------------------------------------------
 
 
-def _check_boxes(boxes) -> np.ndarray:
-    b = np.asarray(boxes, dtype=np.float64)
-    if b.size == 0:
-        return b.reshape(0, 6)
-    if b.ndim != 2 or b.shape[1] != 6:
-        raise ValueError(f"boxes must have shape [K, 6] (centre xyz, size xyz in m), got {b.shape}")
-    return b
-
-
 def log_terrain(
     rec,
     mesh_vertices,
@@ -188,7 +187,7 @@ def log_terrain(
         rec: the recording.
         mesh_vertices: [V, 3] (m), world frame.
         faces: [F, 3] vertex indices (int).
-        boxes: axis-aligned obstacles [K, 6]: centre (x, y, z), size (x, y, z) (m); None for none.
+        boxes: obstacles [K, 7] (cx, cy, cz, sx, sy, sz, yaw) as ``Terrain.boxes`` (or [K, 6], yaw 0); None for none.
         color: terrain colour (8-bit RGB).
     """
     import rerun as rr
@@ -214,11 +213,24 @@ def log_terrain(
         rr.Boxes2D(centers=[center], sizes=[hi - lo], colors=[(200, 200, 200)], draw_order=0.0),
         static=True,
     )
-    b = _check_boxes(np.zeros((0, 6)) if boxes is None else boxes)
-    if len(b):
+    if boxes is not None and len(as_boxes(boxes)):
+        corners = box_footprints(boxes)
+        strips = [_screen(np.concatenate([c, c[:1]])) for c in corners]  # closed outlines
         rec.log(
             "topdown/boxes",
-            rr.Boxes2D(centers=_screen(b[:, :2]), sizes=b[:, 3:5], colors=[(0, 0, 0)], radii=0.02, draw_order=1.0),
+            rr.LineStrips2D(strips, colors=[(0, 0, 0)], radii=0.03, draw_order=1.0),
+            static=True,
+        )
+        b = as_boxes(boxes)
+        rec.log(
+            "world/boxes",
+            rr.Boxes3D(
+                centers=b[:, :3],
+                sizes=b[:, 3:6],
+                rotation_axis_angles=[rr.RotationAxisAngle(axis=(0, 0, 1), radians=y) for y in b[:, 6]],
+                colors=[(40, 40, 40)],
+                fill_mode=rr.components.FillMode.MajorWireframe,
+            ),
             static=True,
         )
 
