@@ -19,14 +19,14 @@ __all__ = ["Solo12Sim"]
 
 
 @wp.kernel
-def _contact_force_per_body_kernel(
+def _contact_force_per_shape_kernel(
     contact_count: wp.array[wp.int32],
     shape0: wp.array[wp.int32],
     shape1: wp.array[wp.int32],
     contact_f: wp.array[wp.spatial_vector],
     shape_slot: wp.array[wp.int32],
-    # output: accumulated contact force on each robot body slot [world_count * bodies_per_world]
-    body_force: wp.array[wp.vec3],
+    # output: accumulated contact force on each robot collider [world_count * robot_shape_count]
+    shape_force: wp.array[wp.vec3],
 ):
     tid = wp.tid()
     if tid >= contact_count[0]:
@@ -36,9 +36,9 @@ def _contact_force_per_body_kernel(
     s1 = shape_slot[shape1[tid]]
     # the solver reports the force on shape0; shape1 receives the opposite
     if s0 >= 0:
-        wp.atomic_add(body_force, s0, f)
+        wp.atomic_add(shape_force, s0, f)
     if s1 >= 0:
-        wp.atomic_add(body_force, s1, -f)
+        wp.atomic_add(shape_force, s1, -f)
 
 
 class Solo12Sim:
@@ -56,8 +56,8 @@ class Solo12Sim:
 
     Layout facts for the env (all per world, identical across worlds):
         ``coords_per_world`` (7 free-joint coordinates + 12 joints), ``dofs_per_world`` (6 + 12),
-        ``bodies_per_world``, ``base_body`` (local index of base_link), ``foot_bodies`` (local indices of the four
-        lower legs carrying the foot spheres), ``joint_coord_index`` (local coordinate index of each of the
+        ``bodies_per_world``, ``base_body`` (local index of base_link), ``robot_shape_labels`` and
+        ``robot_shape_is_foot`` (the colliders whose contact forces are sensed), ``joint_coord_index`` (local coordinate index of each of the
         robot's 12 joints in ``Solo12.joint_names`` order) and ``joint_dof_index`` likewise.
     """
 
@@ -139,8 +139,9 @@ class Solo12Sim:
             for c in robot_shapes[i + 1 :]:
                 b.add_shape_collision_filter_pair(a, c)
         self.shapes_per_world = b.shape_count
-        self._robot_shape_bodies = {s: b.shape_body[s] for s in robot_shapes}
-        self._foot_shapes = {s for s in robot_shapes if b.shape_label[s].endswith("_foot_collider")}
+        self._robot_shapes = robot_shapes
+        self.robot_shape_labels = [b.shape_label[s].split("/")[-1] for s in robot_shapes]
+        self.robot_shape_is_foot = [label.endswith("_foot_collider") for label in self.robot_shape_labels]
 
         joint_names = [label.split("/")[-1] for label in b.joint_label]
         self.joint_coord_index = [b.joint_q_start[joint_names.index(n)] for n in self.robot.joint_names]
@@ -158,7 +159,6 @@ class Solo12Sim:
         self.dofs_per_world = b.joint_dof_count
         self.bodies_per_world = b.body_count
         self.base_body = base
-        self.foot_bodies = [body_names.index(f"{leg}_LOWER_LEG") for leg in ("FL", "FR", "HL", "HR")]
         self.robot_mass = float(sum(b.body_mass))
         return b
 
@@ -176,10 +176,11 @@ class Solo12Sim:
         n_shapes = self.shapes_per_world
         mu = m.shape_material_mu.numpy()
         slot = np.full(m.shape_count, -1, np.int32)
+        n_robot = len(self._robot_shapes)
         for w in range(self.world_count):
-            for s, body in self._robot_shape_bodies.items():
+            for k, s in enumerate(self._robot_shapes):
                 mu[w * n_shapes + s] = friction[w]
-                slot[w * n_shapes + s] = w * self.bodies_per_world + body
+                slot[w * n_shapes + s] = w * n_robot + k
         m.shape_material_mu.assign(mu)
         mass = m.body_mass.numpy()
         inertia = m.body_inertia.numpy()
@@ -214,15 +215,16 @@ class Solo12Sim:
             newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES
         )
         self.observables = self.solver.observables({self.solver.ObservableKind.CONTACT_F}, contacts=self.contacts)
-        self.body_force = wp.zeros(self.world_count * self.bodies_per_world, dtype=wp.vec3)
+        self.shape_force = wp.zeros(self.world_count * len(self._robot_shapes), dtype=wp.vec3)
         self.articulation_mask = wp.zeros(m.articulation_count, dtype=wp.bool)
 
     # ------------------------------------------------------------------ stepping
     def substep(self, *, sense_contacts: bool = False):
         """One physics step of ``sim_dt``: collide, integrate, swap states.
 
-        With ``sense_contacts`` the solver exports contact forces and ``body_force`` receives the total contact
-        force [N] on every robot body, world frame, shape [world_count * bodies_per_world].
+        With ``sense_contacts`` the solver exports contact forces and ``shape_force`` receives the total contact
+        force [N] on every robot collider, world frame, shape [world_count * robot_shape_count], in the order of
+        ``robot_shape_labels`` (base, then per leg thigh, shank, foot).
         """
         self.state_0.clear_forces()
         self.collision.collide(self.state_0, self.contacts)
@@ -236,10 +238,10 @@ class Solo12Sim:
         )
         self.state_0, self.state_1 = self.state_1, self.state_0
         if sense_contacts:
-            self.body_force.zero_()
+            self.shape_force.zero_()
             c = self.contacts
             wp.launch(
-                _contact_force_per_body_kernel,
+                _contact_force_per_shape_kernel,
                 dim=c.rigid_contact_max,
                 inputs=[
                     c.rigid_contact_count,
@@ -248,7 +250,7 @@ class Solo12Sim:
                     self.observables.contact_f,
                     self.shape_slot,
                 ],
-                outputs=[self.body_force],
+                outputs=[self.shape_force],
             )
 
     def refresh_kinematics(self, world_mask: wp.array):

@@ -1,0 +1,134 @@
+"""The policy observation (171 values, SPEC.md order) with uniform sensor noise, written in place.
+
+Layout of ``obs [N, 171]``:
+    0:3     base linear velocity, base frame          noise lin_vel
+    3:6     base angular velocity, base frame         noise ang_vel
+    6:18    joint positions - default                 noise joint_pos
+    18:30   joint velocities                          noise joint_vel
+    30:33   projected gravity (unit), base frame      noise gravity
+    33:154  height scan 11 x 11, relative to the base noise heights (``scan_kernel``)
+    154:166 previous actions
+    166:169 target position in the base yaw frame     noise command
+    169     yaw error wrap(target yaw - yaw)          noise command
+    170     remaining time (T - t) / T
+Everything is clipped to +-clip. Noise is U[-scale, scale] per channel, drawn from ``wp.rand_init(seed[0], .)``
+with a seed that ``advance_seed_kernel`` moves on every step (graph-replayable).
+"""
+
+import warp as wp
+from dominic_newton.kernels.height_scan import scan_point_height
+
+from .common import BASE_COORDS, BASE_DOFS, NUM_JOINTS, base_pos, base_quat, wrap_to_pi, yaw_frame, yaw_of
+
+OBS_DIM = 171
+SCAN_START = 33
+SCAN_POINTS = 121
+ACTIONS_START = SCAN_START + SCAN_POINTS
+TARGET_START = ACTIONS_START + NUM_JOINTS
+OBS_SLICES = {
+    "base_lin_vel": (0, 3),
+    "base_ang_vel": (3, 6),
+    "joint_pos": (6, 18),
+    "joint_vel": (18, 30),
+    "projected_gravity": (30, 33),
+    "height_scan": (SCAN_START, SCAN_START + SCAN_POINTS),
+    "last_actions": (ACTIONS_START, ACTIONS_START + NUM_JOINTS),
+    "target_pos": (TARGET_START, TARGET_START + 3),
+    "yaw_error": (TARGET_START + 3, TARGET_START + 4),
+    "remaining_time": (TARGET_START + 4, TARGET_START + 5),
+}
+
+# indices into the noise-scale array
+N_LIN_VEL = 0
+N_ANG_VEL = 1
+N_JOINT_POS = 2
+N_JOINT_VEL = 3
+N_GRAVITY = 4
+N_HEIGHTS = 5
+N_COMMAND = 6
+NOISE_COUNT = 7
+
+
+@wp.func
+def noisy(value: float, scale: float, state: wp.uint32) -> float:
+    # the state is consumed by value here: callers pass a fresh state per channel
+    return value + scale * (2.0 * wp.randf(state) - 1.0)
+
+
+@wp.func
+def clipped(value: float, clip: float) -> float:
+    return wp.clamp(value, -clip, clip)
+
+
+@wp.kernel
+def advance_seed_kernel(seed: wp.array[wp.int32]):
+    seed[0] = seed[0] + 1
+
+
+@wp.kernel
+def observation_kernel(
+    joint_q: wp.array2d[float],
+    joint_qd: wp.array2d[float],
+    default_q: wp.array[float],
+    last_actions: wp.array2d[float],
+    target_pos_w: wp.array[wp.vec3],
+    target_yaw: wp.array[float],
+    episode_step: wp.array[wp.int32],
+    max_episode_length: int,
+    noise: wp.array[float],
+    seed: wp.array[wp.int32],
+    clip: float,
+    # out
+    obs: wp.array2d[float],
+):
+    """Every observation entry of world ``w`` except the height scan."""
+    w = wp.tid()
+    base = w * OBS_DIM
+    s = seed[0]
+    q = base_quat(joint_q, w)
+    p = base_pos(joint_q, w)
+    v_b = wp.quat_rotate_inv(q, wp.vec3(joint_qd[w, 0], joint_qd[w, 1], joint_qd[w, 2]))
+    w_b = wp.quat_rotate_inv(q, wp.vec3(joint_qd[w, 3], joint_qd[w, 4], joint_qd[w, 5]))
+    g_b = wp.quat_rotate_inv(q, wp.vec3(0.0, 0.0, -1.0))
+    for k in range(3):
+        obs[w, k] = clipped(noisy(v_b[k], noise[N_LIN_VEL], wp.rand_init(s, base + k)), clip)
+        obs[w, 3 + k] = clipped(noisy(w_b[k], noise[N_ANG_VEL], wp.rand_init(s, base + 3 + k)), clip)
+        obs[w, 30 + k] = clipped(noisy(g_b[k], noise[N_GRAVITY], wp.rand_init(s, base + 30 + k)), clip)
+    for j in range(NUM_JOINTS):
+        dq = joint_q[w, BASE_COORDS + j] - default_q[j]
+        obs[w, 6 + j] = clipped(noisy(dq, noise[N_JOINT_POS], wp.rand_init(s, base + 6 + j)), clip)
+        qd = joint_qd[w, BASE_DOFS + j]
+        obs[w, 18 + j] = clipped(noisy(qd, noise[N_JOINT_VEL], wp.rand_init(s, base + 18 + j)), clip)
+        obs[w, ACTIONS_START + j] = clipped(last_actions[w, j], clip)
+    yaw = yaw_of(q)
+    x_b = yaw_frame(target_pos_w[w] - p, yaw)
+    for k in range(3):
+        c = TARGET_START + k
+        obs[w, c] = clipped(noisy(x_b[k], noise[N_COMMAND], wp.rand_init(s, base + c)), clip)
+    c = TARGET_START + 3
+    obs[w, c] = clipped(noisy(wrap_to_pi(target_yaw[w] - yaw), noise[N_COMMAND], wp.rand_init(s, base + c)), clip)
+    T = float(max_episode_length)
+    obs[w, TARGET_START + 4] = (T - float(episode_step[w])) / T
+
+
+@wp.kernel
+def scan_kernel(
+    mesh_id: wp.uint64,
+    joint_q: wp.array2d[float],
+    offsets_b: wp.array[wp.vec2],
+    z_top: float,
+    noise: wp.array[float],
+    seed: wp.array[wp.int32],
+    clip: float,
+    # out
+    obs: wp.array2d[float],
+):
+    """Launch (N, 121): obs[w, 33 + k] = terrain height at scan point k - base height (+ noise)."""
+    w, k = wp.tid()
+    q = base_quat(joint_q, w)
+    h = scan_point_height(mesh_id, base_pos(joint_q, w), yaw_of(q), offsets_b[k], z_top)
+    c = SCAN_START + k
+    obs[w, c] = clipped(noisy(h, noise[N_HEIGHTS], wp.rand_init(seed[0], w * OBS_DIM + c)), clip)
+
+
+__all__ = ["NOISE_COUNT", "OBS_DIM", "OBS_SLICES", "advance_seed_kernel", "observation_kernel", "scan_kernel"]

@@ -1,0 +1,246 @@
+"""Terminations, time-outs, the curriculum, masked resets, pushes and evaluation placement.
+
+Everything works by mask: a kernel runs over all worlds and touches only those whose flag is set, so nothing is
+read back to the host and the other worlds stay bit-for-bit untouched.
+"""
+
+import warp as wp
+from dominic_newton.kernels.height_scan import terrain_height
+
+from .common import BASE_COORDS, BASE_DOFS, NUM_JOINTS, base_pos
+
+# indices into the reset-parameter array
+R_SPAWN_XY = 0  # +- half-width of the spawn square around the tile centre [m]
+R_SPAWN_HEIGHT = 1  # base height above the terrain at spawn [m]
+R_JOINT_POS = 2  # +- joint angle noise [rad]
+R_JOINT_VEL = 3  # +- joint velocity noise [rad/s]
+R_TARGET_MIN = 4  # target ring inner radius [m]
+R_TARGET_MAX = 5  # target ring outer radius [m]
+R_TARGET_HEIGHT = 6  # target height above the terrain [m] (the nominal base height)
+R_MIN_HEIGHT = 7  # termination: base lower than terrain + this [m]
+R_UP_DISTANCE = 8  # curriculum: final distance below this moves a row up [m]
+R_DOWN_DISTANCE = 9  # curriculum: final distance above this moves a row down [m]
+R_MAX_SPEED = 10  # blow-up: base speed above this [m/s] counts as a non-finite state
+R_PUSH_LIN = 11  # +- push on the planar base velocity [m/s]
+R_PUSH_ANG = 12  # +- push on the base angular velocity [rad/s]
+RESET_PARAM_COUNT = 13
+
+
+@wp.kernel
+def termination_kernel(
+    joint_q: wp.array2d[float],
+    joint_qd: wp.array2d[float],
+    mesh_id: wp.uint64,
+    z_top: float,
+    bounds_lo: wp.vec2,
+    bounds_hi: wp.vec2,
+    max_episode_length: int,
+    params: wp.array[float],
+    # in/out
+    episode_step: wp.array[wp.int32],
+    # out
+    valid: wp.array[wp.bool],
+    terminated: wp.array[wp.bool],
+    time_outs: wp.array[wp.bool],
+    nonfinite: wp.array[wp.bool],
+    dones: wp.array[wp.bool],
+):
+    """Advance the episode clock and decide who ends: a fall (base below terrain + 0.1 m), a time-out (300 steps)
+    or a physics blow-up (non-finite state, a base faster than ``R_MAX_SPEED`` or outside the terrain's bounds)."""
+    w = wp.tid()
+    episode_step[w] = episode_step[w] + 1
+    ok = True
+    for k in range(joint_q.shape[1]):
+        if not wp.isfinite(joint_q[w, k]):
+            ok = False
+    for k in range(joint_qd.shape[1]):
+        if not wp.isfinite(joint_qd[w, k]):
+            ok = False
+    fell = False
+    if ok:
+        p = base_pos(joint_q, w)
+        speed = wp.length(wp.vec3(joint_qd[w, 0], joint_qd[w, 1], joint_qd[w, 2]))
+        if speed > params[R_MAX_SPEED]:
+            ok = False
+        if p[0] < bounds_lo[0] or p[1] < bounds_lo[1] or p[0] > bounds_hi[0] or p[1] > bounds_hi[1]:
+            ok = False
+        if ok:
+            ground = terrain_height(mesh_id, p[0], p[1], z_top)
+            fell = p[2] < ground + params[R_MIN_HEIGHT]
+    out = episode_step[w] >= max_episode_length
+    valid[w] = ok
+    nonfinite[w] = not ok
+    terminated[w] = fell or (not ok)
+    time_outs[w] = out and ok and (not fell)
+    dones[w] = fell or out or (not ok)
+
+
+@wp.kernel
+def curriculum_kernel(
+    dones: wp.array[wp.bool],
+    valid: wp.array[wp.bool],
+    target_distance: wp.array[float],
+    rows: int,
+    params: wp.array[float],
+    enabled: int,
+    # in/out
+    env_row: wp.array[wp.int32],
+):
+    """Up one difficulty row when the episode ends within 0.25 m of the target, down when farther than 2 m."""
+    w = wp.tid()
+    if enabled == 0 or not dones[w] or not valid[w]:
+        return
+    d = target_distance[w]
+    r = env_row[w]
+    if d < params[R_UP_DISTANCE]:
+        r = r + 1
+    elif d > params[R_DOWN_DISTANCE]:
+        r = r - 1
+    env_row[w] = wp.clamp(r, 0, rows - 1)
+
+
+@wp.kernel
+def reset_kernel(
+    mask: wp.array[wp.bool],
+    seed: wp.array[wp.int32],
+    salt: int,
+    mesh_id: wp.uint64,
+    z_top: float,
+    tile_origins: wp.array2d[wp.vec3],
+    env_row: wp.array[wp.int32],
+    env_col: wp.array[wp.int32],
+    default_q: wp.array[float],
+    params: wp.array[float],
+    random_episode_start: int,
+    max_episode_length: int,
+    # out (only masked worlds are written)
+    joint_q: wp.array2d[float],
+    joint_qd: wp.array2d[float],
+    target_pos_w: wp.array[wp.vec3],
+    target_yaw: wp.array[float],
+    episode_step: wp.array[wp.int32],
+    last_actions: wp.array2d[float],
+    target_prev: wp.array2d[float],
+    target_curr: wp.array2d[float],
+):
+    """Spawn world ``w`` afresh on its tile: xy +-2 m around the tile centre, random yaw, 0.4 m above the terrain,
+    joints default +-0.5 rad at +-0.5 rad/s, the target on a 1-4 m ring at a uniform direction and yaw."""
+    w = wp.tid()
+    if not mask[w]:
+        return
+    state = wp.rand_init(seed[0] * 7919 + salt, w)
+    origin = tile_origins[env_row[w], env_col[w]]
+    xy = params[R_SPAWN_XY]
+    x = origin[0] + xy * (2.0 * wp.randf(state) - 1.0)
+    y = origin[1] + xy * (2.0 * wp.randf(state) - 1.0)
+    yaw = wp.pi * (2.0 * wp.randf(state) - 1.0)
+    z = terrain_height(mesh_id, x, y, z_top) + params[R_SPAWN_HEIGHT]
+    rot = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw)
+    joint_q[w, 0] = x
+    joint_q[w, 1] = y
+    joint_q[w, 2] = z
+    joint_q[w, 3] = rot[0]
+    joint_q[w, 4] = rot[1]
+    joint_q[w, 5] = rot[2]
+    joint_q[w, 6] = rot[3]
+    for k in range(BASE_DOFS):
+        joint_qd[w, k] = 0.0
+    for j in range(NUM_JOINTS):
+        joint_q[w, BASE_COORDS + j] = default_q[j] + params[R_JOINT_POS] * (2.0 * wp.randf(state) - 1.0)
+        joint_qd[w, BASE_DOFS + j] = params[R_JOINT_VEL] * (2.0 * wp.randf(state) - 1.0)
+        last_actions[w, j] = 0.0
+        target_prev[w, j] = default_q[j]
+        target_curr[w, j] = default_q[j]
+    r = params[R_TARGET_MIN] + (params[R_TARGET_MAX] - params[R_TARGET_MIN]) * wp.randf(state)
+    heading = wp.pi * (2.0 * wp.randf(state) - 1.0)
+    tx = x + r * wp.cos(heading)
+    ty = y + r * wp.sin(heading)
+    target_pos_w[w] = wp.vec3(tx, ty, terrain_height(mesh_id, tx, ty, z_top) + params[R_TARGET_HEIGHT])
+    target_yaw[w] = wp.pi * (2.0 * wp.randf(state) - 1.0)
+    start = 0
+    if random_episode_start != 0:
+        # spread the first episodes over the horizon so the batch does not see every world at one phase
+        start = int(wp.randf(state) * float(max_episode_length))
+    episode_step[w] = start
+
+
+@wp.kernel
+def place_kernel(
+    base_pos_w: wp.array[wp.vec3],
+    base_yaw: wp.array[float],
+    target_pos: wp.array[wp.vec3],
+    target_yaw_in: wp.array[float],
+    default_q: wp.array[float],
+    # out
+    joint_q: wp.array2d[float],
+    joint_qd: wp.array2d[float],
+    target_pos_w: wp.array[wp.vec3],
+    target_yaw: wp.array[float],
+    episode_step: wp.array[wp.int32],
+    last_actions: wp.array2d[float],
+    target_prev: wp.array2d[float],
+    target_curr: wp.array2d[float],
+):
+    """Evaluation placement: every world at a given pose, default joints at rest, a given target."""
+    w = wp.tid()
+    p = base_pos_w[w]
+    rot = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), base_yaw[w])
+    joint_q[w, 0] = p[0]
+    joint_q[w, 1] = p[1]
+    joint_q[w, 2] = p[2]
+    joint_q[w, 3] = rot[0]
+    joint_q[w, 4] = rot[1]
+    joint_q[w, 5] = rot[2]
+    joint_q[w, 6] = rot[3]
+    for k in range(BASE_DOFS):
+        joint_qd[w, k] = 0.0
+    for j in range(NUM_JOINTS):
+        joint_q[w, BASE_COORDS + j] = default_q[j]
+        joint_qd[w, BASE_DOFS + j] = 0.0
+        last_actions[w, j] = 0.0
+        target_prev[w, j] = default_q[j]
+        target_curr[w, j] = default_q[j]
+    target_pos_w[w] = target_pos[w]
+    target_yaw[w] = target_yaw_in[w]
+    episode_step[w] = 0
+
+
+@wp.kernel
+def push_kernel(
+    episode_step: wp.array[wp.int32],
+    interval: int,
+    seed: wp.array[wp.int32],
+    params: wp.array[float],
+    # in/out
+    joint_qd: wp.array2d[float],
+):
+    """Every ``interval`` policy steps of its episode a world's base gets a random velocity kick (SPEC: every 2 s,
+    up to 0.5 m/s planar and 0.5 rad/s angular)."""
+    w = wp.tid()
+    t = episode_step[w]
+    if interval <= 0 or t == 0 or t % interval != 0:
+        return
+    state = wp.rand_init(seed[0] * 104729 + 17, w)
+    lin = params[R_PUSH_LIN]
+    ang = params[R_PUSH_ANG]
+    joint_qd[w, 0] = joint_qd[w, 0] + lin * (2.0 * wp.randf(state) - 1.0)
+    joint_qd[w, 1] = joint_qd[w, 1] + lin * (2.0 * wp.randf(state) - 1.0)
+    for k in range(3):
+        joint_qd[w, 3 + k] = joint_qd[w, 3 + k] + ang * (2.0 * wp.randf(state) - 1.0)
+
+
+@wp.kernel
+def copy_flagged_kernel(src: wp.array[wp.bool], dst: wp.array[wp.bool]):
+    w = wp.tid()
+    dst[w] = src[w]
+
+
+__all__ = [
+    "RESET_PARAM_COUNT",
+    "copy_flagged_kernel",
+    "curriculum_kernel",
+    "place_kernel",
+    "push_kernel",
+    "reset_kernel",
+    "termination_kernel",
+]
