@@ -57,8 +57,8 @@ class Solo12Sim:
     Layout facts for the env (all per world, identical across worlds):
         ``coords_per_world`` (7 free-joint coordinates + 12 joints), ``dofs_per_world`` (6 + 12),
         ``bodies_per_world``, ``base_body`` (local index of base_link), ``robot_shape_labels`` and
-        ``robot_shape_is_foot`` (the colliders whose contact forces are sensed), ``joint_coord_index`` (local coordinate index of each of the
-        robot's 12 joints in ``Solo12.joint_names`` order) and ``joint_dof_index`` likewise.
+        ``robot_shape_is_foot`` (the colliders whose contact forces are sensed), ``joint_coord_index`` (local
+        coordinate index of each of the robot's 12 joints in ``Solo12.joint_names`` order) and ``joint_dof_index``.
     """
 
     def __init__(

@@ -1,0 +1,8 @@
+"""The DOMiNiC learner (Torch only: never imports newton or warp).
+
+- ``dominic``: the paper's math as pure functions (aggregate advantage, Lagrange loss, intrinsic rewards, diversity, GAE).
+- ``networks``: skill-masked policy, critics and successor features.
+- ``normalizer``: empirical observation normalisation.
+- ``storage``: [T, N, ...] rollout buffers and the initial-state ring buffer.
+- ``ppo``: the learner ``DominicPPO`` (act / process_env_step / compute_returns / update).
+"""
