@@ -1,6 +1,7 @@
 """The DOMiNiC learner (Torch only: never imports newton or warp).
 
-- ``dominic``: the paper's math as pure functions (aggregate advantage, Lagrange loss, intrinsic rewards, diversity, GAE).
+- ``dominic``: the paper's math as pure functions (aggregate advantage, Lagrange loss, intrinsic rewards,
+  diversity, GAE).
 - ``networks``: skill-masked policy, critics and successor features.
 - ``normalizer``: empirical observation normalisation.
 - ``storage``: [T, N, ...] rollout buffers and the initial-state ring buffer.

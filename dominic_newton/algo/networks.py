@@ -1,0 +1,159 @@
+"""Skill-masked networks: policy, the four critics (3 extrinsic + 1 intrinsic) and the successor features psi(s).
+
+Skill conditioning follows the paper ("Method"): the observation carries no skill; every network has one fixed binary
+mask per skill on each hidden layer (unit kept with probability ``keep_prob``, sampled once from a seed before
+training, stored as buffers so checkpoints carry them). The skill of each sample picks its masks by a gather, so a batch
+of mixed skills is one forward pass.
+
+``MaskedMLP`` holds ``num_heads`` independent MLPs with weights stacked along a head axis ([K, in, out]) and evaluates
+them with batched matrix products: the four critics are one module producing [B, 4] values, each with its own hidden
+weights and its own masks (as four separate networks would have), at the cost of one pass.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+__all__ = ["MaskedMLP", "GaussianPolicy", "DominicNetworks"]
+
+
+class MaskedMLP(nn.Module):
+    """``num_heads`` MLPs with ELU hidden layers and per-skill binary masks on every hidden unit.
+
+    h_1 = m^z_1 * elu(x W_1^k + b_1^k),  h_{l+1} = m^z_{l+1} * elu(h_l W_{l+1}^k + b_{l+1}^k),
+    y^k = h_L W_out^k + b_out^k   (k the head, z the sample's skill)
+
+    Args:
+        in_dim: input size.
+        out_dim: output size of each head.
+        hidden: hidden layer sizes, e.g. (256, 128).
+        num_heads: K independent MLPs evaluated together.
+        num_skills: n, one mask per skill, head and hidden layer.
+        keep_prob: probability that a hidden unit is kept in a skill's mask, in (0, 1].
+        mask_generator: the torch.Generator that samples the masks (and nothing else).
+        weight_generator: the torch.Generator of the initial weights.
+        out_gain: scale of the output layer's initial weights (small for the policy mean).
+    """
+
+    def __init__(
+        self,
+        in_dim: int,
+        out_dim: int,
+        *,
+        hidden: tuple[int, ...],
+        num_heads: int,
+        num_skills: int,
+        keep_prob: float,
+        mask_generator: torch.Generator,
+        weight_generator: torch.Generator,
+        out_gain: float = 1.0,
+    ):
+        super().__init__()
+        if not 0.0 < keep_prob <= 1.0:
+            raise ValueError(f"MaskedMLP: keep_prob must be in (0, 1], got {keep_prob}")
+        self.num_heads = num_heads
+        self.num_skills = num_skills
+        sizes = (in_dim, *hidden, out_dim)
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+            # nn.Linear's default init: U(-1/sqrt(fan_in), 1/sqrt(fan_in)); the output layer optionally scaled.
+            bound = 1.0 / math.sqrt(fan_in)
+            gain = out_gain if i == len(sizes) - 2 else 1.0
+            w = (torch.rand(num_heads, fan_in, fan_out, generator=weight_generator) * 2 - 1) * bound * gain
+            b = (torch.rand(num_heads, fan_out, generator=weight_generator) * 2 - 1) * bound * gain
+            self.weights.append(nn.Parameter(w))
+            self.biases.append(nn.Parameter(b))
+        # One fixed 0/1 mask per (skill, head, hidden unit) and hidden layer: buffers, saved in state_dict.
+        for i, h in enumerate(hidden):
+            mask = (torch.rand(num_skills, num_heads, h, generator=mask_generator) < keep_prob).float()
+            self.register_buffer(f"mask_{i}", mask)
+        self.num_hidden = len(hidden)
+
+    def masks(self) -> list[torch.Tensor]:
+        """The masks of each hidden layer, [n, K, h_l] each."""
+        return [getattr(self, f"mask_{i}") for i in range(self.num_hidden)]
+
+    def forward(self, x: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
+        """Evaluate all heads for a batch of mixed skills.
+
+        Args:
+            x: input [B, in_dim].
+            skill: skill of each sample [B] (int64).
+
+        Returns:
+            [B, K, out_dim].
+        """
+        # First layer shares the input across heads: [B, in] x [K, in, h] -> [B, K, h].
+        h = torch.einsum("bi,kio->bko", x, self.weights[0]) + self.biases[0]
+        for i, mask in enumerate(self.masks()):
+            h = torch.nn.functional.elu(h) * mask[skill]  # masked units: zero activation, zero gradient
+            h = torch.einsum("bki,kio->bko", h, self.weights[i + 1]) + self.biases[i + 1]
+        return h
+
+
+class GaussianPolicy(nn.Module):
+    """Gaussian policy with a masked MLP mean and a state-independent log std (initially ``init_log_std``)."""
+
+    def __init__(self, masked_mlp: MaskedMLP, num_actions: int, init_log_std: float = 0.0):
+        super().__init__()
+        self.mean_net = masked_mlp
+        self.log_std = nn.Parameter(torch.full((num_actions,), float(init_log_std)))
+
+    def distribution(self, obs: torch.Tensor, skill: torch.Tensor) -> torch.distributions.Normal:
+        """The action distribution pi^z(.|s) for normalised observations [B, D] and skills [B]."""
+        mean = self.mean_net(obs, skill)[:, 0]
+        return torch.distributions.Normal(mean, self.log_std.exp().expand_as(mean))
+
+
+class DominicNetworks(nn.Module):
+    """All skill-conditioned networks of DOMiNiC.
+
+    - ``policy``: Gaussian policy, masked MLP mean [B, num_actions], state-independent log std.
+    - ``critics``: one 4-head masked MLP, values [B, 4] = (task, regulariser, style, intrinsic) (m = 3 extrinsic + 1).
+    - ``sf``: successor features psi^z(s) [B, feature_dim].
+
+    Masks are sampled from ``mask_seed`` alone and the initial weights from ``weight_seed`` alone, so networks rebuilt
+    with another weight seed keep the same masks.
+    """
+
+    def __init__(
+        self,
+        *,
+        num_obs: int,
+        num_actions: int,
+        num_groups: int,
+        feature_dim: int,
+        num_skills: int,
+        hidden: tuple[int, ...] = (256, 128),
+        keep_prob: float = 0.9,
+        init_log_std: float = 0.0,
+        mask_seed: int = 0,
+        weight_seed: int = 0,
+    ):
+        super().__init__()
+        common = dict(
+            hidden=tuple(hidden),
+            num_skills=num_skills,
+            keep_prob=keep_prob,
+            mask_generator=torch.Generator().manual_seed(mask_seed),
+            weight_generator=torch.Generator().manual_seed(weight_seed),
+        )
+        self.num_skills = num_skills
+        self.num_groups = num_groups
+        self.policy = GaussianPolicy(
+            MaskedMLP(num_obs, num_actions, num_heads=1, out_gain=0.01, **common), num_actions, init_log_std
+        )
+        self.critics = MaskedMLP(num_obs, 1, num_heads=num_groups + 1, **common)
+        self.sf = MaskedMLP(num_obs, feature_dim, num_heads=1, **common)
+
+    def values(self, obs: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
+        """Critic values [B, m + 1]: the m extrinsic groups, then the intrinsic value."""
+        return self.critics(obs, skill)[..., 0]
+
+    def successor_features(self, obs: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
+        """psi^z(s) [B, feature_dim]."""
+        return self.sf(obs, skill)[:, 0]

@@ -1,0 +1,49 @@
+"""Empirical observation normaliser: running mean and variance on the device (Chan et al.'s parallel update)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+__all__ = ["EmpiricalNormalizer"]
+
+
+class EmpiricalNormalizer(nn.Module):
+    """y = clip((x - mean) / (std + eps), -clip, clip) with running statistics over every sample seen in training.
+
+    State (buffers, saved in checkpoints): ``mean [D]``, ``var [D]``, ``count`` (scalar, float64 to stay exact).
+
+    Args:
+        dim: feature size D.
+        eps: added to the std (units of x).
+        clip: symmetric clip of the normalised value.
+    """
+
+    def __init__(self, dim: int, *, eps: float = 1e-2, clip: float = 10.0):
+        super().__init__()
+        self.eps = eps
+        self.clip = clip
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("var", torch.ones(dim))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        """Fold a batch x [B, D] into the running statistics (no host sync)."""
+        batch_count = torch.tensor(float(x.shape[0]), dtype=torch.float64, device=x.device)
+        batch_mean = x.mean(dim=0)
+        batch_var = x.var(dim=0, unbiased=False)
+        total = self.count + batch_count
+        # Parallel combination of two (mean, M2) pairs: delta = mb - ma, mean = ma + delta nb / n,
+        # M2 = M2a + M2b + delta^2 na nb / n.
+        frac_b = (batch_count / total).to(x.dtype)
+        frac_a = 1.0 - frac_b
+        delta = batch_mean - self.mean
+        self.mean.add_(delta * frac_b)
+        self.var.copy_(self.var * frac_a + batch_var * frac_b + delta.square() * frac_a * frac_b)
+        self.count.copy_(total)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Normalise x [B, D] with the current statistics (the statistics are constants for autograd)."""
+        y = (x - self.mean) / (self.var.sqrt() + self.eps)
+        return y.clamp(-self.clip, self.clip)

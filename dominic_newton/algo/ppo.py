@@ -1,0 +1,417 @@
+"""DOMiNiC on PPO: the learner of Algorithm 1 (rsl_rl-style ``act / process_env_step / compute_returns / update``).
+
+Streams: m = 3 extrinsic reward groups (task, regulariser, style) and one intrinsic reward, each with its own critic
+head, GAE and advantage normalisation; the policy step uses the aggregate advantage (``dominic.aggregate_advantage``).
+
+Phases (``PHASES``):
+  - ``expert``: sigma(mu) = 1, extrinsic only; SFs, intrinsic critic and mu untouched. At its end the moving averages
+    give the expert's values v*_j = mean_z vbar^{j,z}.
+  - ``warm_start``: sigma(mu) forced to 1, mu not updated, intrinsic critic not trained; SFs, psi^z and vbar train.
+  - ``diversity``: everything, mu ascends the Lagrange loss.
+
+Extrinsic value of a skill, v_e^{j,z} (the quantity in the constraint and in v*, one definition for both): the mean
+over the skill's samples in a minibatch of the GAE value target R_t^j (the lambda-return of group j, discounted by
+gamma), i.e. an estimate of E_{s ~ d^z}[V_j^z(s)] over the rollout's state distribution. In scale it matches the
+authors' v* of about [28, 36, 52] (discounted sums of per-step rewards over states along the episode); the value of the
+*initial* states would be far smaller for the task group, whose reward comes only in the last second.
+vbar^{j,z} follows eq. (moving_avg) once per minibatch, as in Algorithm 1 (the first estimate initialises it).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+
+from ..train_cfg import DominicCfg, NetworkCfg, PPOCfg
+from .dominic import (
+    aggregate_advantage,
+    bounded_multipliers,
+    compute_gae,
+    diversity,
+    lagrange_loss,
+    repulsive_reward,
+    sf_td_loss,
+    skill_mean,
+    vdw_reward,
+)
+from .networks import DominicNetworks
+from .normalizer import EmpiricalNormalizer
+from .storage import InitialStateBuffer, RolloutStorage
+
+__all__ = ["DominicPPO", "PHASES", "Phase", "clipped_surrogate_loss", "clipped_value_loss", "normalize_advantages"]
+
+Phase = Literal["expert", "warm_start", "diversity"]
+PHASES: tuple[Phase, ...] = ("expert", "warm_start", "diversity")
+
+
+def clipped_surrogate_loss(
+    log_prob: torch.Tensor, old_log_prob: torch.Tensor, advantages: torch.Tensor, clip_coef: float
+) -> torch.Tensor:
+    """PPO's clipped surrogate, to minimise: -mean_b min(rho A, clip(rho, 1 - eps, 1 + eps) A), rho = pi/pi_old.
+
+    Args: log_prob, old_log_prob, advantages: [B]; clip_coef: eps. Returns a scalar.
+    """
+    ratio = torch.exp(log_prob - old_log_prob)
+    unclipped = ratio * advantages
+    clipped = ratio.clamp(1.0 - clip_coef, 1.0 + clip_coef) * advantages
+    return -torch.minimum(unclipped, clipped).mean()
+
+
+def clipped_value_loss(
+    values: torch.Tensor, old_values: torch.Tensor, returns: torch.Tensor, clip_coef: float | None
+) -> torch.Tensor:
+    """Value loss per stream: mean_b max((V - R)^2, (V_old + clip(V - V_old, -eps, eps) - R)^2).
+
+    Args: values, old_values, returns: [B, K]; clip_coef: eps, or None for the plain squared error.
+    Returns: [K], one loss per stream.
+    """
+    err = (values - returns).square()
+    if clip_coef is None:
+        return err.mean(dim=0)
+    clipped = old_values + (values - old_values).clamp(-clip_coef, clip_coef)
+    return torch.maximum(err, (clipped - returns).square()).mean(dim=0)
+
+
+def normalize_advantages(adv: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+    """Each stream normalised on its own over the batch: (A - mean) / (std + eps). adv [B, K] -> [B, K]."""
+    return (adv - adv.mean(dim=0)) / (adv.std(dim=0) + eps)
+
+
+class DominicPPO:
+    """The DOMiNiC learner.
+
+    Args:
+        num_obs, num_actions, num_groups (m), feature_dim (d): the env's sizes.
+        num_envs: N.
+        num_steps: rollout length T.
+        dominic, ppo, network: configuration.
+        device: torch device.
+        seed: seeds the initial weights and the algorithm's own generator (skill resampling, minibatches).
+    """
+
+    def __init__(
+        self,
+        *,
+        num_obs: int,
+        num_actions: int,
+        num_groups: int,
+        feature_dim: int,
+        num_envs: int,
+        num_steps: int,
+        dominic: DominicCfg,
+        ppo: PPOCfg,
+        network: NetworkCfg,
+        device: torch.device | str,
+        seed: int = 0,
+    ):
+        self.device = torch.device(device)
+        self.dcfg, self.pcfg, self.ncfg = dominic, ppo, network
+        self.num_envs, self.num_steps = num_envs, num_steps
+        self.num_skills, self.num_groups, self.feature_dim = dominic.num_skills, num_groups, feature_dim
+        self.num_obs, self.num_actions = num_obs, num_actions
+        self.seed = seed
+        self.phase: Phase = "expert"
+        n, m = self.num_skills, num_groups
+
+        self.nets = self._build_networks(weight_seed=seed)
+        self.normalizer = EmpiricalNormalizer(num_obs).to(self.device)
+        self._build_optimizers()
+
+        # Lagrange multipliers mu [m, n]; sigma(mu) weighs the extrinsic advantage of group j for skill z.
+        self.mu = torch.full((m, n), float(dominic.mu_init), device=self.device, requires_grad=True)
+        # maximize=True: see dominic.lagrange_loss for the sign.
+        self.mu_optimizer = torch.optim.Adam([self.mu], lr=dominic.lagrange_lr, maximize=True)
+        self.vbar = torch.zeros(m, n, device=self.device)  # moving averages vbar^{j,z}
+        self.vbar_seen = torch.zeros(n, dtype=torch.bool, device=self.device)
+        self.v_star = torch.zeros(m, device=self.device)  # expert values v*_j (set by finish_expert)
+        self.v_star_set = False
+        self.reinit_done = False
+        self.psi = torch.zeros(n, feature_dim, device=self.device)  # feature expectations psi^z
+        self.alpha = torch.tensor(dominic.alpha, dtype=torch.float32, device=self.device)
+        self.group_weights = torch.tensor(dominic.group_weights, dtype=torch.float32, device=self.device)
+
+        self.storage = RolloutStorage(
+            num_steps=num_steps,
+            num_envs=num_envs,
+            num_obs=num_obs,
+            num_actions=num_actions,
+            num_groups=m,
+            feature_dim=feature_dim,
+            device=self.device,
+        )
+        self.initial_states = InitialStateBuffer(dominic.initial_state_buffer, num_obs, self.device)
+        self.generator = torch.Generator(device=self.device).manual_seed(seed + 1)
+        self.cpu_generator = torch.Generator().manual_seed(seed + 2)
+        self.reset_skills()
+
+    # -- construction --------------------------------------------------------------------------------------------
+    def _build_networks(self, weight_seed: int) -> DominicNetworks:
+        return DominicNetworks(
+            num_obs=self.num_obs,
+            num_actions=self.num_actions,
+            num_groups=self.num_groups,
+            feature_dim=self.feature_dim,
+            num_skills=self.num_skills,
+            hidden=tuple(self.ncfg.hidden),
+            keep_prob=self.dcfg.mask_keep_prob,
+            init_log_std=self.ncfg.init_log_std,
+            mask_seed=self.dcfg.mask_seed,
+            weight_seed=weight_seed,
+        ).to(self.device)
+
+    def _build_optimizers(self) -> None:
+        params = list(self.nets.policy.parameters()) + list(self.nets.critics.parameters())
+        self.optimizer = torch.optim.Adam(params, lr=self.pcfg.learning_rate)
+        self.sf_optimizer = torch.optim.Adam(self.nets.sf.parameters(), lr=self.dcfg.sf_lr)
+
+    def reinitialize_networks(self) -> None:
+        """Fresh weights (same masks) and optimisers: phase 2 from scratch after a separate expert."""
+        self.nets = self._build_networks(weight_seed=self.seed + 1000)
+        self._build_optimizers()
+        self.reinit_done = True
+
+    def reset_skills(self) -> None:
+        """Assign every env a skill (env i -> i % n, or uniform draws) and mark its next observation initial."""
+        envs = torch.arange(self.num_envs, device=self.device)
+        if self.dcfg.skill_assignment == "fixed":
+            self.skills = envs % self.num_skills
+        else:
+            self.skills = torch.randint(self.num_skills, (self.num_envs,), generator=self.generator, device=self.device)
+        self.initial = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+
+    # -- the interface the runner drives --------------------------------------------------------------------------
+    def sigma_mu(self) -> torch.Tensor:
+        """sigma(mu) [m, n] as used by the policy step: forced to 1 outside the diversity phase."""
+        if self.phase != "diversity":
+            return torch.ones_like(self.mu)
+        return bounded_multipliers(self.mu.detach())
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        """Sample actions [N, A] for raw observations obs [N, D] (updates the normaliser)."""
+        self.normalizer.update(obs)
+        self.initial_states.add(obs, self.skills, self.initial)
+        x = self.normalizer(obs)
+        dist = self.nets.policy.distribution(x, self.skills)
+        actions = dist.sample()
+        self._step = dict(
+            obs=x,
+            initial=self.initial,
+            skills=self.skills,
+            actions=actions,
+            log_probs=dist.log_prob(actions).sum(dim=-1),
+            action_mean=dist.mean,
+            values=self.nets.values(x, self.skills),
+        )
+        return actions
+
+    @torch.no_grad()
+    def process_env_step(self, rewards: torch.Tensor, dones: torch.Tensor, info: dict) -> None:
+        """Store the transition started by the last ``act``: rewards [N, m], dones [N], info["features"] [N, d]."""
+        self.storage.add(**self._step, rewards=rewards, features=info["features"], dones=dones)
+        # The observation after a done is the next episode's first: an initial state s_0, possibly of a new skill.
+        self.initial = dones.clone()
+        if self.dcfg.skill_assignment == "resample":
+            draw = torch.randint(self.num_skills, (self.num_envs,), generator=self.generator, device=self.device)
+            self.skills = torch.where(dones, draw, self.skills)
+
+    def intrinsic_reward(self, features: torch.Tensor, skills: torch.Tensor) -> torch.Tensor:
+        """r_i [B] of features phi(s') [B, d] under the current psi^z (repulsive or VdW, ``dominic.intrinsic``)."""
+        if self.dcfg.intrinsic == "vdw":
+            return vdw_reward(features, self.psi, skills, self.dcfg.l0)
+        return repulsive_reward(features, self.psi, skills)
+
+    @torch.no_grad()
+    def compute_returns(self, last_obs: torch.Tensor) -> None:
+        """Intrinsic rewards, GAE of the four streams and SF targets for the stored rollout; last_obs [N, D] raw."""
+        s = self.storage
+        t, n = self.num_steps, self.num_envs
+        x_last = self.normalizer(last_obs)
+        last_values = self.nets.values(x_last, self.skills)
+        if self.phase == "expert" or self.num_skills < 2:
+            s.intrinsic.zero_()
+        else:
+            s.intrinsic.copy_(self.intrinsic_reward(s.flat("features"), s.flat("skills")).reshape(t, n))
+        rewards = torch.cat([s.rewards, s.intrinsic[..., None]], dim=-1)  # [T, N, m + 1]
+        adv, ret = compute_gae(
+            rewards, s.values, s.dones, last_values, gamma=self.pcfg.gamma, gae_lambda=self.pcfg.gae_lambda
+        )
+        s.advantages.copy_(adv)
+        s.returns.copy_(ret)
+        # SF bootstrap psi^z(s_{t+1}) with the skill of transition t (done cuts it where the skill may change).
+        s.next_obs[:-1].copy_(s.obs[1:])
+        s.next_obs[-1].copy_(x_last)
+        if self.phase != "expert":
+            psi_next = self.nets.successor_features(s.flat("next_obs"), s.flat("skills"))
+            s.sf_targets.copy_(psi_next.reshape(t, n, -1))
+
+    def update(self) -> dict[str, torch.Tensor]:
+        """PPO epochs over the rollout, SF TD steps, moving averages, multipliers (per Algorithm 1); then psi^z.
+
+        Returns device scalars / vectors for logging (read them once per iteration)."""
+        p, d = self.pcfg, self.dcfg
+        m = self.num_groups
+        s = self.storage
+        train_sf = self.phase != "expert"
+        train_intrinsic = self.phase == "diversity"
+        update_mu = self.phase == "diversity"
+        # The intrinsic critic is trained only in the diversity phase.
+        stream_weight = torch.ones(m + 1, device=self.device)
+        stream_weight[m] = 1.0 if train_intrinsic else 0.0
+
+        obs, skills, actions = s.flat("obs"), s.flat("skills"), s.flat("actions")
+        old_log_probs, old_values, returns = s.flat("log_probs"), s.flat("values"), s.flat("returns")
+        advantages = normalize_advantages(s.flat("advantages"))
+        features, dones, psi_next = s.flat("features"), s.flat("dones"), s.flat("sf_targets")
+
+        zero = torch.zeros((), device=self.device)
+        stats = dict(surrogate=zero, entropy=zero, value=torch.zeros(m + 1, device=self.device), sf=zero, lagrange=zero)
+        num_updates = 0
+        for _ in range(p.num_epochs):
+            for idx in s.minibatch_indices(p.num_minibatches, self.cpu_generator):
+                x, z = obs[idx], skills[idx]
+                adv = advantages[idx]
+                sigma = self.sigma_mu()[:, z].T  # [B, m]: sigma(mu^{j, z(b)})
+                agg = aggregate_advantage(
+                    adv[:, m],
+                    adv[:, :m],
+                    sigma,
+                    group_weights=self.group_weights,
+                    intrinsic_weight=d.intrinsic_weight,
+                )
+                dist = self.nets.policy.distribution(x, z)
+                log_prob = dist.log_prob(actions[idx]).sum(dim=-1)
+                entropy = dist.entropy().sum(dim=-1).mean()
+                surrogate = clipped_surrogate_loss(log_prob, old_log_probs[idx], agg, p.clip_coef)
+                values = self.nets.values(x, z)
+                value_losses = clipped_value_loss(
+                    values, old_values[idx], returns[idx], p.clip_coef if p.use_clipped_value_loss else None
+                )
+                loss = surrogate + p.value_coef * (value_losses * stream_weight).sum() - p.entropy_coef * entropy
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(self.nets.policy.parameters(), p.max_grad_norm)
+                torch.nn.utils.clip_grad_norm_(self.nets.critics.parameters(), p.max_grad_norm)
+                self.optimizer.step()
+
+                if train_sf:
+                    psi_s = self.nets.successor_features(x, z)
+                    sf_loss = sf_td_loss(psi_s, features[idx], psi_next[idx], dones[idx], gamma=d.gamma_sf)
+                    self.sf_optimizer.zero_grad(set_to_none=True)
+                    sf_loss.backward()
+                    torch.nn.utils.clip_grad_norm_(self.nets.sf.parameters(), p.max_grad_norm)
+                    self.sf_optimizer.step()
+                    stats["sf"] = stats["sf"] + sf_loss.detach()
+
+                self._update_value_averages(returns[idx, :m], z)
+                if update_mu:
+                    lag = self._update_multipliers()
+                    stats["lagrange"] = stats["lagrange"] + lag
+                stats["surrogate"] = stats["surrogate"] + surrogate.detach()
+                stats["entropy"] = stats["entropy"] + entropy.detach()
+                stats["value"] = stats["value"] + value_losses.detach()
+                num_updates += 1
+
+        if train_sf:
+            self.update_feature_expectations()
+        s.clear()
+        out = {k: v / num_updates for k, v in stats.items()}
+        out.update(self.statistics())
+        return out
+
+    # -- DOMiNiC state -----------------------------------------------------------------------------------------
+    @torch.no_grad()
+    def _update_value_averages(self, returns_ext: torch.Tensor, skills: torch.Tensor) -> None:
+        """vbar^{j,z} <- a vbar^{j,z} + (1 - a) v^{j,z}, v^{j,z} the mean value target of skill z's samples [B, m]."""
+        v, count = skill_mean(returns_ext, skills, self.num_skills)  # [n, m], [n]
+        v = v.T
+        has = count > 0
+        a = self.dcfg.value_avg_decay
+        blended = torch.where(self.vbar_seen, a * self.vbar + (1.0 - a) * v, v)
+        self.vbar.copy_(torch.where(has, blended, self.vbar))
+        self.vbar_seen |= has
+
+    def _update_multipliers(self) -> torch.Tensor:
+        """One Adam step ascending L_mu = sum mu (alpha v* - vbar), then clamp mu to [-c, c]."""
+        loss = lagrange_loss(self.mu, self.vbar, self.v_star, self.alpha)
+        self.mu_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.mu_optimizer.step()
+        with torch.no_grad():
+            self.mu.clamp_(-self.dcfg.mu_clamp, self.dcfg.mu_clamp)
+        return loss.detach()
+
+    @torch.no_grad()
+    def update_feature_expectations(self) -> None:
+        """psi^z = mean over the stored initial states of skill z of psi^z(s_0) (eq. FE_SFs), current SF network."""
+        buf = self.initial_states
+        psi_s0 = self.nets.successor_features(self.normalizer(buf.obs), buf.skills)
+        mean, count = skill_mean(psi_s0, buf.skills, self.num_skills, weights=buf.valid)
+        self.psi.copy_(torch.where((count > 0)[:, None], mean, self.psi))
+
+    @torch.no_grad()
+    def finish_expert(self) -> None:
+        """End of the expert phase: v*_j = mean over skills of the moving averages vbar^{j,z}."""
+        self.v_star.copy_(self.vbar.mean(dim=1))
+        self.v_star_set = True
+
+    @torch.no_grad()
+    def statistics(self) -> dict[str, torch.Tensor]:
+        """Device tensors for logging: sigma(mu) mean per group [m], constraint satisfaction vbar / (alpha v*) mean over
+        skills per group [m] (>= 1: met), its minimum over skills [m], vbar mean per group [m], diversity, mean r_i."""
+        target = self.alpha * self.v_star
+        ratio = self.vbar / target[:, None].clamp_min(1e-8) if self.v_star_set else torch.full_like(self.vbar, -1.0)
+        div = diversity(self.psi) if self.num_skills >= 2 else torch.zeros((), device=self.device)
+        return dict(
+            sigma_mu=self.sigma_mu().mean(dim=1),
+            constraint=ratio.mean(dim=1),
+            constraint_min=ratio.min(dim=1).values,
+            vbar=self.vbar.mean(dim=1),
+            diversity=div,
+            intrinsic_reward=self.storage.intrinsic.mean(),
+            action_std=self.nets.policy.log_std.exp().mean(),
+        )
+
+    # -- checkpoints ------------------------------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return dict(
+            nets=self.nets.state_dict(),
+            normalizer=self.normalizer.state_dict(),
+            optimizer=self.optimizer.state_dict(),
+            sf_optimizer=self.sf_optimizer.state_dict(),
+            mu=self.mu.detach().clone(),
+            mu_optimizer=self.mu_optimizer.state_dict(),
+            vbar=self.vbar.clone(),
+            vbar_seen=self.vbar_seen.clone(),
+            v_star=self.v_star.clone(),
+            v_star_set=self.v_star_set,
+            reinit_done=self.reinit_done,
+            psi=self.psi.clone(),
+            initial_states=self.initial_states.state_dict(),
+            generator=self.generator.get_state(),
+            cpu_generator=self.cpu_generator.get_state(),
+            phase=self.phase,
+        )
+
+    def load_state_dict(self, state: dict, *, optimizers: bool = True) -> None:
+        """Restore a ``state_dict``; ``optimizers=False`` takes the networks and DOMiNiC state but fresh optimisers."""
+        self.nets.load_state_dict(state["nets"])
+        self.normalizer.load_state_dict(state["normalizer"])
+        if optimizers:
+            self.optimizer.load_state_dict(state["optimizer"])
+            self.sf_optimizer.load_state_dict(state["sf_optimizer"])
+            self.mu_optimizer.load_state_dict(state["mu_optimizer"])
+        with torch.no_grad():
+            self.mu.copy_(state["mu"])
+        self.vbar.copy_(state["vbar"])
+        self.vbar_seen.copy_(state["vbar_seen"])
+        self.v_star.copy_(state["v_star"])
+        self.v_star_set = bool(state["v_star_set"])
+        self.reinit_done = bool(state["reinit_done"])
+        self.psi.copy_(state["psi"])
+        self.initial_states.load_state_dict(state["initial_states"])
+        if optimizers:
+            self.generator.set_state(state["generator"])
+            self.cpu_generator.set_state(state["cpu_generator"])
+        self.phase = state["phase"]

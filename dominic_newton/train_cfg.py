@@ -1,0 +1,327 @@
+"""Training configuration: small kw-only dataclasses composed into ``TrainCfg``, and the named presets.
+
+``paper_cfg()`` is SPEC.md's schedule, ``cpu_cfg()`` a run that finishes its three phases on 2 CPU cores in about
+10 minutes, ``smoke_cfg()`` a few iterations of each phase for tests. ``TrainCfg.validate()`` checks every value before
+anything is built and names the command-line flag in its error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from dataclasses import dataclass, field
+from typing import Literal
+
+__all__ = [
+    "DominicCfg",
+    "PPOCfg",
+    "NetworkCfg",
+    "ScheduleCfg",
+    "TrainCfg",
+    "paper_cfg",
+    "cpu_cfg",
+    "smoke_cfg",
+    "PRESETS",
+    "cfg_to_dict",
+    "cfg_from_dict",
+]
+
+
+@dataclass(kw_only=True)
+class DominicCfg:
+    """The DOMiNiC parts: skills, constraints, successor features, intrinsic reward."""
+
+    num_skills: int = 8
+    """Number of skills n (>= 2 for the diversity phase)."""
+    alpha: tuple[float, float, float] = (0.9, 0.8, 0.7)
+    """Optimality ratios alpha^j of the (task, regulariser, style) groups, each in (0, 1]: skill z must keep
+    vbar^{j,z} >= alpha^j v*_j."""
+    l0: float = 2.0
+    """Van der Waals equilibrium distance l0 > 0 (feature units; 2.0 for the 3-d features, 10-40 in the 15-d study)."""
+    intrinsic: Literal["repulsive", "vdw"] = "vdw"
+    """Intrinsic reward: 'repulsive' <phi, psi^z - psi^z*> or 'vdw' (1 - (l_z/l0)^3) <phi, psi^z - psi^z*>."""
+    features: Literal["velocity_direction", "velocity_joints"] = "velocity_direction"
+    """Feature map phi(s): base velocity direction in the base frame (3) or base velocity plus joint angles (15)."""
+    mask_keep_prob: float = 0.9
+    """Probability that a hidden unit is kept in a skill's fixed mask, in (0, 1]."""
+    mask_seed: int = 0
+    """Seed of the skill masks (sampled once, saved in checkpoints)."""
+    skill_assignment: Literal["fixed", "resample"] = "fixed"
+    """How envs get skills: 'fixed' env i runs skill i % n for the whole run (every skill gets the same number of
+    samples each iteration); 'resample' draws a uniform skill at every episode reset (z ~ p_z of Algorithm 1)."""
+    lagrange_lr: float = 5e-3
+    """Adam learning rate of the multipliers mu."""
+    mu_clamp: float = 3.0
+    """mu is clamped to [-mu_clamp, mu_clamp] after each step, so sigma(mu) stays in [0.047, 0.953] at 3."""
+    mu_init: float = 0.0
+    """Initial value of every mu^{j,z}."""
+    value_avg_decay: float = 0.99
+    """Decay alpha_avg of the moving averages vbar^{j,z} = alpha_avg vbar + (1 - alpha_avg) v^{j,z}, in [0, 1)."""
+    gamma_sf: float = 0.95
+    """Discount of the successor features."""
+    sf_lr: float = 1e-3
+    """Adam learning rate of the successor-feature network."""
+    group_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """Fixed weights w_j of the extrinsic advantages in the aggregate (paper: 1; the authors' code: 3.0 1.5 1.0)."""
+    intrinsic_weight: float = 1.0
+    """Fixed weight of the intrinsic advantage in the aggregate (paper: 1; the authors' code: 10)."""
+    initial_state_buffer: int = 8192
+    """Capacity of the ring buffer of initial-state observations used for psi^z = E[psi^z(s_0)]."""
+
+
+@dataclass(kw_only=True)
+class PPOCfg:
+    """PPO hyper-parameters (shared by all four value streams)."""
+
+    num_epochs: int = 5
+    """Passes over the rollout per iteration."""
+    num_minibatches: int = 4
+    """Minibatches per epoch."""
+    clip_coef: float = 0.2
+    """Ratio clip of the surrogate and clip of the value change."""
+    entropy_coef: float = 0.03
+    """Entropy bonus coefficient."""
+    value_coef: float = 1.0
+    """Weight of the (summed) value losses."""
+    learning_rate: float = 1e-3
+    """Adam learning rate of policy and critics."""
+    gamma: float = 0.99
+    """Discount of every reward stream."""
+    gae_lambda: float = 0.95
+    """GAE lambda."""
+    max_grad_norm: float = 1.0
+    """Grad-norm clip, applied to the policy and to the critics separately (so the value losses' scale does not
+    shrink the policy step)."""
+    use_clipped_value_loss: bool = True
+    """Clip the value change to clip_coef around the rollout value (PPO2 style)."""
+
+
+@dataclass(kw_only=True)
+class NetworkCfg:
+    """Network sizes (all masked MLPs share them)."""
+
+    hidden: tuple[int, ...] = (256, 128)
+    """Hidden layer sizes, ELU activations."""
+    init_log_std: float = 0.0
+    """Initial log standard deviation of the Gaussian policy (state independent)."""
+
+
+@dataclass(kw_only=True)
+class ScheduleCfg:
+    """Iterations of the three phases (one iteration = num_steps_per_env env steps in every env, then an update)."""
+
+    num_steps_per_env: int = 48
+    """Rollout length T per iteration."""
+    expert_iterations: int = 1000
+    """Phase 1: expert (sigma(mu) = 1, extrinsic advantages only); its per-group values become v*."""
+    warm_start_iterations: int = 800
+    """Phase 2: warm start (sigma(mu) forced to 1, mu frozen, intrinsic critic untrained; SFs and vbar train)."""
+    diversity_iterations: int = 1200
+    """Phase 3: diversity (full DOMiNiC). Warm start + diversity = the paper's 2000 iterations."""
+    reinit_after_expert: bool = False
+    """Start phase 2 from freshly initialised networks (a separate expert, as in the paper) instead of continuing
+    from the expert's weights (cheaper; the warm start then mainly trains the SFs and the moving averages)."""
+    save_interval: int = 100
+    """Write a checkpoint every this many iterations (and at each phase end, at the end and on Ctrl-C)."""
+
+    @property
+    def total_iterations(self) -> int:
+        return self.expert_iterations + self.warm_start_iterations + self.diversity_iterations
+
+
+@dataclass(kw_only=True)
+class TrainCfg:
+    """Train DOMiNiC skills for Solo12 local navigation (expert, warm start, diversity) in one run."""
+
+    preset: Literal["paper", "cpu", "smoke"] | None = None
+    """Base configuration that the other flags edit: 'paper' (SPEC.md: 4096 envs, 48 steps, 1000 expert + 800 warm
+    start + 1200 diversity iterations), 'cpu' (about 10 min on 2 cores), 'smoke' (seconds, for tests). Default: 'paper'
+    when CUDA is available, else 'cpu'."""
+    device: str | None = None
+    """Torch / Warp device: 'cpu', 'cuda' or 'cuda:N'. Default: 'cuda:0' when available, else 'cpu'."""
+    num_envs: int = 4096
+    """Number of parallel environments (>= 1)."""
+    seed: int = 0
+    """Seed of torch, numpy, python and the environment."""
+    terrain: Literal["flat", "barrier", "boxes", "mixed", "eval_box"] = "mixed"
+    """Training terrain of the environment."""
+    run_dir: str | None = None
+    """Run directory (config.yaml, metrics.jsonl, checkpoints/). Default: runs/<UTC date-time>, or the resumed run's."""
+    resume: str | None = None
+    """Resume from this checkpoint file (or a run directory: its checkpoints/latest.pt); the phase and iteration
+    continue from the checkpoint, the configuration from its saved config unless --preset is given."""
+    expert: str | None = None
+    """Start from a saved expert checkpoint (e.g. <run>/checkpoints/expert.pt): skips phase 1, takes its networks,
+    normaliser and v*."""
+    viz: Literal["none", "spawn", "web"] = "none"
+    """Live Rerun view of training: 'spawn' a viewer, serve a 'web' viewer, or 'none'."""
+    log_interval: int = 1
+    """Print progress every this many iterations (metrics.jsonl always gets every iteration)."""
+    dominic: DominicCfg = field(default_factory=DominicCfg)
+    """DOMiNiC settings."""
+    ppo: PPOCfg = field(default_factory=PPOCfg)
+    """PPO settings."""
+    network: NetworkCfg = field(default_factory=NetworkCfg)
+    """Network settings."""
+    schedule: ScheduleCfg = field(default_factory=ScheduleCfg)
+    """Phase schedule."""
+
+    def validate(self) -> None:
+        """Raise ValueError("--flag: ...") for the first invalid value. Touches nothing, builds nothing."""
+        d, p, s = self.dominic, self.ppo, self.schedule
+
+        def bad(flag: str, value, allowed: str) -> None:
+            raise ValueError(f"--{flag}: got {value!r}, allowed: {allowed}")
+
+        if self.num_envs < 1:
+            bad("num-envs", self.num_envs, "an integer >= 1")
+        if self.device is not None:
+            _check_device(self.device)
+        if len(d.alpha) != 3 or not all(0.0 < a <= 1.0 for a in d.alpha):
+            bad("dominic.alpha", list(d.alpha), "three values A_TASK A_REG A_STYLE, each in (0, 1]")
+        if not d.l0 > 0.0:
+            bad("dominic.l0", d.l0, "a number > 0")
+        if d.num_skills < 1:
+            bad("dominic.num-skills", d.num_skills, "an integer >= 1 (>= 2 with a diversity or warm-start phase)")
+        if d.num_skills < 2 and (s.warm_start_iterations > 0 or s.diversity_iterations > 0):
+            bad("dominic.num-skills", d.num_skills, "an integer >= 2 (the diversity phase needs a nearest other skill)")
+        if not 0.0 < d.mask_keep_prob <= 1.0:
+            bad("dominic.mask-keep-prob", d.mask_keep_prob, "a probability in (0, 1]")
+        if not 0.0 <= d.value_avg_decay < 1.0:
+            bad("dominic.value-avg-decay", d.value_avg_decay, "a number in [0, 1)")
+        if not 0.0 <= d.gamma_sf < 1.0:
+            bad("dominic.gamma-sf", d.gamma_sf, "a number in [0, 1)")
+        if not d.mu_clamp > 0.0:
+            bad("dominic.mu-clamp", d.mu_clamp, "a number > 0")
+        if not -d.mu_clamp <= d.mu_init <= d.mu_clamp:
+            bad("dominic.mu-init", d.mu_init, f"a number in [-{d.mu_clamp}, {d.mu_clamp}] (--dominic.mu-clamp)")
+        for name in ("lagrange_lr", "sf_lr"):
+            if not getattr(d, name) > 0.0:
+                bad(f"dominic.{name.replace('_', '-')}", getattr(d, name), "a number > 0")
+        if len(d.group_weights) != 3 or not all(w >= 0.0 for w in d.group_weights):
+            bad("dominic.group-weights", list(d.group_weights), "three values >= 0")
+        if not d.intrinsic_weight >= 0.0:
+            bad("dominic.intrinsic-weight", d.intrinsic_weight, "a number >= 0")
+        if d.initial_state_buffer < 1:
+            bad("dominic.initial-state-buffer", d.initial_state_buffer, "an integer >= 1")
+        if not 0.0 <= p.gamma < 1.0:
+            bad("ppo.gamma", p.gamma, "a number in [0, 1)")
+        if not 0.0 <= p.gae_lambda <= 1.0:
+            bad("ppo.gae-lambda", p.gae_lambda, "a number in [0, 1]")
+        for name in ("clip_coef", "learning_rate", "max_grad_norm"):
+            if not getattr(p, name) > 0.0:
+                bad(f"ppo.{name.replace('_', '-')}", getattr(p, name), "a number > 0")
+        if p.num_epochs < 1:
+            bad("ppo.num-epochs", p.num_epochs, "an integer >= 1")
+        if p.num_minibatches < 1 or p.num_minibatches > self.num_envs * s.num_steps_per_env:
+            bad("ppo.num-minibatches", p.num_minibatches, "an integer in [1, num_envs * num_steps_per_env]")
+        if not p.entropy_coef >= 0.0 or not p.value_coef >= 0.0:
+            bad("ppo.entropy-coef / --ppo.value-coef", (p.entropy_coef, p.value_coef), "numbers >= 0")
+        if len(self.network.hidden) < 1 or any(h < 1 for h in self.network.hidden):
+            bad("network.hidden", list(self.network.hidden), "one or more layer sizes >= 1")
+        if s.num_steps_per_env < 1:
+            bad("schedule.num-steps-per-env", s.num_steps_per_env, "an integer >= 1")
+        for name in ("expert_iterations", "warm_start_iterations", "diversity_iterations"):
+            if getattr(s, name) < 0:
+                bad(f"schedule.{name.replace('_', '-')}", getattr(s, name), "an integer >= 0")
+        if s.save_interval < 1:
+            bad("schedule.save-interval", s.save_interval, "an integer >= 1")
+        if self.log_interval < 1:
+            bad("log-interval", self.log_interval, "an integer >= 1")
+        if self.resume is not None and self.expert is not None:
+            bad("expert", self.expert, "not together with --resume (a resumed run already has its expert)")
+
+
+_DEVICE_RE = re.compile(r"^(cpu|cuda(:\d+)?)$")
+
+
+def _check_device(device: str) -> None:
+    """Validate a device string without initialising anything beyond torch's CUDA query."""
+    if not _DEVICE_RE.match(device):
+        raise ValueError(f"--device: got {device!r}, allowed: 'cpu', 'cuda' or 'cuda:N'")
+    if device.startswith("cuda"):
+        import torch
+
+        count = torch.cuda.device_count()
+        index = int(device.split(":")[1]) if ":" in device else 0
+        if index >= count:
+            allowed = "'cpu' (no CUDA device here)" if count == 0 else f"'cpu' or 'cuda:0' .. 'cuda:{count - 1}'"
+            raise ValueError(f"--device: got {device!r}, allowed: {allowed}")
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Presets: functions that edit the defaults (the defaults are the paper's values).
+
+
+def paper_cfg() -> TrainCfg:
+    """SPEC.md's run: 4096 envs, 48 steps per iteration, 2000 DOMiNiC iterations of which 800 warm start, after a
+    1000-iteration expert (our default: the paper trains its expert separately and does not say for how long)."""
+    return TrainCfg(preset="paper", num_envs=4096, terrain="mixed")
+
+
+def cpu_cfg() -> TrainCfg:
+    """A run that finishes all three phases on 2 CPU cores in about 10 minutes and still shows returns rising:
+    32 envs on flat ground, 24 steps per iteration."""
+    cfg = TrainCfg(preset="cpu", num_envs=32, terrain="flat")
+    cfg.schedule = ScheduleCfg(
+        num_steps_per_env=24, expert_iterations=60, warm_start_iterations=20, diversity_iterations=40, save_interval=20
+    )
+    cfg.dominic = DominicCfg(num_skills=4, initial_state_buffer=1024)
+    return cfg
+
+
+def smoke_cfg() -> TrainCfg:
+    """A couple of iterations of each phase with a handful of envs: for tests (seconds after Warp's kernel cache)."""
+    cfg = TrainCfg(preset="smoke", num_envs=4, terrain="flat")
+    cfg.schedule = ScheduleCfg(
+        num_steps_per_env=8, expert_iterations=2, warm_start_iterations=1, diversity_iterations=2, save_interval=2
+    )
+    cfg.dominic = DominicCfg(num_skills=2, initial_state_buffer=64)
+    cfg.network = NetworkCfg(hidden=(32, 32))
+    cfg.ppo = PPOCfg(num_epochs=2, num_minibatches=2)
+    return cfg
+
+
+PRESETS = {"paper": paper_cfg, "cpu": cpu_cfg, "smoke": smoke_cfg}
+
+
+def cfg_to_dict(cfg: TrainCfg) -> dict:
+    """A plain dict (YAML / checkpoint friendly: tuples become lists)."""
+
+    def conv(x):
+        if isinstance(x, dict):
+            return {k: conv(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [conv(v) for v in x]
+        return x
+
+    return conv(dataclasses.asdict(cfg))
+
+
+def cfg_from_dict(data: dict) -> TrainCfg:
+    """Inverse of ``cfg_to_dict``; unknown keys are an error (a config from another version)."""
+
+    def build(cls, values: dict):
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        kwargs = {}
+        for key, value in values.items():
+            if key not in fields:
+                raise ValueError(f"config: unknown field {cls.__name__}.{key}")
+            sub = _SUBCFGS.get((cls, key))
+            if sub is not None:
+                kwargs[key] = build(sub, value)
+            elif isinstance(value, list):
+                kwargs[key] = tuple(value)
+            else:
+                kwargs[key] = value
+        return cls(**kwargs)
+
+    return build(TrainCfg, data)
+
+
+_SUBCFGS = {
+    (TrainCfg, "dominic"): DominicCfg,
+    (TrainCfg, "ppo"): PPOCfg,
+    (TrainCfg, "network"): NetworkCfg,
+    (TrainCfg, "schedule"): ScheduleCfg,
+}

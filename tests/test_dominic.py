@@ -1,0 +1,258 @@
+"""The DOMiNiC pure functions against NumPy references of the paper's equations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dominic_newton.algo.dominic import (
+    aggregate_advantage,
+    bounded_multipliers,
+    compute_gae,
+    diversity,
+    lagrange_loss,
+    nearest_skill,
+    repulsive_reward,
+    sf_td_loss,
+    skill_mean,
+    vdw_reward,
+)
+
+RNG = np.random.default_rng(0)
+
+
+def t(x):
+    return torch.as_tensor(np.asarray(x), dtype=torch.float32)
+
+
+# ---- NumPy references --------------------------------------------------------------------------------------------
+def np_nearest(psi):
+    n = psi.shape[0]
+    idx, dist = np.zeros(n, dtype=np.int64), np.zeros(n)
+    for z in range(n):
+        best, best_d = -1, np.inf
+        for k in range(n):
+            if k == z:
+                continue
+            dk = np.sqrt(((psi[z] - psi[k]) ** 2).sum())
+            if dk < best_d:  # strict: the first (lowest) index wins ties
+                best, best_d = k, dk
+        idx[z], dist[z] = best, best_d
+    return idx, dist
+
+
+def np_aggregate(ai, ae, sig, w=None, c=1.0):
+    w = np.ones(ae.shape[1]) if w is None else np.asarray(w)
+    out = np.zeros(ai.shape[0])
+    for b in range(ai.shape[0]):
+        out[b] = c * (1 - sig[b].max()) * ai[b] + sum(w[j] * sig[b, j] * ae[b, j] for j in range(ae.shape[1]))
+    return out
+
+
+def np_gae(r, v, d, last_v, gamma, lam):
+    T, N = r.shape
+    adv = np.zeros((T, N))
+    for n in range(N):
+        a = 0.0
+        for s in reversed(range(T)):
+            nv = last_v[n] if s == T - 1 else v[s + 1, n]
+            nd = 1.0 - d[s, n]
+            delta = r[s, n] + gamma * nd * nv - v[s, n]
+            a = delta + gamma * lam * nd * a
+            adv[s, n] = a
+    return adv, adv + v
+
+
+# ---- aggregate_advantage -----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("weights", [None, (3.0, 1.5, 1.0)])
+@pytest.mark.parametrize("c", [1.0, 10.0])
+def test_aggregate_advantage_matches_numpy(weights, c):
+    ai, ae, sig = RNG.normal(size=64), RNG.normal(size=(64, 3)), RNG.uniform(size=(64, 3))
+    got = aggregate_advantage(t(ai), t(ae), t(sig), group_weights=weights, intrinsic_weight=c)
+    np.testing.assert_allclose(got.numpy(), np_aggregate(ai, ae, sig, weights, c), rtol=1e-5, atol=1e-5)
+
+
+def test_aggregate_advantage_all_constraints_met_is_intrinsic():
+    ai, ae = RNG.normal(size=16), RNG.normal(size=(16, 3))
+    got = aggregate_advantage(t(ai), t(ae), torch.zeros(16, 3))
+    np.testing.assert_allclose(got.numpy(), ai, rtol=1e-6)
+
+
+def test_aggregate_advantage_sigma_one_is_extrinsic_sum():
+    ai, ae = RNG.normal(size=16), RNG.normal(size=(16, 3))
+    got = aggregate_advantage(t(ai), t(ae), torch.ones(16, 3))
+    np.testing.assert_allclose(got.numpy(), ae.sum(axis=1), rtol=1e-5, atol=1e-6)
+
+
+def test_aggregate_advantage_max_not_sum():
+    # one violated group (sigma 1) zeroes the intrinsic term even if the others are met
+    got = aggregate_advantage(t([5.0]), t([[0.0, 0.0, 0.0]]), t([[0.0, 1.0, 0.0]]))
+    assert got.item() == 0.0
+
+
+def test_aggregate_advantage_bad_shapes():
+    with pytest.raises(ValueError, match="adv_ext"):
+        aggregate_advantage(torch.zeros(4), torch.zeros(4, 3), torch.zeros(4, 2))
+
+
+# ---- lagrange_loss -----------------------------------------------------------------------------------------------
+def test_lagrange_loss_matches_numpy_and_gradient():
+    m, n = 3, 5
+    mu, vbar = RNG.normal(size=(m, n)), RNG.uniform(10, 60, size=(m, n))
+    vstar, alpha = np.array([28.0, 36.0, 52.0]), np.array([0.9, 0.8, 0.7])
+    ref = sum(mu[j, z] * (alpha[j] * vstar[j] - vbar[j, z]) for j in range(m) for z in range(n))
+    mu_t = t(mu).requires_grad_(True)
+    loss = lagrange_loss(mu_t, t(vbar), t(vstar), t(alpha))
+    np.testing.assert_allclose(loss.item(), ref, rtol=1e-4, atol=1e-3)
+    loss.backward()
+    np.testing.assert_allclose(mu_t.grad.numpy(), (alpha * vstar)[:, None] - vbar, rtol=1e-5)
+
+
+def test_violated_constraint_pushes_multiplier_up_met_pushes_down():
+    """sigma(mu) weighs the extrinsic advantage: a violated constraint must raise it.
+
+    The paper's loss has gradient alpha v* - vbar > 0 when violated, so descent would lower mu: the learner ascends it
+    (Adam maximize=True). One step of that optimiser must raise mu where violated and lower it where met."""
+    vstar, alpha = t([28.0, 36.0, 52.0]), t([0.9, 0.8, 0.7])
+    vbar = t([[10.0, 40.0], [36.0, 20.0], [52.0, 30.0]])  # skill 0: task violated; skill 1: reg and style violated
+    violated = (vbar < (alpha * vstar)[:, None]).numpy()
+    mu = torch.zeros(3, 2, requires_grad=True)
+    opt = torch.optim.Adam([mu], lr=5e-3, maximize=True)
+    lagrange_loss(mu, vbar, vstar, alpha).backward()
+    assert np.all((mu.grad.numpy() > 0) == violated)  # paper's gradient sign: positive when violated
+    opt.step()
+    mu_np = mu.detach().numpy()
+    assert np.all(mu_np[violated] > 0) and np.all(mu_np[~violated] < 0)
+    assert np.all(bounded_multipliers(mu.detach()).numpy()[violated] > 0.5)
+
+
+def test_learner_multiplier_step_direction():
+    """The learner's own step (DominicPPO._update_multipliers) raises mu for a violated constraint."""
+    from dominic_newton.algo.ppo import DominicPPO
+    from dominic_newton.train_cfg import DominicCfg, NetworkCfg, PPOCfg
+
+    alg = DominicPPO(
+        num_obs=4, num_actions=2, num_groups=3, feature_dim=3, num_envs=4, num_steps=2,
+        dominic=DominicCfg(num_skills=2), ppo=PPOCfg(), network=NetworkCfg(hidden=(8,)), device="cpu",
+    )  # fmt: skip
+    alg.v_star.copy_(t([28.0, 36.0, 52.0]))
+    alg.vbar.copy_(t([[10.0, 40.0], [36.0, 40.0], [52.0, 50.0]]))
+    alg._update_multipliers()
+    mu = alg.mu.detach().numpy()
+    assert mu[0, 0] > 0 and mu[0, 1] < 0 and mu[1, 0] < 0 and mu[2, 1] < 0
+    alg.mu.data.fill_(2.999)
+    alg.vbar.fill_(0.0)
+    for _ in range(5):
+        alg._update_multipliers()
+    assert float(alg.mu.detach().max()) <= 3.0  # clamped to [-3, 3]
+
+
+def test_lagrange_loss_bad_shapes():
+    with pytest.raises(ValueError, match="v_star"):
+        lagrange_loss(torch.zeros(3, 2), torch.zeros(3, 2), torch.zeros(2), torch.zeros(3))
+
+
+# ---- nearest_skill, intrinsic rewards, diversity ---------------------------------------------------------------------
+@pytest.mark.parametrize("n,d", [(2, 3), (8, 3), (8, 15)])
+def test_nearest_skill_matches_numpy(n, d):
+    psi = RNG.normal(size=(n, d))
+    idx, dist = nearest_skill(t(psi))
+    ref_idx, ref_dist = np_nearest(psi.astype(np.float32))
+    np.testing.assert_array_equal(idx.numpy(), ref_idx)
+    np.testing.assert_allclose(dist.numpy(), ref_dist, rtol=1e-5)
+    assert np.all(idx.numpy() != np.arange(n))
+
+
+def test_nearest_skill_ties_lowest_index_and_never_self():
+    # skill 0 at the origin, 1 and 2 at equal distance; skill 3 duplicates 0 (distance 0 to 0, never itself)
+    psi = t([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 0.0]])
+    idx, dist = nearest_skill(psi)
+    np.testing.assert_array_equal(idx.numpy(), [3, 0, 0, 0])
+    np.testing.assert_allclose(dist.numpy(), [0.0, 1.0, 1.0, 0.0])
+    # all equal: every skill's nearest is the lowest other index
+    idx, _ = nearest_skill(torch.ones(4, 3))
+    np.testing.assert_array_equal(idx.numpy(), [1, 0, 0, 0])
+
+
+def test_nearest_skill_needs_two():
+    with pytest.raises(ValueError, match="n >= 2"):
+        nearest_skill(torch.zeros(1, 3))
+
+
+def test_intrinsic_rewards_match_numpy():
+    n, d, b = 6, 3, 50
+    psi, phi = RNG.normal(size=(n, d)).astype(np.float32), RNG.normal(size=(b, d)).astype(np.float32)
+    skill = RNG.integers(0, n, size=b)
+    ref_idx, ref_dist = np_nearest(psi)
+    rep = np.array([phi[i] @ (psi[skill[i]] - psi[ref_idx[skill[i]]]) for i in range(b)])
+    l0 = 2.0
+    vdw = np.array([(1 - (ref_dist[skill[i]] / l0) ** 3) * rep[i] for i in range(b)])
+    sk = torch.as_tensor(skill)
+    np.testing.assert_allclose(repulsive_reward(t(phi), t(psi), sk).numpy(), rep, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(vdw_reward(t(phi), t(psi), sk, l0).numpy(), vdw, rtol=1e-4, atol=1e-5)
+
+
+def test_vdw_sign_flips_at_l0():
+    psi = t([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])  # l_z = 1 for both
+    phi = t([[-1.0, 0.0, 0.0]])  # moving away from skill 1 is good for skill 0 while l < l0
+    sk = torch.tensor([0])
+    assert vdw_reward(phi, psi, sk, 2.0).item() > 0  # repulsive below l0
+    assert vdw_reward(phi, psi, sk, 0.5).item() < 0  # attractive above l0
+    assert vdw_reward(phi, psi, sk, 1.0).item() == 0  # equilibrium
+    with pytest.raises(ValueError, match="l0"):
+        vdw_reward(phi, psi, sk, 0.0)
+
+
+def test_diversity_matches_numpy():
+    psi = RNG.normal(size=(8, 3)).astype(np.float32)
+    np.testing.assert_allclose(diversity(t(psi)).item(), np_nearest(psi)[1].mean(), rtol=1e-5)
+    assert diversity(torch.zeros(4, 3)).item() == 0.0
+
+
+# ---- GAE -----------------------------------------------------------------------------------------------------------
+def test_gae_hand_computed():
+    # T = 3, one env, gamma 0.5, lambda 0.5, a done after step 1 (index 1): no bootstrap across it.
+    r = t([[1.0], [2.0], [3.0]])
+    v = t([[0.5], [1.0], [2.0]])
+    d = torch.tensor([[False], [True], [False]])
+    last = t([4.0])
+    adv, ret = compute_gae(r, v, d, last, gamma=0.5, gae_lambda=0.5)
+    # t=2: delta = 3 + 0.5*4 - 2 = 3, A = 3
+    # t=1: done: delta = 2 - 1 = 1, A = 1
+    # t=0: delta = 1 + 0.5*1.0 - 0.5 = 1, A = 1 + 0.25*1 = 1.25
+    np.testing.assert_allclose(adv.numpy()[:, 0], [1.25, 1.0, 3.0])
+    np.testing.assert_allclose(ret.numpy()[:, 0], [1.75, 2.0, 5.0])
+
+
+def test_gae_matches_numpy_with_streams():
+    T, N, K = 12, 5, 4
+    r, v = RNG.normal(size=(T, N, K)), RNG.normal(size=(T, N, K))
+    d, last = RNG.uniform(size=(T, N)) < 0.2, RNG.normal(size=(N, K))
+    adv, ret = compute_gae(t(r), t(v), torch.as_tensor(d), t(last), gamma=0.99, gae_lambda=0.95)
+    for k in range(K):
+        ra, rr = np_gae(r[..., k], v[..., k], d.astype(float), last[:, k], 0.99, 0.95)
+        np.testing.assert_allclose(adv[..., k].numpy(), ra, rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(ret[..., k].numpy(), rr, rtol=1e-4, atol=1e-4)
+
+
+# ---- successor features, per-skill means ----------------------------------------------------------------------------
+def test_sf_td_loss_matches_numpy():
+    b, d = 10, 3
+    psi_s, phi, psi_n = (RNG.normal(size=(b, d)).astype(np.float32) for _ in range(3))
+    done = RNG.uniform(size=b) < 0.3
+    ref = np.mean([((phi[i] + 0.95 * (1 - done[i]) * psi_n[i] - psi_s[i]) ** 2).sum() for i in range(b)])
+    got = sf_td_loss(t(psi_s), t(phi), t(psi_n), torch.as_tensor(done), gamma=0.95)
+    np.testing.assert_allclose(got.item(), ref, rtol=1e-5)
+
+
+def test_skill_mean_matches_numpy():
+    vals, sk = RNG.normal(size=(30, 3)).astype(np.float32), RNG.integers(0, 4, size=30)
+    sk[sk == 2] = 3  # skill 2 has no samples
+    w = (RNG.uniform(size=30) < 0.7).astype(np.float32)
+    mean, count = skill_mean(t(vals), torch.as_tensor(sk), 5, weights=t(w))
+    for z in range(5):
+        sel = (sk == z) & (w > 0)
+        np.testing.assert_allclose(count[z].item(), sel.sum())
+        ref = vals[sel].mean(axis=0) if sel.any() else np.zeros(3)
+        np.testing.assert_allclose(mean[z].numpy(), ref, rtol=1e-5, atol=1e-6)

@@ -1,0 +1,133 @@
+"""Skill-masked networks and the observation normaliser."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from dominic_newton.algo.networks import DominicNetworks, MaskedMLP
+from dominic_newton.algo.normalizer import EmpiricalNormalizer
+
+
+def make_mlp(num_heads=1, num_skills=4, keep_prob=0.9, hidden=(256, 128), seed=0, in_dim=7, out_dim=3):
+    return MaskedMLP(
+        in_dim, out_dim, hidden=hidden, num_heads=num_heads, num_skills=num_skills, keep_prob=keep_prob,
+        mask_generator=torch.Generator().manual_seed(seed), weight_generator=torch.Generator().manual_seed(seed + 1),
+    )  # fmt: skip
+
+
+def np_forward(net: MaskedMLP, x: np.ndarray, skill: np.ndarray) -> np.ndarray:
+    """Reference: loop over samples and heads, plain NumPy."""
+    ws = [w.detach().numpy().astype(np.float64) for w in net.weights]
+    bs = [b.detach().numpy().astype(np.float64) for b in net.biases]
+    masks = [m.numpy() for m in net.masks()]
+    out = np.zeros((x.shape[0], net.num_heads, ws[-1].shape[-1]))
+    elu = lambda v: np.where(v > 0, v, np.expm1(v))
+    for b in range(x.shape[0]):
+        for k in range(net.num_heads):
+            h = x[b].astype(np.float64)
+            for i in range(len(ws) - 1):
+                h = elu(h @ ws[i][k] + bs[i][k]) * masks[i][skill[b], k]
+            out[b, k] = h @ ws[-1][k] + bs[-1][k]
+    return out
+
+
+def test_masked_mlp_matches_numpy_reference_mixed_skills_and_heads():
+    net = make_mlp(num_heads=4, hidden=(16, 8), keep_prob=0.6)
+    x = np.random.default_rng(0).normal(size=(10, 7)).astype(np.float32)
+    skill = np.array([0, 1, 2, 3, 0, 1, 2, 3, 3, 0])
+    got = net(torch.as_tensor(x), torch.as_tensor(skill)).detach().numpy()
+    np.testing.assert_allclose(got, np_forward(net, x, skill), rtol=1e-4, atol=1e-5)
+
+
+def test_masks_fixed_by_seed_keep_probability_and_saved():
+    a, b, c = make_mlp(seed=0), make_mlp(seed=0), make_mlp(seed=5)
+    for ma, mb, mc in zip(a.masks(), b.masks(), c.masks(), strict=True):
+        assert torch.equal(ma, mb) and not torch.equal(ma, mc)
+        assert set(ma.unique().tolist()) <= {0.0, 1.0}
+        assert abs(ma.mean().item() - 0.9) < 0.03  # 4 skills x 256 or 128 units
+    state = a.state_dict()
+    assert "mask_0" in state and "mask_1" in state
+    c.load_state_dict(state)
+    assert all(torch.equal(ma, mc) for ma, mc in zip(a.masks(), c.masks(), strict=True))
+
+
+def test_masked_units_have_zero_activation_and_zero_gradient():
+    net = make_mlp(hidden=(32, 16), keep_prob=0.5)
+    x = torch.randn(1, 7)
+    skill = torch.tensor([2])
+    dead = net.mask_0[2, 0] == 0
+    assert dead.any() and (~dead).any()
+    # Zero activation of a dead first-layer unit: the weights reading it (rows of layer 2) do not change the output,
+    # while a live unit's do.
+    y0 = net(x, skill).detach()
+    with torch.no_grad():
+        net.weights[1][0, dead, :] += 100.0
+    assert torch.equal(net(x, skill).detach(), y0)
+    with torch.no_grad():
+        net.weights[1][0, ~dead, :] += 1.0
+    assert not torch.allclose(net(x, skill).detach(), y0)
+    # Zero gradient: the first layer's weights and biases into dead units get none from this skill's sample.
+    net.zero_grad()
+    net(x, skill).sum().backward()
+    g_w, g_b = net.weights[0].grad[0], net.biases[0].grad[0]
+    assert torch.all(g_w[:, dead] == 0) and torch.all(g_b[dead] == 0)
+    assert g_b[~dead].abs().sum() > 0
+    dead2 = net.mask_1[2, 0] == 0
+    assert torch.all(net.biases[1].grad[0][dead2] == 0) and net.biases[1].grad[0][~dead2].abs().sum() > 0
+    # another skill that keeps those units does train them
+    keep_other = (net.mask_0[:, 0] == 1) & dead  # [n, h]
+    other = int(keep_other.any(dim=1).float().argmax())
+    net.zero_grad()
+    net(x, torch.tensor([other])).sum().backward()
+    assert net.biases[0].grad[0][keep_other[other]].abs().sum() > 0
+
+
+def test_two_skills_give_different_outputs_for_one_input():
+    net = make_mlp()
+    x = torch.randn(1, 7).expand(4, 7)
+    y = net(x, torch.arange(4))
+    for i in range(4):
+        for j in range(i + 1, 4):
+            assert not torch.allclose(y[i], y[j])
+    # with keep probability 1 every skill is the same network
+    full = make_mlp(keep_prob=1.0)
+    y = full(x, torch.arange(4))
+    assert torch.allclose(y[0], y[3])
+
+
+def test_dominic_networks_shapes_and_policy_init():
+    nets = DominicNetworks(num_obs=171, num_actions=12, num_groups=3, feature_dim=15, num_skills=8)
+    x, z = torch.randn(5, 171), torch.tensor([0, 1, 2, 7, 7])
+    dist = nets.policy.distribution(x, z)
+    assert dist.mean.shape == (5, 12)
+    assert torch.allclose(dist.stddev, torch.ones(5, 12))  # log std init 0
+    assert nets.values(x, z).shape == (5, 4)
+    assert nets.successor_features(x, z).shape == (5, 15)
+    # critic heads have their own hidden weights and their own masks
+    assert nets.critics.weights[0].shape == (4, 171, 256)
+    m = nets.critics.mask_0
+    assert not torch.equal(m[:, 0], m[:, 1])
+    # rebuilding with another weight seed keeps the masks
+    other = DominicNetworks(num_obs=171, num_actions=12, num_groups=3, feature_dim=15, num_skills=8, weight_seed=3)
+    assert torch.equal(other.policy.mean_net.mask_0, nets.policy.mean_net.mask_0)
+    assert not torch.equal(other.policy.mean_net.weights[0], nets.policy.mean_net.weights[0])
+
+
+def test_normalizer_matches_numpy_running_statistics():
+    rng = np.random.default_rng(1)
+    norm = EmpiricalNormalizer(5, eps=1e-2, clip=100.0)
+    batches = [rng.normal(loc=3.0, scale=2.0, size=(k, 5)) for k in (1, 7, 64, 13)]
+    for b in batches:
+        norm.update(torch.as_tensor(b, dtype=torch.float32))
+    data = np.concatenate(batches)
+    np.testing.assert_allclose(norm.mean.numpy(), data.mean(0), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(norm.var.numpy(), data.var(0), rtol=1e-4, atol=1e-5)
+    assert norm.count.item() == len(data)
+    x = rng.normal(size=(3, 5))
+    ref = (x - data.mean(0)) / (np.sqrt(data.var(0)) + 1e-2)
+    np.testing.assert_allclose(norm(torch.as_tensor(x, dtype=torch.float32)).numpy(), ref, rtol=1e-4, atol=1e-5)
+    # clipping
+    small = EmpiricalNormalizer(1, clip=5.0)
+    small.update(torch.zeros(4, 1))
+    assert small(torch.tensor([[1e3]])).item() == 5.0

@@ -1,0 +1,191 @@
+"""PPO losses, storage, and the DOMiNiC learner's phase logic (Torch only, no simulator)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dominic_newton.algo.ppo import DominicPPO, clipped_surrogate_loss, clipped_value_loss, normalize_advantages
+from dominic_newton.algo.storage import InitialStateBuffer
+from dominic_newton.train_cfg import DominicCfg, NetworkCfg, PPOCfg
+
+RNG = np.random.default_rng(0)
+
+
+def t(x):
+    return torch.as_tensor(np.asarray(x), dtype=torch.float32)
+
+
+def test_clipped_surrogate_matches_numpy():
+    lp, olp, adv = RNG.normal(size=100) * 0.3, RNG.normal(size=100) * 0.3, RNG.normal(size=100)
+    ratio = np.exp(lp - olp)
+    ref = -np.mean(np.minimum(ratio * adv, np.clip(ratio, 0.8, 1.2) * adv))
+    np.testing.assert_allclose(clipped_surrogate_loss(t(lp), t(olp), t(adv), 0.2).item(), ref, rtol=1e-5)
+
+
+def test_clipped_value_loss_matches_numpy():
+    v, ov, r = RNG.normal(size=(50, 4)), RNG.normal(size=(50, 4)), RNG.normal(size=(50, 4))
+    vc = ov + np.clip(v - ov, -0.2, 0.2)
+    ref = np.maximum((v - r) ** 2, (vc - r) ** 2).mean(0)
+    np.testing.assert_allclose(clipped_value_loss(t(v), t(ov), t(r), 0.2).numpy(), ref, rtol=1e-5)
+    np.testing.assert_allclose(clipped_value_loss(t(v), t(ov), t(r), None).numpy(), ((v - r) ** 2).mean(0), rtol=1e-5)
+
+
+def test_normalize_advantages_per_stream():
+    adv = RNG.normal(size=(200, 4)) * np.array([1.0, 10.0, 100.0, 0.1]) + np.array([5.0, -3.0, 0.0, 1.0])
+    out = normalize_advantages(t(adv)).numpy()
+    np.testing.assert_allclose(out.mean(0), 0.0, atol=1e-4)
+    np.testing.assert_allclose(out.std(0, ddof=1), 1.0, rtol=1e-3)
+
+
+def test_initial_state_buffer_ring_without_sync():
+    buf = InitialStateBuffer(4, 2, torch.device("cpu"))
+    obs = t([[1, 1], [2, 2], [3, 3]])
+    buf.add(obs, torch.tensor([0, 1, 2]), torch.tensor([True, False, True]))
+    assert buf.valid.sum().item() == 2 and buf.ptr.item() == 2
+    np.testing.assert_allclose(buf.obs[:2].numpy(), [[1, 1], [3, 3]])
+    buf.add(t([[4, 4], [5, 5], [6, 6]]), torch.tensor([1, 1, 1]), torch.tensor([True, True, True]))
+    # slots 2, 3, then wrap to 0
+    np.testing.assert_allclose(buf.obs[:4].numpy(), [[6, 6], [3, 3], [4, 4], [5, 5]])
+    assert buf.valid[:4].all() and not buf.valid[4] and buf.ptr.item() == 1
+
+
+def make_alg(num_envs=4, num_steps=6, num_obs=6, feature_dim=3, **dominic_kwargs):
+    kw = dict(num_skills=2, initial_state_buffer=64) | dominic_kwargs
+    return DominicPPO(
+        num_obs=num_obs, num_actions=2, num_groups=3, feature_dim=feature_dim, num_envs=num_envs,
+        num_steps=num_steps, dominic=DominicCfg(**kw), ppo=PPOCfg(num_epochs=2, num_minibatches=2),
+        network=NetworkCfg(hidden=(32, 32)), device="cpu", seed=0,
+    )  # fmt: skip
+
+
+class Chain:
+    """A fixed deterministic chain s_0 -> s_1 -> ... -> s_K (done), observations one-hot, phi(s_k) = f[k]."""
+
+    def __init__(self, num_envs, length=5, feature_dim=3):
+        self.length, self.num_envs = length, num_envs
+        self.f = torch.as_tensor(
+            np.random.default_rng(3).uniform(-1, 1, size=(length + 1, feature_dim)), dtype=torch.float32
+        )
+        self.pos = torch.zeros(num_envs, dtype=torch.long)
+
+    def obs(self):
+        return torch.nn.functional.one_hot(self.pos, self.length + 1).float()
+
+    def step(self):
+        nxt = self.pos + 1
+        features = self.f[nxt]
+        dones = nxt == self.length
+        self.pos = torch.where(dones, torch.zeros_like(nxt), nxt)
+        return self.obs(), torch.zeros(self.num_envs, 3), dones, {"features": features}
+
+    def psi_true(self, gamma):
+        # psi(s_k) = sum_{i = k+1}^{K} gamma^(i - k - 1) f_i
+        f = self.f.numpy()
+        return np.array(
+            [sum(gamma ** (i - k - 1) * f[i] for i in range(k + 1, self.length + 1)) for k in range(self.length)]
+        )
+
+
+def run_iteration(alg, env, obs):
+    for _ in range(alg.num_steps):
+        alg.act(obs)
+        obs, rew, dones, info = env.step()
+        alg.process_env_step(rew, dones, info)
+    alg.compute_returns(obs)
+    return obs, alg.update()
+
+
+def test_sf_td_loss_falls_on_fixed_chain_and_psi_converges():
+    env = Chain(num_envs=4)
+    alg = make_alg(num_envs=4, num_steps=5)  # SPEC's gamma_sf 0.95, lr 1e-3
+    alg.phase = "warm_start"
+    obs = env.obs()
+    losses = []
+    for _ in range(50):
+        obs, stats = run_iteration(alg, env, obs)
+        losses.append(stats["sf"].item())
+    assert np.mean(losses[-5:]) < 0.05 * np.mean(losses[:3])
+    psi_true = env.psi_true(0.95)
+    # psi^z = psi^z(s_0) for both skills (each has its own masks, both learn the same chain)
+    np.testing.assert_allclose(alg.psi.numpy(), np.stack([psi_true[0]] * 2), atol=0.1)
+    x = alg.normalizer(torch.nn.functional.one_hot(torch.arange(5), 6).float())
+    got = alg.nets.successor_features(x, torch.zeros(5, dtype=torch.long)).detach().numpy()
+    np.testing.assert_allclose(got, psi_true, atol=0.1)
+
+
+def test_phases_train_the_right_parts():
+    env = Chain(num_envs=4, feature_dim=3)
+    alg = make_alg(num_envs=4, num_steps=5)
+    obs = env.obs()
+
+    def snapshot():
+        return (
+            alg.nets.sf.weights[0].detach().clone(),
+            alg.nets.critics.weights[0][3].detach().clone(),  # intrinsic head
+            alg.nets.critics.weights[0][0].detach().clone(),  # task head
+            alg.mu.detach().clone(),
+        )
+
+    # expert: no SF, no intrinsic critic, no mu
+    sf0, vi0, ve0, mu0 = snapshot()
+    obs, stats = run_iteration(alg, env, obs)
+    sf1, vi1, ve1, mu1 = snapshot()
+    assert torch.equal(sf0, sf1) and torch.equal(vi0, vi1) and torch.equal(mu0, mu1) and not torch.equal(ve0, ve1)
+    assert torch.all(stats["sigma_mu"] == 1)
+    assert alg.vbar_seen.all()
+    alg.finish_expert()
+    np.testing.assert_allclose(alg.v_star.numpy(), alg.vbar.mean(1).numpy())
+    # warm start: SFs train, intrinsic critic and mu do not
+    alg.phase = "warm_start"
+    obs, stats = run_iteration(alg, env, obs)
+    sf2, vi2, _, mu2 = snapshot()
+    assert not torch.equal(sf1, sf2) and torch.equal(vi1, vi2) and torch.equal(mu1, mu2)
+    assert torch.all(stats["sigma_mu"] == 1)
+    # diversity: everything
+    alg.phase = "diversity"
+    obs, stats = run_iteration(alg, env, obs)
+    sf3, vi3, _, mu3 = snapshot()
+    assert not torch.equal(sf2, sf3) and not torch.equal(vi2, vi3) and not torch.equal(mu2, mu3)
+    assert torch.all(stats["sigma_mu"] < 1)
+
+
+def test_state_dict_round_trip():
+    env = Chain(num_envs=4)
+    a = make_alg()
+    a.phase = "warm_start"
+    obs = env.obs()
+    for _ in range(2):
+        obs, _ = run_iteration(a, env, obs)
+    state = a.state_dict()
+    b = make_alg(mask_seed=9)  # other masks: the checkpoint's must win
+    b.load_state_dict(state)
+    for (k, va), vb in zip(a.nets.state_dict().items(), b.nets.state_dict().values(), strict=True):
+        assert torch.equal(va, vb), k
+    for name in ("vbar", "psi", "v_star"):
+        assert torch.equal(getattr(a, name), getattr(b, name))
+    assert torch.equal(a.mu, b.mu) and b.phase == "warm_start"
+    assert torch.equal(a.normalizer.mean, b.normalizer.mean)
+
+
+def test_skill_assignment():
+    fixed = make_alg(num_envs=6, num_skills=3)
+    np.testing.assert_array_equal(fixed.skills.numpy(), [0, 1, 2, 0, 1, 2])
+    res = make_alg(num_envs=64, num_skills=4, skill_assignment="resample")
+    before = res.skills.clone()
+    res.act(torch.zeros(64, 6))
+    dones = torch.zeros(64, dtype=torch.bool)
+    dones[:32] = True
+    res.process_env_step(torch.zeros(64, 3), dones, {"features": torch.zeros(64, 3)})
+    assert torch.equal(res.skills[32:], before[32:]) and not torch.equal(res.skills[:32], before[:32])
+    assert torch.equal(res.initial, dones)
+
+
+@pytest.mark.parametrize("intrinsic", ["repulsive", "vdw"])
+def test_intrinsic_reward_uses_stored_features(intrinsic):
+    alg = make_alg(intrinsic=intrinsic)
+    alg.psi.copy_(t([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]))
+    r = alg.intrinsic_reward(t([[-1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]), torch.tensor([0, 1]))
+    scale = 1.0 - (1.0 / 2.0) ** 3 if intrinsic == "vdw" else 1.0
+    np.testing.assert_allclose(r.numpy(), [scale, -scale], rtol=1e-6)
