@@ -49,14 +49,14 @@ def termination_kernel(
     or a physics blow-up (non-finite state, a base faster than ``R_MAX_SPEED`` or outside the terrain's bounds)."""
     w = wp.tid()
     episode_step[w] = episode_step[w] + 1
-    ok = True
+    ok = bool(True)
     for k in range(joint_q.shape[1]):
         if not wp.isfinite(joint_q[w, k]):
             ok = False
     for k in range(joint_qd.shape[1]):
         if not wp.isfinite(joint_qd[w, k]):
             ok = False
-    fell = False
+    fell = bool(False)
     if ok:
         p = base_pos(joint_q, w)
         speed = wp.length(wp.vec3(joint_qd[w, 0], joint_qd[w, 1], joint_qd[w, 2]))
@@ -157,7 +157,7 @@ def reset_kernel(
     ty = y + r * wp.sin(heading)
     target_pos_w[w] = wp.vec3(tx, ty, terrain_height(mesh_id, tx, ty, z_top) + params[R_TARGET_HEIGHT])
     target_yaw[w] = wp.pi * (2.0 * wp.randf(state) - 1.0)
-    start = 0
+    start = int(0)
     if random_episode_start != 0:
         # spread the first episodes over the horizon so the batch does not see every world at one phase
         start = int(wp.randf(state) * float(max_episode_length))

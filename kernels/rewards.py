@@ -88,7 +88,7 @@ def alignment_reward(a_x: float, a_y: float, b_x: float, b_y: float) -> float:
     # (cos(angle(a, b)) + 1) / 2; a zero vector has no direction: cos = 0
     na = wp.sqrt(a_x * a_x + a_y * a_y)
     nb = wp.sqrt(b_x * b_x + b_y * b_y)
-    c = 0.0
+    c = float(0.0)
     if na > 1.0e-6 and nb > 1.0e-6:
         c = (a_x * b_x + a_y * b_y) / (na * nb)
     return 0.5 * (c + 1.0)
@@ -139,15 +139,15 @@ def reward_kernel(
     yaw_err = wrap_to_pi(target_yaw[w] - yaw)
 
     # task group: only in the last second of the episode
-    r_pos = 0.0
-    r_yaw = 0.0
+    r_pos = float(0.0)
+    r_yaw = float(0.0)
     if episode_step[w] > max_episode_length - task_window:
         r_pos = position_reward(dist)
         r_yaw = yaw_reward(dist, yaw_err, reach)
 
     # regulariser group
-    da_sq = 0.0
-    dq_sq = 0.0
+    da_sq = float(0.0)
+    dq_sq = float(0.0)
     for j in range(NUM_JOINTS):
         da = actions[w, j] - last_actions[w, j]
         da_sq += da * da
@@ -155,8 +155,8 @@ def reward_kernel(
         dq_sq += dq * dq
     r_action_rate = exp_sq(wp.sqrt(da_sq), params[P_SIGMA_ACTION_RATE])
 
-    n_contact = 0.0
-    foot_xy = 0.0
+    n_contact = float(0.0)
+    foot_xy = float(0.0)
     for k in range(shape_force.shape[1]):
         f = shape_force[w, k]
         if shape_is_foot[k] != 0:
@@ -177,8 +177,8 @@ def reward_kernel(
 
     # style group
     r_q = joint_default_reward(wp.sqrt(dq_sq), params[P_SIGMA_JOINT_DEFAULT], params[P_JOINT_DEFAULT_CAP])
-    r_ft = 1.0
-    r_mt = 1.0
+    r_ft = float(1.0)
+    r_mt = float(1.0)
     if dist > reach:
         r_ft = alignment_reward(wp.cos(yaw), wp.sin(yaw), to_target_w[0], to_target_w[1])
         r_mt = alignment_reward(vx, vy, to_target_w[0], to_target_w[1])
