@@ -19,9 +19,11 @@ def action_kernel(
 ):
     """q_target = clamp(q0 + scale * a); the previous target stays in ``target_prev`` for the delay."""
     w, j = wp.tid()
-    a = wp.clamp(actions[w, j], -action_clip, action_clip)
+    a = actions[w, j]
+    # a non-finite action (a diverged policy) holds the default pose instead of saturating a joint
     if not wp.isfinite(a):
         a = 0.0
+    a = wp.clamp(a, -action_clip, action_clip)
     actions_clipped[w, j] = a
     lim = target_clamp[j]
     target_prev[w, j] = target_curr[w, j]

@@ -16,6 +16,7 @@ with a seed that ``advance_seed_kernel`` moves on every step (graph-replayable).
 """
 
 import warp as wp
+
 from dominic_newton.kernels.height_scan import scan_point_height
 
 from .common import BASE_COORDS, BASE_DOFS, NUM_JOINTS, base_pos, base_quat, wrap_to_pi, yaw_frame, yaw_of

@@ -5,6 +5,7 @@ read back to the host and the other worlds stay bit-for-bit untouched.
 """
 
 import warp as wp
+
 from dominic_newton.kernels.height_scan import terrain_height
 
 from .common import BASE_COORDS, BASE_DOFS, NUM_JOINTS, base_pos

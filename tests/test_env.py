@@ -1,0 +1,228 @@
+"""LocalNavEnv on Warp's CPU device: the real Newton simulation, small world counts, shared session envs."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
+from dominic_newton.kernels.observations import OBS_DIM, OBS_SLICES
+
+
+def yaw_of(q):
+    x, y, z, w = q.unbind(-1)
+    return torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def test_api_shapes_and_layout(flat_env):
+    env = flat_env
+    obs = env.reset()
+    assert (env.num_obs, env.num_actions, env.num_reward_groups, env.feature_dim) == (171, 12, 3, 3)
+    assert env.max_episode_length == 300 and env.step_dt == pytest.approx(0.02)
+    assert env.reward_group_names == ("task", "regularizer", "style")
+    assert obs.shape == (8, OBS_DIM) == (8, 3 + 3 + 12 + 12 + 3 + 121 + 12 + 4 + 1)
+    widths = [b - a for a, b in OBS_SLICES.values()]
+    assert widths == [3, 3, 12, 12, 3, 121, 12, 3, 1, 1] and sum(widths) == 171
+    actions = torch.linspace(-0.5, 0.5, 12).repeat(8, 1)
+    obs, rew, dones, info = env.step(actions)
+    assert rew.shape == (8, 3) and dones.shape == (8,) and dones.dtype == torch.bool
+    assert info["features"].shape == (8, 3) and info["time_outs"].shape == (8,)
+    assert set(info["reward_terms"]) == set(env.reward_term_names) and len(env.reward_term_names) == 11
+    assert env.body_q.shape == (8, len(env.body_names), 7) and "base_link" in env.body_names
+
+
+def test_observation_matches_the_state_without_noise(flat_env):
+    env = flat_env
+    env.reset()
+    actions = torch.rand(8, 12) - 0.5
+    obs, *_ = env.step(actions)
+    sl = {k: slice(*v) for k, v in OBS_SLICES.items()}
+    q = env.base_quat_w
+    # previous actions, joint angles relative to the default pose, remaining time
+    torch.testing.assert_close(obs[:, sl["last_actions"]], actions)
+    q0 = torch.tensor(env.robot.default_q)
+    torch.testing.assert_close(obs[:, sl["joint_pos"]], env.joint_pos - q0, atol=1e-6, rtol=0)
+    torch.testing.assert_close(obs[:, sl["remaining_time"]].squeeze(1), (300 - env.episode_step.float()) / 300)
+    # projected gravity is the world's -z in the base frame: unit length, mostly -z for a standing robot
+    g = obs[:, sl["projected_gravity"]]
+    torch.testing.assert_close(g.norm(dim=1), torch.ones(8), atol=1e-5, rtol=0)
+    # target in the base yaw frame has the planar distance of the world vector, yaw error wraps to [-pi, pi]
+    d_w = env.target_pos_w - env.base_pos_w
+    x_b = obs[:, sl["target_pos"]]
+    torch.testing.assert_close(x_b[:, :2].norm(dim=1), d_w[:, :2].norm(dim=1), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(x_b[:, 2], d_w[:, 2], atol=1e-5, rtol=0)
+    yaw = yaw_of(q)
+    err = torch.atan2(torch.sin(env.target_yaw - yaw), torch.cos(env.target_yaw - yaw))
+    torch.testing.assert_close(obs[:, sl["yaw_error"]].squeeze(1), err, atol=1e-5, rtol=0)
+    # on flat ground the scan reads minus the base height everywhere
+    h = obs[:, sl["height_scan"]]
+    torch.testing.assert_close(h, -env.base_pos_w[:, 2:3].expand_as(h), atol=1e-5, rtol=0)
+
+
+def test_noise_is_bounded_and_fresh_every_step(boxes_env):
+    env = boxes_env
+    env.reset()
+    a = torch.zeros(8, 12)
+    o1, *_ = env.step(a)
+    sl = slice(*OBS_SLICES["remaining_time"])
+    assert torch.isfinite(o1).all() and o1.abs().max() <= 100.0
+    # the remaining time is noise free; joint velocities carry U[-0.5, 0.5] noise that changes every step
+    assert ((o1[:, sl] * 300).round() == (300 - env.episode_step).unsqueeze(1).float()).all()
+    o2 = env.step(a)[0]
+    assert not torch.equal(o1[:, 18:30], o2[:, 18:30])
+
+
+def test_standing_in_the_default_pose_on_flat_ground_for_one_second(flat_env):
+    env = flat_env
+    n = env.num_envs
+    yaw = torch.linspace(-3, 3, n)
+    pos = torch.zeros(n, 3)
+    pos[:, 0] = torch.arange(n) * 0.0
+    pos[:, 2] = 0.4
+    target = torch.tensor([[3.0, 0.0, 0.25]]).repeat(n, 1)
+    env.reset_to(pos, yaw, target, torch.zeros(n))
+    done_any = torch.zeros(n, dtype=torch.bool)
+    for _ in range(50):  # 1 s at 50 Hz
+        _, rew, dones, info = env.step(torch.zeros(n, 12))
+        done_any |= dones
+    assert not done_any.any()
+    z = env.base_pos_w[:, 2]
+    assert (z > 0.15).all() and (z < 0.35).all(), z
+    # upright: projected gravity close to -z
+    up = torch.stack([yaw_of(env.base_quat_w), z], 1)
+    assert torch.isfinite(up).all()
+    x, y, zq, w = env.base_quat_w.unbind(-1)
+    tilt_cos = 1 - 2 * (x * x + y * y)  # cos of the angle between body z and world z
+    assert (tilt_cos > math.cos(math.radians(20))).all()
+    # heading kept: no spinning in place
+    dyaw = torch.atan2(torch.sin(yaw_of(env.base_quat_w) - yaw), torch.cos(yaw_of(env.base_quat_w) - yaw))
+    assert dyaw.abs().max() < 0.3
+    # feet carry the weight: the foot-force term is active, non-foot contacts are not
+    assert (info["reward_terms"]["contact"] == 1.0).all()
+    assert (rew[:, 1] >= 0).all() and (rew[:, 1] <= 1).all()
+
+
+def test_upside_down_robot_terminates(flat_env):
+    env = flat_env
+    n = env.num_envs
+    pos = torch.zeros(n, 3)
+    pos[:, 2] = 0.4
+    env.reset_to(pos, torch.zeros(n), torch.tensor([[2.0, 0.0, 0.25]]).repeat(n, 1), torch.zeros(n))
+    flip = torch.zeros(n, dtype=torch.bool)
+    flip[:3] = True
+    # roll the first three robots by pi about x: (x, y, z, w) = (1, 0, 0, 0)
+    env.base_quat_w[flip] = torch.tensor([1.0, 0.0, 0.0, 0.0])
+    env.sim.refresh_kinematics(wp.from_torch(flip))
+    ended = torch.zeros(n, dtype=torch.bool)
+    for _ in range(50):
+        _, _, dones, info = env.step(torch.zeros(n, 12))
+        ended |= dones & ~info["time_outs"]
+    assert ended[:3].all() and not ended[3:].any()
+
+
+def test_masked_reset_leaves_other_worlds_untouched(boxes_env):
+    env = boxes_env
+    env.reset()
+    for _ in range(3):
+        env.step(torch.rand(8, 12) - 0.5)
+    joint_q = env.sim.state_0.joint_q.numpy().reshape(8, -1).copy()
+    joint_qd = env.sim.state_0.joint_qd.numpy().reshape(8, -1).copy()
+    body_q = env.body_q.clone()
+    target = env.target_pos_w.clone()
+    step = env.episode_step.clone()
+    mask = torch.zeros(8, dtype=torch.bool)
+    mask[[1, 4, 6]] = True
+    with wp.ScopedDevice("cpu"):
+        env._launch_reset(wp.from_torch(mask), salt=99, random_start=False)
+    jq = env.sim.state_0.joint_q.numpy().reshape(8, -1)
+    jqd = env.sim.state_0.joint_qd.numpy().reshape(8, -1)
+    keep = ~mask.numpy()
+    np.testing.assert_array_equal(jq[keep], joint_q[keep])
+    np.testing.assert_array_equal(jqd[keep], joint_qd[keep])
+    assert torch.equal(env.body_q[~mask], body_q[~mask]) and torch.equal(env.target_pos_w[~mask], target[~mask])
+    assert torch.equal(env.episode_step[~mask], step[~mask])
+    # the reset worlds: clock at 0, spawned 0.4 m above the terrain, target 1-4 m away, kinematics refreshed
+    assert (env.episode_step[mask] == 0).all()
+    assert not np.allclose(jq[mask.numpy()], joint_q[mask.numpy()])
+    base = env.base_pos_w[mask]
+    ground = torch.tensor(env.terrain.height_at(base[:, :2].numpy()), dtype=torch.float32)
+    torch.testing.assert_close(base[:, 2], ground + 0.4, atol=1e-4, rtol=0)
+    d = (env.target_pos_w[mask] - base)[:, :2].norm(dim=1)
+    assert ((d >= 1.0 - 1e-4) & (d <= 4.0 + 1e-4)).all()
+    torch.testing.assert_close(env.body_q[mask, 0, :3], env.base_pos_w[mask], atol=1e-5, rtol=0)
+
+
+def test_every_episode_ends_by_time_out_after_300_steps(flat_env):
+    env = flat_env
+    n = env.num_envs
+    pos = torch.zeros(n, 3)
+    pos[:, 2] = 0.4
+    env.reset_to(pos, torch.zeros(n), torch.tensor([[2.0, 0.0, 0.25]]).repeat(n, 1), torch.zeros(n))
+    first_done = torch.full((n,), -1)
+    task = torch.zeros(n, 300)
+    for t in range(300):
+        _, rew, dones, info = env.step(torch.zeros(n, 12))
+        task[:, t] = rew[:, 0]
+        first_done[(first_done < 0) & dones] = t
+    assert (first_done == 299).all() and info["time_outs"].all()
+    assert (env.episode_step == 0).all()  # every world was reset and starts again
+    # the task reward is paid only during the last second (steps 251..300)
+    assert (task[:, :250] == 0).all() and (task[:, 250:] > 0).all()
+
+
+def test_rollout_on_boxes_stays_finite(boxes_env):
+    env = boxes_env
+    obs = env.reset()
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(60):
+        obs, rew, dones, info = env.step(torch.randn(8, 12, generator=gen))
+        for x in (obs, rew, info["features"], *info["reward_terms"].values()):
+            assert torch.isfinite(x).all()
+    assert (rew[:, 1:] >= 0).all() and (rew[:, 1:] <= 1).all() and (rew[:, 0] >= 0).all()
+    assert torch.isfinite(env.body_q).all()
+
+
+def test_nonfinite_worlds_are_reset_and_reported(boxes_env):
+    env = boxes_env
+    env.reset()
+    env.step(torch.zeros(8, 12))
+    qd = env.sim.state_0.joint_qd
+    bad = torch.zeros(8, dtype=torch.bool)
+    bad[[0, 5]] = True
+    wp.to_torch(qd).view(8, -1)[bad, 8] = float("nan")
+    obs, rew, dones, info = env.step(torch.zeros(8, 12))
+    assert torch.equal(info["nonfinite"], bad) and dones[bad].all()
+    assert torch.isfinite(obs).all() and torch.isfinite(rew).all() and torch.isfinite(info["features"]).all()
+    assert (rew[bad] == 0).all() and (env.episode_step[bad] == 0).all()
+    for _ in range(5):
+        obs, rew, dones, info = env.step(torch.zeros(8, 12))
+        assert torch.isfinite(obs).all() and not info["nonfinite"].any()
+
+
+@pytest.mark.parametrize(
+    ("overrides", "field"),
+    [
+        ({"num_envs": 0}, "num_envs"),
+        ({"num_envs": -3}, "num_envs"),
+        ({"terrain": "lava"}, "terrain"),
+        ({"features": "colour"}, "features"),
+        ({"decimation": 3}, "decimation"),
+        ({"sim_dt": -0.01}, "sim_dt"),
+        ({"friction_range": (1.5, 0.5)}, "friction_range"),
+        ({"sigma_torque": 0.0}, "sigma_torque"),
+    ],
+)
+def test_bad_config_names_the_field(overrides, field):
+    with pytest.raises(ValueError, match=field):
+        LocalNavEnvCfg(**overrides)
+
+
+def test_missing_urdf_and_bad_device_fail_clearly():
+    from dominic_newton.robot import Solo12Cfg
+
+    with pytest.raises(ValueError, match="urdf"):
+        Solo12Cfg(urdf="/nonexistent/solo12.urdf")
+    with pytest.raises(ValueError, match="device"):
+        LocalNavEnv(LocalNavEnvCfg(num_envs=1, terrain="flat"), device="tpu:0")
