@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+
 from dominic_newton.terrains import build_terrain, make_terrain_cfg
 from dominic_newton.viz import evaluation as ev
 from dominic_newton.viz import plot, recording
@@ -292,3 +293,90 @@ def test_summarize_skills_rows_and_table():
     assert "skill 1" in text and "task [% v*]" in text and "67%" in text
     with pytest.raises(ValueError, match="sides"):
         ev.summarize_skills(final_distance=final, rewards=rewards, gamma=0.5, sides=[["up"] * 3, ["over"] * 3])
+
+
+def _scenario(num_skills: int, num_seeds: int):
+    from dominic_newton.viz import rollout
+
+    terrain = build_terrain(make_terrain_cfg("eval_box"))
+    return rollout.eval_box_scenario(terrain, num_skills=num_skills, num_seeds=num_seeds, seed=3)
+
+
+def test_eval_box_scenario_places_start_and_target_around_the_box():
+    sc = _scenario(3, 4)
+    assert sc.num_worlds == 12 and list(sc.skills) == [0] * 4 + [1] * 4 + [2] * 4
+    np.testing.assert_allclose(sc.start_pos_w[:, 0], -1.75)
+    np.testing.assert_allclose(sc.target_pos_w, np.tile([1.75, 0.0, 0.25], (12, 1)), atol=1e-6)
+    np.testing.assert_allclose(sc.start_pos_w[:, 2], 0.4)  # spawn height above flat ground
+    # Seed 0 exactly on the axis; the other seeds' offsets are the same for every skill and within the jitter.
+    y = sc.start_pos_w[:, 1].reshape(3, 4)
+    assert np.all(y[:, 0] == 0.0) and np.all(np.abs(y) <= 0.1) and np.all(y == y[0])
+    np.testing.assert_allclose(sc.boxes, np.tile([0, 0, 0.1, 1.4, 1.4, 0.2, 0], (12, 1)), atol=1e-6)
+    from dominic_newton.viz import rollout
+
+    with pytest.raises(ValueError, match="distance"):
+        rollout.eval_box_scenario(build_terrain(make_terrain_cfg("eval_box")), num_skills=1, num_seeds=1, distance=1.0)
+
+
+def test_assemble_rollouts_freezes_after_termination():
+    from dominic_newton.viz import rollout
+
+    sc = _scenario(2, 1)
+    t, n = 6, 2
+    pos = np.zeros((t, n, 3))
+    pos[:, :, 0] = np.arange(t)[:, None] * 0.1  # 0.1 m per 0.02 s step: 5 m/s
+    pos[:, 1, 0] += 1.0
+    yaw = np.array([0.3, -2.0])
+    quat = np.zeros((t, n, 4))
+    quat[..., 2], quat[..., 3] = np.sin(yaw / 2), np.cos(yaw / 2)
+    done = np.zeros((t, n), dtype=bool)
+    done[2, 1] = True  # world 1 falls at step 2; after it the env reset it somewhere else
+    done[-1, :] = True  # the time-out
+    pos[3:, 1] = 42.0
+    dist = np.tile(np.arange(t, 0, -1.0)[:, None], (1, n))
+    host = dict(
+        pos=pos,
+        quat=quat,
+        dist=dist,
+        rew=np.ones((t, n, 3)),
+        feat=np.ones((t, n, 3)),
+        done=done,
+        obs0=np.zeros((n, 171)),
+    )
+    r = rollout.assemble_rollouts(host, None, sc, t, 0.02)
+    assert r.xy.shape == (2, 1, t, 2) and r.rewards.shape == (2, 1, t, 3)
+    assert list(r.terminated[:, 0]) == [False, True]
+    np.testing.assert_allclose(r.final_distance[:, 0], [dist[-1, 0], dist[2, 1]])
+    np.testing.assert_allclose(r.xy[1, 0, :, 0], [1.0, 1.1, 1.2, 1.2, 1.2, 1.2])  # frozen, not 42
+    assert r.rewards[1, 0, :, 0].tolist() == [1, 1, 1, 0, 0, 0]
+    np.testing.assert_allclose(r.yaw[:, 0, 0], yaw)
+    np.testing.assert_allclose(r.base_speed[0, 0], 5.0)
+    np.testing.assert_allclose(rollout.monte_carlo_psi(r, 0.5)[1], [1 + 0.5 + 0.25] * 3)
+
+
+def test_yaw_from_quaternion():
+    from dominic_newton.viz.rollout import yaw_from_quat_xyzw
+
+    rng = np.random.default_rng(0)
+    yaw = rng.uniform(-np.pi, np.pi, 50)
+    pitch = rng.uniform(-0.5, 0.5, 50)
+    # q = q_z(yaw) * q_y(pitch) (xyzw): the yaw of the base's heading is unchanged by the pitch.
+    cz, sz, cy, sy = np.cos(yaw / 2), np.sin(yaw / 2), np.cos(pitch / 2), np.sin(pitch / 2)
+    q = np.stack([-sz * sy, cz * sy, sz * cy, cz * cy], axis=1)
+    np.testing.assert_allclose(yaw_from_quat_xyzw(q), yaw, atol=1e-12)
+
+
+def test_flatten_metrics():
+    import torch
+
+    from dominic_newton.viz.training import flatten_metrics, make_training_logger
+
+    got = flatten_metrics(
+        {"fps": 10, "sigma_mu": torch.tensor([0.1, 0.2, 0.3]), "loss": {"sf": np.float32(2.0)}, "phase": "expert"},
+        ("task", "regularizer", "style"),
+    )
+    assert got == pytest.approx({"fps": 10.0, "sigma_mu/task": 0.1, "sigma_mu/regularizer": 0.2,
+                                 "sigma_mu/style": 0.3, "loss/sf": 2.0})  # fmt: skip
+    assert make_training_logger("/nonexistent", "none", 5) is None
+    with pytest.raises(ValueError, match="mode"):
+        make_training_logger("/tmp", "browser", 5)

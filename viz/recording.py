@@ -591,3 +591,48 @@ def log_robot_trajectory(
                 [num_robots] * num_steps
             ),
         )
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Everything of one evaluation
+# --------------------------------------------------------------------------------------------------------------
+
+
+def log_skill_rollouts(
+    rec,
+    rollouts,
+    *,
+    group_names: Sequence[str],
+    visuals: Sequence[LinkVisual] | None = None,
+    iteration: int | None = None,
+    arrow_every: int = 15,
+    log_meshes: bool = True,
+) -> None:
+    """Log a :class:`~dominic_newton.viz.rollout.SkillRollouts`: paths and yaw arrows, series (seed means) and,
+    with ``visuals`` and recorded ``body_q``, the posed robots of every skill.
+
+    Args:
+        rec: the recording.
+        rollouts: the evaluation (host arrays [S, E, T, ...]).
+        group_names: reward group names, one series each (``reward_{name}``).
+        visuals: link meshes from :func:`load_robot_visuals`, or None for no 3D robot.
+        iteration: training iteration (the training logger), or None (a one-off evaluation: static paths).
+        arrow_every: one yaw arrow every this many steps.
+        log_meshes: log the (static) link meshes too; pass False after the first evaluation of a recording.
+    """
+    r = rollouts
+    if r.rewards.shape[-1] != len(group_names):
+        raise ValueError(f"group_names has {len(group_names)} names, rewards have {r.rewards.shape[-1]} groups")
+    log_skill_trajectories(
+        rec, r.xy, r.yaw, dt=r.dt, z=r.z, targets=r.target_xy, arrow_every=arrow_every, iteration=iteration
+    )
+    series = {"target_distance": r.target_distance.mean(axis=1), "base_speed": r.base_speed.mean(axis=1)}
+    for g, name in enumerate(group_names):
+        series[f"reward_{name}"] = r.rewards[..., g].mean(axis=1)
+    log_skill_series(rec, series, dt=r.dt, iteration=iteration)
+    if visuals is not None and r.body_q is not None:
+        for s in range(r.xy.shape[0]):
+            if log_meshes:
+                log_robot_meshes(rec, visuals, skill=s)
+            # [E, T, B, 7] -> [T, E, B, 7]
+            log_robot_trajectory(rec, visuals, np.swapaxes(r.body_q[s], 0, 1), dt=r.dt, skill=s, iteration=iteration)

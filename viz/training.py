@@ -1,0 +1,224 @@
+"""The training logger: curves every iteration and, every K iterations, an evaluation rollout of every skill, into
+``<run-dir>/skills.rrd`` (and a live viewer with ``--viz spawn`` / ``--viz web``).
+
+The runner calls ``logger(runner, iteration, metrics)`` after each iteration (``on_iteration``). Device-to-host
+copies happen only in this logger: the metrics of the iteration (once), and the evaluation rollout every
+``every_k`` iterations (once per rollout, see :func:`dominic_newton.viz.rollout.rollout_skills`).
+"""
+
+from __future__ import annotations
+
+import atexit
+import dataclasses
+import numbers
+from pathlib import Path
+
+import numpy as np
+
+TRAINING_VIZ_MODES: tuple[str, ...] = ("none", "save", "spawn", "web")
+"""``none``: no logger; ``save``: write skills.rrd only; ``spawn`` / ``web``: also stream it to a viewer."""
+
+RECORDING_NAME = "skills.rrd"
+"""File name of the training recording inside the run directory."""
+
+
+def make_training_logger(
+    run_dir: str | Path,
+    mode: str,
+    every_k: int = 50,
+    *,
+    num_seeds: int = 1,
+    eval_steps: int | None = None,
+    robot: bool = True,
+    viewer_port: int = 9876,
+    web_port: int = 9090,
+):
+    """The ``on_iteration`` callback of the runner, or None for ``mode="none"`` (nothing is imported then).
+
+    Args:
+        run_dir: the run directory; the recording is ``<run_dir>/skills.rrd``.
+        mode: one of :data:`TRAINING_VIZ_MODES` (``--viz``).
+        every_k: evaluate every skill every this many iterations (>= 1), starting at iteration 0.
+        num_seeds: episodes per skill in each evaluation (>= 1).
+        eval_steps: policy steps per evaluation episode (default: the whole episode).
+        robot: also record the posed Solo12 links (3D view).
+        viewer_port: gRPC port of the viewer (``spawn`` / ``web``).
+        web_port: HTTP port of the web viewer (``web``).
+    """
+    if mode not in TRAINING_VIZ_MODES:
+        raise ValueError(f"mode must be one of {TRAINING_VIZ_MODES}, got {mode!r}")
+    if mode == "none":
+        return None
+    return TrainingLogger(
+        run_dir=Path(run_dir),
+        mode=mode,
+        every_k=every_k,
+        num_seeds=num_seeds,
+        eval_steps=eval_steps,
+        robot=robot,
+        viewer_port=viewer_port,
+        web_port=web_port,
+    )
+
+
+def flatten_metrics(metrics: dict, group_names: tuple[str, ...] = ()) -> dict[str, float]:
+    """Scalars per name from a metrics dict: numbers, 0-d or 1-d arrays / tensors (a vector of one entry per reward
+    group becomes ``name/{group}``, any other vector ``name/{i}``), nested dicts (``outer/inner``)."""
+    out: dict[str, float] = {}
+    for name, value in metrics.items():
+        if isinstance(value, dict):
+            out.update({f"{name}/{k}": v for k, v in flatten_metrics(value, group_names).items()})
+            continue
+        if isinstance(value, (bool, str)) or value is None:
+            continue
+        if isinstance(value, numbers.Number):
+            out[name] = float(value)
+            continue
+        if hasattr(value, "detach"):  # a torch tensor: read once per iteration (logging), never in the hot path
+            value = value.detach().cpu().numpy()
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.ndim == 0:
+            out[name] = float(arr)
+        elif arr.ndim == 1:
+            labels = group_names if len(group_names) == len(arr) else [str(i) for i in range(len(arr))]
+            out.update({f"{name}/{label}": float(v) for label, v in zip(labels, arr, strict=True)})
+    return out
+
+
+def evaluation_env_cfg(train_env_cfg, num_worlds: int, *, pushes: bool = False):
+    """The training env's configuration moved to the evaluation box: ``num_worlds`` worlds on ``eval_box``, clock
+    starting at 0, no curriculum and (unless ``pushes``) no pushes; noise and domain randomisation as in training."""
+    overrides = dict(
+        num_envs=num_worlds,
+        terrain="eval_box",
+        terrain_rows=None,
+        terrain_cols=None,
+        random_episode_start=False,
+        curriculum=False,
+    )
+    if not pushes:
+        overrides.update(push_lin_vel=0.0, push_ang_vel=0.0)
+    return dataclasses.replace(train_env_cfg, **overrides)
+
+
+def policy_act(algo):
+    """Deterministic skill-conditioned actions of a ``DominicPPO``: the mean of pi(a | s, z) (obs normalised, the
+    normaliser not updated). Returns ``act(obs [N, D], skills [N]) -> actions [N, A]``."""
+    import torch
+
+    def act(obs, skills):
+        with torch.no_grad():
+            return algo.nets.policy.distribution(algo.normalizer(obs), skills).mean
+
+    return act
+
+
+class TrainingLogger:
+    """See :func:`make_training_logger`. Call it as ``logger(runner, iteration, metrics)``; ``close()`` at the end
+    (also registered with ``atexit``)."""
+
+    def __init__(
+        self,
+        *,
+        run_dir: Path,
+        mode: str,
+        every_k: int,
+        num_seeds: int,
+        eval_steps: int | None,
+        robot: bool,
+        viewer_port: int,
+        web_port: int,
+    ):
+        if every_k < 1:
+            raise ValueError(f"every_k must be >= 1, got {every_k}")
+        if num_seeds < 1:
+            raise ValueError(f"num_seeds must be >= 1, got {num_seeds}")
+        if eval_steps is not None and eval_steps < 1:
+            raise ValueError(f"eval_steps must be >= 1 or None, got {eval_steps}")
+        from . import recording
+
+        self.path = run_dir / RECORDING_NAME
+        self.every_k = every_k
+        self.num_seeds = num_seeds
+        self.eval_steps = eval_steps
+        self.robot = robot
+        self.group_names: tuple[str, ...] = ("task", "regularizer", "style")
+        self.rec = recording.open_recording(
+            self.path,
+            mode=mode,
+            blueprint=recording.make_blueprint(training=True),
+            viewer_port=viewer_port,
+            web_port=web_port,
+        )
+        self._env = None
+        self._scenario = None
+        self._visuals = None
+        self._meshes_logged = False
+        self._closed = False
+        atexit.register(self.close)
+
+    def __call__(self, runner, iteration: int, metrics: dict) -> None:
+        from . import recording
+
+        if self._closed:
+            return
+        env = runner.env
+        self.group_names = tuple(getattr(env, "reward_group_names", self.group_names))
+        recording.log_training_metrics(self.rec, iteration, flatten_metrics(metrics, self.group_names))
+        if iteration % self.every_k == 0:
+            self.evaluate(runner, iteration)
+
+    def evaluate(self, runner, iteration: int) -> None:
+        """Roll out every skill once per seed on the evaluation box and log it at ``iteration``."""
+        from . import recording
+        from .evaluation import psi_diversity, success
+        from .rollout import box_sides, eval_box_scenario, monte_carlo_psi, rollout_skills
+
+        algo = runner.alg
+        num_skills = int(algo.num_skills)
+        if self._env is None:
+            from dominic_newton.env import LocalNavEnv
+
+            cfg = evaluation_env_cfg(runner.env.cfg, num_skills * self.num_seeds)
+            self._env = LocalNavEnv(cfg, device=runner.env.device)
+            self._scenario = eval_box_scenario(
+                self._env.terrain,
+                num_skills=num_skills,
+                num_seeds=self.num_seeds,
+                target_height=cfg.target_height,
+            )
+            if self.robot:
+                self._visuals = recording.load_robot_visuals(self._env.robot.urdf_path, self._env.body_names)
+            terrain = self._env.terrain
+            recording.log_terrain(self.rec, terrain.vertices, terrain.faces, terrain.boxes)
+        r = rollout_skills(
+            self._env, policy_act(algo), self._scenario, num_steps=self.eval_steps, record_bodies=self.robot
+        )
+        recording.log_skill_rollouts(
+            self.rec,
+            r,
+            group_names=self.group_names,
+            visuals=self._visuals,
+            iteration=iteration,
+            log_meshes=not self._meshes_logged,
+        )
+        self._meshes_logged = True
+        sides = box_sides(r, self._scenario)
+        summary = {
+            "eval/success_rate": float(success(r.final_distance).mean()),
+            "eval/final_distance": float(r.final_distance.mean()),
+        }
+        for side in ("over", "left", "right"):
+            summary[f"eval/{side}"] = float(np.mean([s == side for row in sides for s in row]))
+        if num_skills >= 2:
+            summary["eval/diversity_mc_psi"] = psi_diversity(monte_carlo_psi(r, algo.dcfg.gamma_sf))[0]
+        recording.log_training_metrics(self.rec, iteration, summary)
+
+    def close(self) -> None:
+        """Flush and close the recording (idempotent)."""
+        if self._closed:
+            return
+        from . import recording
+
+        self._closed = True
+        recording.close_recording(self.rec)
