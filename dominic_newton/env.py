@@ -265,6 +265,11 @@ class LocalNavEnv:
         wp.init()
         self.wp_device = wp.get_device(device)
         self.device = torch.device(device)
+        if self.wp_device.is_cuda:
+            # one stream for Torch and Warp: Torch's work (the learner, the action copy, the output clones) is ordered
+            # with the recorded env step without any event or host synchronisation. Warp's device stream is not the
+            # legacy default stream, so the step can be captured in a CUDA graph on it.
+            torch.cuda.set_stream(wp.stream_to_torch(self.wp_device.stream))
         self.robot = Solo12(cfg.robot)
         overrides = {"seed": cfg.terrain_seed}
         if cfg.terrain_rows is not None:

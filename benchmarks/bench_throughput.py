@@ -1,0 +1,196 @@
+"""Throughput of dominic_newton against Newton's raw simulation ceiling, in one process on one device.
+
+For each world count it measures, as env-steps (policy steps x worlds) per second:
+  (a) ceiling: the same Solo12 worlds and terrain, PD torques towards targets that move every policy step, decimation
+      physics substeps (collide + MuJoCo Warp), nothing else; recorded in one CUDA graph on GPUs;
+  (b) env.step: LocalNavEnv with random actions (physics + observations, height scan, rewards, resets);
+  (c) training: full DOMiNiC iterations (48-step rollout with the masked policy, then the PPO / SF / multiplier update);
+and prints a table with each as a ratio to (a), plus peak GPU memory, and writes JSON with the device's name.
+
+    python benchmarks/bench_throughput.py                      # GPU: 1024 4096 8192 worlds; CPU: 16 64
+    python benchmarks/bench_throughput.py --worlds 4096 --terrain boxes --out bench.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+
+import numpy as np
+import torch
+import warp as wp
+
+from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg, resolve_device
+from dominic_newton.kernels import control as kcontrol
+
+
+@wp.kernel
+def _moving_targets_kernel(default_q: wp.array[float], tick: wp.array[wp.int32], target: wp.array2d[float]):
+    w, j = wp.tid()
+    t = float(tick[0]) * 0.02
+    target[w, j] = default_q[j] + 0.3 * wp.sin(6.0 * t + float(w * 12 + j) * 0.7)
+
+
+@wp.kernel
+def _tick_kernel(tick: wp.array[wp.int32]):
+    tick[0] = tick[0] + 1
+
+
+def sync(device: str):
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+    wp.synchronize()
+
+
+def bench_ceiling(env: LocalNavEnv, steps: int) -> float:
+    """The raw simulation of env's own worlds (its sim object), PD towards moving targets, as env-steps/s."""
+    sim, N, rc = env.sim, env.num_envs, env.cfg.robot
+    dev = env.wp_device
+    with wp.ScopedDevice(dev):
+        tick = wp.zeros(1, dtype=wp.int32)
+        target = wp.zeros((N, 12), dtype=float)
+        default_q = wp.array(np.array(env.robot.default_q, np.float32))
+        torque_sq = wp.zeros(N, dtype=float)
+
+        def policy_step():
+            wp.launch(_moving_targets_kernel, dim=(N, 12), inputs=[default_q, tick, target])
+            wp.launch(_tick_kernel, dim=1, inputs=[tick])
+            for s in range(env.cfg.decimation):
+                wp.launch(
+                    kcontrol.pd_torque_kernel,
+                    dim=(N, 12),
+                    inputs=[
+                        sim.state_0.joint_q.reshape((N, -1)),
+                        sim.state_0.joint_qd.reshape((N, -1)),
+                        target,
+                        target,
+                        s,
+                        0,
+                        rc.kp,
+                        rc.kd,
+                        rc.torque_limit,
+                    ],
+                    outputs=[sim.control.joint_f.reshape((N, -1)), torque_sq],
+                )
+                sim.substep()
+
+        policy_step()
+        graph = None
+        if dev.is_cuda:
+            with wp.ScopedCapture() as cap:
+                policy_step()
+            graph = cap.graph
+        wp.synchronize()
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            if graph is not None:
+                wp.capture_launch(graph)
+            else:
+                policy_step()
+        wp.synchronize()
+        return N * steps / (time.perf_counter() - t0)
+
+
+def bench_env_step(env: LocalNavEnv, steps: int, device: str) -> float:
+    env.reset()
+    gen = torch.Generator(device=device).manual_seed(0)
+    for _ in range(3):  # warm-up: the first step runs eagerly, the second records the graph
+        env.step(torch.randn(env.num_envs, 12, device=device, generator=gen))
+    sync(device)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        env.step(torch.randn(env.num_envs, 12, device=device, generator=gen))
+    sync(device)
+    return env.num_envs * steps / (time.perf_counter() - t0)
+
+
+def bench_training(env: LocalNavEnv, iterations: int, device: str, num_steps: int) -> float:
+    from dominic_newton.algo.ppo import DominicPPO
+    from dominic_newton.train_cfg import DominicCfg, NetworkCfg, PPOCfg
+
+    alg = DominicPPO(
+        num_obs=env.num_obs,
+        num_actions=env.num_actions,
+        num_groups=env.num_reward_groups,
+        feature_dim=env.feature_dim,
+        num_envs=env.num_envs,
+        num_steps=num_steps,
+        dominic=DominicCfg(),
+        ppo=PPOCfg(),
+        network=NetworkCfg(),
+        device=device,
+        seed=0,
+    )
+    alg.phase = "diversity"  # the most expensive phase: every stream, SFs and multipliers
+
+    def iteration(obs):
+        for _ in range(num_steps):
+            actions = alg.act(obs)
+            obs, rewards, dones, info = env.step(actions)
+            alg.process_env_step(rewards, dones, info)
+        alg.compute_returns(obs)
+        alg.update()
+        return obs
+
+    obs = iteration(env.reset())  # warm-up (graph capture, allocator)
+    sync(device)
+    t0 = time.perf_counter()
+    for _ in range(iterations):
+        obs = iteration(obs)
+    sync(device)
+    return env.num_envs * num_steps * iterations / (time.perf_counter() - t0)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--device", default=None, help="cuda:0 where there is one, else cpu")
+    p.add_argument("--worlds", type=int, nargs="+", default=None, help="world counts (GPU 1024 4096 8192, CPU 16 64)")
+    p.add_argument("--terrain", default="boxes", help="terrain kind of LocalNavEnvCfg")
+    p.add_argument("--steps", type=int, default=None, help="policy steps timed for (a) and (b)")
+    p.add_argument("--iterations", type=int, default=None, help="training iterations timed for (c)")
+    p.add_argument("--num-steps-per-env", type=int, default=48)
+    p.add_argument("--skip-training", action="store_true")
+    p.add_argument("--out", default=None, help="write the results as JSON here")
+    a = p.parse_args()
+    device = resolve_device(a.device)
+    cuda = device.startswith("cuda")
+    worlds = a.worlds or ([1024, 4096, 8192] if cuda else [16, 64])
+    steps = a.steps or (300 if cuda else 20)
+    iterations = a.iterations or (5 if cuda else 1)
+    name = torch.cuda.get_device_name(device) if cuda else platform.processor() or "cpu"
+    rows = []
+    for n in worlds:
+        t0 = time.perf_counter()
+        env = LocalNavEnv(LocalNavEnvCfg(num_envs=n, terrain=a.terrain), device=device)
+        build_s = time.perf_counter() - t0
+        if cuda:
+            torch.cuda.reset_peak_memory_stats(device)
+        r = {"worlds": n, "terrain": a.terrain, "build_s": round(build_s, 1)}
+        r["env_step"] = bench_env_step(env, steps, device)
+        r["ceiling"] = bench_ceiling(env, steps)
+        if not a.skip_training:
+            r["training"] = bench_training(env, iterations, device, a.num_steps_per_env)
+        if cuda:
+            r["peak_torch_mem_gb"] = torch.cuda.max_memory_allocated(device) / 1e9
+            free, total = torch.cuda.mem_get_info(device)
+            r["device_mem_used_gb"] = (total - free) / 1e9
+        rows.append(r)
+        print(json.dumps(r), flush=True)
+        del env
+    print(f"\n{name} ({device}), terrain {a.terrain}, env-steps/s (ratio to the raw ceiling)")
+    print(f"{'worlds':>7} {'ceiling':>12} {'env.step':>18} {'training':>18} {'mem GB':>8}")
+    for r in rows:
+        c = r["ceiling"]
+        tr = f"{r['training']:>10.0f} ({r['training'] / c:4.0%})" if "training" in r else f"{'-':>18}"
+        mem = f"{r.get('device_mem_used_gb', float('nan')):8.2f}"
+        print(f"{r['worlds']:>7} {c:>12.0f} {r['env_step']:>10.0f} ({r['env_step'] / c:4.0%}) {tr} {mem}")
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump({"device": device, "name": name, "python": sys.version.split()[0], "results": rows}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
