@@ -9,12 +9,15 @@ Conventions: positions in metres in the world frame, yaw in radians, ``S`` skill
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 BOX_SIDES: tuple[str, ...] = ("over", "left", "right", "none")
 """Outcomes of :func:`classify_box_side`."""
+
+V_STAR_EPS: float = 1e-6
+"""Expert values with |v*| at or below this give no percentage (NaN)."""
 
 SUCCESS_RADIUS_M: float = 0.25
 """A skill reached its target when the final base-target distance is below this (metres; SPEC.md)."""
@@ -204,9 +207,9 @@ class SkillSummary:
     value: np.ndarray
     """[G] mean over seeds and visited states of the discounted return-to-go per group."""
     value_pct: np.ndarray | None
-    """[G] ``100 * value / v*`` per group, or None without the expert's v*."""
-    sides: dict[str, int] = field(default_factory=dict)
-    """How many seeds passed the box over / left / right / none of these."""
+    """[G] ``100 * value / v*`` per group (NaN where |v*| <= V_STAR_EPS), or None without the expert's v*."""
+    sides: dict[str, int] | None = None
+    """How many seeds passed the box over / left / right / none of these; None without a box."""
     psi_nearest: float | None = None
     """Distance from this skill's psi to the nearest other skill's psi, or None."""
 
@@ -260,16 +263,18 @@ def summarize_skills(
     ok = success(fd, radius=success_radius)
     rows = []
     for z in range(num_skills):
-        counts = {k: 0 for k in BOX_SIDES}
+        counts = None
         if sides is not None:
+            counts = {k: 0 for k in BOX_SIDES}
             for side in sides[z]:
                 if side not in counts:
                     raise ValueError(f"sides[{z}] holds {side!r}; allowed: {BOX_SIDES}")
                 counts[side] += 1
         pct = None
         if vs is not None:
+            # A v* of (about) zero has no meaningful percentage: NaN, shown as "-".
             with np.errstate(divide="ignore", invalid="ignore"):
-                pct = 100.0 * values[z] / vs
+                pct = np.where(np.abs(vs) > V_STAR_EPS, 100.0 * values[z] / vs, np.nan)
         rows.append(
             SkillSummary(
                 skill=z,
@@ -283,6 +288,13 @@ def summarize_skills(
             )
         )
     return rows
+
+
+def fmt_value(v: float, pct: bool) -> str:
+    """A value or percentage for the table; "-" for NaN / inf."""
+    if not np.isfinite(v):
+        return "-"
+    return f"{v:.0f}%" if pct else f"{v:.2f}"
 
 
 def summary_table(rows: list[SkillSummary], group_names: tuple[str, ...], *, title: str = "Skills"):
@@ -304,7 +316,7 @@ def summary_table(rows: list[SkillSummary], group_names: tuple[str, ...], *, tit
 
     def fmt_groups(row: SkillSummary) -> list[str]:
         vals = row.value_pct if row.value_pct is not None else row.value
-        return [f"{v:.0f}%" if pct else f"{v:.2f}" for v in vals]
+        return [fmt_value(v, pct) for v in vals]
 
     for row in rows:
         color = skill_color_hex(row.skill)
@@ -313,7 +325,7 @@ def summary_table(rows: list[SkillSummary], group_names: tuple[str, ...], *, tit
             f"{100 * row.success_rate:.0f}%",
             f"{row.final_distance_mean:.2f} ± {row.final_distance_std:.2f}",
             *fmt_groups(row),
-            *[str(row.sides.get(s, 0)) for s in BOX_SIDES],
+            *[str(row.sides[s]) if row.sides is not None else "-" for s in BOX_SIDES],
             "-" if row.psi_nearest is None else f"{row.psi_nearest:.3f}",
         )
     if rows:
@@ -324,8 +336,8 @@ def summary_table(rows: list[SkillSummary], group_names: tuple[str, ...], *, tit
             "all",
             f"{100 * np.mean([r.success_rate for r in rows]):.0f}%",
             f"{np.mean([r.final_distance_mean for r in rows]):.2f}",
-            *[f"{v:.0f}%" if pct else f"{v:.2f}" for v in mean_vals],
-            *[str(sum(r.sides.get(s, 0) for r in rows)) for s in BOX_SIDES],
+            *[fmt_value(v, pct) for v in mean_vals],
+            *[str(sum(r.sides[s] for r in rows)) if rows[0].sides is not None else "-" for s in BOX_SIDES],
             f"div {np.mean(nearest):.3f}" if nearest else "-",
         )
     return table

@@ -89,7 +89,21 @@ def plot_skill_trajectories(
         t = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
         t = np.unique(np.round(t, 6), axis=0)
         ax.scatter(t[:, 0], t[:, 1], s=120, facecolors="none", edgecolors="black", linewidths=2.0, zorder=4)
+    # Square limits around everything drawn, padded, so the box sits in context as in the paper's figure.
+    pts = [xy.reshape(-1, 2)]
+    if boxes is not None:
+        pts.append(box_footprints(boxes).reshape(-1, 2))
+    if targets is not None:
+        pts.append(np.asarray(targets, dtype=np.float64).reshape(-1, 2))
+    pts = np.concatenate(pts)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if len(pts):
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        center, half = 0.5 * (lo + hi), 0.5 * float(np.max(hi - lo)) + 0.5
+        ax.set_xlim(center[0] - half, center[0] + half)
+        ax.set_ylim(center[1] - half, center[1] + half)
     ax.set_aspect("equal")
+    ax.set_axisbelow(True)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.grid(alpha=0.3)

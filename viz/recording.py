@@ -65,6 +65,16 @@ def skill_entity(z: int) -> str:
 # --------------------------------------------------------------------------------------------------------------
 
 
+TRAINING_PANELS: tuple[tuple[str, str], ...] = (
+    ("mean_return", "Episode return per group"),
+    ("constraint", "Constraint vbar / (alpha v*)"),
+    ("sigma_mu", "sigma(mu) per group"),
+    ("eval", "Evaluation on the box"),
+    ("losses", "Losses"),
+)
+"""Training-tab panels: (entity under ``training/``, title); diversity and throughput panels are added to them."""
+
+
 def make_blueprint(*, training: bool = False, group_names: Sequence[str] = ("task", "regularizer", "style")):
     """The default layout: top-down view | (3D view over time series); with ``training`` a tab of training curves.
 
@@ -87,7 +97,16 @@ def make_blueprint(*, training: bool = False, group_names: Sequence[str] = ("tas
     )
     if not training:
         return rrb.Blueprint(skills, collapse_panels=True)
-    curves = rrb.Grid(rrb.TimeSeriesView(origin="training", name="Training curves"), name="Training")
+    curves = rrb.Grid(
+        *[rrb.TimeSeriesView(origin=f"training/{o}", name=n) for o, n in TRAINING_PANELS],
+        rrb.TimeSeriesView(
+            origin="training",
+            contents=["training/diversity", "training/eval/diversity_mc_psi"],
+            name="Diversity (psi)",
+        ),
+        rrb.TimeSeriesView(origin="training", contents=["training/env_steps_per_s"], name="Env steps / s"),
+        name="Training",
+    )
     return rrb.Blueprint(rrb.Tabs(skills, curves), collapse_panels=True)
 
 
@@ -131,6 +150,7 @@ def open_recording(
     rec.set_sinks(*sinks, default_blueprint=bp)
     if mode == "web":
         rr.serve_web_viewer(web_port=web_port, open_browser=open_browser, connect_to=_local_proxy(viewer_port))
+        print(f"rerun: web viewer on http://localhost:{web_port} (stream {_local_proxy(viewer_port)})", flush=True)
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     return rec
 

@@ -23,7 +23,7 @@ RECORDING_NAME = "skills.rrd"
 
 
 def make_training_logger(
-    run_dir: str | Path,
+    run_dir: str | Path | None,
     mode: str,
     every_k: int = 50,
     *,
@@ -36,7 +36,8 @@ def make_training_logger(
     """The ``on_iteration`` callback of the runner, or None for ``mode="none"`` (nothing is imported then).
 
     Args:
-        run_dir: the run directory; the recording is ``<run_dir>/skills.rrd``.
+        run_dir: the run directory; the recording is ``<run_dir>/skills.rrd``. None: the runner's ``run_dir``,
+            read at the first call (the recording opens then).
         mode: one of :data:`TRAINING_VIZ_MODES` (``--viz``).
         every_k: evaluate every skill every this many iterations (>= 1), starting at iteration 0.
         num_seeds: episodes per skill in each evaluation (>= 1).
@@ -50,7 +51,7 @@ def make_training_logger(
     if mode == "none":
         return None
     return TrainingLogger(
-        run_dir=Path(run_dir),
+        run_dir=None if run_dir is None else Path(run_dir),
         mode=mode,
         every_k=every_k,
         num_seeds=num_seeds,
@@ -61,9 +62,18 @@ def make_training_logger(
     )
 
 
+def make_on_iteration(mode: str, cfg):
+    """``make_training_logger`` for a ``TrainCfg`` (what ``train_solo.py --viz`` calls): the run directory is the
+    runner's; one evaluation every ``every_k = clip(total_iterations // 20, 1, 100)`` iterations (about 20 per
+    run, every 100 in the paper's 3000-iteration schedule)."""
+    every_k = int(np.clip(cfg.schedule.total_iterations // 20, 1, 100))
+    return make_training_logger(cfg.run_dir, mode, every_k)
+
+
 def flatten_metrics(metrics: dict, group_names: tuple[str, ...] = ()) -> dict[str, float]:
-    """Scalars per name from a metrics dict: numbers, 0-d or 1-d arrays / tensors (a vector of one entry per reward
-    group becomes ``name/{group}``, any other vector ``name/{i}``), nested dicts (``outer/inner``)."""
+    """Scalars per name from a metrics dict: numbers, 0-d to 2-d arrays / lists / tensors (a vector of one entry per
+    reward group becomes ``name/{group}``, any other vector ``name/{i}``, a matrix ``name/skill_{z}/{i}``), nested
+    dicts (``outer/inner``); None, strings and booleans are skipped."""
     out: dict[str, float] = {}
     for name, value in metrics.items():
         if isinstance(value, dict):
@@ -76,12 +86,19 @@ def flatten_metrics(metrics: dict, group_names: tuple[str, ...] = ()) -> dict[st
             continue
         if hasattr(value, "detach"):  # a torch tensor: read once per iteration (logging), never in the hot path
             value = value.detach().cpu().numpy()
-        arr = np.asarray(value, dtype=np.float64)
+        try:
+            arr = np.asarray(value, dtype=np.float64)  # None entries (e.g. non-finite values) become NaN
+        except (TypeError, ValueError):
+            continue
         if arr.ndim == 0:
             out[name] = float(arr)
         elif arr.ndim == 1:
             labels = group_names if len(group_names) == len(arr) else [str(i) for i in range(len(arr))]
             out.update({f"{name}/{label}": float(v) for label, v in zip(labels, arr, strict=True)})
+        elif arr.ndim == 2:  # e.g. psi [S, d] -> psi/skill_z/i
+            out.update(
+                {f"{name}/skill_{z}/{i}": float(arr[z, i]) for z in range(arr.shape[0]) for i in range(arr.shape[1])}
+            )
     return out
 
 
@@ -120,7 +137,7 @@ class TrainingLogger:
     def __init__(
         self,
         *,
-        run_dir: Path,
+        run_dir: Path | None,
         mode: str,
         every_k: int,
         num_seeds: int,
@@ -135,33 +152,44 @@ class TrainingLogger:
             raise ValueError(f"num_seeds must be >= 1, got {num_seeds}")
         if eval_steps is not None and eval_steps < 1:
             raise ValueError(f"eval_steps must be >= 1 or None, got {eval_steps}")
-        from . import recording
-
-        self.path = run_dir / RECORDING_NAME
+        self.run_dir = run_dir
+        self.mode = mode
+        self.viewer_port, self.web_port = viewer_port, web_port
         self.every_k = every_k
         self.num_seeds = num_seeds
         self.eval_steps = eval_steps
         self.robot = robot
         self.group_names: tuple[str, ...] = ("task", "regularizer", "style")
-        self.rec = recording.open_recording(
-            self.path,
-            mode=mode,
-            blueprint=recording.make_blueprint(training=True),
-            viewer_port=viewer_port,
-            web_port=web_port,
-        )
+        self.rec = None
+        self.path: Path | None = None
         self._env = None
         self._scenario = None
         self._visuals = None
         self._meshes_logged = False
         self._closed = False
+        if run_dir is not None:
+            self._open(run_dir)
         atexit.register(self.close)
+
+    def _open(self, run_dir: Path) -> None:
+        from . import recording
+
+        self.path = Path(run_dir) / RECORDING_NAME
+        self.rec = recording.open_recording(
+            self.path,
+            mode=self.mode,
+            blueprint=recording.make_blueprint(training=True),
+            viewer_port=self.viewer_port,
+            web_port=self.web_port,
+        )
 
     def __call__(self, runner, iteration: int, metrics: dict) -> None:
         from . import recording
 
         if self._closed:
             return
+        if self.rec is None:
+            self._open(Path(runner.run_dir))
         env = runner.env
         self.group_names = tuple(getattr(env, "reward_group_names", self.group_names))
         recording.log_training_metrics(self.rec, iteration, flatten_metrics(metrics, self.group_names))
@@ -221,4 +249,5 @@ class TrainingLogger:
         from . import recording
 
         self._closed = True
-        recording.close_recording(self.rec)
+        if self.rec is not None:
+            recording.close_recording(self.rec)

@@ -1,0 +1,261 @@
+"""The paper's evaluation of trained skills: every skill in front of the 1.4 m box, the target behind it.
+
+    python examples/play_skills.py runs/<run>                 # or a checkpoint file: runs/<run>/checkpoints/latest.pt
+    python examples/play_skills.py runs/<run> --seeds 8 --spawn
+    python examples/play_skills.py runs/<run> --terrain boxes  # random tiles of the box terrain instead
+
+Writes ``eval.rrd`` (Rerun: top-down paths with yaw arrows, the robots in 3D, time series), ``eval.png`` (the
+paper's top-down figure) and ``eval.json`` into ``--out-dir`` (default: ``<run-dir>/eval``) and prints, per skill:
+success rate (final distance < 0.25 m), final distance, the value per reward group as a percentage of the
+expert's v*, the side it passed the box on (over / left / right / none) and its psi's distance to the nearest other
+skill, then the diversity of psi.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+import tyro
+
+
+@dataclass(kw_only=True)
+class PlayArgs:
+    """Evaluate the skills of a DOMiNiC checkpoint."""
+
+    checkpoint: tyro.conf.Positional[str]
+    """A run directory (its checkpoints/latest.pt) or a checkpoint file."""
+    seeds: int = 4
+    """Episodes per skill (>= 1): seed 0 starts on the axis, the others with small lateral / yaw offsets."""
+    terrain: Literal["eval_box", "boxes"] = "eval_box"
+    """'eval_box': the 1.4 m x 1.4 m x 0.2 m box between spawn and target; 'boxes': random tiles of the box terrain."""
+    distance: float = 3.5
+    """Spawn-to-target distance (m)."""
+    steps: int | None = None
+    """Policy steps per episode (default: the whole 6 s episode)."""
+    seed: int = 0
+    """Seed of the start offsets, the observation noise and the domain randomisation."""
+    pushes: bool = False
+    """Keep the training pushes during the evaluation."""
+    device: str = "cpu"
+    """Torch / Warp device ('cpu', 'cuda:0')."""
+    out_dir: str | None = None
+    """Where eval.rrd, eval.png and eval.json go (default: <run-dir>/eval)."""
+    robot: bool = True
+    """Record the Solo12 links for the 3D view."""
+    spawn: bool = False
+    """Open the native Rerun viewer on the result."""
+    web: bool = False
+    """Serve the Rerun web viewer on localhost (keeps running until Ctrl-C)."""
+
+
+def load_checkpoint(path: str | Path, *, device: str):
+    """(checkpoint file, checkpoint dict, TrainCfg) of a run directory (its checkpoints/latest.pt) or a file."""
+    from dominic_newton.runner import load_checkpoint as load
+    from dominic_newton.runner import resolve_checkpoint
+    from dominic_newton.train_cfg import cfg_from_dict
+
+    try:
+        ckpt_path = resolve_checkpoint(path)
+    except FileNotFoundError as err:
+        raise ValueError(f"checkpoint: {err} (pass a run directory or a .pt file)") from None
+    ckpt = load(ckpt_path, map_location=device)
+    return ckpt_path, ckpt, cfg_from_dict(ckpt["cfg"])
+
+
+def build_learner(ckpt: dict, cfg, env):
+    """The ``DominicPPO`` of a checkpoint, sized for ``env`` (its worlds and observation / action sizes)."""
+    from dominic_newton.algo.ppo import DominicPPO
+
+    algo = DominicPPO(
+        num_obs=env.num_obs,
+        num_actions=env.num_actions,
+        num_groups=env.num_reward_groups,
+        feature_dim=env.feature_dim,
+        num_envs=env.num_envs,
+        num_steps=1,
+        dominic=cfg.dominic,
+        ppo=cfg.ppo,
+        network=cfg.network,
+        device=env.device,
+        seed=cfg.seed,
+    )
+    algo.load_state_dict(ckpt["alg"], optimizers=False)
+    return algo
+
+
+def main(args: PlayArgs) -> dict:
+    from rich.console import Console
+
+    from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
+    from dominic_newton.viz import evaluation, plot, recording, rollout
+    from dominic_newton.viz.training import evaluation_env_cfg, policy_act
+
+    if args.seeds < 1:
+        raise ValueError(f"--seeds: got {args.seeds}, allowed: an integer >= 1")
+    if not args.distance > 0:
+        raise ValueError(f"--distance: got {args.distance}, allowed: a number > 0 (m)")
+    if args.spawn and args.web:
+        raise ValueError("--spawn and --web: pick one viewer")
+    console = Console()
+    ckpt_path, ckpt, cfg = load_checkpoint(args.checkpoint, device=args.device)
+    num_skills = cfg.dominic.num_skills
+    num_worlds = num_skills * args.seeds
+    # The training env's configuration (as the runner builds it), moved to the evaluation scene.
+    env_cfg = LocalNavEnvCfg(features=cfg.dominic.features)
+    env_cfg = evaluation_env_cfg(env_cfg, num_worlds, pushes=args.pushes)
+    env_cfg = dataclasses.replace(env_cfg, seed=args.seed)
+    if args.terrain == "boxes":
+        env_cfg = dataclasses.replace(env_cfg, terrain="boxes", terrain_rows=4, terrain_cols=4)
+    env = LocalNavEnv(env_cfg, device=args.device)
+    algo = build_learner(ckpt, cfg, env)
+    if args.terrain == "eval_box":
+        scenario = rollout.eval_box_scenario(
+            env.terrain,
+            num_skills=num_skills,
+            num_seeds=args.seeds,
+            distance=args.distance,
+            target_height=env_cfg.target_height,
+            seed=args.seed,
+        )
+    else:
+        scenario = rollout.random_tile_scenario(
+            env.terrain,
+            num_skills=num_skills,
+            num_seeds=args.seeds,
+            distance=args.distance,
+            target_height=env_cfg.target_height,
+            seed=args.seed,
+        )
+    console.print(
+        f"[bold]{ckpt_path}[/]: phase {algo.phase}, {num_skills} skills x {args.seeds} seeds on '{args.terrain}', "
+        f"device {args.device}"
+    )
+    r = rollout.rollout_skills(env, policy_act(algo), scenario, num_steps=args.steps, record_bodies=args.robot)
+    sides = rollout.box_sides(r, scenario)
+
+    # psi: the learner's (training initial states), the SF network's at the evaluation starts, and measured here.
+    psi_train = algo.psi.cpu().numpy() if algo.phase != "expert" else None
+    with torch.no_grad():
+        obs0 = torch.as_tensor(r.initial_obs.reshape(num_worlds, -1), device=algo.device)
+        skills = torch.as_tensor(scenario.skills, device=algo.device)
+        psi_sf = algo.nets.successor_features(algo.normalizer(obs0), skills).cpu().numpy()
+    psi_sf = psi_sf.reshape(num_skills, args.seeds, -1).mean(axis=1)
+    psi_mc = rollout.monte_carlo_psi(r, cfg.dominic.gamma_sf)
+    v_star = algo.v_star.cpu().numpy() if algo.v_star_set else None
+    rows = evaluation.summarize_skills(
+        final_distance=r.final_distance,
+        rewards=r.rewards,
+        gamma=cfg.ppo.gamma,
+        sides=sides,
+        v_star=v_star,
+        psi=psi_train if psi_train is not None and num_skills >= 2 else None,
+    )
+    group_names = tuple(env.reward_group_names)
+
+    out_dir = Path(args.out_dir) if args.out_dir else _run_dir(ckpt_path) / "eval"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    boxes = scenario.boxes[:1] if scenario.boxes is not None else None
+    plot.plot_skill_trajectories(
+        r.xy,
+        r.yaw,
+        targets=r.target_xy,
+        boxes=boxes,
+        title=f"{num_skills} skills x {args.seeds} seeds ({args.terrain})",
+        path=out_dir / "eval.png",
+    )
+    mode = "spawn" if args.spawn else "web" if args.web else "save"
+    rec = recording.open_recording(out_dir / "eval.rrd", mode=mode, open_browser=args.web)
+    terrain = env.terrain
+    recording.log_terrain(rec, terrain.vertices, terrain.faces, terrain.boxes)
+    visuals = recording.load_robot_visuals(env.robot.urdf_path, env.body_names) if args.robot else None
+    recording.log_skill_rollouts(rec, r, group_names=group_names, visuals=visuals)
+
+    title = f"DOMiNiC skills on '{args.terrain}' (values: discounted return-to-go over visited states"
+    title += ", % of the expert's v*)" if v_star is not None else "; no expert v* in this checkpoint)"
+    console.print(evaluation.summary_table(rows, group_names, title=title))
+    report = {
+        "checkpoint": str(ckpt_path),
+        "phase": algo.phase,
+        "terrain": args.terrain,
+        "seeds": args.seeds,
+        "v_star": None if v_star is None else v_star.tolist(),
+        "group_names": list(group_names),
+        "skills": [
+            {
+                "skill": row.skill,
+                "success_rate": row.success_rate,
+                "final_distance": row.final_distance_mean,
+                "value": row.value.tolist(),
+                "value_pct": None if row.value_pct is None else _finite_or_none(row.value_pct),
+                "sides": row.sides,
+                "terminated": int(r.terminated[row.skill].sum()),
+            }
+            for row in rows
+        ],
+    }
+    if num_skills >= 2:
+        for name, psi in (("psi_train", psi_train), ("psi_sf_eval", psi_sf), ("psi_mc_eval", psi_mc)):
+            if psi is not None:
+                report[f"diversity_{name}"] = evaluation.psi_diversity(psi)[0]
+        console.print(
+            "diversity (mean distance to the nearest other psi): "
+            + ", ".join(
+                f"{label} {report[key]:.3f}"
+                for key, label in (
+                    ("diversity_psi_train", "learner psi (training s0)"),
+                    ("diversity_psi_sf_eval", "SF net at eval starts"),
+                    ("diversity_psi_mc_eval", "measured sum gamma_sf^t phi"),
+                )
+                if key in report
+            )
+        )
+    if v_star is not None:
+        vbar = algo.vbar.cpu().numpy()  # [m, n]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(np.abs(v_star[:, None]) > evaluation.V_STAR_EPS, vbar / v_star[:, None], np.nan)
+        report["train_vbar_over_v_star"] = [_finite_or_none(row) for row in ratio]
+        alpha = np.asarray(cfg.dominic.alpha)
+        console.print(
+            "training: vbar / v* per group (mean over skills; the constraint asks >= alpha): "
+            + ", ".join(
+                f"{g} {evaluation.fmt_value(100 * ratio[j].mean(), True)} (alpha {alpha[j]:.1f})"
+                for j, g in enumerate(group_names)
+            )
+        )
+    (out_dir / "eval.json").write_text(json.dumps(report, indent=2))
+    console.print(f"wrote {out_dir / 'eval.rrd'}, {out_dir / 'eval.png'}, {out_dir / 'eval.json'}")
+    if args.web:
+        console.print("the web viewer keeps serving the recording (Ctrl-C to stop)")
+        try:
+            import time
+
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
+    recording.close_recording(rec)
+    return report
+
+
+def _finite_or_none(values) -> list:
+    """JSON-safe list: NaN / inf become None."""
+    return [float(v) if np.isfinite(v) else None for v in np.asarray(values, dtype=np.float64).reshape(-1)]
+
+
+def _run_dir(ckpt_path: Path) -> Path:
+    return ckpt_path.parent.parent if ckpt_path.parent.name == "checkpoints" else ckpt_path.parent
+
+
+if __name__ == "__main__":
+    try:
+        main(tyro.cli(PlayArgs))
+    except ValueError as err:
+        print(f"play_skills.py: {err}", file=sys.stderr)
+        sys.exit(2)

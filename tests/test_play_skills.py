@@ -1,0 +1,151 @@
+"""Skill evaluation on the real simulator (Warp CPU): rollouts on the evaluation box, the training logger, and
+``examples/play_skills.py`` on a smoke checkpoint."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from dominic_newton.viz import rollout
+from dominic_newton.viz.training import evaluation_env_cfg, make_training_logger
+
+ROOT = Path(__file__).resolve().parents[1]
+NUM_SKILLS, NUM_SEEDS = 2, 1
+
+
+@pytest.fixture(scope="module")
+def eval_env():
+    """2 worlds on the evaluation box, as the training logger builds them from a training config."""
+    from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
+
+    cfg = evaluation_env_cfg(LocalNavEnvCfg(num_envs=64, terrain="flat", seed=5), NUM_SKILLS * NUM_SEEDS)
+    return LocalNavEnv(cfg, device="cpu")
+
+
+def _algo(env):
+    from dominic_newton.algo.ppo import DominicPPO
+    from dominic_newton.train_cfg import smoke_cfg
+
+    cfg = smoke_cfg()
+    algo = DominicPPO(
+        num_obs=env.num_obs,
+        num_actions=env.num_actions,
+        num_groups=env.num_reward_groups,
+        feature_dim=env.feature_dim,
+        num_envs=env.num_envs,
+        num_steps=1,
+        dominic=cfg.dominic,
+        ppo=cfg.ppo,
+        network=cfg.network,
+        device=env.device,
+    )
+    return algo
+
+
+def test_evaluation_env_cfg_moves_to_the_box(eval_env):
+    cfg = eval_env.cfg
+    assert cfg.terrain == "eval_box" and cfg.num_envs == 2 and not cfg.curriculum and not cfg.random_episode_start
+    assert cfg.push_lin_vel == 0.0 and cfg.push_ang_vel == 0.0 and cfg.seed == 5
+    box = eval_env.terrain.boxes
+    np.testing.assert_allclose(box, [[0, 0, 0.1, 1.4, 1.4, 0.2, 0]], atol=1e-6)
+
+
+def test_rollout_on_eval_box_matches_the_env_state(eval_env):
+    env = eval_env
+    sc = rollout.eval_box_scenario(
+        env.terrain, num_skills=NUM_SKILLS, num_seeds=NUM_SEEDS, target_height=env.cfg.target_height
+    )
+    default_pose = lambda obs, skills: torch.zeros(obs.shape[0], env.num_actions)  # hold the default joint pose
+    steps = 40
+    r = rollout.rollout_skills(env, default_pose, sc, num_steps=steps)
+    assert r.xy.shape == (NUM_SKILLS, NUM_SEEDS, steps, 2)
+    assert r.body_q.shape == (NUM_SKILLS, NUM_SEEDS, steps, len(env.body_names), 7)
+    # The first sample is the placement; the base link's transform is the base pose.
+    np.testing.assert_allclose(r.xy[:, 0, 0], sc.start_pos_w[:, :2], atol=1e-5)
+    np.testing.assert_allclose(r.yaw[:, 0, 0], sc.start_yaw, atol=1e-5)
+    base = env.body_names.index("base_link")
+    np.testing.assert_allclose(r.body_q[..., base, :2], r.xy, atol=1e-6)
+    np.testing.assert_allclose(r.body_q[..., base, 2], r.z, atol=1e-6)
+    # Standing in place 3.5 m in front of the target: no fall, the distance stays about |start - target|.
+    assert not r.terminated.any()
+    assert np.all(np.abs(r.xy - r.xy[:, :, :1]) < 0.2)
+    dist0 = np.linalg.norm(sc.start_pos_w[:, :2] - sc.target_pos_w[:, :2], axis=1)
+    np.testing.assert_allclose(r.final_distance[:, 0], dist0, atol=0.25)
+    # Outside the last second no task reward; the robot never crossed the box centre line.
+    assert np.all(r.rewards[..., 0] == 0.0)
+    assert rollout.box_sides(r, sc) == [["none"], ["none"]]
+    # A second rollout starts from the same placement again (reset_to restarts every episode at t = 0).
+    r2 = rollout.rollout_skills(env, default_pose, sc, num_steps=steps, record_bodies=False)
+    assert r2.body_q is None
+    np.testing.assert_allclose(r2.xy[:, :, 0], r.xy[:, :, 0], atol=1e-6)
+
+
+def test_training_logger_writes_curves_and_skill_rollouts(tmp_path, eval_env):
+    from rerun.chunk import RrdReader
+
+    # The logger builds its own evaluation env from the runner's; here the runner's env is the eval env itself.
+    algo = _algo(eval_env)
+    runner = SimpleNamespace(env=eval_env, alg=algo)
+    logger = make_training_logger(tmp_path, "save", every_k=2, num_seeds=NUM_SEEDS, eval_steps=10)
+    for it in range(3):
+        logger(runner, it, {"fps": 100.0 + it, "sigma_mu": torch.tensor([1.0, 1.0, 1.0])})
+    logger.close()
+    logger.close()  # idempotent
+    path = tmp_path / "skills.rrd"
+    res = subprocess.run([Path(sys.executable).with_name("rerun"), "rrd", "verify", path], capture_output=True)
+    assert res.returncode == 0, res.stderr
+    entities = {}
+    for chunk in RrdReader(path).stream().to_chunks():
+        rb = chunk.to_record_batch()
+        entities.setdefault(chunk.entity_path, []).append(rb)
+    assert "/training/fps" in entities and "/training/sigma_mu/task" in entities
+    for z in range(NUM_SKILLS):
+        # Evaluations at iterations 0 and 2: two versions of each skill's path on the iteration timeline.
+        paths = entities[f"/topdown/skills/skill_{z}/path"]
+        iterations = sorted(i for rb in paths for i in rb.column("iteration").to_pylist())
+        assert iterations == [0, 2]
+        assert f"/world/robots/skill_{z}/base_link" in entities
+    fps = [v for rb in entities["/training/fps"] for v in rb.column("Scalars:scalars").to_pylist()]
+    assert fps == [[100.0], [101.0], [102.0]]
+    assert "/training/eval/success_rate" in entities and "/world/terrain" in entities
+
+
+@pytest.mark.slow
+def test_play_skills_on_a_smoke_checkpoint(tmp_path):
+    train = ROOT / "examples" / "train_solo.py"
+    if not train.exists():
+        pytest.fail("examples/train_solo.py is missing: play_skills needs a smoke checkpoint from it")
+    run_dir = tmp_path / "run"
+    res = subprocess.run(
+        [sys.executable, str(train), "--preset", "smoke", "--run-dir", str(run_dir)],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "play_skills.py"), str(run_dir), "--seeds", "2", "--steps", "30"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env={**os.environ, "COLUMNS": "200"},
+    )
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    out = res.stdout
+    for z in range(2):
+        assert f"skill {z}" in out
+    assert "success" in out and "over" in out and "left" in out and "right" in out
+    eval_dir = run_dir / "eval"
+    for name in ("eval.rrd", "eval.png", "eval.json"):
+        assert (eval_dir / name).stat().st_size > 0
+    verify = subprocess.run(
+        [Path(sys.executable).with_name("rerun"), "rrd", "verify", eval_dir / "eval.rrd"], capture_output=True
+    )
+    assert verify.returncode == 0, verify.stderr
