@@ -161,7 +161,14 @@ def main(args: PlayArgs) -> dict:
 
     out_dir = Path(args.out_dir) if args.out_dir else _run_dir(ckpt_path) / "eval"
     out_dir.mkdir(parents=True, exist_ok=True)
-    boxes = scenario.boxes[:1] if scenario.boxes is not None else None
+    if scenario.boxes is not None:
+        boxes = scenario.boxes[:1]
+    else:  # random tiles: the boxes near any path
+        b = env.terrain.boxes
+        pts = r.xy.reshape(-1, 2)
+        reach = 0.5 * np.hypot(b[:, 3], b[:, 4]) + 0.5
+        near = np.linalg.norm(b[:, None, :2] - pts[None, :, :], axis=-1).min(axis=1) < reach
+        boxes = b[near]
     plot.plot_skill_trajectories(
         r.xy,
         r.yaw,
@@ -170,12 +177,18 @@ def main(args: PlayArgs) -> dict:
         title=f"{num_skills} skills x {args.seeds} seeds ({args.terrain})",
         path=out_dir / "eval.png",
     )
-    mode = "spawn" if args.spawn else "web" if args.web else "save"
-    rec = recording.open_recording(out_dir / "eval.rrd", mode=mode, open_browser=args.web)
-    terrain = env.terrain
-    recording.log_terrain(rec, terrain.vertices, terrain.faces, terrain.boxes)
-    visuals = recording.load_robot_visuals(env.robot.urdf_path, env.body_names) if args.robot else None
-    recording.log_skill_rollouts(rec, r, group_names=group_names, visuals=visuals)
+    rec = None
+    if _has_rerun():
+        mode = "spawn" if args.spawn else "web" if args.web else "save"
+        rec = recording.open_recording(out_dir / "eval.rrd", mode=mode, open_browser=args.web)
+        terrain = env.terrain
+        recording.log_terrain(rec, terrain.vertices, terrain.faces, terrain.boxes)
+        visuals = recording.load_robot_visuals(env.robot.urdf_path, env.body_names) if args.robot else None
+        recording.log_skill_rollouts(rec, r, group_names=group_names, visuals=visuals)
+    elif args.spawn or args.web:
+        raise ValueError("--spawn / --web need rerun-sdk (pip install rerun-sdk)")
+    else:
+        console.print("[yellow]rerun-sdk is not installed: no eval.rrd (the table, eval.png and eval.json follow)[/]")
 
     title = f"DOMiNiC skills on '{args.terrain}' (values: discounted return-to-go over visited states"
     title += ", % of the expert's v*)" if v_star is not None else "; no expert v* in this checkpoint)"
@@ -230,7 +243,8 @@ def main(args: PlayArgs) -> dict:
             )
         )
     (out_dir / "eval.json").write_text(json.dumps(report, indent=2))
-    console.print(f"wrote {out_dir / 'eval.rrd'}, {out_dir / 'eval.png'}, {out_dir / 'eval.json'}")
+    written = [out_dir / n for n in ("eval.rrd", "eval.png", "eval.json") if rec is not None or n != "eval.rrd"]
+    console.print("wrote " + ", ".join(str(w) for w in written))
     if args.web:
         console.print("the web viewer keeps serving the recording (Ctrl-C to stop)")
         try:
@@ -240,8 +254,15 @@ def main(args: PlayArgs) -> dict:
                 time.sleep(1.0)
         except KeyboardInterrupt:
             pass
-    recording.close_recording(rec)
+    if rec is not None:
+        recording.close_recording(rec)
     return report
+
+
+def _has_rerun() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("rerun") is not None
 
 
 def _finite_or_none(values) -> list:
