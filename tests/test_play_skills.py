@@ -111,6 +111,8 @@ def test_training_logger_writes_curves_and_skill_rollouts(tmp_path, eval_env):
         paths = entities[f"/topdown/skills/skill_{z}/path"]
         iterations = sorted(i for rb in paths for i in rb.column("iteration").to_pylist())
         assert iterations == [0, 2]
+        # ... also at time 0, so that the rollout's own timeline shows the latest paths beside the moving robots.
+        assert all(t == 0 for rb in paths for t in rb.column("time").cast("int64").to_pylist())
         assert f"/world/robots/skill_{z}/base_link" in entities
     fps = [v for rb in entities["/training/fps"] for v in rb.column("Scalars:scalars").to_pylist()]
     assert fps == [[100.0], [101.0], [102.0]]

@@ -181,11 +181,18 @@ def _time_indexes(times: np.ndarray, iteration: int | None):
 
 
 def _set_iteration(rec, iteration: int | None) -> bool:
-    """Data logged once per evaluation is static without an iteration, else at that iteration."""
+    """Data logged once per evaluation is static without an iteration, else at that iteration and at time 0 (so
+    that the ``time`` timeline shows the latest evaluation's paths too); :func:`_end_iteration` undoes the time."""
     if iteration is None:
         return True
     rec.set_time(ITERATION_TIMELINE, sequence=int(iteration))
+    rec.set_time(TIME_TIMELINE, duration=0.0)
     return False
+
+
+def _end_iteration(rec, iteration: int | None) -> None:
+    if iteration is not None:
+        rec.disable_timeline(TIME_TIMELINE)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -284,6 +291,7 @@ def log_targets(rec, targets, *, iteration: int | None = None, radius: float = 0
     )
     t3 = t if t.shape[1] == 3 else np.concatenate([t, np.zeros((len(t), 1))], axis=1)
     rec.log("world/targets", rr.Points3D(t3, radii=radius, colors=[(0, 0, 0)]), static=static)
+    _end_iteration(rec, iteration)
 
 
 def log_skill_trajectories(
@@ -362,6 +370,10 @@ def log_skill_trajectories(
             rr.LineStrips3D(list(path3), colors=[color], radii=0.01),
             static=static,
         )
+    _end_iteration(rec, iteration)
+    for s in range(num_skills):
+        color = skill_color_rgb(s)
+        base = f"topdown/skills/{skill_entity(s)}"
         # The base position of every seed over time: [T * E] points partitioned into T rows of E.
         rec.send_columns(
             f"{base}/base",
