@@ -20,9 +20,7 @@ Rerun's 2D views draw +y downwards (image convention). The top-down view stores 
 
 from __future__ import annotations
 
-import glob
 import os
-import sys
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -39,8 +37,6 @@ APPLICATION_ID: str = "dominic_newton"
 VIZ_MODES: tuple[str, ...] = ("save", "spawn", "web")
 """``save``: write the .rrd only (headless); ``spawn``: also stream to a native viewer; ``web``: also serve the
 web viewer on localhost."""
-
-SOLO12_URDF_SUFFIX = "cmeel.prefix/share/example-robot-data/robots/solo_description/robots/solo12.urdf"
 
 TIME_TIMELINE = "time"
 """Timeline of rollouts: seconds since the episode start."""
@@ -429,11 +425,10 @@ def log_training_metrics(rec, iteration: int, metrics: dict[str, float]) -> None
 
 
 def find_solo12_urdf() -> Path:
-    """Path of example-robot-data's solo12.urdf, searched on ``sys.path``."""
-    for p in sys.path:
-        for hit in glob.glob(os.path.join(p, SOLO12_URDF_SUFFIX)):
-            return Path(hit)
-    raise FileNotFoundError(f"{SOLO12_URDF_SUFFIX} not found on sys.path (is example-robot-data installed?)")
+    """Path of example-robot-data's solo12.urdf (the robot description's lookup on ``sys.path``)."""
+    from dominic_newton.robot import find_solo12_urdf as find
+
+    return Path(find())
 
 
 @dataclass(kw_only=True)
