@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dominic_newton.terrains import build_terrain, make_terrain_cfg
 from dominic_newton.viz import evaluation as ev
@@ -380,3 +382,30 @@ def test_flatten_metrics():
     assert make_training_logger("/nonexistent", "none", 5) is None
     with pytest.raises(ValueError, match="mode"):
         make_training_logger("/tmp", "browser", 5)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    bulge=st.floats(-2.0, 2.0).filter(lambda b: abs(b) > 0.8 or abs(b) < 0.6),
+    theta=st.floats(-np.pi, np.pi),
+    center=st.tuples(st.floats(-5, 5), st.floats(-5, 5)),
+    half_travel=st.floats(1.2, 3.0),
+)
+def test_classify_box_side_is_invariant_to_rotation_and_mirrors(bulge, theta, center, half_travel):
+    """A sine detour of amplitude `bulge` (left of the travel direction when > 0) around a 1.4 m box whose axes
+    follow the travel direction, the whole scene rotated by theta about the box centre."""
+    c, s = np.cos(theta), np.sin(theta)
+    rot = np.array([[c, -s], [s, c]])
+    u = np.linspace(0.0, 1.0, 120)
+    local = np.stack([-half_travel + 2 * half_travel * u, bulge * np.sin(np.pi * u)], axis=1)
+    xy = local @ rot.T + center
+    start, target = np.array([-half_travel, 0.0]) @ rot.T + center, np.array([half_travel, 0.0]) @ rot.T + center
+    side = ev.classify_box_side(xy, center, 1.4, start, target, box_yaw=theta)
+    expected = "over" if abs(bulge) < 0.6 else ("left" if bulge > 0 else "right")
+    assert side == expected
+    # Mirroring the path across the travel axis swaps left and right; reversing the travel keeps the world side
+    # but swaps left and right relative to the new direction.
+    mirrored = (local * [1.0, -1.0]) @ rot.T + center
+    swap = {"left": "right", "right": "left", "over": "over"}
+    assert ev.classify_box_side(mirrored, center, 1.4, start, target, box_yaw=theta) == swap[expected]
+    assert ev.classify_box_side(xy[::-1], center, 1.4, target, start, box_yaw=theta) == swap[expected]
