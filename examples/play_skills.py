@@ -169,16 +169,22 @@ def main(args: PlayArgs) -> dict:
         reach = 0.5 * np.hypot(b[:, 3], b[:, 4]) + 0.5
         near = np.linalg.norm(b[:, None, :2] - pts[None, :, :], axis=-1).min(axis=1) < reach
         boxes = b[near]
-    plot.plot_skill_trajectories(
-        r.xy,
-        r.yaw,
-        targets=r.target_xy,
-        boxes=boxes,
-        title=f"{num_skills} skills x {args.seeds} seeds ({args.terrain})",
-        path=out_dir / "eval.png",
-    )
+    written = []
+    if _has("matplotlib"):
+        plot.plot_skill_trajectories(
+            r.xy,
+            r.yaw,
+            targets=r.target_xy,
+            boxes=boxes,
+            title=f"{num_skills} skills x {args.seeds} seeds ({args.terrain})",
+            path=out_dir / "eval.png",
+        )
+        written.append(out_dir / "eval.png")
+    else:
+        console.print("[yellow]matplotlib is not installed: no eval.png[/]")
     rec = None
-    if _has_rerun():
+    if _has("rerun"):
+        written.append(out_dir / "eval.rrd")
         mode = "spawn" if args.spawn else "web" if args.web else "save"
         rec = recording.open_recording(out_dir / "eval.rrd", mode=mode, open_browser=args.web)
         terrain = env.terrain
@@ -188,7 +194,7 @@ def main(args: PlayArgs) -> dict:
     elif args.spawn or args.web:
         raise ValueError("--spawn / --web need rerun-sdk (pip install rerun-sdk)")
     else:
-        console.print("[yellow]rerun-sdk is not installed: no eval.rrd (the table, eval.png and eval.json follow)[/]")
+        console.print("[yellow]rerun-sdk is not installed: no eval.rrd[/]")
 
     title = f"DOMiNiC skills on '{args.terrain}' (values: discounted return-to-go over visited states"
     title += ", % of the expert's v*)" if v_star is not None else "; no expert v* in this checkpoint)"
@@ -243,7 +249,7 @@ def main(args: PlayArgs) -> dict:
             )
         )
     (out_dir / "eval.json").write_text(json.dumps(report, indent=2))
-    written = [out_dir / n for n in ("eval.rrd", "eval.png", "eval.json") if rec is not None or n != "eval.rrd"]
+    written.append(out_dir / "eval.json")
     console.print("wrote " + ", ".join(str(w) for w in written))
     if args.web:
         console.print("the web viewer keeps serving the recording (Ctrl-C to stop)")
@@ -259,10 +265,11 @@ def main(args: PlayArgs) -> dict:
     return report
 
 
-def _has_rerun() -> bool:
+def _has(module: str) -> bool:
+    """Whether an optional module is importable (the GPU host has neither rerun-sdk nor matplotlib)."""
     import importlib.util
 
-    return importlib.util.find_spec("rerun") is not None
+    return importlib.util.find_spec(module) is not None
 
 
 def _finite_or_none(values) -> list:
