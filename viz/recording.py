@@ -21,6 +21,7 @@ Rerun's 2D views draw +y downwards (image convention). The top-down view stores 
 from __future__ import annotations
 
 import os
+import sys
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -139,7 +140,9 @@ def open_recording(
     rec = rr.RecordingStream(application_id, recording_id=recording_id)
     sinks = [rr.FileSink(str(path))]
     if mode == "spawn":
-        rr.spawn(port=viewer_port, connect=False, recording=rec)
+        # The viewer binary of this environment, also when its bin/ is not on PATH (venv not activated).
+        exe = Path(sys.executable).with_name("rerun")
+        rr.spawn(port=viewer_port, connect=False, recording=rec, executable_path=str(exe) if exe.exists() else None)
         sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{viewer_port}/proxy"))
     elif mode == "web":
         sinks.append(rr.GrpcServerSink(port=viewer_port))
