@@ -186,7 +186,12 @@ def main(args: PlayArgs) -> dict:
     if _has("rerun"):
         written.append(out_dir / "eval.rrd")
         mode = "spawn" if args.spawn else "web" if args.web else "save"
-        rec = recording.open_recording(out_dir / "eval.rrd", mode=mode, open_browser=args.web)
+        pts = np.concatenate([r.xy.reshape(-1, 2), r.target_xy.reshape(-1, 2)])
+        if boxes is not None and len(boxes):
+            pts = np.concatenate([pts, evaluation.box_footprints(boxes).reshape(-1, 2)])
+        lo, hi = pts.min(axis=0) - 0.5, pts.max(axis=0) + 0.5
+        blueprint = recording.make_blueprint(group_names=group_names, topdown_bounds=tuple(zip(lo, hi, strict=True)))
+        rec = recording.open_recording(out_dir / "eval.rrd", mode=mode, open_browser=args.web, blueprint=blueprint)
         terrain = env.terrain
         recording.log_terrain(rec, terrain.vertices, terrain.faces, terrain.boxes)
         visuals = recording.load_robot_visuals(env.robot.urdf_path, env.body_names) if args.robot else None

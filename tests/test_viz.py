@@ -151,6 +151,8 @@ def test_robot_visuals_merge_fixed_links_through_joint_origin():
 def test_open_recording_rejects_bad_mode(tmp_path):
     with pytest.raises(ValueError, match="mode"):
         recording.open_recording(tmp_path / "x.rrd", mode="browser")
+    with pytest.raises(ValueError, match="topdown_bounds"):
+        recording.make_blueprint(topdown_bounds=((1.0, -1.0), (0.0, 1.0)))
 
 
 def test_trajectory_shape_errors(tmp_path):
@@ -392,12 +394,13 @@ def test_flatten_metrics():
     half_travel=st.floats(1.2, 3.0),
 )
 def test_classify_box_side_is_invariant_to_rotation_and_mirrors(bulge, theta, center, half_travel):
-    """A sine detour of amplitude `bulge` (left of the travel direction when > 0) around a 1.4 m box whose axes
-    follow the travel direction, the whole scene rotated by theta about the box centre."""
+    """A detour at lateral offset `bulge` (left of the travel direction when > 0) all along a 1.4 m box whose axes
+    follow the travel direction (|bulge| > 0.8 clears it, < 0.6 runs over it), the scene rotated by theta."""
     c, s = np.cos(theta), np.sin(theta)
     rot = np.array([[c, -s], [s, c]])
-    u = np.linspace(0.0, 1.0, 120)
-    local = np.stack([-half_travel + 2 * half_travel * u, bulge * np.sin(np.pi * u)], axis=1)
+    corners = np.array([[-half_travel, 0.0], [-0.9, bulge], [0.9, bulge], [half_travel, 0.0]])
+    u = np.linspace(0.0, 3.0, 150)
+    local = np.stack([np.interp(u, np.arange(4), corners[:, k]) for k in range(2)], axis=1)
     xy = local @ rot.T + center
     start, target = np.array([-half_travel, 0.0]) @ rot.T + center, np.array([half_travel, 0.0]) @ rot.T + center
     side = ev.classify_box_side(xy, center, 1.4, start, target, box_yaw=theta)

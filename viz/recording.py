@@ -72,14 +72,28 @@ TRAINING_PANELS: tuple[tuple[str, str], ...] = (
 """Training-tab panels: (entity under ``training/``, title); diversity and throughput panels are added to them."""
 
 
-def make_blueprint(*, training: bool = False, group_names: Sequence[str] = ("task", "regularizer", "style")):
+def make_blueprint(
+    *,
+    training: bool = False,
+    group_names: Sequence[str] = ("task", "regularizer", "style"),
+    topdown_bounds: tuple[tuple[float, float], tuple[float, float]] | None = None,
+):
     """The default layout: top-down view | (3D view over time series); with ``training`` a tab of training curves.
 
     Args:
         training: add a tab with the ``training/**`` curves.
         group_names: reward groups, one time-series tab each.
+        topdown_bounds: ((xmin, xmax), (ymin, ymax)) the top-down view frames at first (m, world frame); None
+            frames everything (the whole terrain).
     """
     import rerun.blueprint as rrb
+
+    bounds = None
+    if topdown_bounds is not None:
+        (x0, x1), (y0, y1) = topdown_bounds
+        if not (x0 < x1 and y0 < y1):
+            raise ValueError(f"topdown_bounds must be ((xmin, xmax), (ymin, ymax)), min < max; got {topdown_bounds}")
+        bounds = rrb.VisualBounds2D(x_range=[x0, x1], y_range=[-y1, -y0])  # screen y = -world y
 
     series = rrb.Tabs(
         rrb.TimeSeriesView(origin="series/target_distance", name="Distance to target [m]"),
@@ -87,7 +101,7 @@ def make_blueprint(*, training: bool = False, group_names: Sequence[str] = ("tas
         *[rrb.TimeSeriesView(origin=f"series/reward_{g}", name=f"Reward: {g}") for g in group_names],
     )
     skills = rrb.Horizontal(
-        rrb.Spatial2DView(origin="topdown", name="Top-down (x right, y up)"),
+        rrb.Spatial2DView(origin="topdown", name="Top-down (x right, y up)", visual_bounds=bounds),
         rrb.Vertical(rrb.Spatial3DView(origin="world", name="3D"), series, row_shares=[3, 2]),
         column_shares=[1, 1],
         name="Skills",
