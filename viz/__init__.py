@@ -5,5 +5,6 @@ Modules (import them explicitly; this package imports nothing, so env and learne
   - ``evaluation``: pure NumPy: box side (over / left / right), success, returns, psi diversity, the table.
   - ``plot``: the paper's top-down figure with matplotlib.
   - ``recording``: Rerun recordings (top-down 2D, 3D robot and terrain, time series) and their blueprint.
+  - ``rollout``: evaluation scenarios (the box, random tiles) and skill rollouts copied to the host once.
   - ``training``: the training logger plugged into the runner (``make_training_logger``).
 """
