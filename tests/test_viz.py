@@ -412,3 +412,23 @@ def test_classify_box_side_is_invariant_to_rotation_and_mirrors(bulge, theta, ce
     swap = {"left": "right", "right": "left", "over": "over"}
     assert ev.classify_box_side(mirrored, center, 1.4, start, target, box_yaw=theta) == swap[expected]
     assert ev.classify_box_side(xy[::-1], center, 1.4, target, start, box_yaw=theta) == swap[expected]
+
+
+def test_log_robot_poses_one_instant(tmp_path):
+    visuals = recording.load_robot_visuals(recording.find_solo12_urdf(), BODIES_MERGED_FEET)
+    body_q = np.zeros((len(BODIES_MERGED_FEET), 7), dtype=np.float32)
+    body_q[:, :3] = np.arange(len(BODIES_MERGED_FEET))[:, None] * [1.0, 2.0, 3.0]
+    body_q[:, 6] = 1.0
+    path = tmp_path / "robot.rrd"
+    rec = recording.open_recording(path)
+    recording.log_robot_meshes(rec, visuals, skill=1)
+    recording.log_robot(rec, visuals, body_q, skill=1, time=0.5)
+    with pytest.raises(ValueError, match="body_q"):
+        recording.log_robot(rec, visuals, body_q[:3], skill=1)
+    recording.close_recording(rec)
+    data = _read_rrd(path)
+    lower = BODIES_MERGED_FEET.index("solo/HR_LOWER_LEG")
+    for link in ("HR_LOWER_LEG", "HR_FOOT"):  # the foot rides on its shank's transform
+        poses = _column(data[f"/world/robots/skill_1/{link}"], "InstancePoses3D:translations")
+        np.testing.assert_allclose(poses, [[body_q[lower, :3]]])
+        assert [t.total_seconds() for t in _column(data[f"/world/robots/skill_1/{link}"], "time")] == [0.5]
