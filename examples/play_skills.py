@@ -204,6 +204,11 @@ def main(args: PlayArgs) -> dict:
     title = f"DOMiNiC skills on '{args.terrain}' (values: discounted return-to-go over visited states"
     title += ", % of the expert's v*)" if v_star is not None else "; no expert v* in this checkpoint)"
     console.print(evaluation.summary_table(rows, group_names, title=title))
+    if r.xy.shape[2] < env.max_episode_length:
+        console.print(
+            f"[yellow]--steps {r.xy.shape[2]} < the episode's {env.max_episode_length}: returns are truncated (and the "
+            f"task reward only comes in the last {env.cfg.task_window_s:g} s), so the % of v* reads low[/]"
+        )
     report = {
         "checkpoint": str(ckpt_path),
         "phase": algo.phase,
