@@ -61,10 +61,13 @@ class DominicCfg:
     """Discount of the successor features."""
     sf_lr: float = 1e-3
     """Adam learning rate of the successor-feature network."""
-    group_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    """Fixed weights w_j of the extrinsic advantages in the aggregate (paper: 1; the authors' code: 3.0 1.5 1.0)."""
-    intrinsic_weight: float = 1.0
-    """Fixed weight of the intrinsic advantage in the aggregate (paper: 1; the authors' code: 10)."""
+    group_weights: tuple[float, float, float] = (3.0, 1.5, 1.0)
+    """Fixed weights w_j of the extrinsic advantages in the aggregate,
+    a = c (1 - max_j sigma_j) a_i + sum_j w_j sigma_j a_e^j. Default: the authors' implementation (SPEC.md);
+    1 1 1 with --dominic.intrinsic-weight 1 is the paper's equation. They matter against the entropy bonus: every
+    stream's advantage is normalised to unit scale."""
+    intrinsic_weight: float = 10.0
+    """Fixed weight c of the intrinsic advantage in the aggregate (default: the authors' 10; the paper's eq.: 1)."""
     initial_state_buffer: int = 8192
     """Capacity of the ring buffer of initial-state observations used for psi^z = E[psi^z(s_0)]."""
 
@@ -133,7 +136,7 @@ class ScheduleCfg:
 class TrainCfg:
     """Train DOMiNiC skills for Solo12 local navigation (expert, warm start, diversity) in one run."""
 
-    preset: Literal["paper", "cpu", "smoke"] | None = None
+    preset: Literal["paper", "cpu", "smoke"] = "paper"
     """Base configuration that the other flags edit: 'paper' (SPEC.md: 4096 envs, 48 steps, 1000 expert + 800 warm
     start + 1200 diversity iterations), 'cpu' (about 10 min on 2 cores), 'smoke' (seconds, for tests). Default: 'paper'
     when CUDA is available, else 'cpu'."""
@@ -153,8 +156,13 @@ class TrainCfg:
     expert: str | None = None
     """Start from a saved expert checkpoint (e.g. <run>/checkpoints/expert.pt): skips phase 1, takes its networks,
     normaliser and v*."""
-    viz: Literal["none", "spawn", "web"] = "none"
-    """Live Rerun view of training: 'spawn' a viewer, serve a 'web' viewer, or 'none'."""
+    viz: Literal["none", "save", "spawn", "web"] = "none"
+    """Rerun view of training (dominic_newton.viz.training): 'save' <run-dir>/skills.rrd, also 'spawn' a viewer or
+    serve a 'web' viewer, or 'none'."""
+    torch_threads: int | None = None
+    """Torch CPU threads (torch.set_num_threads); None keeps torch's default. The cpu and smoke presets use 1: Warp's
+    CPU simulation and the learner take turns, the small matmuls gain little from a second thread, and an OpenMP
+    region stalls whenever another process holds one of the two cores (measured 2-4x slower updates)."""
     log_interval: int = 1
     """Print progress every this many iterations (metrics.jsonl always gets every iteration)."""
     dominic: DominicCfg = field(default_factory=DominicCfg)
@@ -226,8 +234,12 @@ class TrainCfg:
                 bad(f"schedule.{name.replace('_', '-')}", getattr(s, name), "an integer >= 0")
         if s.save_interval < 1:
             bad("schedule.save-interval", s.save_interval, "an integer >= 1")
+        if self.torch_threads is not None and self.torch_threads < 1:
+            bad("torch-threads", self.torch_threads, "an integer >= 1 (or None: torch's default)")
         if self.log_interval < 1:
             bad("log-interval", self.log_interval, "an integer >= 1")
+        if s.expert_iterations == 0 and self.expert is None and self.resume is None and s.total_iterations > 0:
+            bad("schedule.expert-iterations", 0, "an integer >= 1, or 0 with --expert PATH (v* comes from the expert)")
         if self.resume is not None and self.expert is not None:
             bad("expert", self.expert, "not together with --resume (a resumed run already has its expert)")
 
@@ -262,7 +274,7 @@ def paper_cfg() -> TrainCfg:
 def cpu_cfg() -> TrainCfg:
     """A run that finishes all three phases on 2 CPU cores in about 10 minutes and still shows returns rising:
     32 envs on flat ground, 24 steps per iteration."""
-    cfg = TrainCfg(preset="cpu", num_envs=32, terrain="flat")
+    cfg = TrainCfg(preset="cpu", num_envs=32, terrain="flat", torch_threads=1)
     cfg.schedule = ScheduleCfg(
         num_steps_per_env=24, expert_iterations=60, warm_start_iterations=20, diversity_iterations=40, save_interval=20
     )
@@ -272,7 +284,7 @@ def cpu_cfg() -> TrainCfg:
 
 def smoke_cfg() -> TrainCfg:
     """A couple of iterations of each phase with a handful of envs: for tests (seconds after Warp's kernel cache)."""
-    cfg = TrainCfg(preset="smoke", num_envs=4, terrain="flat")
+    cfg = TrainCfg(preset="smoke", num_envs=4, terrain="flat", torch_threads=1)
     cfg.schedule = ScheduleCfg(
         num_steps_per_env=8, expert_iterations=2, warm_start_iterations=1, diversity_iterations=2, save_interval=2
     )

@@ -189,3 +189,39 @@ def test_intrinsic_reward_uses_stored_features(intrinsic):
     r = alg.intrinsic_reward(t([[-1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]), torch.tensor([0, 1]))
     scale = 1.0 - (1.0 / 2.0) ** 3 if intrinsic == "vdw" else 1.0
     np.testing.assert_allclose(r.numpy(), [scale, -scale], rtol=1e-6)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@pytest.mark.parametrize("skill_assignment", ["fixed", "resample"])
+def test_rollout_and_update_have_no_host_sync_on_cuda(skill_assignment):
+    """act / process_env_step / compute_returns / update in every phase without one device-to-host synchronisation."""
+    dev = torch.device("cuda:0")
+    n, steps, length = 64, 8, 5
+    alg = DominicPPO(
+        num_obs=length + 1, num_actions=2, num_groups=3, feature_dim=3, num_envs=n, num_steps=steps,
+        dominic=DominicCfg(num_skills=4, skill_assignment=skill_assignment), ppo=PPOCfg(num_minibatches=4),
+        network=NetworkCfg(hidden=(32, 32)), device=dev,
+    )  # fmt: skip
+    eye, f = torch.eye(length + 1, device=dev), torch.randn(length + 1, 3, device=dev)
+    pos = torch.zeros(n, dtype=torch.long, device=dev)
+    obs = eye[pos]
+    for phase in ("expert", "warm_start", "diversity"):
+        alg.phase = phase
+        if phase == "warm_start":
+            alg.finish_expert()
+        torch.cuda.synchronize()
+        torch.cuda.set_sync_debug_mode("error")
+        try:
+            for _ in range(steps):
+                alg.act(obs)
+                nxt = pos + 1
+                dones = nxt == length
+                rewards = torch.rand(n, 3, device=dev)
+                pos = torch.where(dones, torch.zeros_like(nxt), nxt)
+                obs = eye[pos]
+                alg.process_env_step(rewards, dones, {"features": f[nxt]})
+            alg.compute_returns(obs)
+            stats = alg.update()
+        finally:
+            torch.cuda.set_sync_debug_mode(0)
+        assert all(torch.isfinite(v).all() for v in stats.values())

@@ -106,7 +106,8 @@ class GaussianPolicy(nn.Module):
     def distribution(self, obs: torch.Tensor, skill: torch.Tensor) -> torch.distributions.Normal:
         """The action distribution pi^z(.|s) for normalised observations [B, D] and skills [B]."""
         mean = self.mean_net(obs, skill)[:, 0]
-        return torch.distributions.Normal(mean, self.log_std.exp().expand_as(mean))
+        # validate_args=False: argument validation would sync with the host on every call.
+        return torch.distributions.Normal(mean, self.log_std.exp().expand_as(mean), validate_args=False)
 
 
 class DominicNetworks(nn.Module):

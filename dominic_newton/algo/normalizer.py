@@ -30,7 +30,7 @@ class EmpiricalNormalizer(nn.Module):
     @torch.no_grad()
     def update(self, x: torch.Tensor) -> None:
         """Fold a batch x [B, D] into the running statistics (no host sync)."""
-        batch_count = torch.tensor(float(x.shape[0]), dtype=torch.float64, device=x.device)
+        batch_count = float(x.shape[0])
         batch_mean = x.mean(dim=0)
         batch_var = x.var(dim=0, unbiased=False)
         total = self.count + batch_count

@@ -87,7 +87,7 @@ class DominicPPO:
         num_steps: rollout length T.
         dominic, ppo, network: configuration.
         device: torch device.
-        seed: seeds the initial weights and the algorithm's own generator (skill resampling, minibatches).
+        seed: seeds the initial weights and the algorithm's own device generator (skill resampling, minibatches).
     """
 
     def __init__(
@@ -142,7 +142,6 @@ class DominicPPO:
         )
         self.initial_states = InitialStateBuffer(dominic.initial_state_buffer, num_obs, self.device)
         self.generator = torch.Generator(device=self.device).manual_seed(seed + 1)
-        self.cpu_generator = torch.Generator().manual_seed(seed + 2)
         self.reset_skills()
 
     # -- construction --------------------------------------------------------------------------------------------
@@ -269,7 +268,7 @@ class DominicPPO:
         stats = dict(surrogate=zero, entropy=zero, value=torch.zeros(m + 1, device=self.device), sf=zero, lagrange=zero)
         num_updates = 0
         for _ in range(p.num_epochs):
-            for idx in s.minibatch_indices(p.num_minibatches, self.cpu_generator):
+            for idx in s.minibatch_indices(p.num_minibatches, self.generator):
                 x, z = obs[idx], skills[idx]
                 adv = advantages[idx]
                 sigma = self.sigma_mu()[:, z].T  # [B, m]: sigma(mu^{j, z(b)})
@@ -390,7 +389,6 @@ class DominicPPO:
             psi=self.psi.clone(),
             initial_states=self.initial_states.state_dict(),
             generator=self.generator.get_state(),
-            cpu_generator=self.cpu_generator.get_state(),
             phase=self.phase,
         )
 
@@ -413,5 +411,4 @@ class DominicPPO:
         self.initial_states.load_state_dict(state["initial_states"])
         if optimizers:
             self.generator.set_state(state["generator"])
-            self.cpu_generator.set_state(state["cpu_generator"])
         self.phase = state["phase"]

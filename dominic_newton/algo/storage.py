@@ -96,9 +96,10 @@ class RolloutStorage:
     def minibatch_indices(
         self, num_minibatches: int, generator: torch.Generator | None = None
     ) -> Iterator[torch.Tensor]:
-        """A random permutation of the T * N samples cut into ``num_minibatches`` index tensors."""
+        """A random permutation of the T * N samples cut into ``num_minibatches`` index tensors (``generator`` on the
+        storage's device)."""
         total = self.num_steps * self.num_envs
-        perm = torch.randperm(total, generator=generator, device="cpu").to(self.device)
+        perm = torch.randperm(total, generator=generator, device=self.device)
         size = total // num_minibatches
         for i in range(num_minibatches):
             yield perm[i * size : (i + 1) * size]

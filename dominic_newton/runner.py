@@ -1,0 +1,431 @@
+"""The training runner: owns the loop over iterations and phases, the logs and the checkpoints (rsl_rl style).
+
+One iteration: ``num_steps_per_env`` env steps in every env (``act`` / ``env.step`` / ``process_env_step``), then
+``compute_returns`` and ``update``. Statistics stay on the device and are read once per iteration.
+
+Run directory:
+  - ``config.yaml``: the resolved ``TrainCfg``.
+  - ``metrics.jsonl``: one JSON object per iteration (see ``Runner.learn``).
+  - ``checkpoints/``: ``model_<iteration>.pt`` every ``save_interval`` iterations and at each phase end,
+    ``expert.pt`` at the end of the expert phase, ``latest.pt`` always the newest; each written to a temporary file and
+    renamed (atomic). A checkpoint's ``iteration`` is the number of completed iterations, i.e. the next one to run.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import random
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+
+from .algo.ppo import DominicPPO, Phase
+from .train_cfg import TrainCfg, cfg_from_dict, cfg_to_dict
+
+__all__ = ["Runner", "ProgressDisplay", "load_checkpoint", "resolve_checkpoint", "CHECKPOINT_VERSION"]
+
+CHECKPOINT_VERSION = 1
+OnIteration = Callable[["Runner", int, dict], None]
+
+
+def resolve_checkpoint(path: str | os.PathLike) -> Path:
+    """A checkpoint file, or a run directory (its checkpoints/latest.pt)."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "checkpoints" / "latest.pt" if (p / "checkpoints").is_dir() else p / "latest.pt"
+    if not p.is_file():
+        raise FileNotFoundError(f"no checkpoint at {p}")
+    return p
+
+
+def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
+    """Load a checkpoint written by ``Runner.save`` (our own files: numpy / python RNG states need full unpickling)."""
+    ckpt = torch.load(resolve_checkpoint(path), map_location=map_location, weights_only=False)
+    if ckpt.get("version") != CHECKPOINT_VERSION:
+        raise ValueError(f"{path}: checkpoint version {ckpt.get('version')!r}, expected {CHECKPOINT_VERSION}")
+    return ckpt
+
+
+def checkpoint_cfg(path: str | os.PathLike) -> TrainCfg:
+    """The resolved configuration saved in a checkpoint."""
+    return cfg_from_dict(load_checkpoint(path)["cfg"])
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def make_env(cfg: TrainCfg, device: str):
+    """Build the LocalNavEnv of a training config (imported here: the learner itself never needs Newton)."""
+    from .env import LocalNavEnv, LocalNavEnvCfg
+
+    env_cfg = LocalNavEnvCfg(num_envs=cfg.num_envs, terrain=cfg.terrain, features=cfg.dominic.features, seed=cfg.seed)
+    return LocalNavEnv(env_cfg, device=device)
+
+
+class Runner:
+    """Trains DOMiNiC through its three phases on one environment.
+
+    Args:
+        cfg: the resolved training configuration (``cfg.validate()`` is called).
+        env: an already built environment with the LocalNavEnv interface; built from ``cfg`` if None.
+        device: overrides ``cfg.device``; default cuda:0 when available, else cpu.
+        on_iteration: optional callback ``on_iteration(runner, iteration, metrics)`` after each iteration (the viewer's
+            hook); ``iteration`` is the index of the iteration just finished, ``metrics`` its metrics.jsonl record.
+        display: show the rich progress display.
+    """
+
+    def __init__(
+        self,
+        cfg: TrainCfg,
+        *,
+        env: Any = None,
+        device: str | None = None,
+        on_iteration: OnIteration | None = None,
+        display: bool = True,
+    ):
+        cfg.validate()
+        self.cfg = cfg
+        device = device or cfg.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
+        self.device = torch.device(device)
+        if cfg.torch_threads is not None:
+            torch.set_num_threads(cfg.torch_threads)
+        seed_everything(cfg.seed)
+        self.env = env if env is not None else make_env(cfg, device)
+        e = self.env
+        self.group_names = tuple(getattr(e, "reward_group_names", ("task", "regularizer", "style")))
+        self.alg = DominicPPO(
+            num_obs=e.num_obs,
+            num_actions=e.num_actions,
+            num_groups=e.num_reward_groups,
+            feature_dim=e.feature_dim,
+            num_envs=e.num_envs,
+            num_steps=cfg.schedule.num_steps_per_env,
+            dominic=cfg.dominic,
+            ppo=cfg.ppo,
+            network=cfg.network,
+            device=self.device,
+            seed=cfg.seed,
+        )
+        stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
+        self.run_dir = Path(cfg.run_dir) if cfg.run_dir else Path("runs") / stamp
+        self.checkpoint_dir = self.run_dir / "checkpoints"
+        self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
+        with open(self.run_dir / "config.yaml", "w") as f:
+            yaml.safe_dump(cfg_to_dict(cfg), f, sort_keys=False)
+        self.metrics_path = self.run_dir / "metrics.jsonl"
+        self.iteration = 0
+        self.on_iteration = on_iteration
+        self.display = ProgressDisplay(self) if display else None
+        self.last_metrics: dict | None = None
+
+    # -- schedule ------------------------------------------------------------------------------------------------
+    @property
+    def total_iterations(self) -> int:
+        return self.cfg.schedule.total_iterations
+
+    def phase_at(self, iteration: int) -> Phase:
+        """The phase of iteration ``iteration`` (0-based): expert, then warm start, then diversity."""
+        s = self.cfg.schedule
+        if iteration < s.expert_iterations:
+            return "expert"
+        if iteration < s.expert_iterations + s.warm_start_iterations:
+            return "warm_start"
+        return "diversity"
+
+    def phase_end(self, phase: Phase) -> int:
+        """Number of completed iterations at the end of ``phase``."""
+        s = self.cfg.schedule
+        ends = dict(
+            expert=s.expert_iterations,
+            warm_start=s.expert_iterations + s.warm_start_iterations,
+            diversity=s.total_iterations,
+        )
+        return ends[phase]
+
+    def _enter_phase(self, phase: Phase) -> None:
+        alg = self.alg
+        if phase != "expert":
+            if not alg.v_star_set:
+                alg.finish_expert()
+            if self.cfg.schedule.reinit_after_expert and not alg.reinit_done:
+                alg.reinitialize_networks()
+        alg.phase = phase
+
+    # -- checkpoints ------------------------------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        rng = dict(torch=torch.get_rng_state(), numpy=np.random.get_state(), python=random.getstate())
+        if torch.cuda.is_available():
+            rng["cuda"] = torch.cuda.get_rng_state_all()
+        return dict(
+            version=CHECKPOINT_VERSION,
+            iteration=self.iteration,
+            phase=self.phase_at(self.iteration) if self.iteration < self.total_iterations else "done",
+            cfg=cfg_to_dict(self.cfg),
+            alg=self.alg.state_dict(),
+            rng=rng,
+            group_names=list(self.group_names),
+        )
+
+    def save(self, name: str | None = None) -> Path:
+        """Write ``checkpoints/<name>`` (default ``model_<iteration>.pt``) atomically and update ``latest.pt``."""
+        state = self.state_dict()
+        name = name or f"model_{self.iteration:06d}.pt"
+        path = self.checkpoint_dir / name
+        for target in (path, self.checkpoint_dir / "latest.pt"):
+            tmp = target.with_name(target.name + ".tmp")
+            torch.save(state, tmp)
+            os.replace(tmp, target)
+        return path
+
+    def load(self, path: str | os.PathLike) -> None:
+        """Resume: networks, masks, optimisers, mu, vbar, psi, v*, normaliser, RNG states, iteration and phase."""
+        ckpt = load_checkpoint(path, map_location=self.device)
+        self.alg.load_state_dict(ckpt["alg"])
+        self.iteration = int(ckpt["iteration"])
+        rng = ckpt["rng"]
+        torch.set_rng_state(rng["torch"].cpu())
+        np.random.set_state(rng["numpy"])
+        random.setstate(rng["python"])
+        if "cuda" in rng and torch.cuda.is_available() and len(rng["cuda"]) == torch.cuda.device_count():
+            torch.cuda.set_rng_state_all([s.cpu() for s in rng["cuda"]])
+        if self.iteration < self.total_iterations:
+            self.alg.phase = self.phase_at(self.iteration)
+
+    def load_expert(self, path: str | os.PathLike) -> None:
+        """Start from a saved expert: its networks, normaliser, moving averages and v*; phase 1 is skipped."""
+        ckpt = load_checkpoint(path, map_location=self.device)
+        self.alg.load_state_dict(ckpt["alg"])
+        if not self.alg.v_star_set:
+            self.alg.finish_expert()
+        self.iteration = self.cfg.schedule.expert_iterations
+
+    # -- the loop -----------------------------------------------------------------------------------------------
+    def learn(self) -> None:
+        """Run the remaining iterations of all phases. Ctrl-C saves a checkpoint and re-raises KeyboardInterrupt."""
+        env, alg = self.env, self.alg
+        n, m = env.num_envs, alg.num_groups
+        dev = self.device
+        obs = env.reset()
+        alg.reset_skills()
+        ep_return = torch.zeros(n, m, device=dev)
+        start_time = time.perf_counter()
+        if self.display is not None:
+            self.display.start()
+        try:
+            while self.iteration < self.total_iterations:
+                it = self.iteration
+                phase = self.phase_at(it)
+                self._enter_phase(phase)
+                t0 = time.perf_counter()
+                ep_sum = torch.zeros(m, device=dev)
+                ep_count = torch.zeros((), device=dev)
+                final_dist = torch.zeros((), device=dev)
+                successes = torch.zeros((), device=dev)
+                reward_sum = torch.zeros(m, device=dev)
+                for _ in range(self.cfg.schedule.num_steps_per_env):
+                    actions = alg.act(obs)
+                    obs, rewards, dones, info = env.step(actions)
+                    alg.process_env_step(rewards, dones, info)
+                    # Episode statistics, on the device: returns of the episodes that ended at this step.
+                    ep_return += rewards
+                    done_f = dones.float()
+                    ep_sum += (ep_return * done_f[:, None]).sum(dim=0)
+                    ep_count += done_f.sum()
+                    dist = info["target_distance"]
+                    final_dist += (dist * done_f).sum()
+                    successes += ((dist < 0.25).float() * done_f).sum()
+                    reward_sum += rewards.mean(dim=0)
+                    ep_return *= 1.0 - done_f[:, None]
+                t1 = time.perf_counter()
+                alg.compute_returns(obs)
+                stats = alg.update()
+                self.iteration = it + 1
+                metrics = self._metrics(
+                    it, phase, stats, ep_sum, ep_count, final_dist, successes, reward_sum, t0, t1, start_time
+                )
+                with open(self.metrics_path, "a") as f:
+                    f.write(json.dumps(metrics) + "\n")
+                self.last_metrics = metrics
+                if self.display is not None and (
+                    it % self.cfg.log_interval == 0 or self.iteration == self.total_iterations
+                ):
+                    self.display.update(metrics)
+                if self.on_iteration is not None:
+                    self.on_iteration(self, it, metrics)
+                if phase == "expert" and self.iteration == self.phase_end("expert"):
+                    alg.finish_expert()  # v*_j from the expert's moving averages
+                    self.save("expert.pt")
+                if self.iteration % self.cfg.schedule.save_interval == 0 or self.iteration == self.phase_end(phase):
+                    self.save()
+        except KeyboardInterrupt:
+            path = self.save()
+            if self.display is not None:
+                self.display.stop()
+            print(f"interrupted: saved {path} (iteration {self.iteration})", file=sys.stderr)
+            raise
+        if self.display is not None:
+            self.display.stop()
+
+    def _metrics(self, it, phase, stats, ep_sum, ep_count, final_dist, successes, reward_sum, t0, t1, start_time):
+        """One host read of every statistic; returns the metrics.jsonl record."""
+        alg = self.alg
+        steps = self.cfg.schedule.num_steps_per_env
+        flat = {
+            "ep_sum": ep_sum,
+            "ep_count": ep_count,
+            "final_dist": final_dist,
+            "successes": successes,
+            "reward_sum": reward_sum,
+            "psi": alg.psi,
+            "v_star": alg.v_star,
+            **stats,
+        }
+        names, sizes, parts = [], [], []
+        for k, v in flat.items():
+            v = v.detach().float().reshape(-1)
+            names.append(k)
+            sizes.append(v.numel())
+            parts.append(v)
+        values = torch.cat(parts).tolist()  # the one host sync of the iteration
+        host, i = {}, 0
+        for k, size in zip(names, sizes, strict=True):
+            host[k] = values[i : i + size]
+            i += size
+        t2 = time.perf_counter()
+        g = self.group_names
+        count = host["ep_count"][0]
+
+        def per_group(xs):
+            return {name: _finite(x) for name, x in zip(g, xs, strict=True)}
+
+        value_losses = host["value"]
+        return {
+            "iteration": it,
+            "phase": phase,
+            "env_steps": (it + 1) * steps * self.env.num_envs,
+            "env_steps_per_s": steps * self.env.num_envs / max(t2 - t0, 1e-9),
+            "collection_s": t1 - t0,
+            "learn_s": t2 - t1,
+            "elapsed_s": t2 - start_time,
+            "episodes": int(count),
+            "mean_return": per_group([s / count for s in host["ep_sum"]]) if count > 0 else None,
+            "mean_reward": per_group([s / steps for s in host["reward_sum"]]),
+            "success_rate": host["successes"][0] / count if count > 0 else None,
+            "final_distance": host["final_dist"][0] / count if count > 0 else None,
+            "constraint": per_group(host["constraint"]) if alg.v_star_set else None,
+            "constraint_min": per_group(host["constraint_min"]) if alg.v_star_set else None,
+            "sigma_mu": per_group(host["sigma_mu"]),
+            "vbar": per_group(host["vbar"]),
+            "v_star": per_group(host["v_star"]) if alg.v_star_set else None,
+            "diversity": host["diversity"][0] if phase != "expert" else None,
+            "intrinsic_reward": host["intrinsic_reward"][0],
+            "psi": [host["psi"][z * alg.feature_dim : (z + 1) * alg.feature_dim] for z in range(alg.num_skills)],
+            "action_std": host["action_std"][0],
+            "losses": {
+                "surrogate": host["surrogate"][0],
+                "entropy": host["entropy"][0],
+                **{f"value_{name}": value_losses[j] for j, name in enumerate(g)},
+                "value_intrinsic": value_losses[len(g)],
+                "sf": host["sf"][0],
+                "lagrange": host["lagrange"][0],
+            },
+        }
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+class ProgressDisplay:
+    """Rich progress: a bar over all iterations and a table of the latest metrics (a plain line per update when the
+    output is not a terminal, e.g. in CI logs)."""
+
+    def __init__(self, runner: Runner):
+        from rich.console import Console
+
+        self.runner = runner
+        self.console = Console(stderr=False)
+        self.live = None
+
+    def start(self) -> None:
+        if not self.console.is_terminal:
+            return
+        from rich.live import Live
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        self.progress = Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+        )
+        self.task = self.progress.add_task(
+            "training", total=self.runner.total_iterations, completed=self.runner.iteration
+        )
+        self.live = Live(self.progress, console=self.console, refresh_per_second=4)
+        self.live.start()
+
+    def stop(self) -> None:
+        if self.live is not None:
+            self.live.stop()
+            self.live = None
+
+    @staticmethod
+    def _fmt(d: dict | None, digits: int = 2) -> str:
+        if d is None:
+            return "-"
+        return " ".join("-" if v is None else f"{v:.{digits}f}" for v in d.values())
+
+    def update(self, m: dict) -> None:
+        div = "-" if m["diversity"] is None else f"{m['diversity']:.3f}"
+        if self.live is None:
+            self.console.print(
+                f"it {m['iteration']:5d} {m['phase']:<10} {m['env_steps_per_s']:9.0f} steps/s | return "
+                f"{self._fmt(m['mean_return'])} | v/(a v*) {self._fmt(m['constraint'])} | sigma(mu) "
+                f"{self._fmt(m['sigma_mu'])} | diversity {div}",
+                highlight=False,
+                soft_wrap=True,
+            )
+            return
+        from rich.console import Group
+        from rich.table import Table
+
+        table = Table(show_header=True, header_style="bold", box=None)
+        for col in ("iteration", "phase", "steps/s", "group", "return", "reward/step", "v/(a v*)", "sigma(mu)"):
+            table.add_column(col, justify="right")
+        groups = list(m["sigma_mu"].keys())
+        for j, g in enumerate(groups):
+            row0 = (str(m["iteration"]), m["phase"], f"{m['env_steps_per_s']:.0f}") if j == 0 else ("", "", "")
+
+            def get(key, g=g):
+                d = m[key]
+                return "-" if d is None or d[g] is None else f"{d[g]:.3f}"
+
+            table.add_row(*row0, g, get("mean_return"), get("mean_reward"), get("constraint"), get("sigma_mu"))
+        success = "-" if m["success_rate"] is None else f"{m['success_rate']:.2f}"
+        extra = (
+            f"diversity {div}   episodes {m['episodes']}   success {success}   "
+            f"entropy {m['losses']['entropy']:.2f}   sf loss {m['losses']['sf']:.4f}"
+        )
+        self.progress.update(self.task, completed=m["iteration"] + 1)
+        self.live.update(Group(self.progress, table, extra))

@@ -1,0 +1,101 @@
+"""Train DOMiNiC skills for Solo12 local navigation: expert, warm start and diversity phases in one run.
+
+Examples:
+  python examples/train_solo.py                                  # paper preset on cuda:0, else the cpu preset
+  python examples/train_solo.py --preset smoke --run-dir /tmp/smoke
+  python examples/train_solo.py --dominic.alpha 0.9 0.8 0.5 --dominic.intrinsic vdw --dominic.l0 2.0
+  python examples/train_solo.py --resume runs/<stamp>            # continue a run from its latest checkpoint
+  python examples/train_solo.py --expert runs/<stamp>/checkpoints/expert.pt   # skip phase 1
+
+The run directory holds config.yaml, metrics.jsonl (one line per iteration) and checkpoints/; Ctrl-C saves a
+checkpoint first.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import torch
+import tyro
+
+from dominic_newton.train_cfg import PRESETS, TrainCfg
+
+PROG = "train_solo.py"
+
+
+def _fail(message: str) -> int:
+    print(f"{PROG}: error: {message}", file=sys.stderr)
+    return 2
+
+
+def parse_cfg(argv: list[str]) -> TrainCfg:
+    """Resolve the configuration: a preset (or a resumed run's saved config) edited by the command-line flags."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--preset", default=None)
+    pre.add_argument("--resume", default=None)
+    known, _ = pre.parse_known_args(argv)
+    if known.resume is not None and known.preset is None:
+        from dominic_newton.runner import checkpoint_cfg, resolve_checkpoint
+
+        try:
+            ckpt = resolve_checkpoint(known.resume)
+        except FileNotFoundError as e:
+            raise ValueError(f"--resume: {e}") from None
+        base = checkpoint_cfg(ckpt)
+        base.run_dir = str(ckpt.parent.parent) if ckpt.parent.name == "checkpoints" else base.run_dir
+    else:
+        preset = known.preset if known.preset in PRESETS else ("paper" if torch.cuda.is_available() else "cpu")
+        base = PRESETS[preset]()
+    # tyro documents every field in --help and rejects unknown choices (intrinsic, features, preset, ...) itself.
+    return tyro.cli(TrainCfg, args=argv, default=base, prog=PROG, description=__doc__)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        cfg = parse_cfg(argv)
+        cfg.validate()
+        if cfg.resume is not None:
+            from dominic_newton.runner import resolve_checkpoint
+
+            try:
+                resolve_checkpoint(cfg.resume)
+            except FileNotFoundError as e:
+                raise ValueError(f"--resume: {e}") from None
+        if cfg.expert is not None and not Path(cfg.expert).is_file():
+            raise ValueError(f"--expert: no checkpoint file at {cfg.expert}")
+    except ValueError as e:
+        return _fail(str(e))
+
+    on_iteration = None
+    if cfg.viz != "none":
+        try:
+            from dominic_newton.viz import training as viz_training
+        except ImportError as e:
+            return _fail(f"--viz {cfg.viz}: the training viewer (dominic_newton.viz.training) is not available ({e})")
+        on_iteration = viz_training.make_on_iteration(cfg.viz, cfg)
+
+    from dominic_newton.runner import Runner
+
+    runner = Runner(cfg, on_iteration=on_iteration)
+    if cfg.resume is not None:
+        runner.load(cfg.resume)
+    elif cfg.expert is not None:
+        runner.load_expert(cfg.expert)
+    print(
+        f"{PROG}: run dir {runner.run_dir} | device {runner.device} | preset {cfg.preset} | {cfg.num_envs} envs | "
+        f"iteration {runner.iteration} / {runner.total_iterations}",
+        flush=True,
+    )
+    try:
+        runner.learn()
+    except KeyboardInterrupt:
+        return 130
+    print(f"{PROG}: done, checkpoints in {runner.checkpoint_dir}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

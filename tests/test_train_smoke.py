@@ -1,0 +1,139 @@
+"""The user-visible command: ``python examples/train_solo.py --preset smoke`` on the real environment (CPU)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from dominic_newton.runner import Runner, load_checkpoint
+from dominic_newton.train_cfg import smoke_cfg
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "examples" / "train_solo.py"
+
+
+def train(*args, timeout=600):
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.run(
+        [sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT, env=env
+    )
+
+
+def records(run_dir: Path) -> list[dict]:
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("smoke") / "run"
+    proc = train("--preset", "smoke", "--run-dir", str(run_dir))
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return run_dir, proc
+
+
+def test_smoke_runs_all_three_phases_and_writes_the_run_dir(smoke_run):
+    run_dir, proc = smoke_run
+    cfg = smoke_cfg()
+    recs = records(run_dir)
+    s = cfg.schedule
+    expected = ["expert"] * s.expert_iterations + ["warm_start"] * s.warm_start_iterations
+    expected += ["diversity"] * s.diversity_iterations
+    assert [r["phase"] for r in recs] == expected
+    assert [r["iteration"] for r in recs] == list(range(len(expected)))
+    for r in recs:
+        assert r["env_steps_per_s"] > 0
+        assert set(r["sigma_mu"]) == {"task", "regularizer", "style"}
+        assert all(v == v for v in r["losses"].values())  # finite, not NaN
+    assert recs[0]["constraint"] is None and recs[-1]["constraint"] is not None
+    assert all(v == 1.0 for v in recs[s.expert_iterations]["sigma_mu"].values())  # warm start: forced to 1
+    assert recs[-1]["diversity"] is not None and recs[-1]["v_star"] is not None
+    assert (run_dir / "config.yaml").is_file()
+    assert "diversity" in proc.stdout  # the progress display
+
+
+def test_checkpoint_loads_with_everything(smoke_run):
+    run_dir, _ = smoke_run
+    ckpt_dir = run_dir / "checkpoints"
+    assert not list(ckpt_dir.glob("*.tmp"))
+    total = smoke_cfg().schedule.total_iterations
+    latest = load_checkpoint(ckpt_dir / "latest.pt")
+    assert latest["iteration"] == total and latest["phase"] == "done"
+    alg = latest["alg"]
+    for key in ("nets", "normalizer", "optimizer", "sf_optimizer", "mu", "mu_optimizer", "vbar", "psi", "v_star"):
+        assert key in alg, key
+    assert alg["v_star_set"] and alg["phase"] == "diversity"
+    assert any(k.endswith("mask_0") for k in alg["nets"])
+    assert set(latest["rng"]) >= {"torch", "numpy", "python"}
+    expert = load_checkpoint(ckpt_dir / "expert.pt")
+    assert expert["iteration"] == smoke_cfg().schedule.expert_iterations and expert["alg"]["v_star_set"]
+    assert torch.equal(expert["alg"]["v_star"], latest["alg"]["v_star"])  # v* fixed after the expert
+
+
+def test_resume_continues_from_the_checkpoint_iteration(smoke_run):
+    run_dir, _ = smoke_run
+    before = len(records(run_dir))
+    ckpt = run_dir / "checkpoints" / "model_000003.pt"
+    assert load_checkpoint(ckpt)["iteration"] == 3
+    proc = train("--resume", str(ckpt))
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    new = records(run_dir)[before:]
+    total = smoke_cfg().schedule.total_iterations
+    assert [r["iteration"] for r in new] == list(range(3, total))
+    assert all(r["phase"] == "diversity" for r in new)
+    assert load_checkpoint(run_dir / "checkpoints" / "latest.pt")["iteration"] == total
+
+
+def test_start_from_saved_expert_skips_phase_one(smoke_run, tmp_path):
+    run_dir, _ = smoke_run
+    out = tmp_path / "from_expert"
+    proc = train("--preset", "smoke", "--run-dir", str(out), "--expert", str(run_dir / "checkpoints" / "expert.pt"))
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    recs = records(out)
+    assert recs[0]["iteration"] == smoke_cfg().schedule.expert_iterations and recs[0]["phase"] == "warm_start"
+    expert_v = load_checkpoint(run_dir / "checkpoints" / "expert.pt")["alg"]["v_star"]
+    assert torch.allclose(load_checkpoint(out / "checkpoints" / "latest.pt")["alg"]["v_star"], expert_v)
+
+
+@pytest.mark.parametrize(
+    "args,flag",
+    [
+        (["--dominic.alpha", "0.9", "0.0", "0.7"], "--dominic.alpha"),
+        (["--dominic.alpha", "0.9", "1.5", "0.7"], "--dominic.alpha"),
+        (["--dominic.l0", "0"], "--dominic.l0"),
+        (["--dominic.num-skills", "1"], "--dominic.num-skills"),
+        (["--num-envs", "0"], "--num-envs"),
+        (["--device", "tpu"], "--device"),
+    ],
+)
+def test_invalid_values_exit_2_with_one_line_before_building(args, flag):
+    t0 = time.perf_counter()
+    proc = train("--preset", "smoke", *args, timeout=120)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and flag in lines[0] and "allowed" in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
+    assert time.perf_counter() - t0 < 60  # nothing was built
+
+
+def test_ctrl_c_saves_a_checkpoint(tmp_path):
+    cfg = smoke_cfg()
+    cfg.run_dir = str(tmp_path / "interrupted")
+    seen = []
+
+    def hook(runner, iteration, metrics):
+        seen.append((iteration, metrics["phase"]))
+        if iteration == 1:
+            raise KeyboardInterrupt
+
+    runner = Runner(cfg, on_iteration=hook, display=False)
+    with pytest.raises(KeyboardInterrupt):
+        runner.learn()
+    assert seen == [(0, "expert"), (1, "expert")]
+    assert load_checkpoint(Path(cfg.run_dir) / "checkpoints" / "latest.pt")["iteration"] == 2
