@@ -272,13 +272,27 @@ def paper_cfg() -> TrainCfg:
 
 
 def cpu_cfg() -> TrainCfg:
-    """A run that finishes all three phases on 2 CPU cores in about 10 minutes and still shows returns rising:
-    32 envs on flat ground, 24 steps per iteration."""
-    cfg = TrainCfg(preset="cpu", num_envs=32, terrain="flat", torch_threads=1)
+    """A run that finishes all three phases on 2 CPU cores in about 10 minutes and still shows returns rising.
+
+    64 envs on flat ground, 24 steps per iteration (about 1.2-1.5 s per iteration here: Warp's CPU simulation runs
+    about 1300 env steps/s), 240 expert + 40 warm start + 120 diversity iterations, 4 skills. At this budget
+    (about 600 k env steps) three of the paper's settings would stall learning, so the preset departs from them:
+    initial log std -1 (std 0.37 instead of 1: with std 1 the regulariser's product of exponentials is ~1e-10 and
+    gives no signal), entropy 0.005 instead of 0.03 (the bonus otherwise outweighs the few-sample surrogate and the std
+    grows), and no value clipping (the critics must reach returns of ~20-30 within a few hundred updates, a clip of
+    0.2 per iteration allows 0.2 per iteration). Measured: the regulariser's reward per step rises ~10x in the expert
+    phase; the navigation task itself needs the GPU schedule."""
+    cfg = TrainCfg(preset="cpu", num_envs=64, terrain="flat", torch_threads=1)
     cfg.schedule = ScheduleCfg(
-        num_steps_per_env=24, expert_iterations=60, warm_start_iterations=20, diversity_iterations=40, save_interval=20
+        num_steps_per_env=24,
+        expert_iterations=240,
+        warm_start_iterations=40,
+        diversity_iterations=120,
+        save_interval=40,
     )
-    cfg.dominic = DominicCfg(num_skills=4, initial_state_buffer=1024)
+    cfg.dominic = DominicCfg(num_skills=4, initial_state_buffer=2048)
+    cfg.network = NetworkCfg(init_log_std=-1.0)
+    cfg.ppo = PPOCfg(entropy_coef=0.005, use_clipped_value_loss=False)
     return cfg
 
 

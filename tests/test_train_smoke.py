@@ -137,3 +137,28 @@ def test_ctrl_c_saves_a_checkpoint(tmp_path):
         runner.learn()
     assert seen == [(0, "expert"), (1, "expert")]
     assert load_checkpoint(Path(cfg.run_dir) / "checkpoints" / "latest.pt")["iteration"] == 2
+
+
+def test_paper_preset_is_spec_and_configs_round_trip():
+    from dominic_newton.train_cfg import PRESETS, cfg_from_dict, cfg_to_dict, paper_cfg
+
+    c = paper_cfg()
+    s, p, d = c.schedule, c.ppo, c.dominic
+    assert (c.num_envs, s.num_steps_per_env, s.warm_start_iterations) == (4096, 48, 800)
+    assert s.warm_start_iterations + s.diversity_iterations == 2000
+    assert (p.num_epochs, p.num_minibatches, p.clip_coef, p.entropy_coef, p.learning_rate) == (5, 4, 0.2, 0.03, 1e-3)
+    assert (p.gamma, p.gae_lambda, p.max_grad_norm, p.use_clipped_value_loss) == (0.99, 0.95, 1.0, True)
+    assert (d.num_skills, d.alpha, d.l0, d.mask_keep_prob) == (8, (0.9, 0.8, 0.7), 2.0, 0.9)
+    assert (d.lagrange_lr, d.mu_clamp, d.mu_init, d.value_avg_decay, d.gamma_sf, d.sf_lr) == (
+        5e-3,
+        3.0,
+        0,
+        0.99,
+        0.95,
+        1e-3,
+    )
+    assert c.network.hidden == (256, 128) and c.network.init_log_std == 0.0
+    for make in PRESETS.values():
+        cfg = make()
+        cfg.validate()
+        assert cfg_from_dict(cfg_to_dict(cfg)) == cfg
