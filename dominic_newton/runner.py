@@ -213,7 +213,19 @@ class Runner:
 
     # -- the loop -----------------------------------------------------------------------------------------------
     def learn(self) -> None:
-        """Run the remaining iterations of all phases. Ctrl-C saves a checkpoint and re-raises KeyboardInterrupt."""
+        """Run the remaining iterations of all phases. Ctrl-C saves a checkpoint and re-raises KeyboardInterrupt.
+
+        Each iteration appends one record to metrics.jsonl (per-group values are dicts keyed by
+        ``env.reward_group_names``; ``None`` where undefined, e.g. no episode ended or no v* yet):
+        ``iteration`` (0-based), ``phase``, ``env_steps``, ``env_steps_per_s`` (whole iteration), ``collection_s``,
+        ``learn_s``, ``elapsed_s``, ``episodes`` (ended this iteration), ``mean_return`` (undiscounted, per ended
+        episode), ``mean_reward`` (per env step), ``success_rate`` and ``final_distance`` [m] of ended episodes,
+        ``constraint`` = mean over skills of vbar / (alpha v*) (>= 1: met), ``constraint_min`` (worst skill),
+        ``sigma_mu`` (mean over skills), ``vbar``, ``v_star``, ``diversity`` (mean nearest-other distance of psi),
+        ``intrinsic_reward`` (mean r_i per step), ``psi`` [n][d], ``action_std`` and ``losses`` (surrogate,
+        entropy, value_<group>, value_intrinsic, sf, lagrange; means over the minibatches). A resumed run appends
+        after the records already there, starting at the checkpoint's iteration.
+        """
         env, alg = self.env, self.alg
         n, m = env.num_envs, alg.num_groups
         dev = self.device
