@@ -664,6 +664,60 @@ class LocalNavEnv:
             self._launch_observations()
         return self._obs_t.clone()
 
+    # ------------------------------------------------------------------ checkpoints
+    _SOLVER_STATE = ("qacc_warmstart", "cqacc_warmstart", "qacc", "qpos", "qvel", "act", "time")
+
+    def _state_arrays(self) -> dict[str, wp.array]:
+        s, c = self.sim.state_0, self.sim.control
+        arrays = {
+            "joint_q": s.joint_q,
+            "joint_qd": s.joint_qd,
+            "body_q": s.body_q,
+            "body_qd": s.body_qd,
+            "joint_f": c.joint_f,
+            "seed": self._seed,
+            "last_actions": self._last_actions,
+            "target_prev": self._target_prev,
+            "target_curr": self._target_curr,
+            "target_pos": self._target_pos,
+            "target_yaw": self._target_yaw,
+            "episode_step": self._episode_step,
+            "env_row": self._env_row,
+            "obs": self._obs,
+        }
+        # MuJoCo Warp's data carries its solver warm start between steps; saved too, so nothing the solver keeps is lost
+        data = self.sim.solver.mjw_data
+        for name in self._SOLVER_STATE:
+            value = getattr(data, name, None)
+            if isinstance(value, wp.array):
+                arrays[f"solver.{name}"] = value
+        return arrays
+
+    def state_dict(self) -> dict:
+        """Everything that evolves during a run (robots, targets, clocks, curriculum rows, noise seed, the solver's
+        warm start, the last observation), copied to host tensors: ``load_state_dict`` continues bit for bit."""
+        out = {name: wp.to_torch(a).detach().cpu().clone() for name, a in self._state_arrays().items()}
+        out["num_envs"] = self.num_envs
+        out["first_reset"] = self._first_reset
+        return out
+
+    def load_state_dict(self, state: dict) -> torch.Tensor:
+        """Restore ``state_dict()``; returns the observation the saved run would have acted on next."""
+        if state.get("num_envs") != self.num_envs:
+            raise ValueError(f"env state: saved for num_envs={state.get('num_envs')}, this env has {self.num_envs}")
+        arrays = self._state_arrays()
+        missing = [k for k in arrays if k not in state]
+        if missing:
+            raise ValueError(f"env state: missing entries {missing}")
+        for name, a in arrays.items():
+            dst = wp.to_torch(a)
+            src = state[name]
+            if tuple(src.shape) != tuple(dst.shape):
+                raise ValueError(f"env state: {name} has shape {tuple(src.shape)}, this env expects {tuple(dst.shape)}")
+            dst.copy_(src.to(dst.device))
+        self._first_reset = bool(state["first_reset"])
+        return self._obs_t.clone()
+
     def step(self, actions: torch.Tensor):
         """Advance one policy step (decimation physics steps). See the class docstring for the outputs."""
         self._actions_in_t.copy_(actions)

@@ -226,3 +226,28 @@ def test_missing_urdf_and_bad_device_fail_clearly():
         Solo12Cfg(urdf="/nonexistent/solo12.urdf")
     with pytest.raises(ValueError, match="device"):
         LocalNavEnv(LocalNavEnvCfg(num_envs=1, terrain="flat"), device="tpu:0")
+
+
+def test_state_dict_round_trip_replays_bit_for_bit(boxes_env):
+    env = boxes_env
+    env.reset()
+    gen = torch.Generator().manual_seed(3)
+    actions = [torch.randn(8, 12, generator=gen) for _ in range(12)]
+    for a in actions[:4]:
+        env.step(a)
+    saved = env.state_dict()
+
+    def replay():
+        out = []
+        for a in actions[4:]:
+            obs, rew, dones, info = env.step(a)
+            out.append(torch.cat([obs, rew, dones[:, None].float(), info["features"]], 1))
+        return torch.stack(out)
+
+    first = replay()
+    obs = env.load_state_dict(saved)
+    torch.testing.assert_close(obs, saved["obs"], rtol=0, atol=0)
+    second = replay()
+    assert torch.equal(first, second)
+    with pytest.raises(ValueError, match="num_envs"):
+        env.load_state_dict({**saved, "num_envs": 9})
