@@ -193,7 +193,8 @@ class DominicPPO:
         self.initial_states.add(obs, self.skills, self.initial)
         x = self.normalizer(obs)
         dist = self.nets.policy.distribution(x, self.skills)
-        actions = dist.sample()
+        # a = mean + std * eps: torch.normal(mean, std) checks std >= 0 on the host (a sync per call on CUDA).
+        actions = dist.loc + dist.scale * torch.randn_like(dist.loc)
         self._step = dict(
             obs=x,
             initial=self.initial,
@@ -257,7 +258,7 @@ class DominicPPO:
         update_mu = self.phase == "diversity"
         # The intrinsic critic is trained only in the diversity phase.
         stream_weight = torch.ones(m + 1, device=self.device)
-        stream_weight[m] = 1.0 if train_intrinsic else 0.0
+        stream_weight[m:].fill_(1.0 if train_intrinsic else 0.0)
 
         obs, skills, actions = s.flat("obs"), s.flat("skills"), s.flat("actions")
         old_log_probs, old_values, returns = s.flat("log_probs"), s.flat("values"), s.flat("returns")

@@ -134,7 +134,7 @@ class InitialStateBuffer:
         self.obs.index_copy_(0, slot, obs)
         self.skills.index_copy_(0, slot, skills)
         self.valid.index_fill_(0, slot, True)
-        self.valid[self.capacity] = False
+        self.valid[self.capacity :].fill_(False)  # fill_, not item assignment: that would copy a host scalar
         self.ptr.copy_((self.ptr + m.sum()) % self.capacity)
 
     def state_dict(self) -> dict[str, torch.Tensor]:
