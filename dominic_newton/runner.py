@@ -129,6 +129,8 @@ class Runner:
         self.on_iteration = on_iteration
         self.display = ProgressDisplay(self) if display else None
         self.last_metrics: dict | None = None
+        self._ep_return: torch.Tensor | None = None  # running undiscounted return of each env's episode [N, m]
+        self._resume_state: tuple[dict, dict | None] | None = None  # (env state, rollout state) to continue from
 
     # -- schedule ------------------------------------------------------------------------------------------------
     @property
@@ -168,7 +170,7 @@ class Runner:
         rng = dict(torch=torch.get_rng_state(), numpy=np.random.get_state(), python=random.getstate())
         if torch.cuda.is_available():
             rng["cuda"] = torch.cuda.get_rng_state_all()
-        return dict(
+        state = dict(
             version=CHECKPOINT_VERSION,
             iteration=self.iteration,
             phase=self.phase_at(self.iteration) if self.iteration < self.total_iterations else "done",
@@ -177,6 +179,13 @@ class Runner:
             rng=rng,
             group_names=list(self.group_names),
         )
+        # The simulation and the rollout in flight, so that a resumed run continues where this one stood.
+        if hasattr(self.env, "state_dict") and self._ep_return is not None:
+            state["env"] = self.env.state_dict()
+            state["rollout"] = dict(
+                skills=self.alg.skills.clone(), initial=self.alg.initial.clone(), ep_return=self._ep_return.clone()
+            )
+        return state
 
     def save(self, name: str | None = None) -> Path:
         """Write ``checkpoints/<name>`` (default ``model_<iteration>.pt``) atomically and update ``latest.pt``."""
@@ -190,8 +199,21 @@ class Runner:
         return path
 
     def load(self, path: str | os.PathLike) -> None:
-        """Resume: networks, masks, optimisers, mu, vbar, psi, v*, normaliser, RNG states, iteration and phase."""
+        """Resume: networks, masks, optimisers, mu, vbar, psi, v*, normaliser, RNG states, iteration and phase, and
+        (same num_envs) the simulation state and the rollout in flight: a run resumed from a checkpoint written at
+        an iteration's end repeats the uninterrupted run's iterations exactly on the CPU."""
         ckpt = load_checkpoint(path, map_location=self.device)
+        self._resume_state = None
+        env_state = ckpt.get("env")
+        if env_state is not None and hasattr(self.env, "load_state_dict"):
+            if env_state.get("num_envs") == self.env.num_envs:
+                self._resume_state = (env_state, ckpt.get("rollout"))
+            else:
+                print(
+                    f"resume: checkpoint has {env_state.get('num_envs')} envs, this run {self.env.num_envs}: "
+                    "the environments start from a reset",
+                    file=sys.stderr,
+                )
         self.alg.load_state_dict(ckpt["alg"])
         self.iteration = int(ckpt["iteration"])
         rng = ckpt["rng"]
@@ -229,9 +251,18 @@ class Runner:
         env, alg = self.env, self.alg
         n, m = env.num_envs, alg.num_groups
         dev = self.device
-        obs = env.reset()
-        alg.reset_skills()
-        ep_return = torch.zeros(n, m, device=dev)
+        if self._resume_state is not None:
+            env_state, rollout = self._resume_state
+            self._resume_state = None
+            obs = env.load_state_dict(env_state)
+            alg.skills.copy_(rollout["skills"])
+            alg.initial.copy_(rollout["initial"])
+            ep_return = rollout["ep_return"].to(dev).clone()
+        else:
+            obs = env.reset()
+            alg.reset_skills()
+            ep_return = torch.zeros(n, m, device=dev)
+        self._ep_return = ep_return
         start_time = time.perf_counter()
         if self.display is not None:
             self.display.start()

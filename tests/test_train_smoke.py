@@ -88,6 +88,11 @@ def test_resume_continues_from_the_checkpoint_iteration(smoke_run):
     assert [r["iteration"] for r in new] == list(range(3, total))
     assert all(r["phase"] == "diversity" for r in new)
     assert load_checkpoint(run_dir / "checkpoints" / "latest.pt")["iteration"] == total
+    # Simulation, rollout, learner and RNG states all come back: the resumed iterations repeat the first run's.
+    first = {r["iteration"]: r for r in records(run_dir)[:before]}
+    for r in new:
+        for key in ("losses", "mean_reward", "vbar", "sigma_mu", "psi", "diversity", "episodes"):
+            assert r[key] == first[r["iteration"]][key], (r["iteration"], key)
 
 
 def test_start_from_saved_expert_skips_phase_one(smoke_run, tmp_path):
