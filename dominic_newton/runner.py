@@ -246,7 +246,8 @@ class Runner:
         ``sigma_mu`` (mean over skills), ``vbar``, ``v_star``, ``diversity`` (mean nearest-other distance of psi),
         ``intrinsic_reward`` (mean r_i per step), ``psi`` [n][d], ``action_std`` and ``losses`` (surrogate,
         entropy, value_<group>, value_intrinsic, sf, lagrange; means over the minibatches). A resumed run appends
-        after the records already there, starting at the checkpoint's iteration.
+        after the records already there, starting at the checkpoint's iteration. A Ctrl-C checkpoint holds the
+        completed iterations and the simulation as it stood; the interrupted iteration's samples are dropped.
         """
         env, alg = self.env, self.alg
         n, m = env.num_envs, alg.num_groups

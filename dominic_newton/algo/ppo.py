@@ -14,7 +14,12 @@ over the skill's samples in a minibatch of the GAE value target R_t^j (the lambd
 gamma), i.e. an estimate of E_{s ~ d^z}[V_j^z(s)] over the rollout's state distribution. In scale it matches the
 authors' v* of about [28, 36, 52] (discounted sums of per-step rewards over states along the episode); the value of the
 *initial* states would be far smaller for the task group, whose reward comes only in the last second.
-vbar^{j,z} follows eq. (moving_avg) once per minibatch, as in Algorithm 1 (the first estimate initialises it).
+vbar^{j,z} follows eq. (moving_avg) once per minibatch, as in Algorithm 1 (the first estimate initialises it), and so
+does the multiplier step; psi^z is recomputed once after the epochs (only its final value reaches the next rollout).
+
+Skills: each env runs one skill, ``skills [N]``; ``dominic.skill_assignment`` is 'fixed' (env i -> i % n) or
+'resample' (uniform at each episode reset). Gradient norms are clipped separately for the policy, the critics and
+the SF network.
 """
 
 from __future__ import annotations
