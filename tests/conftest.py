@@ -2,15 +2,12 @@
 time, then from ~/.cache/warp), and every env test reuses these few small worlds instead of building its own."""
 
 import pytest
-import warp as wp
-
-wp.config.quiet = True
 
 
 @pytest.fixture(scope="session")
 def flat_env():
     """8 worlds on flat ground, no observation noise, no pushes, every episode starting at t = 0."""
-    from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
+    from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg  # lazily: torch-only tests need no Warp
 
     cfg = LocalNavEnvCfg(
         num_envs=8,
