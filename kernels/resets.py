@@ -100,6 +100,33 @@ def curriculum_kernel(
     env_row[w] = wp.clamp(r, 0, rows - 1)
 
 
+@wp.func
+def place_base(joint_q: wp.array2d[float], joint_qd: wp.array2d[float], w: int, p: wp.vec3, yaw: float):
+    """Base of world ``w`` at ``p`` with heading ``yaw``, level and at rest."""
+    rot = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw)
+    for k in range(3):
+        joint_q[w, k] = p[k]
+    for k in range(4):
+        joint_q[w, 3 + k] = rot[k]
+    for k in range(BASE_DOFS):
+        joint_qd[w, k] = 0.0
+
+
+@wp.func
+def clear_action_history(
+    default_q: wp.array[float],
+    w: int,
+    j: int,
+    last_actions: wp.array2d[float],
+    target_prev: wp.array2d[float],
+    target_curr: wp.array2d[float],
+):
+    """A fresh episode starts with no previous action and the default pose as the (delayed) joint target."""
+    last_actions[w, j] = 0.0
+    target_prev[w, j] = default_q[j]
+    target_curr[w, j] = default_q[j]
+
+
 @wp.kernel
 def reset_kernel(
     mask: wp.array[wp.bool],
@@ -136,22 +163,11 @@ def reset_kernel(
     y = origin[1] + xy * (2.0 * wp.randf(state) - 1.0)
     yaw = wp.pi * (2.0 * wp.randf(state) - 1.0)
     z = terrain_height(mesh_id, x, y, z_top) + params[R_SPAWN_HEIGHT]
-    rot = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw)
-    joint_q[w, 0] = x
-    joint_q[w, 1] = y
-    joint_q[w, 2] = z
-    joint_q[w, 3] = rot[0]
-    joint_q[w, 4] = rot[1]
-    joint_q[w, 5] = rot[2]
-    joint_q[w, 6] = rot[3]
-    for k in range(BASE_DOFS):
-        joint_qd[w, k] = 0.0
+    place_base(joint_q, joint_qd, w, wp.vec3(x, y, z), yaw)
     for j in range(NUM_JOINTS):
         joint_q[w, BASE_COORDS + j] = default_q[j] + params[R_JOINT_POS] * (2.0 * wp.randf(state) - 1.0)
         joint_qd[w, BASE_DOFS + j] = params[R_JOINT_VEL] * (2.0 * wp.randf(state) - 1.0)
-        last_actions[w, j] = 0.0
-        target_prev[w, j] = default_q[j]
-        target_curr[w, j] = default_q[j]
+        clear_action_history(default_q, w, j, last_actions, target_prev, target_curr)
     r = params[R_TARGET_MIN] + (params[R_TARGET_MAX] - params[R_TARGET_MIN]) * wp.randf(state)
     heading = wp.pi * (2.0 * wp.randf(state) - 1.0)
     tx = x + r * wp.cos(heading)
@@ -184,23 +200,11 @@ def place_kernel(
 ):
     """Evaluation placement: every world at a given pose, default joints at rest, a given target."""
     w = wp.tid()
-    p = base_pos_w[w]
-    rot = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), base_yaw[w])
-    joint_q[w, 0] = p[0]
-    joint_q[w, 1] = p[1]
-    joint_q[w, 2] = p[2]
-    joint_q[w, 3] = rot[0]
-    joint_q[w, 4] = rot[1]
-    joint_q[w, 5] = rot[2]
-    joint_q[w, 6] = rot[3]
-    for k in range(BASE_DOFS):
-        joint_qd[w, k] = 0.0
+    place_base(joint_q, joint_qd, w, base_pos_w[w], base_yaw[w])
     for j in range(NUM_JOINTS):
         joint_q[w, BASE_COORDS + j] = default_q[j]
         joint_qd[w, BASE_DOFS + j] = 0.0
-        last_actions[w, j] = 0.0
-        target_prev[w, j] = default_q[j]
-        target_curr[w, j] = default_q[j]
+        clear_action_history(default_q, w, j, last_actions, target_prev, target_curr)
     target_pos_w[w] = target_pos[w]
     target_yaw[w] = target_yaw_in[w]
     episode_step[w] = 0
