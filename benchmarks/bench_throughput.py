@@ -111,19 +111,7 @@ def bench_training(env: LocalNavEnv, iterations: int, device: str, num_steps: in
     from dominic_newton.algo.ppo import DominicPPO
     from dominic_newton.train_cfg import DominicCfg, NetworkCfg, PPOCfg
 
-    alg = DominicPPO(
-        num_obs=env.num_obs,
-        num_actions=env.num_actions,
-        num_groups=env.num_reward_groups,
-        feature_dim=env.feature_dim,
-        num_envs=env.num_envs,
-        num_steps=num_steps,
-        dominic=DominicCfg(),
-        ppo=PPOCfg(),
-        network=NetworkCfg(),
-        device=device,
-        seed=0,
-    )
+    alg = DominicPPO.for_env(env, dominic=DominicCfg(), ppo=PPOCfg(), network=NetworkCfg(), num_steps=num_steps)
     alg.phase = "diversity"  # the most expensive phase: every stream, SFs and multipliers
 
     def iteration(obs):

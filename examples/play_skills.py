@@ -73,19 +73,7 @@ def build_learner(ckpt: dict, cfg, env):
     """The ``DominicPPO`` of a checkpoint, sized for ``env`` (its worlds and observation / action sizes)."""
     from dominic_newton.algo.ppo import DominicPPO
 
-    algo = DominicPPO(
-        num_obs=env.num_obs,
-        num_actions=env.num_actions,
-        num_groups=env.num_reward_groups,
-        feature_dim=env.feature_dim,
-        num_envs=env.num_envs,
-        num_steps=1,
-        dominic=cfg.dominic,
-        ppo=cfg.ppo,
-        network=cfg.network,
-        device=env.device,
-        seed=cfg.seed,
-    )
+    algo = DominicPPO.for_env(env, dominic=cfg.dominic, ppo=cfg.ppo, network=cfg.network, num_steps=1, seed=cfg.seed)
     algo.load_state_dict(ckpt["alg"], optimizers=False)
     return algo
 

@@ -34,18 +34,7 @@ def _algo(env):
     from dominic_newton.train_cfg import smoke_cfg
 
     cfg = smoke_cfg()
-    algo = DominicPPO(
-        num_obs=env.num_obs,
-        num_actions=env.num_actions,
-        num_groups=env.num_reward_groups,
-        feature_dim=env.feature_dim,
-        num_envs=env.num_envs,
-        num_steps=1,
-        dominic=cfg.dominic,
-        ppo=cfg.ppo,
-        network=cfg.network,
-        device=env.device,
-    )
+    algo = DominicPPO.for_env(env, dominic=cfg.dominic, ppo=cfg.ppo, network=cfg.network, num_steps=1)
     return algo
 
 

@@ -149,6 +149,33 @@ class DominicPPO:
         self.generator = torch.Generator(device=self.device).manual_seed(seed + 1)
         self.reset_skills()
 
+    @classmethod
+    def for_env(
+        cls,
+        env,
+        *,
+        dominic: DominicCfg,
+        ppo: PPOCfg,
+        network: NetworkCfg,
+        num_steps: int,
+        seed: int = 0,
+    ) -> DominicPPO:
+        """A learner sized for ``env`` (anything with the LocalNavEnv sizes: num_obs, num_actions,
+        num_reward_groups, feature_dim, num_envs, device)."""
+        return cls(
+            num_obs=env.num_obs,
+            num_actions=env.num_actions,
+            num_groups=env.num_reward_groups,
+            feature_dim=env.feature_dim,
+            num_envs=env.num_envs,
+            num_steps=num_steps,
+            dominic=dominic,
+            ppo=ppo,
+            network=network,
+            device=env.device,
+            seed=seed,
+        )
+
     # -- construction --------------------------------------------------------------------------------------------
     def _build_networks(self, weight_seed: int) -> DominicNetworks:
         return DominicNetworks(
