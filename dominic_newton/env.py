@@ -137,27 +137,30 @@ class LocalNavEnvCfg:
     """A collider is in contact when its contact force exceeds this [N]."""
 
     def __post_init__(self):
+        """Check every field: ValueError("LocalNavEnvCfg.<field>=<value>: must be ...") for the first bad one."""
         _check_int(self, "num_envs", 1, 1 << 20)
-        if self.terrain not in TERRAIN_KINDS:
-            raise ValueError(f"LocalNavEnvCfg.terrain={self.terrain!r}: allowed {', '.join(TERRAIN_KINDS)}")
+        _check_choice(self, "terrain", TERRAIN_KINDS)
         for name in ("terrain_rows", "terrain_cols"):
             if getattr(self, name) is not None:
                 _check_int(self, name, 1, 1000)
         _check_int(self, "terrain_seed", 0, 2**31 - 1)
+        _check_choice(self, "features", FEATURE_KINDS)
         _check_int(self, "seed", 0, 2**31 - 1)
-        if self.features not in FEATURE_KINDS:
-            raise ValueError(f"LocalNavEnvCfg.features={self.features!r}: allowed {', '.join(FEATURE_KINDS)}")
         _check_float(self, "sim_dt", 1e-4, 0.02)
         _check_int(self, "decimation", 2, 16)
         if self.decimation % 2:
-            raise ValueError(f"LocalNavEnvCfg.decimation={self.decimation}: must be even (2, 4, ..., 16)")
+            raise ValueError(f"LocalNavEnvCfg.decimation={self.decimation!r}: must be an even integer in [2, 16]")
+        if not isinstance(self.robot, Solo12Cfg):
+            raise ValueError(f"LocalNavEnvCfg.robot={self.robot!r}: must be a Solo12Cfg")
         if self.robot.actuator_delay_substeps > self.decimation:
             raise ValueError(
-                f"Solo12Cfg.actuator_delay_substeps={self.robot.actuator_delay_substeps}: "
-                f"allowed 0 .. decimation ({self.decimation})"
+                f"LocalNavEnvCfg.decimation={self.decimation!r}: must be >= "
+                f"Solo12Cfg.actuator_delay_substeps={self.robot.actuator_delay_substeps} (the delay fits in one step)"
             )
         _check_float(self, "episode_length_s", 2 * self.sim_dt * self.decimation, 3600.0)
         _check_float(self, "task_window_s", 0.0, self.episode_length_s)
+        for name in ("random_episode_start", "observation_noise", "curriculum"):
+            _check_bool(self, name)
         for name in (
             "noise_lin_vel",
             "noise_ang_vel",
@@ -206,9 +209,13 @@ def _check_int(cfg, name, lo, hi):
         raise ValueError(f"{type(cfg).__name__}.{name}={v!r}: must be an integer in [{lo}, {hi}]")
 
 
+def _is_real(x) -> bool:
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
+
+
 def _check_float(cfg, name, lo, hi, open_low=False):
     v = getattr(cfg, name)
-    ok = isinstance(v, (int, float, np.floating)) and not isinstance(v, bool) and math.isfinite(v)
+    ok = _is_real(v) and math.isfinite(v)
     ok = ok and (v > lo if open_low else v >= lo) and v <= hi
     if not ok:
         raise ValueError(
@@ -219,9 +226,21 @@ def _check_float(cfg, name, lo, hi, open_low=False):
 def _check_range(cfg, name, lo, hi):
     v = getattr(cfg, name)
     ok = isinstance(v, (tuple, list)) and len(v) == 2
-    ok = ok and all(isinstance(x, (int, float)) and math.isfinite(x) for x in v)
+    ok = ok and all(_is_real(x) and math.isfinite(x) for x in v)
     if not ok or not lo <= v[0] <= v[1] <= hi:
         raise ValueError(f"{type(cfg).__name__}.{name}={v!r}: must be a pair lo <= hi within [{lo}, {hi}]")
+
+
+def _check_bool(cfg, name):
+    v = getattr(cfg, name)
+    if not isinstance(v, bool):
+        raise ValueError(f"{type(cfg).__name__}.{name}={v!r}: must be True or False")
+
+
+def _check_choice(cfg, name, choices):
+    v = getattr(cfg, name)
+    if not isinstance(v, str) or v not in choices:
+        raise ValueError(f"{type(cfg).__name__}.{name}={v!r}: allowed {', '.join(choices)}")
 
 
 def resolve_device(device: str | torch.device | None) -> str:
@@ -261,7 +280,9 @@ class LocalNavEnv:
             raise TypeError(f"cfg: expected LocalNavEnvCfg, got {type(cfg).__name__}")
         self.cfg = cfg
         device = resolve_device(device)
-        wp.config.quiet = True
+        # Warp 1.19 reports every module load at INFO; keep a training log readable (compilation still warns)
+        if wp.config.log_level < wp.LOG_WARNING:
+            wp.config.log_level = wp.LOG_WARNING
         wp.init()
         self.wp_device = wp.get_device(device)
         self.device = torch.device(device)
