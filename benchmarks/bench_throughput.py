@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -132,6 +133,17 @@ def bench_training(env: LocalNavEnv, iterations: int, device: str, num_steps: in
     return env.num_envs * num_steps * iterations / (time.perf_counter() - t0)
 
 
+def cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return f"{line.split(':', 1)[1].strip()} x {os.cpu_count()}"
+    except OSError:
+        pass
+    return platform.processor() or "cpu"
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--device", default=None, help="cuda:0 where there is one, else cpu")
@@ -148,7 +160,7 @@ def main():
     worlds = a.worlds or ([1024, 4096, 8192] if cuda else [16, 64])
     steps = a.steps or (300 if cuda else 20)
     iterations = a.iterations or (5 if cuda else 1)
-    name = torch.cuda.get_device_name(device) if cuda else platform.processor() or "cpu"
+    name = torch.cuda.get_device_name(device) if cuda else cpu_name()
     rows = []
     for n in worlds:
         t0 = time.perf_counter()
