@@ -8,8 +8,13 @@ anything is built and names the command-line flag in its error.
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
+import os
 import re
+import typing
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 __all__ = [
@@ -143,9 +148,9 @@ class TrainCfg:
     device: str | None = None
     """Torch / Warp device: 'cpu', 'cuda' or 'cuda:N'. Default: 'cuda:0' when available, else 'cpu'."""
     num_envs: int = 4096
-    """Number of parallel environments (>= 1)."""
+    """Number of parallel environments, in [1, 2^20]."""
     seed: int = 0
-    """Seed of torch, numpy, python and the environment."""
+    """Seed of torch, numpy, python and the environment, in [0, 2^31 - 1]."""
     terrain: Literal["flat", "barrier", "boxes", "mixed", "eval_box"] = "mixed"
     """Training terrain of the environment."""
     run_dir: str | None = None
@@ -175,73 +180,180 @@ class TrainCfg:
     """Phase schedule."""
 
     def validate(self) -> None:
-        """Raise ValueError("--flag: ...") for the first invalid value. Touches nothing, builds nothing."""
-        d, p, s = self.dominic, self.ppo, self.schedule
-
-        def bad(flag: str, value, allowed: str) -> None:
-            raise ValueError(f"--{flag}: got {value!r}, allowed: {allowed}")
-
-        if self.num_envs < 1:
-            bad("num-envs", self.num_envs, "an integer >= 1")
+        """Raise ValueError("--flag: got VALUE, allowed: ...") for the first invalid value (one line, the flag of the
+        field). Builds nothing; reads the file system only to check --run-dir, --resume and --expert."""
+        d, p, s, net = self.dominic, self.ppo, self.schedule, self.network
+        _choice("preset", self.preset, _choices(TrainCfg, "preset"))
         if self.device is not None:
+            if not isinstance(self.device, str):
+                _bad("device", self.device, "'cpu', 'cuda' or 'cuda:N'")
             _check_device(self.device)
-        if len(d.alpha) != 3 or not all(0.0 < a <= 1.0 for a in d.alpha):
-            bad("dominic.alpha", list(d.alpha), "three values A_TASK A_REG A_STYLE, each in (0, 1]")
-        if not d.l0 > 0.0:
-            bad("dominic.l0", d.l0, "a number > 0")
-        if d.num_skills < 1:
-            bad("dominic.num-skills", d.num_skills, "an integer >= 1 (>= 2 with a diversity or warm-start phase)")
-        if d.num_skills < 2 and (s.warm_start_iterations > 0 or s.diversity_iterations > 0):
-            bad("dominic.num-skills", d.num_skills, "an integer >= 2 (the diversity phase needs a nearest other skill)")
-        if not 0.0 < d.mask_keep_prob <= 1.0:
-            bad("dominic.mask-keep-prob", d.mask_keep_prob, "a probability in (0, 1]")
-        if not 0.0 <= d.value_avg_decay < 1.0:
-            bad("dominic.value-avg-decay", d.value_avg_decay, "a number in [0, 1)")
-        if not 0.0 <= d.gamma_sf < 1.0:
-            bad("dominic.gamma-sf", d.gamma_sf, "a number in [0, 1)")
-        if not d.mu_clamp > 0.0:
-            bad("dominic.mu-clamp", d.mu_clamp, "a number > 0")
-        if not -d.mu_clamp <= d.mu_init <= d.mu_clamp:
-            bad("dominic.mu-init", d.mu_init, f"a number in [-{d.mu_clamp}, {d.mu_clamp}] (--dominic.mu-clamp)")
-        for name in ("lagrange_lr", "sf_lr"):
-            if not getattr(d, name) > 0.0:
-                bad(f"dominic.{name.replace('_', '-')}", getattr(d, name), "a number > 0")
-        if len(d.group_weights) != 3 or not all(w >= 0.0 for w in d.group_weights):
-            bad("dominic.group-weights", list(d.group_weights), "three values >= 0")
-        if not d.intrinsic_weight >= 0.0:
-            bad("dominic.intrinsic-weight", d.intrinsic_weight, "a number >= 0")
-        if d.initial_state_buffer < 1:
-            bad("dominic.initial-state-buffer", d.initial_state_buffer, "an integer >= 1")
-        if not 0.0 <= p.gamma < 1.0:
-            bad("ppo.gamma", p.gamma, "a number in [0, 1)")
-        if not 0.0 <= p.gae_lambda <= 1.0:
-            bad("ppo.gae-lambda", p.gae_lambda, "a number in [0, 1]")
-        for name in ("clip_coef", "learning_rate", "max_grad_norm"):
-            if not getattr(p, name) > 0.0:
-                bad(f"ppo.{name.replace('_', '-')}", getattr(p, name), "a number > 0")
-        if p.num_epochs < 1:
-            bad("ppo.num-epochs", p.num_epochs, "an integer >= 1")
-        if p.num_minibatches < 1 or p.num_minibatches > self.num_envs * s.num_steps_per_env:
-            bad("ppo.num-minibatches", p.num_minibatches, "an integer in [1, num_envs * num_steps_per_env]")
-        if not p.entropy_coef >= 0.0 or not p.value_coef >= 0.0:
-            bad("ppo.entropy-coef / --ppo.value-coef", (p.entropy_coef, p.value_coef), "numbers >= 0")
-        if len(self.network.hidden) < 1 or any(h < 1 for h in self.network.hidden):
-            bad("network.hidden", list(self.network.hidden), "one or more layer sizes >= 1")
-        if s.num_steps_per_env < 1:
-            bad("schedule.num-steps-per-env", s.num_steps_per_env, "an integer >= 1")
+        _int("num-envs", self.num_envs, 1, MAX_ENVS)
+        _int("seed", self.seed, 0, MAX_SEED)
+        _choice("terrain", self.terrain, _choices(TrainCfg, "terrain"))
+        _choice("viz", self.viz, _choices(TrainCfg, "viz"))
+        if self.torch_threads is not None:
+            _int("torch-threads", self.torch_threads, 1, 4096, extra=" (or None: torch's default)")
+        _int("log-interval", self.log_interval, 1, None)
+
+        # DOMiNiC
+        _int("dominic.num-skills", d.num_skills, 1, MAX_SKILLS)
+        if d.num_skills < 2 and _is_int(s.warm_start_iterations) and _is_int(s.diversity_iterations):
+            if s.warm_start_iterations > 0 or s.diversity_iterations > 0:
+                _bad(
+                    "dominic.num-skills",
+                    d.num_skills,
+                    f"an integer in [2, {MAX_SKILLS}] (the warm-start and diversity phases need a nearest other skill)",
+                )
+        _triple("dominic.alpha", d.alpha, lambda a: 0.0 < a <= 1.0, "three values A_TASK A_REG A_STYLE, each in (0, 1]")
+        _num("dominic.l0", d.l0, 0.0, None, lo_open=True)
+        _choice("dominic.intrinsic", d.intrinsic, _choices(DominicCfg, "intrinsic"))
+        _choice("dominic.features", d.features, _choices(DominicCfg, "features"))
+        _num("dominic.mask-keep-prob", d.mask_keep_prob, 0.0, 1.0, lo_open=True)
+        _int("dominic.mask-seed", d.mask_seed, 0, MAX_SEED)
+        _choice("dominic.skill-assignment", d.skill_assignment, _choices(DominicCfg, "skill_assignment"))
+        _num("dominic.lagrange-lr", d.lagrange_lr, 0.0, None, lo_open=True)
+        _num("dominic.mu-clamp", d.mu_clamp, 0.0, None, lo_open=True)
+        if not (_is_real(d.mu_init) and math.isfinite(d.mu_init) and -d.mu_clamp <= d.mu_init <= d.mu_clamp):
+            _bad("dominic.mu-init", d.mu_init, f"a number in [-{d.mu_clamp}, {d.mu_clamp}] (--dominic.mu-clamp)")
+        _num("dominic.value-avg-decay", d.value_avg_decay, 0.0, 1.0, hi_open=True)
+        _num("dominic.gamma-sf", d.gamma_sf, 0.0, 1.0, hi_open=True)
+        _num("dominic.sf-lr", d.sf_lr, 0.0, None, lo_open=True)
+        _triple("dominic.group-weights", d.group_weights, lambda w: w >= 0.0, "three finite values >= 0")
+        _num("dominic.intrinsic-weight", d.intrinsic_weight, 0.0, None)
+        _int("dominic.initial-state-buffer", d.initial_state_buffer, 1, MAX_INITIAL_STATES)
+
+        # PPO
+        _int("ppo.num-epochs", p.num_epochs, 1, 1000)
+        _int("schedule.num-steps-per-env", s.num_steps_per_env, 1, MAX_STEPS_PER_ENV)
+        batch = self.num_envs * s.num_steps_per_env
+        _int("ppo.num-minibatches", p.num_minibatches, 1, batch, extra=" (num_envs * num_steps_per_env)")
+        _num("ppo.clip-coef", p.clip_coef, 0.0, 1.0, lo_open=True)
+        _num("ppo.entropy-coef", p.entropy_coef, 0.0, None)
+        _num("ppo.value-coef", p.value_coef, 0.0, None)
+        _num("ppo.learning-rate", p.learning_rate, 0.0, 1.0, lo_open=True)
+        _num("ppo.gamma", p.gamma, 0.0, 1.0, hi_open=True)
+        _num("ppo.gae-lambda", p.gae_lambda, 0.0, 1.0)
+        _num("ppo.max-grad-norm", p.max_grad_norm, 0.0, None, lo_open=True)
+        _bool("ppo.use-clipped-value-loss", p.use_clipped_value_loss)
+
+        # networks
+        hidden = net.hidden
+        ok = isinstance(hidden, (tuple, list)) and 1 <= len(hidden) <= MAX_LAYERS
+        if not (ok and all(_is_int(h) and 1 <= h <= MAX_WIDTH for h in hidden)):
+            _bad("network.hidden", _show(hidden), f"1 to {MAX_LAYERS} layer sizes, each an integer in [1, {MAX_WIDTH}]")
+        _num("network.init-log-std", net.init_log_std, -20.0, 5.0)
+
+        # schedule
         for name in ("expert_iterations", "warm_start_iterations", "diversity_iterations"):
-            if getattr(s, name) < 0:
-                bad(f"schedule.{name.replace('_', '-')}", getattr(s, name), "an integer >= 0")
-        if s.save_interval < 1:
-            bad("schedule.save-interval", s.save_interval, "an integer >= 1")
-        if self.torch_threads is not None and self.torch_threads < 1:
-            bad("torch-threads", self.torch_threads, "an integer >= 1 (or None: torch's default)")
-        if self.log_interval < 1:
-            bad("log-interval", self.log_interval, "an integer >= 1")
-        if s.expert_iterations == 0 and self.expert is None and self.resume is None and s.total_iterations > 0:
-            bad("schedule.expert-iterations", 0, "an integer >= 1, or 0 with --expert PATH (v* comes from the expert)")
+            _int(f"schedule.{name.replace('_', '-')}", getattr(s, name), 0, MAX_ITERATIONS)
+        _bool("schedule.reinit-after-expert", s.reinit_after_expert)
+        _int("schedule.save-interval", s.save_interval, 1, None)
+
+        # paths
+        if self.run_dir is not None:
+            _check_run_dir(self.run_dir)
+        if self.resume is not None:
+            _check_resume(self.resume)
+        if self.expert is not None:
+            if not isinstance(self.expert, (str, os.PathLike)) or not Path(self.expert).is_file():
+                _bad("expert", self.expert, "an existing checkpoint file (e.g. <run>/checkpoints/expert.pt)")
         if self.resume is not None and self.expert is not None:
-            bad("expert", self.expert, "not together with --resume (a resumed run already has its expert)")
+            _bad("expert", self.expert, "not together with --resume (a resumed run already has its expert)")
+        if s.expert_iterations == 0 and self.expert is None and self.resume is None and s.total_iterations > 0:
+            _bad("schedule.expert-iterations", 0, "an integer >= 1, or 0 with --expert PATH (v* comes from the expert)")
+
+
+# Bounds of the counts (beyond them a run would not fit any machine, or a seed would overflow numpy / Warp).
+MAX_ENVS = 1 << 20
+MAX_SEED = 2**31 - 1
+MAX_SKILLS = 1024
+MAX_INITIAL_STATES = 1 << 22
+MAX_STEPS_PER_ENV = 10_000
+MAX_ITERATIONS = 10**8
+MAX_LAYERS = 16
+MAX_WIDTH = 1 << 16
+
+
+def _bad(flag: str, value, allowed: str) -> None:
+    raise ValueError(f"--{flag}: got {value!r}, allowed: {allowed}")
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+
+def _is_real(v) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
+def _show(v):
+    """A value as the user typed it (tuples as lists, as on the command line)."""
+    return list(v) if isinstance(v, tuple) else v
+
+
+def _int(flag: str, v, lo: int, hi: int | None, extra: str = "") -> None:
+    if not (_is_int(v) and v >= lo and (hi is None or v <= hi)):
+        _bad(flag, v, f"an integer >= {lo}{extra}" if hi is None else f"an integer in [{lo}, {hi}]{extra}")
+
+
+def _num(flag: str, v, lo: float, hi: float | None, *, lo_open: bool = False, hi_open: bool = False) -> None:
+    ok = _is_real(v) and math.isfinite(v)
+    ok = ok and (v > lo if lo_open else v >= lo) and (hi is None or (v < hi if hi_open else v <= hi))
+    if not ok:
+        if hi is None:
+            allowed = f"a finite number {'>' if lo_open else '>='} {lo}"
+        else:
+            allowed = f"a number in {'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
+        _bad(flag, v, allowed)
+
+
+def _bool(flag: str, v) -> None:
+    if not isinstance(v, bool):
+        _bad(flag, v, "True or False")
+
+
+def _choice(flag: str, v, choices: tuple) -> None:
+    if not isinstance(v, str) or v not in choices:
+        _bad(flag, v, "one of " + ", ".join(repr(c) for c in choices))
+
+
+def _triple(flag: str, v, pred, allowed: str) -> None:
+    ok = isinstance(v, (tuple, list)) and len(v) == 3
+    if not (ok and all(_is_real(x) and math.isfinite(x) and pred(x) for x in v)):
+        _bad(flag, _show(v), allowed)
+
+
+def _choices(cls, name: str) -> tuple:
+    """The values of a Literal-typed field (what tyro offers on the command line)."""
+    hint = typing.get_type_hints(cls)[name]
+    args = typing.get_args(hint)
+    lit = [a for a in args if typing.get_origin(a) is Literal]  # Optional[Literal[...]]
+    return typing.get_args(lit[0]) if lit else args
+
+
+def _check_run_dir(run_dir) -> None:
+    """A directory that exists or can be created: no file in the way, the nearest existing parent writable."""
+    if not isinstance(run_dir, (str, os.PathLike)) or str(run_dir) == "":
+        _bad("run-dir", run_dir, "a directory path")
+    p = Path(run_dir)
+    for q in (p, p / "checkpoints"):
+        if q.exists() and not q.is_dir():
+            _bad("run-dir", str(run_dir), f"a directory path ({q} exists and is not a directory)")
+    anc = p
+    while not anc.exists():
+        anc = anc.parent
+    if not anc.is_dir() or not os.access(anc, os.W_OK | os.X_OK):
+        _bad("run-dir", str(run_dir), f"a writable directory path ({anc} is not writable)")
+
+
+def _check_resume(resume) -> None:
+    ok = isinstance(resume, (str, os.PathLike))
+    if ok:
+        p = Path(resume)
+        ok = p.is_file() or (p / "checkpoints" / "latest.pt").is_file() or (p / "latest.pt").is_file()
+    if not ok:
+        _bad("resume", resume, "a checkpoint file or a run directory with checkpoints/latest.pt")
 
 
 _DEVICE_RE = re.compile(r"^(cpu|cuda(:\d+)?)$")

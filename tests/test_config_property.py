@@ -1,0 +1,636 @@
+"""Property tests over the configuration space: every invalid TrainCfg / LocalNavEnvCfg is refused with one line that
+names the field (the command-line flag for TrainCfg), every valid one passes, and a few valid env configs build.
+
+The tables below are the specification of what is allowed, written independently of the validation code: for each
+field a strategy of valid values, a strategy of arbitrary values (wrong types, NaN, infinities, out of range) and a
+predicate that says whether a value is allowed (given the rest of the config, for the fields that depend on others).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from dominic_newton.train_cfg import TrainCfg, smoke_cfg
+
+# ---------------------------------------------------------------------------------------------------------------------
+# value kinds
+
+
+def is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def edged(pred, edges):
+    """Attach the values on and next to the boundary of what ``pred`` allows (the per-field test draws them)."""
+    pred.edges = list(edges)
+    return pred
+
+
+edged.with_edges = lambda edges: lambda pred: edged(pred, edges)
+
+
+def int_in(lo, hi=None):
+    edges = [lo - 1, lo, lo + 1, float(lo), True] + ([] if hi is None else [hi - 1, hi, hi + 1])
+    return edged(lambda v, c=None: is_int(v) and v >= lo and (hi is None or v <= hi), edges)
+
+
+def num_in(lo, hi=None, lo_open=False, hi_open=False):
+    def ok(v, c=None):
+        if not is_num(v):
+            return False
+        if (v <= lo) if lo_open else (v < lo):
+            return False
+        return hi is None or ((v < hi) if hi_open else (v <= hi))
+
+    edges = [lo, math.nextafter(lo, -math.inf), math.nextafter(lo, math.inf), math.nan, math.inf, -math.inf, "1"]
+    if hi is not None:
+        edges += [hi, math.nextafter(hi, -math.inf), math.nextafter(hi, math.inf)]
+    return edged(ok, edges)
+
+
+def one_of(*choices):
+    edges = [choices[0].upper(), choices[0] + " ", "", None, 0]
+    return edged(lambda v, c=None: isinstance(v, str) and v in choices, edges)
+
+
+ANY_SCALAR = st.one_of(st.none(), st.booleans(), st.text(max_size=3), st.just([1]))
+WIDE_INT = st.one_of(
+    st.integers(-3, 40),
+    st.integers(-(2**40), 2**40),
+    st.sampled_from([2**20, 2**20 + 1, 2**31 - 1, 2**31, 1024, 1025]),
+    st.floats(allow_nan=True, allow_infinity=True, width=32),
+    ANY_SCALAR,
+)
+WIDE_FLOAT = st.one_of(
+    st.floats(min_value=-3.0, max_value=3.0),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([0.0, 1.0, -0.0, 1e-9, 1 - 1e-12, 1.0 + 1e-12, float("nan"), float("inf"), -float("inf")]),
+    st.integers(-3, 3),
+    ANY_SCALAR,
+)
+WIDE_STR = st.one_of(
+    st.sampled_from(["", "x", "VDW", "Flat", "cpu ", "cuda:", "cuda:-1"]), st.integers(0, 3), st.none()
+)
+WIDE_BOOL = st.one_of(st.booleans(), st.integers(0, 1), st.sampled_from(["True", None, 1.0]))
+WIDE_TRIPLE = st.one_of(
+    st.lists(st.one_of(st.floats(min_value=-1.0, max_value=4.0), st.floats(allow_nan=True)), max_size=4).map(tuple),
+    st.tuples(WIDE_FLOAT, WIDE_FLOAT, WIDE_FLOAT),
+    ANY_SCALAR,
+)
+
+
+def triple(pred):
+    return lambda v, c=None: isinstance(v, (tuple, list)) and len(v) == 3 and all(is_num(x) and pred(x) for x in v)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# TrainCfg: (path, flag, valid values, arbitrary values, allowed(value, cfg))
+
+
+def _paths(tmp: Path) -> dict:
+    run_with_ckpt = tmp / "old_run"
+    (run_with_ckpt / "checkpoints").mkdir(parents=True, exist_ok=True)
+    (run_with_ckpt / "checkpoints" / "latest.pt").write_bytes(b"x")
+    afile = tmp / "afile.pt"
+    afile.write_bytes(b"x")
+    blocked = tmp / "blocked"
+    blocked.mkdir(exist_ok=True)
+    (blocked / "checkpoints").write_bytes(b"x")
+    empty = tmp / "empty_dir"
+    empty.mkdir(exist_ok=True)
+    return dict(
+        new_run=str(tmp / "new" / "run"),
+        run_with_ckpt=str(run_with_ckpt),
+        afile=str(afile),
+        blocked=str(blocked),
+        empty=str(empty),
+        missing=str(tmp / "missing.pt"),
+    )
+
+
+def _device_ok(v, c=None):
+    if v is None or v == "cpu":
+        return True
+    if not isinstance(v, str) or not (v == "cuda" or (v.startswith("cuda:") and v[5:].isdigit())):
+        return False
+    index = int(v[5:]) if ":" in v else 0
+    return index < torch.cuda.device_count()
+
+
+def train_fields(p: dict) -> list:
+    def resume_ok(v, c):
+        if v is None:
+            return True
+        q = Path(v)
+        return q.is_file() or (q / "checkpoints" / "latest.pt").is_file() or (q / "latest.pt").is_file()
+
+    def run_dir_ok(v, c):
+        return v not in (p["afile"], p["blocked"])  # a file, or a run dir whose checkpoints/ is a file
+
+    @edged.with_edges([0, 1, 2, 1024, 1025, 2.0])
+    def skills_ok(v, c):
+        s = c.schedule
+        return int_in(1, 1024)(v) and (v >= 2 or (s.warm_start_iterations == 0 and s.diversity_iterations == 0))
+
+    @edged.with_edges([0, 1, 4, 10**7, 2.0])
+    def minibatches_ok(v, c):
+        return int_in(1, c.num_envs * c.schedule.num_steps_per_env)(v)
+
+    @edged.with_edges([-10.0, 10.0, 1.0, -1.0, 10.5, math.nan, math.inf])
+    def mu_init_ok(v, c):
+        return is_num(v) and -c.dominic.mu_clamp <= v <= c.dominic.mu_clamp
+
+    @edged.with_edges([0, -1, 1, 10**8, 10**8 + 1])
+    def expert_iters_ok(v, c):
+        s = c.schedule
+        total = v + s.warm_start_iterations + s.diversity_iterations if is_int(v) else 0
+        return int_in(0, 10**8)(v) and (v >= 1 or c.expert is not None or c.resume is not None or total == 0)
+
+    def expert_ok(v, c):
+        return v is None or (Path(v).is_file() and c.resume is None)
+
+    @edged.with_edges([(), (0,), (1,), (65536,), (65537,), (8,) * 16, (8,) * 17, (8.0,), (True,), [8, 8]])
+    def hidden_ok(v, c):
+        return isinstance(v, (tuple, list)) and 1 <= len(v) <= 16 and all(int_in(1, 65536)(h) for h in v)
+
+    paths = st.sampled_from(list(p.values()) + [None])
+    f = st.floats
+    return [
+        ("preset", "preset", st.sampled_from(["paper", "cpu", "smoke"]), WIDE_STR, one_of("paper", "cpu", "smoke")),
+        (
+            "device",
+            "device",
+            st.sampled_from([None, "cpu"]),
+            st.one_of(WIDE_STR, st.sampled_from(["cuda", "cuda:0", "tpu"])),
+            _device_ok,
+        ),  # noqa: E501
+        ("num_envs", "num-envs", st.integers(4, 5000), WIDE_INT, int_in(1, 2**20)),
+        ("seed", "seed", st.integers(0, 2**31 - 1), WIDE_INT, int_in(0, 2**31 - 1)),
+        (
+            "terrain",
+            "terrain",
+            st.sampled_from(["flat", "barrier", "boxes", "mixed", "eval_box"]),
+            WIDE_STR,
+            one_of("flat", "barrier", "boxes", "mixed", "eval_box"),
+        ),
+        (
+            "viz",
+            "viz",
+            st.sampled_from(["none", "save", "spawn", "web"]),
+            WIDE_STR,
+            one_of("none", "save", "spawn", "web"),
+        ),  # noqa: E501
+        (
+            "torch_threads",
+            "torch-threads",
+            st.one_of(st.none(), st.integers(1, 64)),
+            WIDE_INT,
+            lambda v, c: v is None or int_in(1, 4096)(v),
+        ),
+        ("log_interval", "log-interval", st.integers(1, 100), WIDE_INT, int_in(1)),
+        ("run_dir", "run-dir", st.sampled_from([None, p["new_run"], p["run_with_ckpt"]]), paths, run_dir_ok),
+        ("resume", "resume", st.just(None), paths, resume_ok),
+        ("expert", "expert", st.just(None), paths, expert_ok),
+        ("dominic.num_skills", "dominic.num-skills", st.integers(2, 1024), WIDE_INT, skills_ok),
+        (
+            "dominic.alpha",
+            "dominic.alpha",
+            st.tuples(*[f(min_value=1e-6, max_value=1.0)] * 3),
+            WIDE_TRIPLE,
+            triple(lambda a: 0 < a <= 1),
+        ),
+        ("dominic.l0", "dominic.l0", f(min_value=1e-6, max_value=100.0), WIDE_FLOAT, num_in(0, lo_open=True)),
+        (
+            "dominic.intrinsic",
+            "dominic.intrinsic",
+            st.sampled_from(["repulsive", "vdw"]),
+            WIDE_STR,
+            one_of("repulsive", "vdw"),
+        ),  # noqa: E501
+        (
+            "dominic.features",
+            "dominic.features",
+            st.sampled_from(["velocity_direction", "velocity_joints"]),
+            WIDE_STR,
+            one_of("velocity_direction", "velocity_joints"),
+        ),
+        (
+            "dominic.mask_keep_prob",
+            "dominic.mask-keep-prob",
+            f(min_value=1e-6, max_value=1.0),
+            WIDE_FLOAT,
+            num_in(0, 1, lo_open=True),
+        ),
+        ("dominic.mask_seed", "dominic.mask-seed", st.integers(0, 2**31 - 1), WIDE_INT, int_in(0, 2**31 - 1)),
+        (
+            "dominic.skill_assignment",
+            "dominic.skill-assignment",
+            st.sampled_from(["fixed", "resample"]),
+            WIDE_STR,
+            one_of("fixed", "resample"),
+        ),
+        (
+            "dominic.lagrange_lr",
+            "dominic.lagrange-lr",
+            f(min_value=1e-8, max_value=1.0),
+            WIDE_FLOAT,
+            num_in(0, lo_open=True),
+        ),  # noqa: E501
+        ("dominic.mu_clamp", "dominic.mu-clamp", f(min_value=1.0, max_value=10.0), WIDE_FLOAT, num_in(0, lo_open=True)),  # noqa: E501
+        ("dominic.mu_init", "dominic.mu-init", f(min_value=-1.0, max_value=1.0), WIDE_FLOAT, mu_init_ok),
+        (
+            "dominic.value_avg_decay",
+            "dominic.value-avg-decay",
+            f(min_value=0.0, max_value=0.999),
+            WIDE_FLOAT,
+            num_in(0, 1, hi_open=True),
+        ),
+        (
+            "dominic.gamma_sf",
+            "dominic.gamma-sf",
+            f(min_value=0.0, max_value=0.999),
+            WIDE_FLOAT,
+            num_in(0, 1, hi_open=True),
+        ),  # noqa: E501
+        ("dominic.sf_lr", "dominic.sf-lr", f(min_value=1e-8, max_value=1.0), WIDE_FLOAT, num_in(0, lo_open=True)),
+        (
+            "dominic.group_weights",
+            "dominic.group-weights",
+            st.tuples(*[f(min_value=0.0, max_value=10.0)] * 3),
+            WIDE_TRIPLE,
+            triple(lambda w: w >= 0),
+        ),
+        (
+            "dominic.intrinsic_weight",
+            "dominic.intrinsic-weight",
+            f(min_value=0.0, max_value=100.0),
+            WIDE_FLOAT,
+            num_in(0),
+        ),  # noqa: E501
+        (
+            "dominic.initial_state_buffer",
+            "dominic.initial-state-buffer",
+            st.integers(1, 10000),
+            WIDE_INT,
+            int_in(1, 2**22),
+        ),
+        ("ppo.num_epochs", "ppo.num-epochs", st.integers(1, 1000), WIDE_INT, int_in(1, 1000)),
+        ("ppo.num_minibatches", "ppo.num-minibatches", st.integers(1, 4), WIDE_INT, minibatches_ok),
+        ("ppo.clip_coef", "ppo.clip-coef", f(min_value=1e-6, max_value=1.0), WIDE_FLOAT, num_in(0, 1, lo_open=True)),
+        ("ppo.entropy_coef", "ppo.entropy-coef", f(min_value=0.0, max_value=1.0), WIDE_FLOAT, num_in(0)),
+        ("ppo.value_coef", "ppo.value-coef", f(min_value=0.0, max_value=10.0), WIDE_FLOAT, num_in(0)),
+        (
+            "ppo.learning_rate",
+            "ppo.learning-rate",
+            f(min_value=1e-8, max_value=1.0),
+            WIDE_FLOAT,
+            num_in(0, 1, lo_open=True),
+        ),  # noqa: E501
+        ("ppo.gamma", "ppo.gamma", f(min_value=0.0, max_value=0.999), WIDE_FLOAT, num_in(0, 1, hi_open=True)),
+        ("ppo.gae_lambda", "ppo.gae-lambda", f(min_value=0.0, max_value=1.0), WIDE_FLOAT, num_in(0, 1)),
+        (
+            "ppo.max_grad_norm",
+            "ppo.max-grad-norm",
+            f(min_value=1e-6, max_value=100.0),
+            WIDE_FLOAT,
+            num_in(0, lo_open=True),
+        ),  # noqa: E501
+        (
+            "ppo.use_clipped_value_loss",
+            "ppo.use-clipped-value-loss",
+            st.booleans(),
+            WIDE_BOOL,
+            lambda v, c: isinstance(v, bool),
+        ),  # noqa: E501
+        (
+            "network.hidden",
+            "network.hidden",
+            st.lists(st.integers(1, 512), min_size=1, max_size=4).map(tuple),
+            st.one_of(st.lists(WIDE_INT, max_size=18).map(tuple), ANY_SCALAR),
+            hidden_ok,
+        ),
+        ("network.init_log_std", "network.init-log-std", f(min_value=-20.0, max_value=5.0), WIDE_FLOAT, num_in(-20, 5)),
+        ("schedule.num_steps_per_env", "schedule.num-steps-per-env", st.integers(1, 100), WIDE_INT, int_in(1, 10_000)),
+        ("schedule.expert_iterations", "schedule.expert-iterations", st.integers(1, 10**8), WIDE_INT, expert_iters_ok),
+        (
+            "schedule.warm_start_iterations",
+            "schedule.warm-start-iterations",
+            st.integers(0, 10**8),
+            WIDE_INT,
+            int_in(0, 10**8),
+        ),
+        (
+            "schedule.diversity_iterations",
+            "schedule.diversity-iterations",
+            st.integers(0, 10**8),
+            WIDE_INT,
+            int_in(0, 10**8),
+        ),
+        (
+            "schedule.reinit_after_expert",
+            "schedule.reinit-after-expert",
+            st.booleans(),
+            WIDE_BOOL,
+            lambda v, c: isinstance(v, bool),
+        ),
+        ("schedule.save_interval", "schedule.save-interval", st.integers(1, 10**6), WIDE_INT, int_in(1)),
+    ]
+
+
+def _set(cfg, path: str, value) -> None:
+    *parents, name = path.split(".")
+    obj = cfg
+    for part in parents:
+        obj = getattr(obj, part)
+    setattr(obj, name, value)
+
+
+def _get(cfg, path: str):
+    obj = cfg
+    for part in path.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+@pytest.fixture(scope="module")
+def paths(tmp_path_factory):
+    return _paths(tmp_path_factory.mktemp("cfg_paths"))
+
+
+def test_the_table_covers_every_train_field(paths):
+    """A new field without a row here would go untested: every leaf field of TrainCfg has one."""
+    leaves = set()
+    for f in dataclasses.fields(TrainCfg):
+        sub = getattr(smoke_cfg(), f.name)
+        if dataclasses.is_dataclass(sub):
+            leaves |= {f"{f.name}.{g.name}" for g in dataclasses.fields(sub)}
+        else:
+            leaves.add(f.name)
+    assert leaves == {row[0] for row in train_fields(paths)}
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_train_cfg_refuses_exactly_the_invalid_configs_naming_a_bad_flag(paths, data):
+    rows = train_fields(paths)
+    cfg = smoke_cfg()
+    for path, _, valid, _, _ in rows:
+        _set(cfg, path, data.draw(valid, label=path))
+    cfg.validate()  # every valid config passes
+    chosen = data.draw(st.lists(st.sampled_from(range(len(rows))), max_size=2, unique=True), label="mutated")
+    for i in chosen:
+        _set(cfg, rows[i][0], data.draw(rows[i][3], label=rows[i][0]))
+    _check_train(cfg, rows)
+
+
+_NO_PATHS = dict.fromkeys(("new_run", "run_with_ckpt", "afile", "blocked", "empty", "missing"), "")
+TRAIN_ROW_IDS = [row[0] for row in train_fields(_NO_PATHS)]
+
+
+@pytest.mark.parametrize("path", TRAIN_ROW_IDS)
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_each_train_field_on_and_beside_its_bounds(paths, path, data):
+    """One field at a time, drawn mostly from the values on and next to its bounds: allowed iff the table says."""
+    rows = train_fields(paths)
+    row = next(r for r in rows if r[0] == path)
+    cfg = smoke_cfg()
+    for p, _, valid, _, _ in rows:
+        _set(cfg, p, data.draw(valid, label=p))
+    edges = getattr(row[4], "edges", [])
+    wide = st.one_of(st.sampled_from(edges), row[3]) if edges else row[3]
+    value = data.draw(wide, label=path)
+    _set(cfg, path, value)
+    _check_train(cfg, rows)
+
+
+def _check_train(cfg, rows):
+    def allowed(row) -> bool:
+        try:
+            return bool(row[4](_get(cfg, row[0]), cfg))
+        except Exception:  # undefined because another field is invalid (e.g. a str num_envs): not allowed
+            return False
+
+    bad = [row for row in rows if not allowed(row)]
+    if not bad:
+        cfg.validate()
+        return
+    with pytest.raises(ValueError) as info:
+        cfg.validate()
+    msg = str(info.value)
+    assert "\n" not in msg and "allowed" in msg, msg
+    named = [row for row in bad if msg.startswith(f"--{row[1]}:")]
+    assert named, (msg, [row[1] for row in bad])
+    value = _get(cfg, named[0][0])
+    if isinstance(value, (int, float, str)) and not (isinstance(value, float) and math.isnan(value)):
+        assert repr(value) in msg, msg
+    elif isinstance(value, float):
+        assert "nan" in msg
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# LocalNavEnvCfg: (field, valid values, arbitrary values, allowed(value, cfg))
+
+
+def env_fields() -> list:
+    from dominic_newton.env import FEATURE_KINDS
+    from dominic_newton.terrains import TERRAIN_KINDS
+
+    f = st.floats
+    delay = 3  # Solo12Cfg.actuator_delay_substeps, the default robot
+
+    @edged.with_edges([0, 2, 3, 4, 5, 16, 17, 18, 4.0])
+    def decimation_ok(v, c):
+        return int_in(2, 16)(v) and v % 2 == 0 and v >= delay
+
+    @edged.with_edges([0.0, 0.01, 0.04, 0.08, 3600.0, 3600.5, math.nan])
+    def episode_ok(v, c):
+        return is_num(v) and 2 * c.sim_dt * c.decimation <= v <= 3600
+
+    @edged.with_edges([0.0, -1e-9, 1.0, 3600.0, 1e9, math.nan])
+    def window_ok(v, c):
+        return is_num(v) and 0 <= v <= c.episode_length_s
+
+    def pair(lo, hi):
+        def ok(v, c=None):
+            return (
+                isinstance(v, (tuple, list)) and len(v) == 2 and all(is_num(x) for x in v) and lo <= v[0] <= v[1] <= hi
+            )
+
+        eps = 1e-9
+        return edged(
+            ok, [(lo, hi), (hi, lo), (lo - eps, hi), (lo, hi + eps), (lo, lo), (math.nan, hi), (lo,), [lo, hi]]
+        )
+
+    def wide_pair():
+        return st.one_of(st.tuples(WIDE_FLOAT, WIDE_FLOAT), st.lists(f(-1, 3), max_size=3).map(tuple), ANY_SCALAR)
+
+    def valid_pair(lo, hi):
+        return st.tuples(f(lo, hi), f(lo, hi)).map(lambda t: tuple(sorted(t)))
+
+    nonneg = [
+        "noise_lin_vel", "noise_ang_vel", "noise_joint_pos", "noise_joint_vel", "noise_gravity", "noise_heights",
+        "noise_command", "push_interval_s", "push_lin_vel", "push_ang_vel", "spawn_xy", "joint_pos_noise",
+        "joint_vel_noise", "target_height",
+    ]  # fmt: skip
+    sigmas = [
+        "sigma_action_rate", "sigma_contact", "sigma_foot_force", "sigma_gravity", "sigma_torque", "sigma_stall",
+        "sigma_joint_default",
+    ]  # fmt: skip
+    rows = [
+        ("num_envs", st.integers(1, 4096), WIDE_INT, int_in(1, 2**20)),
+        ("terrain", st.sampled_from(TERRAIN_KINDS), WIDE_STR, one_of(*TERRAIN_KINDS)),
+        (
+            "terrain_rows",
+            st.one_of(st.none(), st.integers(1, 1000)),
+            WIDE_INT,
+            lambda v, c: v is None or int_in(1, 1000)(v),
+        ),  # noqa: E501
+        (
+            "terrain_cols",
+            st.one_of(st.none(), st.integers(1, 1000)),
+            WIDE_INT,
+            lambda v, c: v is None or int_in(1, 1000)(v),
+        ),  # noqa: E501
+        ("terrain_seed", st.integers(0, 2**31 - 1), WIDE_INT, int_in(0, 2**31 - 1)),
+        ("features", st.sampled_from(FEATURE_KINDS), WIDE_STR, one_of(*FEATURE_KINDS)),
+        ("seed", st.integers(0, 2**31 - 1), WIDE_INT, int_in(0, 2**31 - 1)),
+        ("sim_dt", f(1e-4, 0.02), WIDE_FLOAT, num_in(1e-4, 0.02)),
+        ("decimation", st.sampled_from([4, 6, 8, 16]), WIDE_INT, decimation_ok),
+        ("episode_length_s", f(1.0, 3600.0), st.one_of(WIDE_FLOAT, f(0, 0.1)), episode_ok),
+        ("task_window_s", f(0.0, 1.0), WIDE_FLOAT, window_ok),
+        ("random_episode_start", st.booleans(), WIDE_BOOL, lambda v, c: isinstance(v, bool)),
+        ("observation_noise", st.booleans(), WIDE_BOOL, lambda v, c: isinstance(v, bool)),
+        ("curriculum", st.booleans(), WIDE_BOOL, lambda v, c: isinstance(v, bool)),
+        *[(n, f(0.0, 1e3), WIDE_FLOAT, num_in(0, 1e3)) for n in nonneg],
+        *[(n, f(1e-3, 1e6), WIDE_FLOAT, num_in(1e-3, 1e6)) for n in ("obs_clip", "action_clip", "max_base_speed")],
+        ("min_base_height", f(0.0, 1.0), WIDE_FLOAT, num_in(0, 1)),
+        ("friction_range", valid_pair(0.0, 10.0), wide_pair(), pair(0.0, 10.0)),
+        ("added_mass_range", valid_pair(-2.0, 10.0), wide_pair(), pair(-2.0, 10.0)),
+        ("target_radius", valid_pair(0.0, 100.0), wide_pair(), pair(0.0, 100.0)),
+        *[(n, f(1e-5, 1e9), WIDE_FLOAT, num_in(1e-6, 1e9, lo_open=True)) for n in sigmas],
+        ("stall_speed", f(0.0, 10.0), WIDE_FLOAT, num_in(0, 10)),
+        ("joint_default_cap", f(1e-6, 1.0), WIDE_FLOAT, num_in(1e-6, 1)),
+        ("reach_radius", f(1e-3, 10.0), WIDE_FLOAT, num_in(1e-3, 10)),
+        ("contact_threshold", f(0.0, 1e3), WIDE_FLOAT, num_in(0, 1e3)),
+    ]
+    return rows
+
+
+def test_the_table_covers_every_env_field():
+    from dominic_newton.env import LocalNavEnvCfg
+
+    names = {f.name for f in dataclasses.fields(LocalNavEnvCfg)} - {"robot"}  # Solo12Cfg: tests/test_env.py
+    assert names == {row[0] for row in env_fields()}
+
+
+@settings(max_examples=400, deadline=None)
+@given(data=st.data())
+def test_env_cfg_refuses_exactly_the_invalid_configs_naming_a_bad_field(data):
+    from dominic_newton.env import LocalNavEnvCfg
+
+    rows = env_fields()
+    values = {name: data.draw(valid, label=name) for name, valid, _, _ in rows}
+    values["task_window_s"] = min(values["task_window_s"], values["episode_length_s"])
+    LocalNavEnvCfg(**values)  # every valid config is accepted
+    chosen = data.draw(st.lists(st.sampled_from(range(len(rows))), max_size=2, unique=True), label="mutated")
+    for i in chosen:
+        values[rows[i][0]] = data.draw(rows[i][2], label=rows[i][0])
+    _check_env(values, rows)
+
+
+ENV_ROW_IDS = [
+    "num_envs", "terrain", "terrain_rows", "terrain_seed", "features", "seed", "sim_dt", "decimation",
+    "episode_length_s", "task_window_s", "observation_noise", "noise_joint_vel", "push_interval_s", "obs_clip",
+    "max_base_speed", "min_base_height", "friction_range", "added_mass_range", "target_radius", "sigma_torque",
+    "joint_default_cap", "reach_radius", "contact_threshold",
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("name", ENV_ROW_IDS)
+@settings(max_examples=20, deadline=None)
+@given(data=st.data())
+def test_each_env_field_on_and_beside_its_bounds(name, data):
+    rows = env_fields()
+    row = next(r for r in rows if r[0] == name)
+    values = {n: data.draw(valid, label=n) for n, valid, _, _ in rows}
+    values["task_window_s"] = min(values["task_window_s"], values["episode_length_s"])
+    edges = getattr(row[3], "edges", [])
+    values[name] = data.draw(st.one_of(st.sampled_from(edges), row[2]) if edges else row[2], label=name)
+    _check_env(values, rows)
+
+
+def _check_env(values: dict, rows: list) -> None:
+    from dominic_newton.env import LocalNavEnvCfg
+
+    view = type("Cfg", (), values)
+
+    def allowed(row) -> bool:
+        try:
+            return bool(row[3](values[row[0]], view))
+        except Exception:
+            return False
+
+    bad = [row for row in rows if not allowed(row)]
+    if not bad:
+        LocalNavEnvCfg(**values)
+        return
+    with pytest.raises(ValueError) as info:
+        LocalNavEnvCfg(**values)
+    msg = str(info.value)
+    assert "\n" not in msg, msg
+    named = [row for row in bad if msg.startswith(f"LocalNavEnvCfg.{row[0]}=")]
+    assert named, (msg, [row[0] for row in bad])
+    value = values[named[0][0]]
+    if isinstance(value, (int, float, str)) and not (isinstance(value, float) and math.isnan(value)):
+        assert repr(value) in msg, msg
+
+
+@settings(max_examples=3, deadline=None, derandomize=True)
+@given(
+    num_envs=st.integers(1, 4),
+    features=st.sampled_from(["velocity_direction", "velocity_joints"]),
+    decimation=st.sampled_from([4, 6]),
+    sim_dt=st.sampled_from([0.005, 0.004]),
+    noise=st.booleans(),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_valid_env_configs_build_and_step(num_envs, features, decimation, sim_dt, noise, seed):
+    """A few valid configs (flat terrain, 1-4 worlds) really build, reset and step with finite outputs."""
+    from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
+
+    cfg = LocalNavEnvCfg(
+        num_envs=num_envs,
+        terrain="flat",
+        features=features,
+        decimation=decimation,
+        sim_dt=sim_dt,
+        observation_noise=noise,
+        seed=seed,
+    )
+    env = LocalNavEnv(cfg, device="cpu")
+    obs = env.reset()
+    assert obs.shape == (num_envs, 171) and torch.isfinite(obs).all()
+    assert env.step_dt == pytest.approx(sim_dt * decimation)
+    actions = torch.from_numpy(np.random.default_rng(seed).uniform(-1, 1, (num_envs, 12)).astype(np.float32))
+    for _ in range(2):
+        obs, rewards, dones, info = env.step(actions)
+    assert obs.shape == (num_envs, 171) and rewards.shape == (num_envs, 3) and dones.shape == (num_envs,)
+    assert (
+        info["features"].shape
+        == (num_envs, env.feature_dim)
+        == (num_envs, 3 if features == "velocity_direction" else 15)
+    )  # noqa: E501
+    assert torch.isfinite(obs).all() and torch.isfinite(rewards).all()
