@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import warp as wp
+from trimesh.ray.ray_triangle import RayMeshIntersector
+
 from dominic_newton.kernels.height_scan import (
     OFF_TERRAIN_HEIGHT,
     launch_height_scan,
@@ -12,7 +14,6 @@ from dominic_newton.kernels.height_scan import (
     terrain_wp_mesh,
 )
 from dominic_newton.terrains import TerrainCfg, build_terrain
-from trimesh.ray.ray_triangle import RayMeshIntersector
 
 DEVICE = "cpu"
 

@@ -8,6 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import trimesh
+from trimesh.ray.ray_triangle import RayMeshIntersector
+
 from dominic_newton.terrains import (
     MIN_BOX_HEIGHT,
     TerrainCfg,
@@ -22,7 +24,6 @@ from dominic_newton.terrains import (
     random_boxes,
     tile_rng,
 )
-from trimesh.ray.ray_triangle import RayMeshIntersector
 
 SMALL = dict(rows=3, cols=2, border=2.0)
 
