@@ -47,12 +47,77 @@ def resolve_checkpoint(path: str | os.PathLike) -> Path:
     return p
 
 
+_CHECKPOINT_KEYS = ("version", "iteration", "cfg", "alg", "rng")
+
+
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
-    """Load a checkpoint written by ``Runner.save`` (our own files: numpy / python RNG states need full unpickling)."""
-    ckpt = torch.load(resolve_checkpoint(path), map_location=map_location, weights_only=False)
+    """Load a checkpoint written by ``Runner.save`` (our own files: numpy / python RNG states need full unpickling).
+
+    Raises FileNotFoundError when there is none, ValueError (one line naming the file) when it cannot be read
+    (truncated, not a checkpoint) or is of another version."""
+    p = resolve_checkpoint(path)
+    try:
+        ckpt = torch.load(p, map_location=map_location, weights_only=False)
+    except Exception as e:  # truncated zip, foreign pickle, empty file, ...: all mean "not a checkpoint we can use"
+        reason = " ".join(f"{type(e).__name__}: {e}".split())[:200]
+        raise ValueError(
+            f"{p}: not a readable checkpoint (truncated or not written by Runner.save; {reason})"
+        ) from None
+    if not isinstance(ckpt, dict) or any(k not in ckpt for k in _CHECKPOINT_KEYS):
+        raise ValueError(f"{p}: not a training checkpoint (expected the entries {', '.join(_CHECKPOINT_KEYS)})")
     if ckpt.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(f"{path}: checkpoint version {ckpt.get('version')!r}, expected {CHECKPOINT_VERSION}")
+        raise ValueError(f"{p}: checkpoint version {ckpt.get('version')!r}, expected {CHECKPOINT_VERSION}")
     return ckpt
+
+
+def check_checkpoint_cfg(ckpt: dict, path: str | os.PathLike, cfg: TrainCfg, *, resume: bool) -> None:
+    """Compare the sizes a checkpoint was trained with to ``cfg``'s before anything is built: the number of skills,
+    the feature map (feature_dim), the hidden layers and, for ``resume``, num_envs (the simulation and the rollout in
+    flight belong to that many worlds). ValueError naming the file, the flag and both values."""
+    saved = ckpt.get("cfg", {})
+    pairs = [
+        ("dominic.num-skills", saved.get("dominic", {}).get("num_skills"), cfg.dominic.num_skills),
+        ("dominic.features", saved.get("dominic", {}).get("features"), cfg.dominic.features),
+        ("network.hidden", saved.get("network", {}).get("hidden"), list(cfg.network.hidden)),
+    ]
+    if resume:
+        pairs.append(("num-envs", saved.get("num_envs"), cfg.num_envs))
+    for flag, was, now in pairs:
+        was = list(was) if isinstance(was, tuple) else was
+        if was != now:
+            raise ValueError(f"{path}: checkpoint has --{flag} {was!r}, this run {now!r} (mismatched checkpoint)")
+
+
+def _check_checkpoint_sizes(ckpt: dict, path: Path, alg: DominicPPO, num_envs: int | None) -> None:
+    """The tensors of a checkpoint against this run's learner: observation size, skills, features, groups, network
+    shapes and (resume) num_envs. ValueError naming the file and the first mismatch."""
+    a = ckpt["alg"]
+
+    def bad(what: str) -> None:
+        raise ValueError(f"{path}: checkpoint does not match this run: {what}")
+
+    obs = tuple(a["normalizer"]["mean"].shape)
+    if obs != (alg.num_obs,):
+        bad(f"observation size {obs[0] if obs else obs}, this env has {alg.num_obs}")
+    psi = tuple(a["psi"].shape)
+    if psi[0] != alg.num_skills:
+        bad(f"{psi[0]} skills, this run --dominic.num-skills {alg.num_skills}")
+    if psi[1] != alg.feature_dim:
+        bad(f"feature_dim {psi[1]}, this run {alg.feature_dim} (--dominic.features)")
+    if tuple(a["mu"].shape) != tuple(alg.mu.shape):
+        bad(f"{a['mu'].shape[0]} reward groups, this env has {alg.num_groups}")
+    own = alg.nets.state_dict()
+    for key, value in a["nets"].items():
+        if key not in own:
+            bad(f"network entry {key!r} unknown to this run's networks")
+        if tuple(value.shape) != tuple(own[key].shape):
+            bad(f"network {key} has shape {tuple(value.shape)}, this run {tuple(own[key].shape)} (--network.hidden?)")
+    missing = [k for k in own if k not in a["nets"]]
+    if missing:
+        bad(f"network entries {missing[:3]} missing")
+    env_state = ckpt.get("env")
+    if num_envs is not None and env_state is not None and env_state.get("num_envs") != num_envs:
+        bad(f"--num-envs {env_state.get('num_envs')}, this run {num_envs} (a resumed run keeps its worlds)")
 
 
 def checkpoint_cfg(path: str | os.PathLike) -> TrainCfg:
@@ -122,9 +187,10 @@ class Runner:
         self.run_dir = Path(cfg.run_dir) if cfg.run_dir else Path("runs") / stamp
         self.checkpoint_dir = self.run_dir / "checkpoints"
         self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
-        with open(self.run_dir / "config.yaml", "w") as f:
-            yaml.safe_dump(cfg_to_dict(cfg), f, sort_keys=False)
+        _remove_stale_tmp(self.checkpoint_dir)
+        _atomic_write(self.run_dir / "config.yaml", yaml.safe_dump(cfg_to_dict(cfg), sort_keys=False).encode())
         self.metrics_path = self.run_dir / "metrics.jsonl"
+        _repair_jsonl(self.metrics_path)
         self.iteration = 0
         self.on_iteration = on_iteration
         self.display = ProgressDisplay(self) if display else None
@@ -194,26 +260,28 @@ class Runner:
         path = self.checkpoint_dir / name
         for target in (path, self.checkpoint_dir / "latest.pt"):
             tmp = target.with_name(target.name + ".tmp")
-            torch.save(state, tmp)
+            with open(tmp, "wb") as f:
+                torch.save(state, f)
+                f.flush()
+                os.fsync(f.fileno())  # the bytes are on disk before the rename makes them the checkpoint
             os.replace(tmp, target)
+        _fsync_dir(self.checkpoint_dir)
         return path
 
     def load(self, path: str | os.PathLike) -> None:
         """Resume: networks, masks, optimisers, mu, vbar, psi, v*, normaliser, RNG states, iteration and phase, and
-        (same num_envs) the simulation state and the rollout in flight: a run resumed from a checkpoint written at
-        an iteration's end repeats the uninterrupted run's iterations exactly on the CPU."""
+        the simulation state and the rollout in flight: a run resumed from a checkpoint written at an iteration's end
+        repeats the uninterrupted run's iterations exactly on the CPU.
+
+        ValueError (one line, naming the file) for an unreadable checkpoint or one of another run shape (observation
+        size, skills, features, networks, num_envs); nothing is changed then."""
         ckpt = load_checkpoint(path, map_location=self.device)
+        p = resolve_checkpoint(path)
+        _check_checkpoint_sizes(ckpt, p, self.alg, self.env.num_envs)
         self._resume_state = None
         env_state = ckpt.get("env")
         if env_state is not None and hasattr(self.env, "load_state_dict"):
-            if env_state.get("num_envs") == self.env.num_envs:
-                self._resume_state = (env_state, ckpt.get("rollout"))
-            else:
-                print(
-                    f"resume: checkpoint has {env_state.get('num_envs')} envs, this run {self.env.num_envs}: "
-                    "the environments start from a reset",
-                    file=sys.stderr,
-                )
+            self._resume_state = (env_state, ckpt.get("rollout"))
         self.alg.load_state_dict(ckpt["alg"])
         self.iteration = int(ckpt["iteration"])
         rng = ckpt["rng"]
@@ -226,8 +294,10 @@ class Runner:
             self.alg.phase = self.phase_at(self.iteration)
 
     def load_expert(self, path: str | os.PathLike) -> None:
-        """Start from a saved expert: its networks, normaliser, moving averages and v*; phase 1 is skipped."""
+        """Start from a saved expert: its networks, normaliser, moving averages and v*; phase 1 is skipped. Any num_envs
+        (the simulation starts from a reset); ValueError as in ``load`` for other sizes."""
         ckpt = load_checkpoint(path, map_location=self.device)
+        _check_checkpoint_sizes(ckpt, resolve_checkpoint(path), self.alg, None)
         self.alg.load_state_dict(ckpt["alg"])
         if not self.alg.v_star_set:
             self.alg.finish_expert()
@@ -242,7 +312,9 @@ class Runner:
         ``iteration`` (0-based), ``phase``, ``env_steps``, ``env_steps_per_s`` (whole iteration), ``collection_s``,
         ``learn_s``, ``elapsed_s``, ``episodes`` (ended this iteration), ``mean_return`` (undiscounted, per ended
         episode), ``mean_reward`` (per env step), ``success_rate`` and ``final_distance`` [m] of ended episodes,
-        ``constraint`` = mean over skills of vbar / (alpha v*) (>= 1: met), ``constraint_min`` (worst skill),
+        ``nonfinite_resets`` (worlds reset after a physics blow-up this iteration, ``info["nonfinite"]``; such a reset
+        ends no episode in these statistics), ``constraint`` = mean over skills of vbar / (alpha v*) (>= 1: met;
+        ``None`` for a group whose alpha v* <= 0), ``constraint_min`` (worst skill),
         ``sigma_mu`` (mean over skills), ``vbar``, ``v_star``, ``diversity`` (mean nearest-other distance of psi),
         ``intrinsic_reward`` (mean r_i per step), ``psi`` [n][d], ``action_std`` and ``losses`` (surrogate,
         entropy, value_<group>, value_intrinsic, sf, lagrange; means over the minibatches). A resumed run appends
@@ -278,26 +350,34 @@ class Runner:
                 final_dist = torch.zeros((), device=dev)
                 successes = torch.zeros((), device=dev)
                 reward_sum = torch.zeros(m, device=dev)
+                nonfinite = torch.zeros((), device=dev)
                 for _ in range(self.cfg.schedule.num_steps_per_env):
                     actions = alg.act(obs)
                     obs, rewards, dones, info = env.step(actions)
                     alg.process_env_step(rewards, dones, info)
-                    # Episode statistics, on the device: returns of the episodes that ended at this step.
+                    # Episode statistics, on the device: returns of the episodes that ended at this step. A world
+                    # reset after a physics blow-up (info["nonfinite"]) is counted apart, not as an ended episode.
                     ep_return += rewards
-                    done_f = dones.float()
+                    blown = info.get("nonfinite")
+                    if blown is not None:
+                        nonfinite += blown.sum()
+                        ended = dones & ~blown
+                    else:
+                        ended = dones
+                    done_f = ended.float()
                     ep_sum += (ep_return * done_f[:, None]).sum(dim=0)
                     ep_count += done_f.sum()
                     dist = info["target_distance"]
                     final_dist += (dist * done_f).sum()
                     successes += ((dist < 0.25).float() * done_f).sum()
                     reward_sum += rewards.mean(dim=0)
-                    ep_return *= 1.0 - done_f[:, None]
+                    ep_return *= 1.0 - dones.float()[:, None]
                 t1 = time.perf_counter()
                 alg.compute_returns(obs)
                 stats = alg.update()
                 self.iteration = it + 1
                 metrics = self._metrics(
-                    it, phase, stats, ep_sum, ep_count, final_dist, successes, reward_sum, t0, t1, start_time
+                    it, phase, stats, ep_sum, ep_count, final_dist, successes, reward_sum, nonfinite, t0, t1, start_time
                 )
                 with open(self.metrics_path, "a") as f:
                     f.write(json.dumps(metrics) + "\n")
@@ -322,7 +402,9 @@ class Runner:
         if self.display is not None:
             self.display.stop()
 
-    def _metrics(self, it, phase, stats, ep_sum, ep_count, final_dist, successes, reward_sum, t0, t1, start_time):
+    def _metrics(
+        self, it, phase, stats, ep_sum, ep_count, final_dist, successes, reward_sum, nonfinite, t0, t1, start_time
+    ):
         """One host read of every statistic; returns the metrics.jsonl record."""
         alg = self.alg
         steps = self.cfg.schedule.num_steps_per_env
@@ -332,8 +414,10 @@ class Runner:
             "final_dist": final_dist,
             "successes": successes,
             "reward_sum": reward_sum,
+            "nonfinite": nonfinite,
             "psi": alg.psi,
             "v_star": alg.v_star,
+            "vbar_zs": alg.vbar,  # [m, n]
             **stats,
         }
         names, sizes, parts = [], [], []
@@ -355,6 +439,7 @@ class Runner:
             return {name: _finite(x) for name, x in zip(g, xs, strict=True)}
 
         value_losses = host["value"]
+        constraint, constraint_min = self._constraint(host["vbar_zs"], host["v_star"])
         return {
             "iteration": it,
             "phase": phase,
@@ -368,8 +453,9 @@ class Runner:
             "mean_reward": per_group([s / steps for s in host["reward_sum"]]),
             "success_rate": host["successes"][0] / count if count > 0 else None,
             "final_distance": host["final_dist"][0] / count if count > 0 else None,
-            "constraint": per_group(host["constraint"]) if alg.v_star_set else None,
-            "constraint_min": per_group(host["constraint_min"]) if alg.v_star_set else None,
+            "nonfinite_resets": int(host["nonfinite"][0]),
+            "constraint": constraint,
+            "constraint_min": constraint_min,
             "sigma_mu": per_group(host["sigma_mu"]),
             "vbar": per_group(host["vbar"]),
             "v_star": per_group(host["v_star"]) if alg.v_star_set else None,
@@ -387,9 +473,67 @@ class Runner:
             },
         }
 
+    def _constraint(self, vbar: list[float], v_star: list[float]) -> tuple[dict | None, dict | None]:
+        """Constraint satisfaction per group, mean and worst over skills of vbar^{j,z} / (alpha^j v*_j) (>= 1: met),
+        on the host; None before v* exists, and None for a group whose target alpha^j v*_j <= 0 (the ratio has no
+        meaning there: a negative target is met by any vbar above it, which a ratio cannot say)."""
+        if not self.alg.v_star_set:
+            return None, None
+        n, g = self.alg.num_skills, self.group_names
+        mean, worst = {}, {}
+        for j, name in enumerate(g):
+            target = self.cfg.dominic.alpha[j] * v_star[j]
+            ratios = [v / target for v in vbar[j * n : (j + 1) * n]] if target > 0 else []
+            ok = ratios and all(math.isfinite(r) for r in ratios)
+            mean[name] = sum(ratios) / n if ok else None
+            worst[name] = min(ratios) if ok else None
+        return mean, worst
+
 
 def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _fsync_dir(path: Path) -> None:
+    """Make a rename in ``path`` durable (POSIX; a no-op where directories cannot be opened)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _remove_stale_tmp(checkpoint_dir: Path) -> None:
+    """Delete ``*.tmp`` left by a run killed while saving (never a checkpoint: the rename had not happened)."""
+    for tmp in checkpoint_dir.glob("*.tmp"):
+        print(f"removing {tmp} (a save interrupted by a kill; the previous checkpoint is intact)", file=sys.stderr)
+        tmp.unlink(missing_ok=True)
+
+
+def _repair_jsonl(path: Path) -> None:
+    """Drop a partial last line of metrics.jsonl (a run killed mid-write), so appended records stay one per line."""
+    if not path.is_file():
+        return
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        keep = data.rfind(b"\n") + 1
+        with open(path, "r+b") as f:
+            f.truncate(keep)
+        print(f"{path}: dropped a partial last record ({len(data) - keep} bytes)", file=sys.stderr)
 
 
 class ProgressDisplay:
@@ -446,7 +590,8 @@ class ProgressDisplay:
             self.console.print(
                 f"it {m['iteration']:5d} {m['phase']:<10} {m['env_steps_per_s']:9.0f} steps/s | return "
                 f"{self._fmt(m['mean_return'])} | v/(a v*) {self._fmt(m['constraint'])} | sigma(mu) "
-                f"{self._fmt(m['sigma_mu'])} | diversity {div}",
+                f"{self._fmt(m['sigma_mu'])} | diversity {div}"
+                + (f" | blow-ups {m['nonfinite_resets']}" if m.get("nonfinite_resets") else ""),
                 highlight=False,
                 soft_wrap=True,
             )
@@ -470,6 +615,7 @@ class ProgressDisplay:
         extra = (
             f"diversity {div}   episodes {m['episodes']}   success {success}   "
             f"entropy {m['losses']['entropy']:.2f}   sf loss {m['losses']['sf']:.4f}"
+            + (f"   blow-ups {m['nonfinite_resets']}" if m.get("nonfinite_resets") else "")
         )
         self.progress.update(self.task, completed=m["iteration"] + 1)
         self.live.update(Group(self.progress, table, extra))

@@ -14,8 +14,9 @@ checkpoint first.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import sys
-from pathlib import Path
 
 import torch
 import tyro
@@ -43,13 +44,56 @@ def parse_cfg(argv: list[str]) -> TrainCfg:
             ckpt = resolve_checkpoint(known.resume)
         except FileNotFoundError as e:
             raise ValueError(f"--resume: {e}") from None
-        base = checkpoint_cfg(ckpt)
+        try:
+            base = checkpoint_cfg(ckpt)
+        except ValueError as e:
+            raise ValueError(f"--resume: {e}") from None
         base.run_dir = str(ckpt.parent.parent) if ckpt.parent.name == "checkpoints" else base.run_dir
     else:
         preset = known.preset if known.preset in PRESETS else ("paper" if torch.cuda.is_available() else "cpu")
         base = PRESETS[preset]()
-    # tyro documents every field in --help and rejects unknown choices (intrinsic, features, preset, ...) itself.
-    return tyro.cli(TrainCfg, args=argv, default=base, prog=PROG, description=__doc__)
+    # tyro documents every field in --help and rejects unknown flags, unknown choices and unparsable values itself;
+    # its boxed message becomes our one line.
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err):
+            return tyro.cli(TrainCfg, args=argv, default=base, prog=PROG, description=__doc__)
+    except SystemExit as e:
+        if e.code not in (0, None):
+            raise ValueError(_one_line(err.getvalue())) from None
+        sys.stderr.write(err.getvalue())
+        raise
+
+
+def _one_line(boxed: str) -> str:
+    """The first paragraph of a tyro / rich error box as one line."""
+    words = []
+    for line in boxed.splitlines():
+        text = line.strip().strip("\u2502\u256d\u256e\u2570\u256f").strip()
+        if text.startswith("\u2500") or (words and not text):
+            if words:
+                break
+            continue
+        if text and not text.startswith("\u256d"):
+            words.append(text)
+    return " ".join(" ".join(words).split()) or "invalid command line (see --help)"
+
+
+def _check_checkpoints(cfg: TrainCfg) -> None:
+    """Read --resume / --expert before anything is built: a truncated or mismatched file is a one-line error."""
+    from dominic_newton.runner import check_checkpoint_cfg, load_checkpoint, resolve_checkpoint
+
+    for flag, path in (("resume", cfg.resume), ("expert", cfg.expert)):
+        if path is None:
+            continue
+        try:
+            ckpt = resolve_checkpoint(path)
+        except FileNotFoundError as e:
+            raise ValueError(f"--{flag}: {e}") from None
+        try:
+            check_checkpoint_cfg(load_checkpoint(ckpt), ckpt, cfg, resume=flag == "resume")
+        except ValueError as e:
+            raise ValueError(f"--{flag}: {e}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,15 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = parse_cfg(argv)
         cfg.validate()
-        if cfg.resume is not None:
-            from dominic_newton.runner import resolve_checkpoint
-
-            try:
-                resolve_checkpoint(cfg.resume)
-            except FileNotFoundError as e:
-                raise ValueError(f"--resume: {e}") from None
-        if cfg.expert is not None and not Path(cfg.expert).is_file():
-            raise ValueError(f"--expert: no checkpoint file at {cfg.expert}")
+        _check_checkpoints(cfg)
     except ValueError as e:
         return _fail(str(e))
 
@@ -80,10 +116,13 @@ def main(argv: list[str] | None = None) -> int:
     from dominic_newton.runner import Runner
 
     runner = Runner(cfg, on_iteration=on_iteration)
-    if cfg.resume is not None:
-        runner.load(cfg.resume)
-    elif cfg.expert is not None:
-        runner.load_expert(cfg.expert)
+    try:
+        if cfg.resume is not None:
+            runner.load(cfg.resume)
+        elif cfg.expert is not None:
+            runner.load_expert(cfg.expert)
+    except ValueError as e:  # sizes only the built env knows (observation size, network shapes)
+        return _fail(f"--{'resume' if cfg.resume is not None else 'expert'}: {e}")
     print(
         f"{PROG}: run dir {runner.run_dir} | device {runner.device} | preset {cfg.preset} | {cfg.num_envs} envs | "
         f"iteration {runner.iteration} / {runner.total_iterations}",
