@@ -66,17 +66,27 @@ def parse_cfg(argv: list[str]) -> TrainCfg:
 
 
 def _one_line(boxed: str) -> str:
-    """The first paragraph of a tyro / rich error box as one line."""
-    words = []
+    """A tyro / rich error box as one line: its first paragraph, plus the flags of a "Perhaps you meant" paragraph."""
+    paragraphs, current = [], []
     for line in boxed.splitlines():
         text = line.strip().strip("\u2502\u256d\u256e\u2570\u256f").strip()
-        if text.startswith("\u2500") or (words and not text):
-            if words:
-                break
+        if not text or text.startswith("\u2500") or text.startswith("\u256d") or text.startswith("\u256e"):
+            if current:
+                paragraphs.append(current)
+                current = []
             continue
-        if text and not text.startswith("\u256d"):
-            words.append(text)
-    return " ".join(" ".join(words).split()) or "invalid command line (see --help)"
+        current.append(text)
+    if current:
+        paragraphs.append(current)
+    if not paragraphs:
+        return "invalid command line (see --help)"
+    message = " ".join(" ".join(paragraphs[0]).split())
+    for par in paragraphs[1:]:
+        if par[0].lower().startswith("perhaps you meant"):
+            flags = [t.split()[0] for t in par[1:] if t.startswith("-")]
+            if flags:
+                message += f" (perhaps you meant {', '.join(flags)})"
+    return message
 
 
 def _check_checkpoints(cfg: TrainCfg) -> None:

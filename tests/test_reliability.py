@@ -83,6 +83,7 @@ def reference(shared_env, tmp_path_factory):
     [
         (["--dominic.intrinsic", "foo"], "--dominic.intrinsic", "foo"),  # tyro's choice check, as one line
         (["--num-envs", "abc"], "--num-envs", "abc"),  # tyro's parse error, as one line
+        (["--num-env", "4"], "--num-env", "perhaps you meant --num-envs"),  # tyro's unknown flag and its suggestion
         (["--ppo.gamma", "1.0"], "--ppo.gamma", "1.0"),
         (["--ppo.num-minibatches", "33"], "--ppo.num-minibatches", "33"),  # > 4 envs x 8 steps
         (["--network.hidden", "32", "0"], "--network.hidden", "[32, 0]"),
