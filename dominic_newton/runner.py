@@ -313,7 +313,9 @@ class Runner:
         ``learn_s``, ``elapsed_s``, ``episodes`` (ended this iteration), ``mean_return`` (undiscounted, per ended
         episode), ``mean_reward`` (per env step), ``success_rate`` and ``final_distance`` [m] of ended episodes,
         ``nonfinite_resets`` (worlds reset after a physics blow-up this iteration, ``info["nonfinite"]``; such a reset
-        ends no episode in these statistics), ``constraint`` = mean over skills of vbar / (alpha v*) (>= 1: met;
+        ends no episode in these statistics), ``nonfinite_inputs`` (worlds whose observation, rewards or features
+        were still non-finite after ``env.step``: zeroed before the learner and treated as a termination; 0 unless
+        the env misses a blow-up), ``constraint`` = mean over skills of vbar / (alpha v*) (>= 1: met;
         ``None`` for a group whose alpha v* <= 0), ``constraint_min`` (worst skill),
         ``sigma_mu`` (mean over skills), ``vbar``, ``v_star``, ``diversity`` (mean nearest-other distance of psi),
         ``intrinsic_reward`` (mean r_i per step), ``psi`` [n][d], ``action_std`` and ``losses`` (surrogate,
@@ -351,9 +353,22 @@ class Runner:
                 successes = torch.zeros((), device=dev)
                 reward_sum = torch.zeros(m, device=dev)
                 nonfinite = torch.zeros((), device=dev)
+                leaked = torch.zeros((), device=dev)
                 for _ in range(self.cfg.schedule.num_steps_per_env):
                     actions = alg.act(obs)
                     obs, rewards, dones, info = env.step(actions)
+                    # Last line of defence: a non-finite value the env did not catch never reaches the learner (the
+                    # normaliser would keep it for the rest of the run). Zeroed, the transition cut, counted.
+                    leak = ~(
+                        torch.isfinite(obs).all(dim=1)
+                        & torch.isfinite(rewards).all(dim=1)
+                        & torch.isfinite(info["features"]).all(dim=1)
+                    )
+                    leaked += leak.sum()
+                    obs = torch.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
+                    rewards = torch.nan_to_num(rewards, nan=0.0, posinf=0.0, neginf=0.0)
+                    info["features"] = torch.nan_to_num(info["features"], nan=0.0, posinf=0.0, neginf=0.0)
+                    dones = dones | leak
                     alg.process_env_step(rewards, dones, info)
                     # Episode statistics, on the device: returns of the episodes that ended at this step. A world
                     # reset after a physics blow-up (info["nonfinite"]) is counted apart, not as an ended episode.
@@ -361,9 +376,10 @@ class Runner:
                     blown = info.get("nonfinite")
                     if blown is not None:
                         nonfinite += blown.sum()
-                        ended = dones & ~blown
+                        blown = blown | leak
                     else:
-                        ended = dones
+                        blown = leak
+                    ended = dones & ~blown
                     done_f = ended.float()
                     ep_sum += (ep_return * done_f[:, None]).sum(dim=0)
                     ep_count += done_f.sum()
@@ -377,7 +393,18 @@ class Runner:
                 stats = alg.update()
                 self.iteration = it + 1
                 metrics = self._metrics(
-                    it, phase, stats, ep_sum, ep_count, final_dist, successes, reward_sum, nonfinite, t0, t1, start_time
+                    it,
+                    phase,
+                    stats,
+                    ep_sum,
+                    ep_count,
+                    final_dist,
+                    successes,
+                    reward_sum,
+                    (nonfinite, leaked),
+                    t0,
+                    t1,
+                    start_time,
                 )
                 with open(self.metrics_path, "a") as f:
                     f.write(json.dumps(metrics) + "\n")
@@ -414,7 +441,8 @@ class Runner:
             "final_dist": final_dist,
             "successes": successes,
             "reward_sum": reward_sum,
-            "nonfinite": nonfinite,
+            "nonfinite": nonfinite[0],
+            "leaked": nonfinite[1],
             "psi": alg.psi,
             "v_star": alg.v_star,
             "vbar_zs": alg.vbar,  # [m, n]
@@ -454,6 +482,7 @@ class Runner:
             "success_rate": host["successes"][0] / count if count > 0 else None,
             "final_distance": host["final_dist"][0] / count if count > 0 else None,
             "nonfinite_resets": int(host["nonfinite"][0]),
+            "nonfinite_inputs": int(host["leaked"][0]),
             "constraint": constraint,
             "constraint_min": constraint_min,
             "sigma_mu": per_group(host["sigma_mu"]),

@@ -130,6 +130,7 @@ def test_nan_in_joint_velocities_resets_counts_and_never_reaches_the_networks(sh
         del env.step  # back to the class's method
     assert [r["iteration"] for r in recs] == list(range(cfg.schedule.total_iterations))
     assert [r["nonfinite_resets"] for r in recs] == [1, 2, 0, 1, 0]
+    assert all(r["nonfinite_inputs"] == 0 for r in recs)  # the env caught every one itself
     assert all(r["nonfinite_resets"] == 0 for r in reference[1])
     alg = runner.alg
     for name, p in alg.nets.state_dict().items():
@@ -145,6 +146,40 @@ def test_nan_in_joint_velocities_resets_counts_and_never_reaches_the_networks(sh
         assert all(v is not None for v in r["vbar"].values()) and all(math.isfinite(x) for x in sum(r["psi"], []))
     # a blow-up is not an ended episode: the final-distance statistics hold only real episode ends
     assert all(r["final_distance"] is None or r["final_distance"] > 0 for r in recs)
+
+
+def test_nonfinite_values_the_env_misses_are_zeroed_counted_and_never_reach_the_networks(shared_env, tmp_path):
+    """The runner's last line of defence: NaN / inf in what env.step returns (observation, rewards, features) is
+    counted per iteration in nonfinite_inputs, zeroed, and the transition cut; the learner stays finite."""
+    env, _ = shared_env
+    cfg = smoke_cfg()
+    steps = cfg.schedule.num_steps_per_env
+    real_step = env.step
+    count = [0]
+
+    def step(actions):
+        obs, rewards, dones, info = real_step(actions)
+        k = count[0]
+        count[0] += 1
+        if k == 2:
+            obs[1, 7] = float("nan")
+        elif k == steps + 1:
+            rewards[[0, 2], 1] = float("inf")
+        elif k == 4 * steps - 1:
+            info["features"][3] = -float("inf")
+        return obs, rewards, dones, info
+
+    env.step = step
+    try:
+        runner, recs = run_in_process(shared_env, cfg, tmp_path / "leak")
+    finally:
+        del env.step
+    assert [r["nonfinite_inputs"] for r in recs] == [1, 2, 0, 1, 0]
+    alg = runner.alg
+    assert all(torch.isfinite(p.float()).all() for p in alg.nets.state_dict().values())
+    assert torch.isfinite(alg.normalizer.mean).all() and torch.isfinite(alg.normalizer.var).all()
+    assert torch.isfinite(alg.psi).all() and torch.isfinite(alg.vbar).all()
+    assert all(math.isfinite(v) for r in recs for v in r["losses"].values())
 
 
 def test_constraint_is_none_where_the_target_is_not_positive(reference):
