@@ -91,6 +91,13 @@ def check_checkpoint_cfg(ckpt: dict, path: str | os.PathLike, cfg: TrainCfg, *, 
 def _check_checkpoint_sizes(ckpt: dict, path: Path, alg: DominicPPO, num_envs: int | None) -> None:
     """The tensors of a checkpoint against this run's learner: observation size, skills, features, groups, network
     shapes and (resume) num_envs. ValueError naming the file and the first mismatch."""
+    try:
+        _compare_sizes(ckpt, path, alg, num_envs)
+    except (KeyError, IndexError, AttributeError, TypeError) as e:
+        raise ValueError(f"{path}: malformed checkpoint (entry {e} missing or of the wrong kind)") from None
+
+
+def _compare_sizes(ckpt: dict, path: Path, alg: DominicPPO, num_envs: int | None) -> None:
     a = ckpt["alg"]
 
     def bad(what: str) -> None:
@@ -430,7 +437,19 @@ class Runner:
             self.display.stop()
 
     def _metrics(
-        self, it, phase, stats, ep_sum, ep_count, final_dist, successes, reward_sum, nonfinite, t0, t1, start_time
+        self,
+        it,
+        phase,
+        stats,
+        ep_sum,
+        ep_count,
+        final_dist,
+        successes,
+        reward_sum,
+        nonfinite_counts,
+        t0,
+        t1,
+        start_time,
     ):
         """One host read of every statistic; returns the metrics.jsonl record."""
         alg = self.alg
@@ -441,8 +460,8 @@ class Runner:
             "final_dist": final_dist,
             "successes": successes,
             "reward_sum": reward_sum,
-            "nonfinite": nonfinite[0],
-            "leaked": nonfinite[1],
+            "nonfinite": nonfinite_counts[0],  # (env resets after a blow-up, non-finite values the env let through)
+            "leaked": nonfinite_counts[1],
             "psi": alg.psi,
             "v_star": alg.v_star,
             "vbar_zs": alg.vbar,  # [m, n]
