@@ -390,15 +390,11 @@ class DominicPPO:
 
     @torch.no_grad()
     def statistics(self) -> dict[str, torch.Tensor]:
-        """Device tensors for logging: sigma(mu) mean per group [m], constraint satisfaction vbar / (alpha v*) mean over
-        skills per group [m] (>= 1: met), its minimum over skills [m], vbar mean per group [m], diversity, mean r_i."""
-        target = self.alpha * self.v_star
-        ratio = self.vbar / target[:, None].clamp_min(1e-8) if self.v_star_set else torch.full_like(self.vbar, -1.0)
+        """Device tensors for logging: sigma(mu) mean per group [m], vbar mean per group [m], diversity, mean r_i.
+        (Constraint satisfaction vbar / (alpha v*) is the runner's: it needs the host to leave out alpha v* <= 0.)"""
         div = diversity(self.psi) if self.num_skills >= 2 else torch.zeros((), device=self.device)
         return dict(
             sigma_mu=self.sigma_mu().mean(dim=1),
-            constraint=ratio.mean(dim=1),
-            constraint_min=ratio.min(dim=1).values,
             vbar=self.vbar.mean(dim=1),
             diversity=div,
             intrinsic_reward=self.storage.intrinsic.mean(),
