@@ -177,18 +177,14 @@ class Runner:
         self.env = env if env is not None else make_env(cfg, device)
         e = self.env
         self.group_names = tuple(getattr(e, "reward_group_names", ("task", "regularizer", "style")))
-        self.alg = DominicPPO(
-            num_obs=e.num_obs,
-            num_actions=e.num_actions,
-            num_groups=e.num_reward_groups,
-            feature_dim=e.feature_dim,
-            num_envs=e.num_envs,
-            num_steps=cfg.schedule.num_steps_per_env,
+        self.alg = DominicPPO.for_env(
+            e,
             dominic=cfg.dominic,
             ppo=cfg.ppo,
             network=cfg.network,
-            device=self.device,
+            num_steps=cfg.schedule.num_steps_per_env,
             seed=cfg.seed,
+            device=self.device,
         )
         stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
         self.run_dir = Path(cfg.run_dir) if cfg.run_dir else Path("runs") / stamp

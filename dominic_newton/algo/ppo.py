@@ -159,9 +159,10 @@ class DominicPPO:
         network: NetworkCfg,
         num_steps: int,
         seed: int = 0,
+        device: torch.device | str | None = None,
     ) -> DominicPPO:
         """A learner sized for ``env`` (anything with the LocalNavEnv sizes: num_obs, num_actions,
-        num_reward_groups, feature_dim, num_envs, device)."""
+        num_reward_groups, feature_dim, num_envs, device); ``device`` defaults to the env's."""
         return cls(
             num_obs=env.num_obs,
             num_actions=env.num_actions,
@@ -172,7 +173,7 @@ class DominicPPO:
             dominic=dominic,
             ppo=ppo,
             network=network,
-            device=env.device,
+            device=env.device if device is None else device,
             seed=seed,
         )
 
