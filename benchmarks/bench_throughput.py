@@ -108,29 +108,62 @@ def bench_env_step(env: LocalNavEnv, steps: int, device: str) -> float:
     return env.num_envs * steps / (time.perf_counter() - t0)
 
 
-def bench_training(env: LocalNavEnv, iterations: int, device: str, num_steps: int) -> float:
+def bench_training(env: LocalNavEnv, iterations: int, device: str, num_steps: int, profile: str | None = None):
+    """Full DOMiNiC iterations in the diversity phase: env-steps/s, plus the seconds per iteration of the rollout
+    (policy + env.step + storage, and the returns) and of the update, timed apart with a sync between them."""
     from dominic_newton.algo.ppo import DominicPPO
     from dominic_newton.train_cfg import DominicCfg, NetworkCfg, PPOCfg
 
     alg = DominicPPO.for_env(env, dominic=DominicCfg(), ppo=PPOCfg(), network=NetworkCfg(), num_steps=num_steps)
     alg.phase = "diversity"  # the most expensive phase: every stream, SFs and multipliers
 
-    def iteration(obs):
+    def rollout(obs):
         for _ in range(num_steps):
             actions = alg.act(obs)
             obs, rewards, dones, info = env.step(actions)
             alg.process_env_step(rewards, dones, info)
         alg.compute_returns(obs)
-        alg.update()
         return obs
 
-    obs = iteration(env.reset())  # warm-up (graph capture, allocator)
+    obs = rollout(env.reset())  # warm-up (graph capture, allocator)
+    alg.update()
     sync(device)
-    t0 = time.perf_counter()
+    t_roll = t_upd = 0.0
     for _ in range(iterations):
-        obs = iteration(obs)
-    sync(device)
-    return env.num_envs * num_steps * iterations / (time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        obs = rollout(obs)
+        sync(device)
+        t1 = time.perf_counter()
+        alg.update()
+        sync(device)
+        t_roll += t1 - t0
+        t_upd += time.perf_counter() - t1
+    out = {
+        "training": env.num_envs * num_steps * iterations / (t_roll + t_upd),
+        "rollout_s": t_roll / iterations,
+        "update_s": t_upd / iterations,
+    }
+    if profile:
+        out["profile"] = profile_iteration(alg, rollout, obs, device, profile)
+    return out
+
+
+def profile_iteration(alg, rollout, obs, device: str, path: str) -> str:
+    """One more iteration under torch.profiler; the kernels by total device time go to a text table at ``path``."""
+    from torch.profiler import ProfilerActivity, profile
+
+    acts = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device.startswith("cuda") else [])
+    with profile(activities=acts) as prof:
+        with torch.profiler.record_function("rollout"):
+            rollout(obs)
+            sync(device)
+        with torch.profiler.record_function("update"):
+            alg.update()
+            sync(device)
+    key = "cuda_time_total" if device.startswith("cuda") else "cpu_time_total"
+    with open(path, "w") as f:
+        f.write(prof.key_averages().table(sort_by=key, row_limit=40, max_name_column_width=70))
+    return path
 
 
 def cpu_name() -> str:
@@ -154,6 +187,7 @@ def main():
     p.add_argument("--num-steps-per-env", type=int, default=48)
     p.add_argument("--skip-training", action="store_true")
     p.add_argument("--out", default=None, help="write the results as JSON here")
+    p.add_argument("--profile", default=None, help="profile one more training iteration: table to PROFILE.<worlds>.txt")
     a = p.parse_args()
     device = resolve_device(a.device)
     cuda = device.startswith("cuda")
@@ -172,7 +206,8 @@ def main():
         r["env_step"] = bench_env_step(env, steps, device)
         r["ceiling"] = bench_ceiling(env, steps)
         if not a.skip_training:
-            r["training"] = bench_training(env, iterations, device, a.num_steps_per_env)
+            prof = f"{a.profile}.{n}.txt" if a.profile else None
+            r.update(bench_training(env, iterations, device, a.num_steps_per_env, prof))
         if cuda:
             r["peak_torch_mem_gb"] = torch.cuda.max_memory_allocated(device) / 1e9
             free, total = torch.cuda.mem_get_info(device)
@@ -181,12 +216,13 @@ def main():
         print(json.dumps(r), flush=True)
         del env
     print(f"\n{name} ({device}), terrain {a.terrain}, env-steps/s (ratio to the raw ceiling)")
-    print(f"{'worlds':>7} {'ceiling':>12} {'env.step':>18} {'training':>18} {'mem GB':>8}")
+    print(f"{'worlds':>7} {'ceiling':>12} {'env.step':>18} {'training':>18} {'mem GB':>8} {'rollout s':>10} {'update s':>9}")
     for r in rows:
         c = r["ceiling"]
         tr = f"{r['training']:>10.0f} ({r['training'] / c:4.0%})" if "training" in r else f"{'-':>18}"
         mem = f"{r.get('device_mem_used_gb', float('nan')):8.2f}"
-        print(f"{r['worlds']:>7} {c:>12.0f} {r['env_step']:>10.0f} ({r['env_step'] / c:4.0%}) {tr} {mem}")
+        split = f"{r['rollout_s']:10.3f} {r['update_s']:9.3f}" if "training" in r else ""
+        print(f"{r['worlds']:>7} {c:>12.0f} {r['env_step']:>10.0f} ({r['env_step'] / c:4.0%}) {tr} {mem} {split}")
     if a.out:
         with open(a.out, "w") as f:
             json.dump({"device": device, "name": name, "python": sys.version.split()[0], "results": rows}, f, indent=1)

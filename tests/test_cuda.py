@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+import warp as wp
 
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 
@@ -30,6 +31,7 @@ def test_env_step_is_one_graph_without_host_syncs(cuda_env):
     assert obs.device.type == "cuda" and torch.isfinite(obs).all() and torch.isfinite(rew).all()
 
 
+@pytest.mark.skipif(not wp.is_cpu_available(), reason="Warp's CPU backend (warp-clang) is not installed")
 def test_cuda_matches_cpu_physics_closely(cuda_env):
     """Same placement on both devices, zero actions for 0.5 s: the base heights agree (MuJoCo Warp on both)."""
     from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
