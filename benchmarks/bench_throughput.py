@@ -216,7 +216,8 @@ def main():
         print(json.dumps(r), flush=True)
         del env
     print(f"\n{name} ({device}), terrain {a.terrain}, env-steps/s (ratio to the raw ceiling)")
-    print(f"{'worlds':>7} {'ceiling':>12} {'env.step':>18} {'training':>18} {'mem GB':>8} {'rollout s':>10} {'update s':>9}")
+    head = ("worlds", 7), ("ceiling", 12), ("env.step", 18), ("training", 18), ("mem GB", 8), ("rollout s", 10)
+    print(" ".join(f"{h:>{w}}" for h, w in (*head, ("update s", 9))))
     for r in rows:
         c = r["ceiling"]
         tr = f"{r['training']:>10.0f} ({r['training'] / c:4.0%})" if "training" in r else f"{'-':>18}"
