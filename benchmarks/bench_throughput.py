@@ -143,8 +143,36 @@ def bench_training(env: LocalNavEnv, iterations: int, device: str, num_steps: in
         "rollout_s": t_roll / iterations,
         "update_s": t_upd / iterations,
     }
+    if device.startswith("cuda"):
+        out.update(update_variants(alg, device, iterations))
     if profile:
         out["profile"] = profile_iteration(alg, rollout, obs, device, profile)
+    return out
+
+
+def update_variants(alg, device: str, repeats: int) -> dict:
+    """Seconds per update, on the last rollout's data (update() leaves the buffers as they are), with the learner
+    as configured, with TF32 matmuls, and with the unfused (foreach) Adam, to see what each is worth."""
+
+    def timed() -> float:
+        alg.update()  # warm-up
+        sync(device)
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            alg.update()
+        sync(device)
+        return (time.perf_counter() - t0) / repeats
+
+    out = {"update_s_again": timed()}
+    tf32 = torch.backends.cuda.matmul.allow_tf32
+    torch.backends.cuda.matmul.allow_tf32 = True
+    out["update_s_tf32"] = timed()
+    torch.backends.cuda.matmul.allow_tf32 = tf32
+    opt, sf_opt = alg.optimizer, alg.sf_optimizer
+    alg.optimizer = torch.optim.Adam([p for g in opt.param_groups for p in g["params"]], lr=1e-4, foreach=True)
+    alg.sf_optimizer = torch.optim.Adam([p for g in sf_opt.param_groups for p in g["params"]], lr=1e-4, foreach=True)
+    out["update_s_foreach_adam"] = timed()
+    alg.optimizer, alg.sf_optimizer = opt, sf_opt
     return out
 
 

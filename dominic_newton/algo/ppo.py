@@ -194,8 +194,10 @@ class DominicPPO:
 
     def _build_optimizers(self) -> None:
         params = list(self.nets.policy.parameters()) + list(self.nets.critics.parameters())
-        self.optimizer = torch.optim.Adam(params, lr=self.pcfg.learning_rate)
-        self.sf_optimizer = torch.optim.Adam(self.nets.sf.parameters(), lr=self.dcfg.sf_lr)
+        # On CUDA the fused Adam updates every parameter in one kernel instead of a handful per tensor.
+        fused = True if self.device.type == "cuda" else None
+        self.optimizer = torch.optim.Adam(params, lr=self.pcfg.learning_rate, fused=fused)
+        self.sf_optimizer = torch.optim.Adam(self.nets.sf.parameters(), lr=self.dcfg.sf_lr, fused=fused)
 
     def reinitialize_networks(self) -> None:
         """Fresh weights (same masks) and optimisers: phase 2 from scratch after a separate expert."""
