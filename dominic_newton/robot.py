@@ -69,12 +69,20 @@ class Solo12Cfg:
     """Foot sphere centre below the knee, in the lower-leg frame [m]."""
     leg_capsule_radius: float = 0.012
     """Radius of the thigh and shank capsules [m] (their contacts are penalised)."""
+    contact_gap: float = 0.02
+    """Contact detection distance [m] of every collider and of the terrain, in (0, 0.2]: shape pairs closer than this
+    become (speculative) contacts for the solver. Newton's default, 0.1 m, made the capsules' and the base's
+    speculative contacts with nearby terrain triangles most of the collision work; 2 cm still covers 4 m/s of
+    approach within one 5 ms substep."""
 
     def __post_init__(self):
         for name in ("kp", "kd", "torque_limit", "action_scale", "spawn_height", "foot_radius", "leg_capsule_radius"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"Solo12Cfg.{name}={value!r}: must be a finite number > 0")
+        gap = self.contact_gap
+        if not (isinstance(gap, (int, float)) and math.isfinite(gap) and 0.0 < gap <= 0.2):
+            raise ValueError(f"Solo12Cfg.contact_gap={gap!r}: must be a number in (0, 0.2] [m]")
         if not (isinstance(self.actuator_delay_substeps, int) and 0 <= self.actuator_delay_substeps <= 16):
             raise ValueError(
                 f"Solo12Cfg.actuator_delay_substeps={self.actuator_delay_substeps!r}: must be an integer in [0, 16]"

@@ -84,6 +84,7 @@ class Solo12Sim:
     def _robot_builder(self) -> newton.ModelBuilder:
         cfg = self.robot.cfg
         b = newton.ModelBuilder()
+        b.rigid_gap = cfg.contact_gap
         newton.solvers.SolverMuJoCo.register_custom_attributes(b)
         b.add_urdf(
             str(self.robot.urdf_path),
@@ -165,6 +166,7 @@ class Solo12Sim:
     def _build(self, vertices, faces, friction, added_base_mass):
         robot_builder = self._robot_builder()
         main = newton.ModelBuilder()
+        main.rigid_gap = self.robot.cfg.contact_gap  # the terrain's
         newton.solvers.SolverMuJoCo.register_custom_attributes(main)
         main.replicate(robot_builder, self.world_count, spacing=(0.0, 0.0, 0.0))
         terrain = newton.Mesh(np.asarray(vertices, np.float32), np.asarray(faces, np.int32).flatten())

@@ -2,6 +2,7 @@
 
 import math
 
+import newton
 import numpy as np
 import pytest
 import torch
@@ -224,8 +225,20 @@ def test_missing_urdf_and_bad_device_fail_clearly():
 
     with pytest.raises(ValueError, match="urdf"):
         Solo12Cfg(urdf="/nonexistent/solo12.urdf")
+    for gap in (0.0, -0.01, 0.5, float("nan"), "0.02"):
+        with pytest.raises(ValueError, match=r"contact_gap.*\(0, 0.2\]"):
+            Solo12Cfg(contact_gap=gap)
     with pytest.raises(ValueError, match="device"):
         LocalNavEnv(LocalNavEnvCfg(num_envs=1, terrain="flat"), device="tpu:0")
+
+
+def test_contact_gap_reaches_every_collider_and_the_terrain(flat_env):
+    """Solo12Cfg.contact_gap is the detection gap of the robot's colliders and of the terrain mesh (not Newton's
+    0.1 m default), so the speculative contacts stay near the surfaces."""
+    gaps = flat_env.sim.model.shape_gap.numpy()
+    colliding = flat_env.sim.model.shape_flags.numpy() & int(newton.ShapeFlags.COLLIDE_SHAPES) != 0
+    assert colliding.sum() == flat_env.num_envs * len(flat_env.sim.robot_shape_labels) + 1
+    np.testing.assert_allclose(gaps[colliding], flat_env.cfg.robot.contact_gap)
 
 
 def test_state_dict_round_trip_replays_bit_for_bit(boxes_env):
