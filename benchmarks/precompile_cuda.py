@@ -85,15 +85,16 @@ def main():
     print(f"exercised in {time.perf_counter() - t0:.0f} s: {len(mods)} modules", flush=True)
     t0 = time.perf_counter()
     done = failed = 0
+    root = os.path.join(a.out, wp.config.version)
     for m in mods:
         ident = m.get_module_identifier()
         try:
-            wp.compile_aot_module(m, arch=a.arch, module_dir=os.path.join(a.out, ident), use_ptx=False)
+            wp.compile_aot_module(m, arch=a.arch, module_dir=os.path.join(root, ident), use_ptx=False)
             done += 1
         except Exception as e:  # a module that cannot be compiled ahead of time simply compiles on the GPU host
             failed += 1
             print(f"  skipped {m.name}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}")
-    print(f"compiled {done} modules for sm_{a.arch} in {time.perf_counter() - t0:.0f} s into {a.out}; {failed} skipped")
+    print(f"compiled {done} modules for sm_{a.arch} in {time.perf_counter() - t0:.0f} s into {root}; {failed} skipped")
 
 
 if __name__ == "__main__":
