@@ -26,6 +26,7 @@ import warp as wp
 
 from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg, resolve_device
 from dominic_newton.kernels import control as kcontrol
+from dominic_newton.robot import Solo12Cfg
 
 
 @wp.kernel
@@ -151,11 +152,12 @@ def bench_training(env: LocalNavEnv, iterations: int, device: str, num_steps: in
 
 
 def update_variants(alg, device: str, repeats: int) -> dict:
-    """Seconds per update, on the last rollout's data (update() leaves the buffers as they are), with the learner
-    as configured, with TF32 matmuls, and with the unfused (foreach) Adam, to see what each is worth."""
+    """Seconds per update on the last rollout's data (update() leaves the buffers as they are): again as configured,
+    and eagerly (ppo.cuda_graph off), to see what the recorded minibatch graph is worth."""
+    import dataclasses
 
     def timed() -> float:
-        alg.update()  # warm-up
+        alg.update()  # warm-up (and, for the graph, the capture)
         sync(device)
         t0 = time.perf_counter()
         for _ in range(repeats):
@@ -164,15 +166,11 @@ def update_variants(alg, device: str, repeats: int) -> dict:
         return (time.perf_counter() - t0) / repeats
 
     out = {"update_s_again": timed()}
-    tf32 = torch.backends.cuda.matmul.allow_tf32
-    torch.backends.cuda.matmul.allow_tf32 = True
-    out["update_s_tf32"] = timed()
-    torch.backends.cuda.matmul.allow_tf32 = tf32
-    opt, sf_opt = alg.optimizer, alg.sf_optimizer
-    alg.optimizer = torch.optim.Adam([p for g in opt.param_groups for p in g["params"]], lr=1e-4, foreach=True)
-    alg.sf_optimizer = torch.optim.Adam([p for g in sf_opt.param_groups for p in g["params"]], lr=1e-4, foreach=True)
-    out["update_s_foreach_adam"] = timed()
-    alg.optimizer, alg.sf_optimizer = opt, sf_opt
+    cfg = alg.pcfg
+    alg.pcfg = dataclasses.replace(cfg, cuda_graph=not cfg.cuda_graph)
+    out["update_s_graph" if alg.pcfg.cuda_graph else "update_s_eager"] = timed()
+    alg.pcfg = cfg
+    alg._drop_update_graph()
     return out
 
 
@@ -213,6 +211,7 @@ def main():
     p.add_argument("--steps", type=int, default=None, help="policy steps timed for (a) and (b)")
     p.add_argument("--iterations", type=int, default=None, help="training iterations timed for (c)")
     p.add_argument("--num-steps-per-env", type=int, default=48)
+    p.add_argument("--contact-gap", type=float, default=None, help="Solo12Cfg.contact_gap [m] (default: its default)")
     p.add_argument("--skip-training", action="store_true")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     p.add_argument("--profile", default=None, help="profile one more training iteration: table to PROFILE.<worlds>.txt")
@@ -226,11 +225,12 @@ def main():
     rows = []
     for n in worlds:
         t0 = time.perf_counter()
-        env = LocalNavEnv(LocalNavEnvCfg(num_envs=n, terrain=a.terrain), device=device)
+        robot = Solo12Cfg() if a.contact_gap is None else Solo12Cfg(contact_gap=a.contact_gap)
+        env = LocalNavEnv(LocalNavEnvCfg(num_envs=n, terrain=a.terrain, robot=robot), device=device)
         build_s = time.perf_counter() - t0
         if cuda:
             torch.cuda.reset_peak_memory_stats(device)
-        r = {"worlds": n, "terrain": a.terrain, "build_s": round(build_s, 1)}
+        r = {"worlds": n, "terrain": a.terrain, "contact_gap": robot.contact_gap, "build_s": round(build_s, 1)}
         r["env_step"] = bench_env_step(env, steps, device)
         r["ceiling"] = bench_ceiling(env, steps)
         if not a.skip_training:
@@ -243,7 +243,8 @@ def main():
         rows.append(r)
         print(json.dumps(r), flush=True)
         del env
-    print(f"\n{name} ({device}), terrain {a.terrain}, env-steps/s (ratio to the raw ceiling)")
+    gap = rows[0]["contact_gap"] if rows else None
+    print(f"\n{name} ({device}), terrain {a.terrain}, contact gap {gap} m, env-steps/s (ratio to the raw ceiling)")
     head = ("worlds", 7), ("ceiling", 12), ("env.step", 18), ("training", 18), ("mem GB", 8), ("rollout s", 10)
     print(" ".join(f"{h:>{w}}" for h, w in (*head, ("update s", 9))))
     for r in rows:

@@ -102,6 +102,9 @@ class PPOCfg:
     shrink the policy step)."""
     use_clipped_value_loss: bool = True
     """Clip the value change to clip_coef around the rollout value (PPO2 style)."""
+    cuda_graph: bool = True
+    """On CUDA, record the update's minibatch step once per phase as a CUDA graph and replay it (same arithmetic,
+    without the per-kernel launch overhead that otherwise dominates the update); no effect on the CPU."""
 
 
 @dataclass(kw_only=True)
@@ -236,6 +239,7 @@ class TrainCfg:
         _num("ppo.gae-lambda", p.gae_lambda, 0.0, 1.0)
         _num("ppo.max-grad-norm", p.max_grad_norm, 0.0, None, lo_open=True)
         _bool("ppo.use-clipped-value-loss", p.use_clipped_value_loss)
+        _bool("ppo.cuda-graph", p.cuda_graph)
 
         # networks
         hidden = net.hidden

@@ -314,6 +314,7 @@ def train_fields(p: dict) -> list:
             WIDE_BOOL,
             lambda v, c: isinstance(v, bool),
         ),  # noqa: E501
+        ("ppo.cuda_graph", "ppo.cuda-graph", st.booleans(), WIDE_BOOL, lambda v, c: isinstance(v, bool)),
         (
             "network.hidden",
             "network.hidden",

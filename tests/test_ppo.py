@@ -205,23 +205,89 @@ def test_rollout_and_update_have_no_host_sync_on_cuda(skill_assignment):
     eye, f = torch.eye(length + 1, device=dev), torch.randn(length + 1, 3, device=dev)
     pos = torch.zeros(n, dtype=torch.long, device=dev)
     obs = eye[pos]
+
+    def iteration():
+        nonlocal pos, obs
+        for _ in range(steps):
+            alg.act(obs)
+            nxt = pos + 1
+            dones = nxt == length
+            rewards = torch.rand(n, 3, device=dev)
+            pos = torch.where(dones, torch.zeros_like(nxt), nxt)
+            obs = eye[pos]
+            alg.process_env_step(rewards, dones, {"features": f[nxt]})
+        alg.compute_returns(obs)
+        return alg.update()
+
     for phase in ("expert", "warm_start", "diversity"):
         alg.phase = phase
         if phase == "warm_start":
             alg.finish_expert()
+        iteration()  # the phase's first update records its minibatch graph (capture synchronises once)
+        assert alg._graph is not None
         torch.cuda.synchronize()
         torch.cuda.set_sync_debug_mode("error")
         try:
-            for _ in range(steps):
-                alg.act(obs)
-                nxt = pos + 1
-                dones = nxt == length
-                rewards = torch.rand(n, 3, device=dev)
-                pos = torch.where(dones, torch.zeros_like(nxt), nxt)
-                obs = eye[pos]
-                alg.process_env_step(rewards, dones, {"features": f[nxt]})
-            alg.compute_returns(obs)
-            stats = alg.update()
+            stats = iteration()
         finally:
             torch.cuda.set_sync_debug_mode(0)
         assert all(torch.isfinite(v).all() for v in stats.values())
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_graphed_update_matches_eager_update_on_cuda():
+    """The update through a recorded CUDA graph does the same arithmetic as the eager one: same parameters,
+    multipliers, moving averages and losses after iterations of every phase."""
+    dev = torch.device("cuda:0")
+    n, steps, length = 64, 8, 5
+    learners = [
+        DominicPPO(
+            num_obs=length + 1,
+            num_actions=2,
+            num_groups=3,
+            feature_dim=3,
+            num_envs=n,
+            num_steps=steps,
+            dominic=DominicCfg(num_skills=4),
+            ppo=PPOCfg(num_minibatches=4, cuda_graph=graph),
+            network=NetworkCfg(hidden=(32, 32)),
+            device=dev,
+            seed=3,
+        )
+        for graph in (False, True)
+    ]
+    gen = torch.Generator(device=dev).manual_seed(0)
+    eye, f = torch.eye(length + 1, device=dev), torch.randn(length + 1, 3, device=dev, generator=gen)
+    pos = torch.zeros(n, dtype=torch.long, device=dev)
+    obs = eye[pos]
+    tick = 0
+    for phase in ("expert", "expert", "warm_start", "diversity", "diversity"):
+        for alg in learners:
+            alg.phase = phase
+            if phase == "warm_start":
+                alg.finish_expert()
+        for _ in range(steps):
+            tick += 1
+            for alg in learners:
+                torch.cuda.manual_seed(tick)  # the same action noise in both learners
+                alg.act(obs)
+            nxt = pos + 1
+            dones = nxt == length
+            rewards = torch.rand(n, 3, device=dev, generator=gen)
+            pos = torch.where(dones, torch.zeros_like(nxt), nxt)
+            obs = eye[pos]
+            for alg in learners:
+                alg.process_env_step(rewards, dones, {"features": f[nxt]})
+        stats = []
+        for alg in learners:
+            alg.compute_returns(obs)
+            stats.append(alg.update())
+        for k in stats[0]:
+            torch.testing.assert_close(stats[1][k], stats[0][k], rtol=1e-4, atol=1e-5, msg=f"{phase}: {k}")
+    eager, graphed = learners
+    assert graphed._graph is not None and eager._graph is None
+    for (name, a), (_, b) in zip(eager.nets.named_parameters(), graphed.nets.named_parameters(), strict=True):
+        torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-5, msg=name)
+    torch.testing.assert_close(graphed.mu, eager.mu, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(graphed.vbar, eager.vbar, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(graphed.psi, eager.psi, rtol=1e-4, atol=1e-5)

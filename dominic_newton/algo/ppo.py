@@ -126,7 +126,9 @@ class DominicPPO:
         # Lagrange multipliers mu [m, n]; sigma(mu) weighs the extrinsic advantage of group j for skill z.
         self.mu = torch.full((m, n), float(dominic.mu_init), device=self.device, requires_grad=True)
         # maximize=True: see dominic.lagrange_loss for the sign.
-        self.mu_optimizer = torch.optim.Adam([self.mu], lr=dominic.lagrange_lr, maximize=True)
+        self.mu_optimizer = torch.optim.Adam(
+            [self.mu], lr=dominic.lagrange_lr, maximize=True, capturable=self.device.type == "cuda"
+        )
         self.vbar = torch.zeros(m, n, device=self.device)  # moving averages vbar^{j,z}
         self.vbar_seen = torch.zeros(n, dtype=torch.bool, device=self.device)
         self.v_star = torch.zeros(m, device=self.device)  # expert values v*_j (set by finish_expert)
@@ -148,6 +150,16 @@ class DominicPPO:
         self.initial_states = InitialStateBuffer(dominic.initial_state_buffer, num_obs, self.device)
         self.generator = torch.Generator(device=self.device).manual_seed(seed + 1)
         self.reset_skills()
+        # Buffers the update's minibatch step reads and writes in place (so a recorded CUDA graph can replay it).
+        self._adv = torch.zeros(num_steps * num_envs, m + 1, device=self.device)
+        self._stream_weight = torch.ones(m + 1, device=self.device)
+        self._stats = dict(
+            surrogate=torch.zeros((), device=self.device),
+            entropy=torch.zeros((), device=self.device),
+            value=torch.zeros(m + 1, device=self.device),
+            sf=torch.zeros((), device=self.device),
+            lagrange=torch.zeros((), device=self.device),
+        )
 
     @classmethod
     def for_env(
@@ -194,10 +206,13 @@ class DominicPPO:
 
     def _build_optimizers(self) -> None:
         params = list(self.nets.policy.parameters()) + list(self.nets.critics.parameters())
-        # On CUDA the fused Adam updates every parameter in one kernel instead of a handful per tensor.
-        fused = True if self.device.type == "cuda" else None
-        self.optimizer = torch.optim.Adam(params, lr=self.pcfg.learning_rate, fused=fused)
-        self.sf_optimizer = torch.optim.Adam(self.nets.sf.parameters(), lr=self.dcfg.sf_lr, fused=fused)
+        # On CUDA: the fused Adam (one kernel per step for all parameters), capturable so that the update's
+        # minibatch step can be recorded in a CUDA graph.
+        cuda = self.device.type == "cuda"
+        kw = dict(fused=True, capturable=True) if cuda else {}
+        self.optimizer = torch.optim.Adam(params, lr=self.pcfg.learning_rate, **kw)
+        self.sf_optimizer = torch.optim.Adam(self.nets.sf.parameters(), lr=self.dcfg.sf_lr, **kw)
+        self._drop_update_graph()
 
     def reinitialize_networks(self) -> None:
         """Fresh weights (same masks) and optimisers: phase 2 from scratch after a separate expert."""
@@ -284,76 +299,119 @@ class DominicPPO:
     def update(self) -> dict[str, torch.Tensor]:
         """PPO epochs over the rollout, SF TD steps, moving averages, multipliers (per Algorithm 1); then psi^z.
 
+        On CUDA (``ppo.cuda_graph``) the minibatch step is recorded once per phase as a CUDA graph and replayed for the
+        other minibatches: the same kernels on the same buffers, without Python's and the launches' overhead.
+
         Returns device scalars / vectors for logging (read them once per iteration)."""
-        p, d = self.pcfg, self.dcfg
+        p = self.pcfg
         m = self.num_groups
         s = self.storage
-        train_sf = self.phase != "expert"
-        train_intrinsic = self.phase == "diversity"
-        update_mu = self.phase == "diversity"
-        # The intrinsic critic is trained only in the diversity phase.
-        stream_weight = torch.ones(m + 1, device=self.device)
-        stream_weight[m:].fill_(1.0 if train_intrinsic else 0.0)
-
-        obs, skills, actions = s.flat("obs"), s.flat("skills"), s.flat("actions")
-        old_log_probs, old_values, returns = s.flat("log_probs"), s.flat("values"), s.flat("returns")
-        advantages = normalize_advantages(s.flat("advantages"))
-        features, dones, psi_next = s.flat("features"), s.flat("dones"), s.flat("sf_targets")
-
-        zero = torch.zeros((), device=self.device)
-        stats = dict(surrogate=zero, entropy=zero, value=torch.zeros(m + 1, device=self.device), sf=zero, lagrange=zero)
+        flags = (self.phase != "expert", self.phase == "diversity", self.phase == "diversity")
+        train_sf, train_intrinsic, update_mu = flags
+        self._stream_weight.fill_(1.0)
+        self._stream_weight[m:].fill_(1.0 if train_intrinsic else 0.0)  # intrinsic critic: diversity phase only
+        self._adv.copy_(normalize_advantages(s.flat("advantages")))
+        for v in self._stats.values():
+            v.zero_()
+        use_graph = p.cuda_graph and self.device.type == "cuda"
         num_updates = 0
         for _ in range(p.num_epochs):
             for idx in s.minibatch_indices(p.num_minibatches, self.generator):
-                x, z = obs[idx], skills[idx]
-                adv = advantages[idx]
-                sigma = self.sigma_mu()[:, z].T  # [B, m]: sigma(mu^{j, z(b)})
-                agg = aggregate_advantage(
-                    adv[:, m],
-                    adv[:, :m],
-                    sigma,
-                    group_weights=self.group_weights,
-                    intrinsic_weight=d.intrinsic_weight,
-                )
-                dist = self.nets.policy.distribution(x, z)
-                log_prob = dist.log_prob(actions[idx]).sum(dim=-1)
-                entropy = dist.entropy().sum(dim=-1).mean()
-                surrogate = clipped_surrogate_loss(log_prob, old_log_probs[idx], agg, p.clip_coef)
-                values = self.nets.values(x, z)
-                value_losses = clipped_value_loss(
-                    values, old_values[idx], returns[idx], p.clip_coef if p.use_clipped_value_loss else None
-                )
-                loss = surrogate + p.value_coef * (value_losses * stream_weight).sum() - p.entropy_coef * entropy
-                self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(self.nets.policy.parameters(), p.max_grad_norm)
-                torch.nn.utils.clip_grad_norm_(self.nets.critics.parameters(), p.max_grad_norm)
-                self.optimizer.step()
-
-                if train_sf:
-                    psi_s = self.nets.successor_features(x, z)
-                    sf_loss = sf_td_loss(psi_s, features[idx], psi_next[idx], dones[idx], gamma=d.gamma_sf)
-                    self.sf_optimizer.zero_grad(set_to_none=True)
-                    sf_loss.backward()
-                    torch.nn.utils.clip_grad_norm_(self.nets.sf.parameters(), p.max_grad_norm)
-                    self.sf_optimizer.step()
-                    stats["sf"] = stats["sf"] + sf_loss.detach()
-
-                self._update_value_averages(returns[idx, :m], z)
-                if update_mu:
-                    lag = self._update_multipliers()
-                    stats["lagrange"] = stats["lagrange"] + lag
-                stats["surrogate"] = stats["surrogate"] + surrogate.detach()
-                stats["entropy"] = stats["entropy"] + entropy.detach()
-                stats["value"] = stats["value"] + value_losses.detach()
+                if use_graph:
+                    self._graphed_minibatch_step(idx, flags)
+                else:
+                    self._minibatch_step(idx, flags)
                 num_updates += 1
 
         if train_sf:
             self.update_feature_expectations()
         s.clear()
-        out = {k: v / num_updates for k, v in stats.items()}
+        out = {k: v / num_updates for k, v in self._stats.items()}
         out.update(self.statistics())
         return out
+
+    def _minibatch_step(self, idx: torch.Tensor, flags: tuple[bool, bool, bool]) -> None:
+        """One minibatch of Algorithm 1: the PPO step (policy + critics), the SF TD step, the moving averages and the
+        multiplier step; the losses are added to ``self._stats``. Reads the storage and ``self._adv`` at ``idx``."""
+        p, d, m, s = self.pcfg, self.dcfg, self.num_groups, self.storage
+        train_sf, _, update_mu = flags
+        x, z = s.flat("obs")[idx], s.flat("skills")[idx]
+        adv = self._adv[idx]
+        sigma = self.sigma_mu()[:, z].T  # [B, m]: sigma(mu^{j, z(b)})
+        agg = aggregate_advantage(
+            adv[:, m], adv[:, :m], sigma, group_weights=self.group_weights, intrinsic_weight=d.intrinsic_weight
+        )
+        dist = self.nets.policy.distribution(x, z)
+        log_prob = dist.log_prob(s.flat("actions")[idx]).sum(dim=-1)
+        entropy = dist.entropy().sum(dim=-1).mean()
+        surrogate = clipped_surrogate_loss(log_prob, s.flat("log_probs")[idx], agg, p.clip_coef)
+        returns = s.flat("returns")[idx]
+        values = self.nets.values(x, z)
+        value_losses = clipped_value_loss(
+            values, s.flat("values")[idx], returns, p.clip_coef if p.use_clipped_value_loss else None
+        )
+        loss = surrogate + p.value_coef * (value_losses * self._stream_weight).sum() - p.entropy_coef * entropy
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.nets.policy.parameters(), p.max_grad_norm)
+        torch.nn.utils.clip_grad_norm_(self.nets.critics.parameters(), p.max_grad_norm)
+        self.optimizer.step()
+
+        if train_sf:
+            psi_s = self.nets.successor_features(x, z)
+            sf_loss = sf_td_loss(
+                psi_s, s.flat("features")[idx], s.flat("sf_targets")[idx], s.flat("dones")[idx], gamma=d.gamma_sf
+            )
+            self.sf_optimizer.zero_grad(set_to_none=True)
+            sf_loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.nets.sf.parameters(), p.max_grad_norm)
+            self.sf_optimizer.step()
+            self._stats["sf"].add_(sf_loss.detach())
+
+        self._update_value_averages(returns[:, :m], z)
+        if update_mu:
+            self._stats["lagrange"].add_(self._update_multipliers())
+        self._stats["surrogate"].add_(surrogate.detach())
+        self._stats["entropy"].add_(entropy.detach())
+        self._stats["value"].add_(value_losses.detach())
+
+    _GRAPH_WARMUP = 3  # eager minibatch steps (on a side stream) before a capture, as CUDA graph capture requires
+
+    def _drop_update_graph(self) -> None:
+        """Forget the recorded minibatch graph (new parameters or optimiser state: it would update stale tensors)."""
+        self._graph = None
+        self._graph_key = None
+        self._graph_warmup = 0
+        self._graph_idx = None
+
+    def _graphed_minibatch_step(self, idx: torch.Tensor, flags: tuple[bool, bool, bool]) -> None:
+        """``_minibatch_step`` through a CUDA graph: a few eager steps on a side stream, then one capture (per phase
+        and minibatch size), then replays with the minibatch's indices copied into the graph's index buffer. Every
+        call, warm-up and capture included, performs exactly one real minibatch step."""
+        key = (flags, idx.numel())
+        if self._graph_key != key:
+            self._drop_update_graph()
+            self._graph_key = key
+        if self._graph is not None:
+            self._graph_idx.copy_(idx)
+            self._graph.replay()
+            return
+        if self._graph_warmup < self._GRAPH_WARMUP:
+            side = torch.cuda.Stream(self.device)
+            side.wait_stream(torch.cuda.current_stream(self.device))
+            with torch.cuda.stream(side):
+                self._minibatch_step(idx, flags)
+            torch.cuda.current_stream(self.device).wait_stream(side)
+            self._graph_warmup += 1
+            return
+        self._graph_idx = idx.clone()
+        for opt in (self.optimizer, self.sf_optimizer, self.mu_optimizer):
+            opt.zero_grad(set_to_none=True)  # gradients are then allocated (and kept) in the graph's memory pool
+        graph = torch.cuda.CUDAGraph()
+        with torch.cuda.graph(graph):
+            self._minibatch_step(self._graph_idx, flags)
+        self._graph = graph
+        graph.replay()  # capture only records: this replay is the step itself
 
     # -- DOMiNiC state -----------------------------------------------------------------------------------------
     @torch.no_grad()
@@ -432,6 +490,7 @@ class DominicPPO:
             self.optimizer.load_state_dict(state["optimizer"])
             self.sf_optimizer.load_state_dict(state["sf_optimizer"])
             self.mu_optimizer.load_state_dict(state["mu_optimizer"])
+        self._drop_update_graph()
         with torch.no_grad():
             self.mu.copy_(state["mu"])
         self.vbar.copy_(state["vbar"])
