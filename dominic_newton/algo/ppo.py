@@ -24,6 +24,8 @@ the SF network.
 
 from __future__ import annotations
 
+import dataclasses
+import warnings
 from typing import Literal
 
 import torch
@@ -408,8 +410,20 @@ class DominicPPO:
         for opt in (self.optimizer, self.sf_optimizer, self.mu_optimizer):
             opt.zero_grad(set_to_none=True)  # gradients are then allocated (and kept) in the graph's memory pool
         graph = torch.cuda.CUDAGraph()
-        with torch.cuda.graph(graph):
-            self._minibatch_step(self._graph_idx, flags)
+        try:
+            with torch.cuda.graph(graph):
+                self._minibatch_step(self._graph_idx, flags)
+        except RuntimeError as e:  # e.g. a driver without graph support for some op: keep training, eagerly
+            warnings.warn(
+                f"DominicPPO: recording the update's minibatch step as a CUDA graph failed ({e}); "
+                "the update runs eagerly from now on (set ppo.cuda_graph=False to skip the attempt)",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+            self.pcfg = dataclasses.replace(self.pcfg, cuda_graph=False)
+            self._drop_update_graph()
+            self._minibatch_step(idx, flags)  # a failed capture ran nothing: this is the step
+            return
         self._graph = graph
         graph.replay()  # capture only records: this replay is the step itself
 
