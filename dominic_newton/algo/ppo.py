@@ -308,10 +308,8 @@ class DominicPPO:
         p = self.pcfg
         m = self.num_groups
         s = self.storage
-        flags = (self.phase != "expert", self.phase == "diversity", self.phase == "diversity")
-        train_sf, train_intrinsic, update_mu = flags
         self._stream_weight.fill_(1.0)
-        self._stream_weight[m:].fill_(1.0 if train_intrinsic else 0.0)  # intrinsic critic: diversity phase only
+        self._stream_weight[m:].fill_(1.0 if self.phase == "diversity" else 0.0)  # intrinsic critic: diversity only
         self._adv.copy_(normalize_advantages(s.flat("advantages")))
         for v in self._stats.values():
             v.zero_()
@@ -320,23 +318,22 @@ class DominicPPO:
         for _ in range(p.num_epochs):
             for idx in s.minibatch_indices(p.num_minibatches, self.generator):
                 if use_graph:
-                    self._graphed_minibatch_step(idx, flags)
+                    self._graphed_minibatch_step(idx)
                 else:
-                    self._minibatch_step(idx, flags)
+                    self._minibatch_step(idx)
                 num_updates += 1
 
-        if train_sf:
+        if self.phase != "expert":
             self.update_feature_expectations()
         s.clear()
         out = {k: v / num_updates for k, v in self._stats.items()}
         out.update(self.statistics())
         return out
 
-    def _minibatch_step(self, idx: torch.Tensor, flags: tuple[bool, bool, bool]) -> None:
+    def _minibatch_step(self, idx: torch.Tensor) -> None:
         """One minibatch of Algorithm 1: the PPO step (policy + critics), the SF TD step, the moving averages and the
         multiplier step; the losses are added to ``self._stats``. Reads the storage and ``self._adv`` at ``idx``."""
         p, d, m, s = self.pcfg, self.dcfg, self.num_groups, self.storage
-        train_sf, _, update_mu = flags
         x, z = s.flat("obs")[idx], s.flat("skills")[idx]
         adv = self._adv[idx]
         sigma = self.sigma_mu()[:, z].T  # [B, m]: sigma(mu^{j, z(b)})
@@ -359,7 +356,7 @@ class DominicPPO:
         torch.nn.utils.clip_grad_norm_(self.nets.critics.parameters(), p.max_grad_norm)
         self.optimizer.step()
 
-        if train_sf:
+        if self.phase != "expert":  # SFs train in the warm start and the diversity phase
             psi_s = self.nets.successor_features(x, z)
             sf_loss = sf_td_loss(
                 psi_s, s.flat("features")[idx], s.flat("sf_targets")[idx], s.flat("dones")[idx], gamma=d.gamma_sf
@@ -371,7 +368,7 @@ class DominicPPO:
             self._stats["sf"].add_(sf_loss.detach())
 
         self._update_value_averages(returns[:, :m], z)
-        if update_mu:
+        if self.phase == "diversity":
             self._stats["lagrange"].add_(self._update_multipliers())
         self._stats["surrogate"].add_(surrogate.detach())
         self._stats["entropy"].add_(entropy.detach())
@@ -386,11 +383,11 @@ class DominicPPO:
         self._graph_warmup = 0
         self._graph_idx = None
 
-    def _graphed_minibatch_step(self, idx: torch.Tensor, flags: tuple[bool, bool, bool]) -> None:
+    def _graphed_minibatch_step(self, idx: torch.Tensor) -> None:
         """``_minibatch_step`` through a CUDA graph: a few eager steps on a side stream, then one capture (per phase
         and minibatch size), then replays with the minibatch's indices copied into the graph's index buffer. Every
         call, warm-up and capture included, performs exactly one real minibatch step."""
-        key = (flags, idx.numel())
+        key = (self.phase, idx.numel())
         if self._graph_key != key:
             self._drop_update_graph()
             self._graph_key = key
@@ -402,7 +399,7 @@ class DominicPPO:
             side = torch.cuda.Stream(self.device)
             side.wait_stream(torch.cuda.current_stream(self.device))
             with torch.cuda.stream(side):
-                self._minibatch_step(idx, flags)
+                self._minibatch_step(idx)
             torch.cuda.current_stream(self.device).wait_stream(side)
             self._graph_warmup += 1
             return
@@ -412,7 +409,7 @@ class DominicPPO:
         graph = torch.cuda.CUDAGraph()
         try:
             with torch.cuda.graph(graph):
-                self._minibatch_step(self._graph_idx, flags)
+                self._minibatch_step(self._graph_idx)
         except RuntimeError as e:  # e.g. a driver without graph support for some op: keep training, eagerly
             warnings.warn(
                 f"DominicPPO: recording the update's minibatch step as a CUDA graph failed ({e}); "
@@ -422,7 +419,7 @@ class DominicPPO:
             )
             self.pcfg = dataclasses.replace(self.pcfg, cuda_graph=False)
             self._drop_update_graph()
-            self._minibatch_step(idx, flags)  # a failed capture ran nothing: this is the step
+            self._minibatch_step(idx)  # a failed capture ran nothing: this is the step
             return
         self._graph = graph
         graph.replay()  # capture only records: this replay is the step itself
