@@ -51,34 +51,43 @@ def test_initial_state_buffer_ring_without_sync():
     assert buf.valid[:4].all() and not buf.valid[4] and buf.ptr.item() == 1
 
 
-def make_alg(num_envs=4, num_steps=6, num_obs=6, feature_dim=3, **dominic_kwargs):
+def make_alg(num_envs=4, num_steps=6, num_obs=6, feature_dim=3, *, ppo=None, device="cpu", seed=0, **dominic_kwargs):
     kw = dict(num_skills=2, initial_state_buffer=64) | dominic_kwargs
     return DominicPPO(
         num_obs=num_obs, num_actions=2, num_groups=3, feature_dim=feature_dim, num_envs=num_envs,
-        num_steps=num_steps, dominic=DominicCfg(**kw), ppo=PPOCfg(num_epochs=2, num_minibatches=2),
-        network=NetworkCfg(hidden=(32, 32)), device="cpu", seed=0,
+        num_steps=num_steps, dominic=DominicCfg(**kw), ppo=ppo or PPOCfg(num_epochs=2, num_minibatches=2),
+        network=NetworkCfg(hidden=(32, 32)), device=device, seed=seed,
     )  # fmt: skip
 
 
 class Chain:
-    """A fixed deterministic chain s_0 -> s_1 -> ... -> s_K (done), observations one-hot, phi(s_k) = f[k]."""
+    """A fixed deterministic chain s_0 -> s_1 -> ... -> s_K (done), observations one-hot, phi(s_k) = f[k].
 
-    def __init__(self, num_envs, length=5, feature_dim=3):
+    Rewards are zero, or uniform in [0, 1) from ``reward_seed`` (two chains with one seed give the same rollout).
+    Every step is device-side only (no host synchronisation), on ``device``."""
+
+    def __init__(self, num_envs, length=5, feature_dim=3, *, device="cpu", reward_seed=None):
         self.length, self.num_envs = length, num_envs
         self.f = torch.as_tensor(
-            np.random.default_rng(3).uniform(-1, 1, size=(length + 1, feature_dim)), dtype=torch.float32
+            np.random.default_rng(3).uniform(-1, 1, size=(length + 1, feature_dim)), dtype=torch.float32, device=device
         )
-        self.pos = torch.zeros(num_envs, dtype=torch.long)
+        self.eye = torch.eye(length + 1, device=device)
+        self.pos = torch.zeros(num_envs, dtype=torch.long, device=device)
+        self.gen = None if reward_seed is None else torch.Generator(device=device).manual_seed(reward_seed)
 
     def obs(self):
-        return torch.nn.functional.one_hot(self.pos, self.length + 1).float()
+        return self.eye[self.pos]
 
     def step(self):
         nxt = self.pos + 1
         features = self.f[nxt]
         dones = nxt == self.length
         self.pos = torch.where(dones, torch.zeros_like(nxt), nxt)
-        return self.obs(), torch.zeros(self.num_envs, 3), dones, {"features": features}
+        if self.gen is None:
+            rewards = torch.zeros(self.num_envs, 3, device=self.pos.device)
+        else:
+            rewards = torch.rand(self.num_envs, 3, device=self.pos.device, generator=self.gen)
+        return self.obs(), rewards, dones, {"features": features}
 
     def psi_true(self, gamma):
         # psi(s_k) = sum_{i = k+1}^{K} gamma^(i - k - 1) f_i
@@ -196,39 +205,22 @@ def test_intrinsic_reward_uses_stored_features(intrinsic):
 def test_rollout_and_update_have_no_host_sync_on_cuda(skill_assignment):
     """act / process_env_step / compute_returns / update in every phase without one device-to-host synchronisation."""
     dev = torch.device("cuda:0")
-    n, steps, length = 64, 8, 5
-    alg = DominicPPO(
-        num_obs=length + 1, num_actions=2, num_groups=3, feature_dim=3, num_envs=n, num_steps=steps,
-        dominic=DominicCfg(num_skills=4, skill_assignment=skill_assignment), ppo=PPOCfg(num_minibatches=4),
-        network=NetworkCfg(hidden=(32, 32)), device=dev,
+    env = Chain(num_envs=64, device=dev, reward_seed=0)
+    alg = make_alg(
+        num_envs=64, num_steps=8, ppo=PPOCfg(num_minibatches=4), device=dev, num_skills=4,
+        skill_assignment=skill_assignment,
     )  # fmt: skip
-    eye, f = torch.eye(length + 1, device=dev), torch.randn(length + 1, 3, device=dev)
-    pos = torch.zeros(n, dtype=torch.long, device=dev)
-    obs = eye[pos]
-
-    def iteration():
-        nonlocal pos, obs
-        for _ in range(steps):
-            alg.act(obs)
-            nxt = pos + 1
-            dones = nxt == length
-            rewards = torch.rand(n, 3, device=dev)
-            pos = torch.where(dones, torch.zeros_like(nxt), nxt)
-            obs = eye[pos]
-            alg.process_env_step(rewards, dones, {"features": f[nxt]})
-        alg.compute_returns(obs)
-        return alg.update()
-
+    obs = env.obs()
     for phase in ("expert", "warm_start", "diversity"):
         alg.phase = phase
         if phase == "warm_start":
             alg.finish_expert()
-        iteration()  # the phase's first update records its minibatch graph (capture synchronises once)
+        obs, _ = run_iteration(alg, env, obs)  # the phase's first update records its minibatch graph (capture syncs)
         assert alg._graph is not None
         torch.cuda.synchronize()
         torch.cuda.set_sync_debug_mode("error")
         try:
-            stats = iteration()
+            obs, stats = run_iteration(alg, env, obs)
         finally:
             torch.cuda.set_sync_debug_mode(0)
         assert all(torch.isfinite(v).all() for v in stats.values())
@@ -239,49 +231,23 @@ def test_graphed_update_matches_eager_update_on_cuda():
     """The update through a recorded CUDA graph does the same arithmetic as the eager one: same parameters,
     multipliers, moving averages and losses after iterations of every phase."""
     dev = torch.device("cuda:0")
-    n, steps, length = 64, 8, 5
     learners = [
-        DominicPPO(
-            num_obs=length + 1,
-            num_actions=2,
-            num_groups=3,
-            feature_dim=3,
-            num_envs=n,
-            num_steps=steps,
-            dominic=DominicCfg(num_skills=4),
-            ppo=PPOCfg(num_minibatches=4, cuda_graph=graph),
-            network=NetworkCfg(hidden=(32, 32)),
-            device=dev,
-            seed=3,
+        make_alg(
+            num_envs=64, num_steps=8, ppo=PPOCfg(num_minibatches=4, cuda_graph=g), device=dev, seed=3, num_skills=4
         )
-        for graph in (False, True)
+        for g in (False, True)
     ]
-    gen = torch.Generator(device=dev).manual_seed(0)
-    eye, f = torch.eye(length + 1, device=dev), torch.randn(length + 1, 3, device=dev, generator=gen)
-    pos = torch.zeros(n, dtype=torch.long, device=dev)
-    obs = eye[pos]
-    tick = 0
-    for phase in ("expert", "expert", "warm_start", "diversity", "diversity"):
-        for alg in learners:
+    envs = [Chain(num_envs=64, device=dev, reward_seed=0) for _ in learners]  # identical rollouts
+    obs = [env.obs() for env in envs]
+    for it, phase in enumerate(("expert", "expert", "warm_start", "diversity", "diversity")):
+        stats = []
+        for i, (alg, env) in enumerate(zip(learners, envs, strict=True)):
             alg.phase = phase
             if phase == "warm_start":
                 alg.finish_expert()
-        for _ in range(steps):
-            tick += 1
-            for alg in learners:
-                torch.cuda.manual_seed(tick)  # the same action noise in both learners
-                alg.act(obs)
-            nxt = pos + 1
-            dones = nxt == length
-            rewards = torch.rand(n, 3, device=dev, generator=gen)
-            pos = torch.where(dones, torch.zeros_like(nxt), nxt)
-            obs = eye[pos]
-            for alg in learners:
-                alg.process_env_step(rewards, dones, {"features": f[nxt]})
-        stats = []
-        for alg in learners:
-            alg.compute_returns(obs)
-            stats.append(alg.update())
+            torch.manual_seed(it)  # the same action noise in both learners
+            obs[i], st = run_iteration(alg, env, obs[i])
+            stats.append(st)
         for k in stats[0]:
             torch.testing.assert_close(stats[1][k], stats[0][k], rtol=1e-4, atol=1e-5, msg=f"{phase}: {k}")
     eager, graphed = learners
