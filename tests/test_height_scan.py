@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import warp as wp
+from numpy_refs import quat_from_rpy
 from trimesh.ray.ray_triangle import RayMeshIntersector
 
 from dominic_newton.kernels.height_scan import (
@@ -27,22 +28,6 @@ def terrain():
 @pytest.fixture(scope="module")
 def wp_mesh(terrain):
     return terrain_wp_mesh(terrain.vertices, terrain.faces, device=DEVICE)
-
-
-def yaw_quat_xyzw(yaw: np.ndarray, roll: np.ndarray, pitch: np.ndarray) -> np.ndarray:
-    """Quaternion (x, y, z, w) of R = R_z(yaw) R_y(pitch) R_x(roll)."""
-    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
-    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
-    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
-    return np.stack(
-        [
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-            cr * cp * cy + sr * sp * sy,
-        ],
-        axis=-1,
-    )
 
 
 def reference_scan(terrain, base_pos: np.ndarray, yaw: np.ndarray, offsets: np.ndarray) -> np.ndarray:
@@ -103,7 +88,7 @@ def test_scan_matches_trimesh_rays(terrain, wp_mesh):
     base_pos[:3, 0] = rng.uniform(0.0, 12.0, 3)
     yaw, roll, pitch = rng.uniform(-np.pi, np.pi, n), rng.uniform(-0.4, 0.4, n), rng.uniform(-0.4, 0.4, n)
     offsets = scan_offsets()
-    got = run_scan(wp_mesh, base_pos, yaw_quat_xyzw(yaw, roll, pitch), offsets)
+    got = run_scan(wp_mesh, base_pos, quat_from_rpy(roll, pitch, yaw), offsets)
     expected, xy = reference_scan(terrain, base_pos, yaw, offsets)
     np.testing.assert_allclose(got, expected, atol=1e-4)
     # the scan actually crossed obstacles (the test would pass on a flat terrain otherwise)
@@ -115,7 +100,7 @@ def test_scan_matches_trimesh_rays(terrain, wp_mesh):
 def test_scan_off_terrain_fallback_is_finite(terrain, wp_mesh):
     (xmin, ymin), (xmax, ymax) = terrain.bounds
     base_pos = np.array([[xmax + 10.0, 0.0, 0.3], [xmin - 0.3, ymax + 0.2, 0.4], [1e4, -1e4, -2.0]])
-    quat = yaw_quat_xyzw(np.array([0.3, -2.0, 1.0]), np.zeros(3), np.zeros(3))
+    quat = quat_from_rpy(np.zeros(3), np.zeros(3), np.array([0.3, -2.0, 1.0]))
     offsets = scan_offsets()
     got = run_scan(wp_mesh, base_pos, quat, offsets)
     assert np.all(np.isfinite(got))
@@ -128,7 +113,7 @@ def test_scan_off_terrain_fallback_is_finite(terrain, wp_mesh):
 def test_scan_writes_only_its_columns(wp_mesh):
     offsets = scan_offsets(3, 0.1)
     base_pos = np.array([[0.0, 0.0, 0.4], [1.0, 2.0, 0.3]])
-    quat = yaw_quat_xyzw(np.zeros(2), np.zeros(2), np.zeros(2))
+    quat = quat_from_rpy(np.zeros(2), np.zeros(2), np.zeros(2))
     out = run_scan(wp_mesh, base_pos, quat, offsets, cols=15, col_offset=4, fill=-7.0)
     np.testing.assert_array_equal(out[:, :4], -7.0)
     np.testing.assert_array_equal(out[:, 13:], -7.0)
@@ -142,7 +127,7 @@ def test_scan_noise_uniform_and_seeded(wp_mesh):
     rng = np.random.default_rng(5)
     n = 40
     base_pos = np.column_stack([rng.uniform(-10, 10, n), rng.uniform(-7, 7, n), np.full(n, 0.35)])
-    quat = yaw_quat_xyzw(rng.uniform(-np.pi, np.pi, n), np.zeros(n), np.zeros(n))
+    quat = quat_from_rpy(np.zeros(n), np.zeros(n), rng.uniform(-np.pi, np.pi, n))
     offsets = scan_offsets()
     clean = run_scan(wp_mesh, base_pos, quat, offsets)
     a = run_scan(wp_mesh, base_pos, quat, offsets, noise_scale=0.02, seed=11)

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import warp as wp
+from numpy_refs import quat_from_rpy
 
 from dominic_newton.kernels import control as kcontrol
 from dominic_newton.kernels import features as kfeatures
@@ -14,21 +15,6 @@ from dominic_newton.terrains import curriculum_update
 DEV = "cpu"
 N = 64
 Q0 = np.array(Solo12().default_q, np.float32)
-
-
-def quat_from_rpy(roll, pitch, yaw):
-    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
-    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
-    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
-    return np.stack(
-        [
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-            cr * cp * cy + sr * sp * sy,
-        ],
-        -1,
-    )
 
 
 def rotate_inv(q, v):
