@@ -94,23 +94,16 @@ def reference_rewards(
     return terms, groups, dist
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_reward_kernel_matches_paper_equations(seed):
-    rng = np.random.default_rng(seed)
-    joint_q, joint_qd, _ = random_state(rng)
-    actions = rng.uniform(-1, 1, (N, 12)).astype(np.float32)
-    last_actions = (actions + rng.normal(0, 0.3, (N, 12))).astype(np.float32)
-    torque_sq = rng.uniform(0, 300, N).astype(np.float32)
-    is_foot = np.array([False] + [False, False, True] * 4)
-    shape_force = rng.normal(0, 3, (N, 13, 3)).astype(np.float32)
-    shape_force[rng.random((N, 13)) < 0.6] = 0.0  # most colliders out of contact
-    target = (joint_q[:, :3] + rng.uniform(-2, 2, (N, 3)) * rng.choice([0.05, 1.0], (N, 1))).astype(np.float32)
-    target_yaw = rng.uniform(-np.pi, np.pi, N).astype(np.float32)
-    T, window = 300, 50
-    step = rng.integers(1, T + 1, N).astype(np.int32)
+def run_reward_kernel(
+    joint_q, joint_qd, actions, last_actions, torque_sq, shape_force, is_foot, target, target_yaw, step, T, window,
+    valid=None,
+):  # fmt: skip
+    """kr.reward_kernel on NumPy inputs (the arguments of ``reference_rewards``, plus the valid-world mask):
+    returns terms [N, TERM_COUNT], groups [N, 3] and the target distance [N] as NumPy arrays."""
     params = np.zeros(kr.PARAM_COUNT, np.float32)
     for k, v in PARAMS.items():
         params[k] = v
+    valid = np.ones(N, bool) if valid is None else valid
     terms = wp.zeros((N, kr.TERM_COUNT), dtype=float, device=DEV)
     groups = wp.zeros((N, 3), dtype=float, device=DEV)
     dist = wp.zeros(N, dtype=float, device=DEV)
@@ -132,25 +125,45 @@ def test_reward_kernel_matches_paper_equations(seed):
             T,
             window,
             wp.array(params, device=DEV),
-            wp.ones(N, dtype=wp.bool, device=DEV),
+            wp.array(valid, dtype=wp.bool, device=DEV),
         ],
         outputs=[terms, groups, dist],
         device=DEV,
     )
+    return terms.numpy(), groups.numpy(), dist.numpy()
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_reward_kernel_matches_paper_equations(seed):
+    rng = np.random.default_rng(seed)
+    joint_q, joint_qd, _ = random_state(rng)
+    actions = rng.uniform(-1, 1, (N, 12)).astype(np.float32)
+    last_actions = (actions + rng.normal(0, 0.3, (N, 12))).astype(np.float32)
+    torque_sq = rng.uniform(0, 300, N).astype(np.float32)
+    is_foot = np.array([False] + [False, False, True] * 4)
+    shape_force = rng.normal(0, 3, (N, 13, 3)).astype(np.float32)
+    shape_force[rng.random((N, 13)) < 0.6] = 0.0  # most colliders out of contact
+    target = (joint_q[:, :3] + rng.uniform(-2, 2, (N, 3)) * rng.choice([0.05, 1.0], (N, 1))).astype(np.float32)
+    target_yaw = rng.uniform(-np.pi, np.pi, N).astype(np.float32)
+    T, window = 300, 50
+    step = rng.integers(1, T + 1, N).astype(np.int32)
+    terms, groups, dist = run_reward_kernel(
+        joint_q, joint_qd, actions, last_actions, torque_sq, shape_force, is_foot, target, target_yaw, step, T, window
+    )
     ref_terms, ref_groups, ref_dist = reference_rewards(
         joint_q, joint_qd, actions, last_actions, torque_sq, shape_force, is_foot, target, target_yaw, step, T, window
     )
-    np.testing.assert_allclose(dist.numpy(), ref_dist, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(dist, ref_dist, rtol=1e-5, atol=1e-5)
     for k, name in enumerate(kr.TERM_NAMES):
-        np.testing.assert_allclose(terms.numpy()[:, k], ref_terms[:, k], rtol=2e-4, atol=2e-5, err_msg=name)
-    np.testing.assert_allclose(groups.numpy(), ref_groups, rtol=2e-4, atol=2e-5)
+        np.testing.assert_allclose(terms[:, k], ref_terms[:, k], rtol=2e-4, atol=2e-5, err_msg=name)
+    np.testing.assert_allclose(groups, ref_groups, rtol=2e-4, atol=2e-5)
     # the inputs really cover both sides of every branch
     assert 0 < (step > T - window).sum() < N
     assert 0 < (ref_dist <= 0.25).sum() < N
     assert 0 < (ref_terms[:, 3] < 1).sum() < N
     # every group lies in its range: task in [0, 2], products in [0, 1]
-    g = groups.numpy()
-    assert (g[:, 0] >= 0).all() and (g[:, 0] <= 2).all() and (g[:, 1:] >= 0).all() and (g[:, 1:] <= 1 + 1e-6).all()
+    assert (groups[:, 0] >= 0).all() and (groups[:, 0] <= 2).all()
+    assert (groups[:, 1:] >= 0).all() and (groups[:, 1:] <= 1 + 1e-6).all()
 
 
 def test_reward_kernel_zeroes_invalid_worlds():
@@ -159,37 +172,12 @@ def test_reward_kernel_zeroes_invalid_worlds():
     joint_qd[:3] = np.nan
     valid = np.ones(N, bool)
     valid[:3] = False
-    terms = wp.zeros((N, kr.TERM_COUNT), dtype=float, device=DEV)
-    groups = wp.zeros((N, 3), dtype=float, device=DEV)
-    dist = wp.zeros(N, dtype=float, device=DEV)
-    params = np.zeros(kr.PARAM_COUNT, np.float32)
-    for k, v in PARAMS.items():
-        params[k] = v
-    wp.launch(
-        kr.reward_kernel,
-        dim=N,
-        inputs=[
-            wp.array(joint_q, device=DEV),
-            wp.array(joint_qd, device=DEV),
-            wp.array(Q0, device=DEV),
-            wp.zeros((N, 12), dtype=float, device=DEV),
-            wp.zeros((N, 12), dtype=float, device=DEV),
-            wp.zeros(N, dtype=float, device=DEV),
-            wp.zeros((N, 13), dtype=wp.vec3, device=DEV),
-            wp.zeros(13, dtype=wp.int32, device=DEV),
-            wp.array(joint_q[:, :3], dtype=wp.vec3, device=DEV),
-            wp.zeros(N, dtype=float, device=DEV),
-            wp.full(N, 300, dtype=wp.int32, device=DEV),
-            300,
-            50,
-            wp.array(params, device=DEV),
-            wp.array(valid, dtype=wp.bool, device=DEV),
-        ],
-        outputs=[terms, groups, dist],
-        device=DEV,
-    )
-    g = groups.numpy()
-    assert np.isfinite(g).all() and np.isfinite(terms.numpy()).all()
+    zeros = np.zeros((N, 12), np.float32)
+    terms, g, _ = run_reward_kernel(
+        joint_q, joint_qd, zeros, zeros, np.zeros(N, np.float32), np.zeros((N, 13, 3), np.float32), np.zeros(13, bool),
+        joint_q[:, :3], np.zeros(N, np.float32), np.full(N, 300, np.int32), 300, 50, valid=valid,
+    )  # fmt: skip
+    assert np.isfinite(g).all() and np.isfinite(terms).all()
     assert (g[:3] == 0).all() and (g[3:, 0] > 0).all()
 
 
