@@ -71,9 +71,9 @@ class Solo12Cfg:
     """Radius of the thigh and shank capsules [m] (their contacts are penalised)."""
     contact_gap: float = 0.02
     """Contact detection distance [m] of every collider and of the terrain, in (0, 0.2]: shape pairs closer than this
-    become (speculative) contacts for the solver. Newton's default, 0.1 m, made the capsules' and the base's
-    speculative contacts with nearby terrain triangles most of the collision work; 2 cm still covers 4 m/s of
-    approach within one 5 ms substep."""
+    become (speculative) contacts for the solver. Newton's default, 0.1 m, doubles the collision work with the
+    capsules' and the base's speculative contacts (H100, 4096 worlds: 322 ms against 162 ms of collision kernels per
+    48-step rollout, docs/performance.md); 2 cm still covers 4 m/s of approach within one 5 ms substep."""
 
     def __post_init__(self):
         for name in ("kp", "kd", "torque_limit", "action_scale", "spawn_height", "foot_radius", "leg_capsule_radius"):
