@@ -7,8 +7,10 @@ Run directory:
   - ``config.yaml``: the resolved ``TrainCfg``.
   - ``metrics.jsonl``: one JSON object per iteration (see ``Runner.learn``).
   - ``checkpoints/``: ``model_<iteration>.pt`` every ``save_interval`` iterations and at each phase end,
-    ``expert.pt`` at the end of the expert phase, ``latest.pt`` always the newest; each written to a temporary file and
-    renamed (atomic). A checkpoint's ``iteration`` is the number of completed iterations, i.e. the next one to run.
+    ``latest.pt`` always the newest (full form: learner and simulation), ``compact.pt`` the newest in compact form
+    (no simulation: a few MB, resumable on any machine) and ``expert.pt`` the expert in compact form. Each is written
+    to a temporary file and renamed (atomic); ``dominic_newton.checkpoint`` describes both forms. A checkpoint's
+    ``iteration`` is the number of completed iterations, i.e. the next one to run.
 """
 
 from __future__ import annotations
@@ -29,107 +31,22 @@ import torch
 import yaml
 
 from .algo.ppo import DominicPPO, Phase
-from .train_cfg import TrainCfg, cfg_from_dict, cfg_to_dict
+from .checkpoint import (
+    CHECKPOINT_VERSION,
+    atomic_save,
+    atomic_write,
+    check_checkpoint_sizes,
+    get_rng_state,
+    load_checkpoint,
+    remove_stale_tmp,
+    resolve_checkpoint,
+    set_rng_state,
+)
+from .train_cfg import TrainCfg, cfg_to_dict
 
-__all__ = ["Runner", "ProgressDisplay", "load_checkpoint", "resolve_checkpoint", "CHECKPOINT_VERSION"]
+__all__ = ["Runner", "ProgressDisplay", "make_env"]
 
-CHECKPOINT_VERSION = 1
 OnIteration = Callable[["Runner", int, dict], None]
-
-
-def resolve_checkpoint(path: str | os.PathLike) -> Path:
-    """A checkpoint file, or a run directory (its checkpoints/latest.pt)."""
-    p = Path(path)
-    if p.is_dir():
-        p = p / "checkpoints" / "latest.pt" if (p / "checkpoints").is_dir() else p / "latest.pt"
-    if not p.is_file():
-        raise FileNotFoundError(f"no checkpoint at {p}")
-    return p
-
-
-_CHECKPOINT_KEYS = ("version", "iteration", "cfg", "alg", "rng")
-
-
-def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
-    """Load a checkpoint written by ``Runner.save`` (our own files: numpy / python RNG states need full unpickling).
-
-    Raises FileNotFoundError when there is none, ValueError (one line naming the file) when it cannot be read
-    (truncated, not a checkpoint) or is of another version."""
-    p = resolve_checkpoint(path)
-    try:
-        ckpt = torch.load(p, map_location=map_location, weights_only=False)
-    except Exception as e:  # truncated zip, foreign pickle, empty file, ...: all mean "not a checkpoint we can use"
-        reason = " ".join(f"{type(e).__name__}: {e}".split())[:200]
-        raise ValueError(
-            f"{p}: not a readable checkpoint (truncated or not written by Runner.save; {reason})"
-        ) from None
-    if not isinstance(ckpt, dict) or any(k not in ckpt for k in _CHECKPOINT_KEYS):
-        raise ValueError(f"{p}: not a training checkpoint (expected the entries {', '.join(_CHECKPOINT_KEYS)})")
-    if ckpt.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(f"{p}: checkpoint version {ckpt.get('version')!r}, expected {CHECKPOINT_VERSION}")
-    return ckpt
-
-
-def check_checkpoint_cfg(ckpt: dict, path: str | os.PathLike, cfg: TrainCfg, *, resume: bool) -> None:
-    """Compare the sizes a checkpoint was trained with to ``cfg``'s before anything is built: the number of skills,
-    the feature map (feature_dim), the hidden layers and, for ``resume``, num_envs (the simulation and the rollout in
-    flight belong to that many worlds). ValueError naming the file, the flag and both values."""
-    saved = ckpt.get("cfg", {})
-    pairs = [
-        ("dominic.num-skills", saved.get("dominic", {}).get("num_skills"), cfg.dominic.num_skills),
-        ("dominic.features", saved.get("dominic", {}).get("features"), cfg.dominic.features),
-        ("network.hidden", saved.get("network", {}).get("hidden"), list(cfg.network.hidden)),
-    ]
-    if resume:
-        pairs.append(("num-envs", saved.get("num_envs"), cfg.num_envs))
-    for flag, was, now in pairs:
-        was = list(was) if isinstance(was, tuple) else was
-        if was != now:
-            raise ValueError(f"{path}: checkpoint has --{flag} {was!r}, this run {now!r} (mismatched checkpoint)")
-
-
-def _check_checkpoint_sizes(ckpt: dict, path: Path, alg: DominicPPO, num_envs: int | None) -> None:
-    """The tensors of a checkpoint against this run's learner: observation size, skills, features, groups, network
-    shapes and (resume) num_envs. ValueError naming the file and the first mismatch."""
-    try:
-        _compare_sizes(ckpt, path, alg, num_envs)
-    except (KeyError, IndexError, AttributeError, TypeError) as e:
-        raise ValueError(f"{path}: malformed checkpoint (entry {e} missing or of the wrong kind)") from None
-
-
-def _compare_sizes(ckpt: dict, path: Path, alg: DominicPPO, num_envs: int | None) -> None:
-    a = ckpt["alg"]
-
-    def bad(what: str) -> None:
-        raise ValueError(f"{path}: checkpoint does not match this run: {what}")
-
-    obs = tuple(a["normalizer"]["mean"].shape)
-    if obs != (alg.num_obs,):
-        bad(f"observation size {obs[0] if obs else obs}, this env has {alg.num_obs}")
-    psi = tuple(a["psi"].shape)
-    if psi[0] != alg.num_skills:
-        bad(f"{psi[0]} skills, this run --dominic.num-skills {alg.num_skills}")
-    if psi[1] != alg.feature_dim:
-        bad(f"feature_dim {psi[1]}, this run {alg.feature_dim} (--dominic.features)")
-    if tuple(a["mu"].shape) != tuple(alg.mu.shape):
-        bad(f"{a['mu'].shape[0]} reward groups, this env has {alg.num_groups}")
-    own = alg.nets.state_dict()
-    for key, value in a["nets"].items():
-        if key not in own:
-            bad(f"network entry {key!r} unknown to this run's networks")
-        if tuple(value.shape) != tuple(own[key].shape):
-            bad(f"network {key} has shape {tuple(value.shape)}, this run {tuple(own[key].shape)} (--network.hidden?)")
-    missing = [k for k in own if k not in a["nets"]]
-    if missing:
-        bad(f"network entries {missing[:3]} missing")
-    env_state = ckpt.get("env")
-    if num_envs is not None and env_state is not None and env_state.get("num_envs") != num_envs:
-        bad(f"--num-envs {env_state.get('num_envs')}, this run {num_envs} (a resumed run keeps its worlds)")
-
-
-def checkpoint_cfg(path: str | os.PathLike) -> TrainCfg:
-    """The resolved configuration saved in a checkpoint."""
-    return cfg_from_dict(load_checkpoint(path)["cfg"])
 
 
 def seed_everything(seed: int) -> None:
@@ -177,6 +94,7 @@ class Runner:
         self.env = env if env is not None else make_env(cfg, device)
         e = self.env
         self.group_names = tuple(getattr(e, "reward_group_names", ("task", "regularizer", "style")))
+        self.term_names = tuple(getattr(e, "reward_term_names", ()))
         self.alg = DominicPPO.for_env(
             e,
             dominic=cfg.dominic,
@@ -190,8 +108,8 @@ class Runner:
         self.run_dir = Path(cfg.run_dir) if cfg.run_dir else Path("runs") / stamp
         self.checkpoint_dir = self.run_dir / "checkpoints"
         self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
-        _remove_stale_tmp(self.checkpoint_dir)
-        _atomic_write(self.run_dir / "config.yaml", yaml.safe_dump(cfg_to_dict(cfg), sort_keys=False).encode())
+        remove_stale_tmp(self.checkpoint_dir)
+        atomic_write(self.run_dir / "config.yaml", yaml.safe_dump(cfg_to_dict(cfg), sort_keys=False).encode())
         self.metrics_path = self.run_dir / "metrics.jsonl"
         _repair_jsonl(self.metrics_path)
         self.iteration = 0
@@ -235,21 +153,23 @@ class Runner:
         alg.phase = phase
 
     # -- checkpoints ------------------------------------------------------------------------------------------------
-    def state_dict(self) -> dict:
-        rng = dict(torch=torch.get_rng_state(), numpy=np.random.get_state(), python=random.getstate())
-        if torch.cuda.is_available():
-            rng["cuda"] = torch.cuda.get_rng_state_all()
+    def state_dict(self, *, compact: bool = False) -> dict:
+        """The checkpoint: full (learner, simulation and the rollout in flight) or ``compact`` (the learner without
+        its initial-state buffer, and each world's curriculum row; see ``dominic_newton.checkpoint``)."""
         state = dict(
             version=CHECKPOINT_VERSION,
             iteration=self.iteration,
             phase=self.phase_at(self.iteration) if self.iteration < self.total_iterations else "done",
             cfg=cfg_to_dict(self.cfg),
-            alg=self.alg.state_dict(),
-            rng=rng,
+            alg=self.alg.state_dict(initial_states=not compact),
+            rng=get_rng_state(),
             group_names=list(self.group_names),
         )
-        # The simulation and the rollout in flight, so that a resumed run continues where this one stood.
-        if hasattr(self.env, "state_dict") and self._ep_return is not None:
+        if compact:
+            if hasattr(self.env, "terrain_row"):
+                state["curriculum_rows"] = self.env.terrain_row.detach().cpu().clone()
+        elif hasattr(self.env, "state_dict") and self._ep_return is not None:
+            # The simulation and the rollout in flight, so that a resumed run continues where this one stood.
             state["env"] = self.env.state_dict()
             state["rollout"] = dict(
                 skills=self.alg.skills.clone(), initial=self.alg.initial.clone(), ep_return=self._ep_return.clone()
@@ -257,42 +177,45 @@ class Runner:
         return state
 
     def save(self, name: str | None = None) -> Path:
-        """Write ``checkpoints/<name>`` (default ``model_<iteration>.pt``) atomically and update ``latest.pt``."""
-        state = self.state_dict()
-        name = name or f"model_{self.iteration:06d}.pt"
+        """Write ``checkpoints/<name>`` (default ``model_<iteration>.pt``) and ``latest.pt`` in full form and
+        ``compact.pt`` in compact form, each atomically; returns the path of ``<name>``."""
+        path = self.checkpoint_dir / (name or f"model_{self.iteration:06d}.pt")
+        atomic_save(self.state_dict(), path, self.checkpoint_dir / "latest.pt")
+        self.save_compact("compact.pt")
+        return path
+
+    def save_compact(self, name: str) -> Path:
+        """Write ``checkpoints/<name>`` in compact form (atomically)."""
         path = self.checkpoint_dir / name
-        for target in (path, self.checkpoint_dir / "latest.pt"):
-            tmp = target.with_name(target.name + ".tmp")
-            with open(tmp, "wb") as f:
-                torch.save(state, f)
-                f.flush()
-                os.fsync(f.fileno())  # the bytes are on disk before the rename makes them the checkpoint
-            os.replace(tmp, target)
-        _fsync_dir(self.checkpoint_dir)
+        atomic_save(self.state_dict(compact=True), path)
         return path
 
     def load(self, path: str | os.PathLike) -> None:
         """Resume: networks, masks, optimisers, mu, vbar, psi, v*, normaliser, RNG states, iteration and phase, and
-        the simulation state and the rollout in flight: a run resumed from a checkpoint written at an iteration's end
-        repeats the uninterrupted run's iterations exactly on the CPU.
+        from a full checkpoint the simulation state and the rollout in flight (a run resumed from one written at an
+        iteration's end repeats the uninterrupted run's iterations exactly on the CPU). From a compact checkpoint the
+        simulation starts afresh on the saved curriculum rows (``dominic_newton.checkpoint``).
 
         ValueError (one line, naming the file) for an unreadable checkpoint or one of another run shape (observation
         size, skills, features, networks, num_envs); nothing is changed then."""
         ckpt = load_checkpoint(path, map_location=self.device)
         p = resolve_checkpoint(path)
-        _check_checkpoint_sizes(ckpt, p, self.alg, self.env.num_envs)
+        check_checkpoint_sizes(ckpt, p, self.alg, self.env.num_envs)
+        rows = ckpt.get("curriculum_rows")
+        if rows is not None and hasattr(self.env, "terrain_row") and tuple(rows.shape) != (self.env.num_envs,):
+            raise ValueError(
+                f"{p}: checkpoint does not match this run: --num-envs {rows.shape[0]}, this run "
+                f"{self.env.num_envs} (the curriculum rows belong to that many worlds)"
+            )
         self._resume_state = None
         env_state = ckpt.get("env")
         if env_state is not None and hasattr(self.env, "load_state_dict"):
             self._resume_state = (env_state, ckpt.get("rollout"))
+        elif rows is not None and hasattr(self.env, "terrain_row"):
+            self.env.terrain_row.copy_(rows.to(self.env.terrain_row.device))
         self.alg.load_state_dict(ckpt["alg"])
         self.iteration = int(ckpt["iteration"])
-        rng = ckpt["rng"]
-        torch.set_rng_state(rng["torch"].cpu())
-        np.random.set_state(rng["numpy"])
-        random.setstate(rng["python"])
-        if "cuda" in rng and torch.cuda.is_available() and len(rng["cuda"]) == torch.cuda.device_count():
-            torch.cuda.set_rng_state_all([s.cpu() for s in rng["cuda"]])
+        set_rng_state(ckpt["rng"])
         if self.iteration < self.total_iterations:
             self.alg.phase = self.phase_at(self.iteration)
 
@@ -300,7 +223,7 @@ class Runner:
         """Start from a saved expert: its networks, normaliser, moving averages and v*; phase 1 is skipped. Any num_envs
         (the simulation starts from a reset); ValueError as in ``load`` for other sizes."""
         ckpt = load_checkpoint(path, map_location=self.device)
-        _check_checkpoint_sizes(ckpt, resolve_checkpoint(path), self.alg, None)
+        check_checkpoint_sizes(ckpt, resolve_checkpoint(path), self.alg, None)
         self.alg.load_state_dict(ckpt["alg"])
         if not self.alg.v_star_set:
             self.alg.finish_expert()
@@ -314,7 +237,9 @@ class Runner:
         ``env.reward_group_names``; ``None`` where undefined, e.g. no episode ended or no v* yet):
         ``iteration`` (0-based), ``phase``, ``env_steps``, ``env_steps_per_s`` (whole iteration), ``collection_s``,
         ``learn_s``, ``elapsed_s``, ``episodes`` (ended this iteration), ``mean_return`` (undiscounted, per ended
-        episode), ``mean_reward`` (per env step), ``success_rate`` and ``final_distance`` [m] of ended episodes,
+        episode), ``mean_reward`` (per env step), ``reward_terms`` (mean of each reward term per env step, keyed by
+        ``env.reward_term_names``), ``terrain_level`` (mean curriculum row of the worlds), ``success_rate`` (final
+        distance below the env's reach radius) and ``final_distance`` [m] of ended episodes,
         ``nonfinite_resets`` (worlds reset after a physics blow-up this iteration, ``info["nonfinite"]``; such a reset
         ends no episode in these statistics), ``nonfinite_inputs`` (worlds whose observation, rewards or features
         were still non-finite after ``env.step``: zeroed before the learner and treated as a termination; 0 unless
@@ -350,13 +275,7 @@ class Runner:
                 phase = self.phase_at(it)
                 self._enter_phase(phase)
                 t0 = time.perf_counter()
-                ep_sum = torch.zeros(m, device=dev)
-                ep_count = torch.zeros((), device=dev)
-                final_dist = torch.zeros((), device=dev)
-                successes = torch.zeros((), device=dev)
-                reward_sum = torch.zeros(m, device=dev)
-                nonfinite = torch.zeros((), device=dev)
-                leaked = torch.zeros((), device=dev)
+                episodes = EpisodeStats(m, len(self.term_names), reach_radius=self._reach_radius(), device=dev)
                 for _ in range(self.cfg.schedule.num_steps_per_env):
                     actions = alg.act(obs)
                     obs, rewards, dones, info = env.step(actions)
@@ -367,48 +286,17 @@ class Runner:
                         & torch.isfinite(rewards).all(dim=1)
                         & torch.isfinite(info["features"]).all(dim=1)
                     )
-                    leaked += leak.sum()
                     obs = torch.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
                     rewards = torch.nan_to_num(rewards, nan=0.0, posinf=0.0, neginf=0.0)
                     info["features"] = torch.nan_to_num(info["features"], nan=0.0, posinf=0.0, neginf=0.0)
                     dones = dones | leak
                     alg.process_env_step(rewards, dones, info)
-                    # Episode statistics, on the device: returns of the episodes that ended at this step. A world
-                    # reset after a physics blow-up (info["nonfinite"]) is counted apart, not as an ended episode.
-                    ep_return += rewards
-                    blown = info.get("nonfinite")
-                    if blown is not None:
-                        nonfinite += blown.sum()
-                        blown = blown | leak
-                    else:
-                        blown = leak
-                    ended = dones & ~blown
-                    done_f = ended.float()
-                    ep_sum += (ep_return * done_f[:, None]).sum(dim=0)
-                    ep_count += done_f.sum()
-                    dist = info["target_distance"]
-                    final_dist += (dist * done_f).sum()
-                    successes += ((dist < 0.25).float() * done_f).sum()
-                    reward_sum += rewards.mean(dim=0)
-                    ep_return *= 1.0 - dones.float()[:, None]
+                    episodes.add(ep_return, rewards, dones, leak, info)
                 t1 = time.perf_counter()
                 alg.compute_returns(obs)
                 stats = alg.update()
                 self.iteration = it + 1
-                metrics = self._metrics(
-                    it,
-                    phase,
-                    stats,
-                    ep_sum,
-                    ep_count,
-                    final_dist,
-                    successes,
-                    reward_sum,
-                    (nonfinite, leaked),
-                    t0,
-                    t1,
-                    start_time,
-                )
+                metrics = self._metrics(it, phase, stats, episodes, t0, t1, start_time)
                 with open(self.metrics_path, "a") as f:
                     f.write(json.dumps(metrics) + "\n")
                 self.last_metrics = metrics
@@ -420,7 +308,7 @@ class Runner:
                     self.on_iteration(self, it, metrics)
                 if phase == "expert" and self.iteration == self.phase_end("expert"):
                     alg.finish_expert()  # v*_j from the expert's moving averages
-                    self.save("expert.pt")
+                    self.save_compact("expert.pt")
                 if self.iteration % self.cfg.schedule.save_interval == 0 or self.iteration == self.phase_end(phase):
                     self.save()
         except KeyboardInterrupt:
@@ -433,31 +321,15 @@ class Runner:
             self.display.stop()
 
     def _metrics(
-        self,
-        it,
-        phase,
-        stats,
-        ep_sum,
-        ep_count,
-        final_dist,
-        successes,
-        reward_sum,
-        nonfinite_counts,
-        t0,
-        t1,
-        start_time,
-    ):
+        self, it: int, phase: Phase, stats: dict, episodes: EpisodeStats, t0: float, t1: float, start_time: float
+    ) -> dict:
         """One host read of every statistic; returns the metrics.jsonl record."""
         alg = self.alg
         steps = self.cfg.schedule.num_steps_per_env
+        level = self.env.terrain_row.float().mean() if hasattr(self.env, "terrain_row") else None
         flat = {
-            "ep_sum": ep_sum,
-            "ep_count": ep_count,
-            "final_dist": final_dist,
-            "successes": successes,
-            "reward_sum": reward_sum,
-            "nonfinite": nonfinite_counts[0],  # (env resets after a blow-up, non-finite values the env let through)
-            "leaked": nonfinite_counts[1],
+            **episodes.tensors(),
+            **({} if level is None else {"terrain_level": level}),
             "psi": alg.psi,
             "v_star": alg.v_star,
             "vbar_zs": alg.vbar,  # [m, n]
@@ -494,6 +366,8 @@ class Runner:
             "episodes": int(count),
             "mean_return": per_group([s / count for s in host["ep_sum"]]) if count > 0 else None,
             "mean_reward": per_group([s / steps for s in host["reward_sum"]]),
+            "reward_terms": {name: host["term_sum"][k] / steps for k, name in enumerate(self.term_names)},
+            "terrain_level": host["terrain_level"][0] if level is not None else None,
             "success_rate": host["successes"][0] / count if count > 0 else None,
             "final_distance": host["final_dist"][0] / count if count > 0 else None,
             "nonfinite_resets": int(host["nonfinite"][0]),
@@ -517,6 +391,11 @@ class Runner:
             },
         }
 
+    def _reach_radius(self) -> float:
+        """The distance [m] under which an episode's end counts as a success: the env's reach radius."""
+        cfg = getattr(self.env, "cfg", None)
+        return float(getattr(cfg, "reach_radius", 0.25))
+
     def _constraint(self, vbar: list[float], v_star: list[float]) -> tuple[dict | None, dict | None]:
         """Constraint satisfaction per group, mean and worst over skills of vbar^{j,z} / (alpha^j v*_j) (>= 1: met),
         on the host; None before v* exists, and None for a group whose target alpha^j v*_j <= 0 (the ratio has no
@@ -534,38 +413,59 @@ class Runner:
         return mean, worst
 
 
+class EpisodeStats:
+    """One iteration's statistics, accumulated on the device and read once (``tensors()``) at its end.
+
+    Returns of the episodes that ended (termination or time-out), their final distance to the target and success
+    (final distance < ``reach_radius``), the mean reward per env step of each group and of each reward term, and the
+    counts of worlds reset after a physics blow-up (``info["nonfinite"]``: such a reset ends no episode here) and of
+    non-finite values the env let through (``leak``).
+    """
+
+    def __init__(self, num_groups: int, num_terms: int, *, reach_radius: float, device: torch.device):
+        z = lambda *shape: torch.zeros(shape, device=device)  # noqa: E731
+        self.reach_radius = reach_radius
+        self.ep_sum, self.ep_count, self.final_dist, self.successes = z(num_groups), z(), z(), z()
+        self.reward_sum, self.term_sum, self.nonfinite, self.leaked = z(num_groups), z(num_terms), z(), z()
+
+    def add(
+        self, ep_return: torch.Tensor, rewards: torch.Tensor, dones: torch.Tensor, leak: torch.Tensor, info: dict
+    ) -> None:
+        """One env step: ``ep_return [N, m]`` (the running return of each world's episode) is advanced in place and
+        cleared where the episode ended."""
+        ep_return += rewards
+        blown = leak
+        if info.get("nonfinite") is not None:
+            self.nonfinite += info["nonfinite"].sum()
+            blown = info["nonfinite"] | leak
+        self.leaked += leak.sum()
+        done_f = (dones & ~blown).float()
+        self.ep_sum += (ep_return * done_f[:, None]).sum(dim=0)
+        self.ep_count += done_f.sum()
+        dist = info["target_distance"]
+        self.final_dist += (dist * done_f).sum()
+        self.successes += ((dist < self.reach_radius).float() * done_f).sum()
+        self.reward_sum += rewards.mean(dim=0)
+        terms = info.get("reward_terms")
+        if terms:
+            self.term_sum += torch.stack(list(terms.values()), dim=1).mean(dim=0)
+        ep_return *= 1.0 - dones.float()[:, None]
+
+    def tensors(self) -> dict[str, torch.Tensor]:
+        return dict(
+            ep_sum=self.ep_sum,
+            ep_count=self.ep_count,
+            final_dist=self.final_dist,
+            successes=self.successes,
+            reward_sum=self.reward_sum,
+            term_sum=self.term_sum,
+            nonfinite=self.nonfinite,
+            leaked=self.leaked,
+        )
+
+
 def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def _fsync_dir(path: Path) -> None:
-    """Make a rename in ``path`` durable (POSIX; a no-op where directories cannot be opened)."""
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def _remove_stale_tmp(checkpoint_dir: Path) -> None:
-    """Delete ``*.tmp`` left by a run killed while saving (never a checkpoint: the rename had not happened)."""
-    for tmp in checkpoint_dir.glob("*.tmp"):
-        print(f"removing {tmp} (a save interrupted by a kill; the previous checkpoint is intact)", file=sys.stderr)
-        tmp.unlink(missing_ok=True)
 
 
 def _repair_jsonl(path: Path) -> None:

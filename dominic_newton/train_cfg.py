@@ -355,9 +355,9 @@ def _check_resume(resume) -> None:
     ok = isinstance(resume, (str, os.PathLike))
     if ok:
         p = Path(resume)
-        ok = p.is_file() or (p / "checkpoints" / "latest.pt").is_file() or (p / "latest.pt").is_file()
+        ok = p.is_file() or any((d / f).is_file() for d in (p / "checkpoints", p) for f in ("latest.pt", "compact.pt"))
     if not ok:
-        _bad("resume", resume, "a checkpoint file or a run directory with checkpoints/latest.pt")
+        _bad("resume", resume, "a checkpoint file or a run directory with checkpoints/latest.pt (or compact.pt)")
 
 
 _DEVICE_RE = re.compile(r"^(cpu|cuda(:\d+)?)$")

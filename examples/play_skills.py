@@ -57,8 +57,8 @@ class PlayArgs:
 
 def load_checkpoint(path: str | Path, *, device: str):
     """(checkpoint file, checkpoint dict, TrainCfg) of a run directory (its checkpoints/latest.pt) or a file."""
-    from dominic_newton.runner import load_checkpoint as load
-    from dominic_newton.runner import resolve_checkpoint
+    from dominic_newton.checkpoint import load_checkpoint as load
+    from dominic_newton.checkpoint import resolve_checkpoint
     from dominic_newton.train_cfg import cfg_from_dict
 
     try:

@@ -38,7 +38,7 @@ def parse_cfg(argv: list[str]) -> TrainCfg:
     pre.add_argument("--resume", default=None)
     known, _ = pre.parse_known_args(argv)
     if known.resume is not None and known.preset is None:
-        from dominic_newton.runner import checkpoint_cfg, resolve_checkpoint
+        from dominic_newton.checkpoint import checkpoint_cfg, resolve_checkpoint
 
         try:
             ckpt = resolve_checkpoint(known.resume)
@@ -91,7 +91,7 @@ def _one_line(boxed: str) -> str:
 
 def _check_checkpoints(cfg: TrainCfg) -> None:
     """Read --resume / --expert before anything is built: a truncated or mismatched file is a one-line error."""
-    from dominic_newton.runner import check_checkpoint_cfg, load_checkpoint, resolve_checkpoint
+    from dominic_newton.checkpoint import check_checkpoint_cfg, load_checkpoint, resolve_checkpoint
 
     for flag, path in (("resume", cfg.resume), ("expert", cfg.expert)):
         if path is None:

@@ -134,7 +134,8 @@ def train_fields(p: dict) -> list:
         if v is None:
             return True
         q = Path(v)
-        return q.is_file() or (q / "checkpoints" / "latest.pt").is_file() or (q / "latest.pt").is_file()
+        names = ("latest.pt", "compact.pt")
+        return q.is_file() or any((d / f).is_file() for d in (q / "checkpoints", q) for f in names)
 
     def run_dir_ok(v, c):
         return v not in (p["afile"], p["blocked"])  # a file, or a run dir whose checkpoints/ is a file

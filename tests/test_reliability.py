@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 import torch
 
-from dominic_newton.runner import Runner, load_checkpoint, make_env
+from dominic_newton.checkpoint import load_checkpoint
+from dominic_newton.runner import Runner, make_env
 from dominic_newton.train_cfg import smoke_cfg
 
 ROOT = Path(__file__).resolve().parents[1]

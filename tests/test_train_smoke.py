@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -12,7 +13,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from dominic_newton.runner import Runner, load_checkpoint
+from dominic_newton.checkpoint import load_checkpoint
+from dominic_newton.runner import Runner
 from dominic_newton.train_cfg import smoke_cfg
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -167,3 +169,79 @@ def test_paper_preset_is_spec_and_configs_round_trip():
         cfg = make()
         cfg.validate()
         assert cfg_from_dict(cfg_to_dict(cfg)) == cfg
+
+
+def test_compact_checkpoint_is_small_and_resumes_on_a_fresh_simulation(smoke_run, tmp_path):
+    """compact.pt / expert.pt carry the learner without the simulation; --resume from one starts the env afresh and
+    continues the schedule from the saved iteration with the saved v*, multipliers and normaliser."""
+    import shutil
+
+    run_dir, _ = smoke_run
+    ckpts = run_dir / "checkpoints"
+    total = smoke_cfg().schedule.total_iterations
+    compact = load_checkpoint(ckpts / "compact.pt")
+    full = load_checkpoint(ckpts / "latest.pt")
+    assert compact["iteration"] == full["iteration"] == total
+    assert "env" not in compact and "rollout" not in compact and "initial_states" not in compact["alg"]
+    assert "env" in full and "initial_states" in full["alg"]
+    assert compact["curriculum_rows"].shape == (smoke_cfg().num_envs,)
+    for key in ("mu", "vbar", "psi", "v_star"):
+        assert torch.equal(compact["alg"][key], full["alg"][key]), key
+    assert (ckpts / "compact.pt").stat().st_size < (ckpts / "latest.pt").stat().st_size
+
+    # the expert (compact) resumed in a copy of the run: warm start and diversity follow on a fresh simulation
+    copy = tmp_path / "run"
+    copy.mkdir()
+    shutil.copytree(ckpts, copy / "checkpoints")
+    shutil.copy(run_dir / "config.yaml", copy / "config.yaml")
+    expert = load_checkpoint(copy / "checkpoints" / "expert.pt")
+    assert "env" not in expert and expert["alg"]["v_star_set"]
+    proc = train("--resume", str(copy / "checkpoints" / "expert.pt"))
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    s = smoke_cfg().schedule
+    recs = records(copy)
+    assert [r["iteration"] for r in recs] == list(range(s.expert_iterations, total))
+    assert recs[0]["phase"] == "warm_start"
+    assert recs[0]["v_star"] == pytest.approx(
+        dict(zip(("task", "regularizer", "style"), expert["alg"]["v_star"].tolist(), strict=True))
+    )
+    assert load_checkpoint(copy / "checkpoints" / "latest.pt")["iteration"] == total
+
+
+def test_compact_resume_restores_the_curriculum_rows(tmp_path):
+    cfg = smoke_cfg()
+    cfg.terrain, cfg.run_dir = "boxes", str(tmp_path / "a")
+    runner = Runner(cfg, display=False)
+    rows = torch.arange(cfg.num_envs, dtype=torch.int32) % runner.env.terrain.rows
+    runner.env.terrain_row.copy_(rows)
+    runner.save_compact("compact.pt")
+    again = Runner(dataclasses.replace(cfg, run_dir=str(tmp_path / "b")), display=False)
+    assert not torch.equal(again.env.terrain_row.cpu(), rows)
+    again.load(Path(cfg.run_dir) / "checkpoints" / "compact.pt")
+    assert torch.equal(again.env.terrain_row.cpu(), rows)
+
+
+class _RunsCodeOnLoad:
+    """An object whose unpickling would create a file: a stand-in for a malicious checkpoint's payload."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def test_a_checkpoint_holding_a_pickled_object_is_refused_without_running_it(smoke_run, tmp_path):
+    run_dir, _ = smoke_run
+    ckpt = load_checkpoint(run_dir / "checkpoints" / "compact.pt")
+    marker = tmp_path / "code_ran"
+    ckpt["payload"] = _RunsCodeOnLoad(marker)
+    planted = tmp_path / "planted.pt"
+    torch.save(ckpt, planted)
+    with pytest.raises(ValueError, match="planted.pt: not a readable checkpoint") as err:
+        load_checkpoint(planted)
+    assert "\n" not in str(err.value)
+    assert not marker.exists()
+    proc = train("--resume", str(planted), timeout=120)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and "--resume" in proc.stderr
+    assert not marker.exists()

@@ -474,8 +474,10 @@ class DominicPPO:
         )
 
     # -- checkpoints ------------------------------------------------------------------------------------------------
-    def state_dict(self) -> dict:
-        return dict(
+    def state_dict(self, *, initial_states: bool = True) -> dict:
+        """Everything the learner keeps; without ``initial_states`` the ring buffer of s_0 (the largest entry, which
+        refills within a few iterations) is left out."""
+        state = dict(
             nets=self.nets.state_dict(),
             normalizer=self.normalizer.state_dict(),
             optimizer=self.optimizer.state_dict(),
@@ -488,13 +490,16 @@ class DominicPPO:
             v_star_set=self.v_star_set,
             reinit_done=self.reinit_done,
             psi=self.psi.clone(),
-            initial_states=self.initial_states.state_dict(),
             generator=self.generator.get_state(),
             phase=self.phase,
         )
+        if initial_states:
+            state["initial_states"] = self.initial_states.state_dict()
+        return state
 
     def load_state_dict(self, state: dict, *, optimizers: bool = True) -> None:
-        """Restore a ``state_dict``; ``optimizers=False`` takes the networks and DOMiNiC state but fresh optimisers."""
+        """Restore a ``state_dict``; ``optimizers=False`` takes the networks and DOMiNiC state but fresh optimisers.
+        Without an ``initial_states`` entry the buffer starts empty (psi^z is kept until it refills)."""
         self.nets.load_state_dict(state["nets"])
         self.normalizer.load_state_dict(state["normalizer"])
         if optimizers:
@@ -510,7 +515,8 @@ class DominicPPO:
         self.v_star_set = bool(state["v_star_set"])
         self.reinit_done = bool(state["reinit_done"])
         self.psi.copy_(state["psi"])
-        self.initial_states.load_state_dict(state["initial_states"])
+        if "initial_states" in state:
+            self.initial_states.load_state_dict(state["initial_states"])
         if optimizers:
             self.generator.set_state(state["generator"])
         self.phase = state["phase"]

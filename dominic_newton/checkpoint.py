@@ -1,0 +1,221 @@
+"""Checkpoint files: the atomic write, the safe load, the RNG states in plain types, and the checks against a run.
+
+Two forms, both written by ``Runner.save`` and both resumable:
+  - **full** (``model_<iteration>.pt``, ``latest.pt``): the learner and the simulation with the rollout in flight; a
+    run resumed from it repeats the uninterrupted run's iterations exactly on the CPU. Its size grows with the worlds
+    (about 20 MB at 4096).
+  - **compact** (``compact.pt``, ``expert.pt``): networks, optimisers, multipliers, moving averages, psi, v*, the
+    observation normaliser, the RNG states and each world's curriculum row, without the simulation, the rollout or
+    the initial-state buffer. A few MB at any number of worlds, so it can be carried between machines and committed.
+    Resuming from it starts the simulation afresh (new episodes with random clocks, like a new run, on the saved
+    curriculum rows); the initial-state buffer refills within a few iterations, and psi is kept meanwhile.
+
+Loading never runs code from the file: ``torch.load(weights_only=True)`` accepts tensors and plain Python values
+only, which is why the NumPy and Python RNG states are stored as a tensor and lists.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+
+from .train_cfg import TrainCfg, cfg_from_dict
+
+if TYPE_CHECKING:
+    from .algo.ppo import DominicPPO
+
+__all__ = [
+    "CHECKPOINT_VERSION",
+    "atomic_save",
+    "atomic_write",
+    "check_checkpoint_cfg",
+    "check_checkpoint_sizes",
+    "checkpoint_cfg",
+    "get_rng_state",
+    "load_checkpoint",
+    "remove_stale_tmp",
+    "resolve_checkpoint",
+    "set_rng_state",
+]
+
+# 2: RNG states in plain types (loadable with weights_only=True), the compact form.
+CHECKPOINT_VERSION = 2
+REQUIRED_KEYS = ("version", "iteration", "cfg", "alg", "rng")
+
+
+def resolve_checkpoint(path: str | os.PathLike) -> Path:
+    """A checkpoint file, or a run directory: its checkpoints/latest.pt, else its checkpoints/compact.pt (a run
+    carried as its compact form only, e.g. the pretrained skills)."""
+    p = Path(path)
+    if p.is_dir():
+        folder = p / "checkpoints" if (p / "checkpoints").is_dir() else p
+        p = next((folder / name for name in ("latest.pt", "compact.pt") if (folder / name).is_file()), folder)
+    if not p.is_file():
+        raise FileNotFoundError(f"no checkpoint at {p}")
+    return p
+
+
+def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
+    """Load a checkpoint written by ``Runner.save`` without unpickling any object (``weights_only=True``).
+
+    Raises FileNotFoundError when there is none, ValueError (one line naming the file) when it cannot be read
+    (truncated, not a checkpoint, or holding objects other than tensors and plain values) or is of another version."""
+    p = resolve_checkpoint(path)
+    try:
+        ckpt = torch.load(p, map_location=map_location, weights_only=True)
+    except Exception as e:  # truncated zip, foreign pickle, a planted object: all mean "not a checkpoint we can use"
+        reason = " ".join(f"{type(e).__name__}: {e}".split())[:200]
+        raise ValueError(
+            f"{p}: not a readable checkpoint (truncated, not written by Runner.save, or holding objects that "
+            f"loading would have to run; {reason})"
+        ) from None
+    if not isinstance(ckpt, dict) or any(k not in ckpt for k in REQUIRED_KEYS):
+        raise ValueError(f"{p}: not a training checkpoint (expected the entries {', '.join(REQUIRED_KEYS)})")
+    if ckpt.get("version") != CHECKPOINT_VERSION:
+        raise ValueError(f"{p}: checkpoint version {ckpt.get('version')!r}, expected {CHECKPOINT_VERSION}")
+    return ckpt
+
+
+def get_rng_state() -> dict:
+    """Torch (CPU and CUDA), NumPy and Python RNG states as tensors and lists (safe to load with weights_only)."""
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    version, internal, gauss_next = random.getstate()
+    rng = dict(
+        torch=torch.get_rng_state(),
+        numpy=dict(
+            kind=kind,
+            keys=torch.from_numpy(keys.astype(np.int64)),
+            pos=int(pos),
+            has_gauss=int(has_gauss),
+            cached_gaussian=float(cached),
+        ),
+        python=dict(version=version, internal=list(internal), gauss_next=gauss_next),
+    )
+    if torch.cuda.is_available():
+        rng["cuda"] = torch.cuda.get_rng_state_all()
+    return rng
+
+
+def set_rng_state(rng: dict) -> None:
+    """Restore ``get_rng_state()``; the CUDA states only where the same number of GPUs is present."""
+    torch.set_rng_state(rng["torch"].cpu())
+    n = rng["numpy"]
+    np.random.set_state(
+        (n["kind"], n["keys"].cpu().numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"])
+    )
+    p = rng["python"]
+    random.setstate((p["version"], tuple(p["internal"]), p["gauss_next"]))
+    if "cuda" in rng and torch.cuda.is_available() and len(rng["cuda"]) == torch.cuda.device_count():
+        torch.cuda.set_rng_state_all([s.cpu() for s in rng["cuda"]])
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    """Write ``path`` through a temporary file, fsynced and renamed: a reader sees the old file or the new one."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def atomic_save(state: dict, *paths: Path) -> None:
+    """``torch.save`` ``state`` to each of ``paths`` atomically (in order), then make the renames durable."""
+    for target in paths:
+        tmp = target.with_name(target.name + ".tmp")
+        with open(tmp, "wb") as f:
+            torch.save(state, f)
+            f.flush()
+            os.fsync(f.fileno())  # the bytes are on disk before the rename makes them the checkpoint
+        os.replace(tmp, target)
+    for folder in {p.parent for p in paths}:
+        _fsync_dir(folder)
+
+
+def _fsync_dir(path: Path) -> None:
+    """Make a rename in ``path`` durable (POSIX; a no-op where directories cannot be opened)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def remove_stale_tmp(checkpoint_dir: Path) -> None:
+    """Delete ``*.tmp`` left by a run killed while saving (never a checkpoint: the rename had not happened)."""
+    for tmp in checkpoint_dir.glob("*.tmp"):
+        print(f"removing {tmp} (a save interrupted by a kill; the previous checkpoint is intact)", file=sys.stderr)
+        tmp.unlink(missing_ok=True)
+
+
+def check_checkpoint_cfg(ckpt: dict, path: str | os.PathLike, cfg: TrainCfg, *, resume: bool) -> None:
+    """Compare the sizes a checkpoint was trained with to ``cfg``'s before anything is built: the number of skills,
+    the feature map (feature_dim), the hidden layers and, for ``resume``, num_envs (the simulation and the rollout in
+    flight belong to that many worlds). ValueError naming the file, the flag and both values."""
+    saved = ckpt.get("cfg", {})
+    pairs = [
+        ("dominic.num-skills", saved.get("dominic", {}).get("num_skills"), cfg.dominic.num_skills),
+        ("dominic.features", saved.get("dominic", {}).get("features"), cfg.dominic.features),
+        ("network.hidden", saved.get("network", {}).get("hidden"), list(cfg.network.hidden)),
+    ]
+    if resume:
+        pairs.append(("num-envs", saved.get("num_envs"), cfg.num_envs))
+    for flag, was, now in pairs:
+        was = list(was) if isinstance(was, tuple) else was
+        if was != now:
+            raise ValueError(f"{path}: checkpoint has --{flag} {was!r}, this run {now!r} (mismatched checkpoint)")
+
+
+def check_checkpoint_sizes(ckpt: dict, path: Path, alg: DominicPPO, num_envs: int | None) -> None:
+    """The tensors of a checkpoint against this run's learner: observation size, skills, features, groups, network
+    shapes and (resume) num_envs. ValueError naming the file and the first mismatch."""
+    try:
+        _compare_sizes(ckpt, path, alg, num_envs)
+    except (KeyError, IndexError, AttributeError, TypeError) as e:
+        raise ValueError(f"{path}: malformed checkpoint (entry {e} missing or of the wrong kind)") from None
+
+
+def _compare_sizes(ckpt: dict, path: Path, alg: DominicPPO, num_envs: int | None) -> None:
+    a = ckpt["alg"]
+
+    def bad(what: str) -> None:
+        raise ValueError(f"{path}: checkpoint does not match this run: {what}")
+
+    obs = tuple(a["normalizer"]["mean"].shape)
+    if obs != (alg.num_obs,):
+        bad(f"observation size {obs[0] if obs else obs}, this env has {alg.num_obs}")
+    psi = tuple(a["psi"].shape)
+    if psi[0] != alg.num_skills:
+        bad(f"{psi[0]} skills, this run --dominic.num-skills {alg.num_skills}")
+    if psi[1] != alg.feature_dim:
+        bad(f"feature_dim {psi[1]}, this run {alg.feature_dim} (--dominic.features)")
+    if tuple(a["mu"].shape) != tuple(alg.mu.shape):
+        bad(f"{a['mu'].shape[0]} reward groups, this env has {alg.num_groups}")
+    own = alg.nets.state_dict()
+    for key, value in a["nets"].items():
+        if key not in own:
+            bad(f"network entry {key!r} unknown to this run's networks")
+        if tuple(value.shape) != tuple(own[key].shape):
+            bad(f"network {key} has shape {tuple(value.shape)}, this run {tuple(own[key].shape)} (--network.hidden?)")
+    missing = [k for k in own if k not in a["nets"]]
+    if missing:
+        bad(f"network entries {missing[:3]} missing")
+    env_state = ckpt.get("env")
+    if num_envs is not None and env_state is not None and env_state.get("num_envs") != num_envs:
+        bad(f"--num-envs {env_state.get('num_envs')}, this run {num_envs} (a resumed run keeps its worlds)")
+
+
+def checkpoint_cfg(path: str | os.PathLike) -> TrainCfg:
+    """The resolved configuration saved in a checkpoint."""
+    return cfg_from_dict(load_checkpoint(path)["cfg"])
