@@ -245,11 +245,12 @@ class Runner:
         were still non-finite after ``env.step``: zeroed before the learner and treated as a termination; 0 unless
         the env misses a blow-up), ``constraint`` = mean over skills of vbar / (alpha v*) (>= 1: met;
         ``None`` for a group whose alpha v* <= 0), ``constraint_min`` (worst skill),
-        ``sigma_mu`` (mean over skills), ``vbar``, ``v_star``, ``diversity`` (mean nearest-other distance of psi),
-        ``intrinsic_reward`` (mean r_i per step), ``psi`` [n][d], ``action_std`` and ``losses`` (surrogate,
-        entropy, value_<group>, value_intrinsic, sf, lagrange; means over the minibatches). A resumed run appends
-        after the records already there, starting at the checkpoint's iteration. A Ctrl-C checkpoint holds the
-        completed iterations and the simulation as it stood; the interrupted iteration's samples are dropped.
+        ``sigma_mu`` (mean over skills), ``vbar``, ``sigma_mu_per_skill`` and ``vbar_per_skill`` ({group: [n]}),
+        ``v_star``, ``diversity`` (mean nearest-other distance of psi), ``intrinsic_reward`` (mean r_i per step),
+        ``psi`` [n][d], ``action_std`` and ``losses`` (surrogate, entropy, value_<group>, value_intrinsic, sf,
+        lagrange; means over the minibatches). A resumed run appends after the records already there, starting at
+        the checkpoint's iteration. A Ctrl-C checkpoint holds the completed iterations and the simulation as it
+        stood; the interrupted iteration's samples are dropped.
         """
         env, alg = self.env, self.alg
         n, m = env.num_envs, alg.num_groups
@@ -333,6 +334,7 @@ class Runner:
             "psi": alg.psi,
             "v_star": alg.v_star,
             "vbar_zs": alg.vbar,  # [m, n]
+            "sigma_mu_zs": alg.sigma_mu(),  # [m, n]
             **stats,
         }
         names, sizes, parts = [], [], []
@@ -352,6 +354,10 @@ class Runner:
 
         def per_group(xs):
             return {name: _finite(x) for name, x in zip(g, xs, strict=True)}
+
+        def per_skill(xs):  # [m * n] group-major -> {group: [n]}
+            n = alg.num_skills
+            return {name: [_finite(x) for x in xs[j * n : (j + 1) * n]] for j, name in enumerate(g)}
 
         value_losses = host["value"]
         constraint, constraint_min = self._constraint(host["vbar_zs"], host["v_star"])
@@ -375,6 +381,8 @@ class Runner:
             "constraint": constraint,
             "constraint_min": constraint_min,
             "sigma_mu": per_group(host["sigma_mu"]),
+            "sigma_mu_per_skill": per_skill(host["sigma_mu_zs"]),
+            "vbar_per_skill": per_skill(host["vbar_zs"]),
             "vbar": per_group(host["vbar"]),
             "v_star": per_group(host["v_star"]) if alg.v_star_set else None,
             "diversity": host["diversity"][0] if phase != "expert" else None,
