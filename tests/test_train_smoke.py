@@ -245,3 +245,26 @@ def test_a_checkpoint_holding_a_pickled_object_is_refused_without_running_it(smo
     proc = train("--resume", str(planted), timeout=120)
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and "--resume" in proc.stderr
     assert not marker.exists()
+
+
+def test_plot_run_draws_every_training_figure_of_a_run(smoke_run, tmp_path):
+    import matplotlib.image as mpimg
+
+    run_dir, _ = smoke_run
+    out = tmp_path / "plots"
+    script = ROOT / "examples" / "plot_run.py"
+    proc = subprocess.run(
+        [sys.executable, str(script), str(run_dir), "--out", str(out), "--smooth", "2"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stderr
+    names = {"success.png", "returns.png", "constraints.png", "sigma_mu.png", "diversity.png", "reward_terms.png"}
+    assert {p.name for p in out.iterdir()} == names
+    for name in names:
+        img = mpimg.imread(out / name)
+        assert img.shape[0] > 200 and img.std() > 0.01, name  # a drawn figure, not a blank canvas
+    bad = subprocess.run([sys.executable, str(script), str(tmp_path)], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "metrics.jsonl" in bad.stderr

@@ -1,0 +1,158 @@
+"""Training curves of a run from its metrics.jsonl records, with matplotlib: one PNG per question a researcher asks.
+
+Every figure shares the iteration axis and shades the three phases (expert, warm start, diversity). Records of older
+runs that lack a field simply leave that figure out.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .colors import skill_color_hex
+
+PHASE_COLORS = {"expert": "#dddddd", "warm_start": "#fff2cc", "diversity": "#ddeeff"}
+
+
+def _series(records: list[dict], get) -> np.ndarray:
+    """``get(record)`` for every record as floats (NaN where missing or None)."""
+    out = []
+    for r in records:
+        try:
+            v = get(r)
+        except (KeyError, TypeError, IndexError):
+            v = None
+        out.append(np.nan if v is None else float(v))
+    return np.asarray(out, dtype=np.float64)
+
+
+def _shade_phases(ax, records: list[dict]) -> None:
+    it = [r["iteration"] for r in records]
+    start = 0
+    for k in range(1, len(records) + 1):
+        if k == len(records) or records[k]["phase"] != records[start]["phase"]:
+            phase = records[start]["phase"]
+            ax.axvspan(it[start], it[k - 1] + 1, color=PHASE_COLORS.get(phase, "#ffffff"), zorder=0, lw=0)
+            start = k
+
+
+def _figure(records, rows: int, title: str, *, height: float = 2.6):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(rows, 1, figsize=(8.0, height * rows), sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    for ax in axes:
+        _shade_phases(ax, records)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("iteration")
+    axes[0].set_title(title)
+    return fig, axes
+
+
+def _smooth(y: np.ndarray, window: int) -> np.ndarray:
+    """Moving average over ``window`` iterations that skips NaN (episodes end only in some iterations)."""
+    if window <= 1 or len(y) == 0:
+        return y
+    ok = np.isfinite(y)
+    kernel = np.ones(window)
+    num = np.convolve(np.where(ok, y, 0.0), kernel, mode="same")
+    den = np.convolve(ok.astype(np.float64), kernel, mode="same")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, num / den, np.nan)
+
+
+def plot_training_curves(records: list[dict], alpha, out_dir: str | Path, *, smooth: int = 10) -> list[Path]:
+    """Write the run's training figures into ``out_dir``; returns the PNG paths written.
+
+    Args:
+        records: metrics.jsonl records (``Runner.learn`` documents the fields), in iteration order.
+        alpha: optimality ratios alpha^j of the run [m] (config.yaml's dominic.alpha).
+        out_dir: folder for the PNGs.
+        smooth: moving-average window (iterations) of the noisy episode statistics.
+
+    Figures: ``success.png`` (success rate, final distance, curriculum level), ``returns.png`` (undiscounted
+    episode return per group), ``constraints.png`` (vbar^{j,z} / (alpha^j v*_j) per skill and group: >= 1 is met),
+    ``sigma_mu.png`` (sigma(mu^{j,z}) per skill and group), ``diversity.png`` (mean nearest-other distance of psi)
+    and ``reward_terms.png`` (mean of each reward term per step).
+    """
+    if not records:
+        raise ValueError("plot_training_curves: no records (an empty metrics.jsonl)")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    it = np.asarray([r["iteration"] for r in records])
+    groups = next((list(r["sigma_mu"]) for r in records if r.get("sigma_mu")), ["task", "regularizer", "style"])
+    written = []
+
+    def save(fig, name):
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=100)
+        plt.close(fig)
+        written.append(out / name)
+
+    fig, ax = _figure(records, 3, "Navigation")
+    ax[0].plot(it, _smooth(_series(records, lambda r: r["success_rate"]), smooth), color="C2")
+    ax[0].set_ylabel("success rate")
+    ax[0].set_ylim(-0.02, 1.02)
+    ax[1].plot(it, _smooth(_series(records, lambda r: r["final_distance"]), smooth), color="C3")
+    ax[1].set_ylabel("final distance [m]")
+    ax[2].plot(it, _series(records, lambda r: r["terrain_level"]), color="C4")
+    ax[2].set_ylabel("curriculum level")
+    save(fig, "success.png")
+
+    fig, ax = _figure(records, len(groups), "Episode return per group (undiscounted)")
+    for j, g in enumerate(groups):
+        ax[j].plot(it, _smooth(_series(records, lambda r, g=g: r["mean_return"][g]), smooth), color=f"C{j}")
+        ax[j].set_ylabel(g)
+    save(fig, "returns.png")
+
+    per_skill = [r for r in records if r.get("vbar_per_skill") and r.get("v_star")]
+    if per_skill:
+        n = len(per_skill[0]["vbar_per_skill"][groups[0]])
+        fig, ax = _figure(records, len(groups), "Constraint satisfaction vbar / (alpha v*) per skill (>= 1: met)")
+        for j, g in enumerate(groups):
+            for z in range(n):
+
+                def ratio(r, g=g, z=z, j=j):
+                    target = alpha[j] * r["v_star"][g]
+                    return r["vbar_per_skill"][g][z] / target if r.get("v_star") and target > 0 else None
+
+                ax[j].plot(it, _series(records, ratio), color=skill_color_hex(z), lw=1.0, label=f"skill {z}")
+            ax[j].axhline(1.0, color="black", lw=1.0, ls="--")
+            ax[j].set_ylabel(f"{g} (alpha {alpha[j]:g})")
+        ax[0].legend(fontsize="x-small", ncol=4, loc="lower right")
+        save(fig, "constraints.png")
+
+    if any(r.get("sigma_mu_per_skill") for r in records):
+        n = len(next(r for r in records if r.get("sigma_mu_per_skill"))["sigma_mu_per_skill"][groups[0]])
+        fig, ax = _figure(records, len(groups), "sigma(mu) per skill (1: extrinsic only)")
+        for j, g in enumerate(groups):
+            for z in range(n):
+                y = _series(records, lambda r, g=g, z=z: r["sigma_mu_per_skill"][g][z])
+                ax[j].plot(it, y, color=skill_color_hex(z), lw=1.0)
+            ax[j].set_ylabel(g)
+            ax[j].set_ylim(-0.02, 1.02)
+        save(fig, "sigma_mu.png")
+
+    div = _series(records, lambda r: r["diversity"])
+    if np.isfinite(div).any():
+        fig, ax = _figure(records, 1, "Diversity: mean distance of psi^z to its nearest other skill", height=3.0)
+        ax[0].plot(it, div, color="C0")
+        ax[0].set_ylabel("diversity")
+        save(fig, "diversity.png")
+
+    terms = next((list(r["reward_terms"]) for r in records if r.get("reward_terms")), None)
+    if terms:
+        fig, ax = _figure(records, 1, "Reward terms (mean per step)", height=4.0)
+        for k, name in enumerate(terms):
+            y = _series(records, lambda r, name=name: r["reward_terms"][name])
+            ax[0].plot(it, y, label=name, color=f"C{k % 10}", ls="-" if k < 10 else "--")
+        ax[0].set_yscale("log")
+        ax[0].legend(fontsize="x-small", ncol=3, loc="lower right")
+        save(fig, "reward_terms.png")
+    return written
