@@ -11,8 +11,9 @@ import math
 import pathlib
 import sys
 from dataclasses import dataclass, field
+from typing import Literal
 
-__all__ = ["SOLO12_URDF_RELPATH", "Solo12", "Solo12Cfg", "find_solo12_urdf"]
+__all__ = ["SOLO12_URDF_RELPATH", "Collider", "Solo12", "Solo12Cfg", "find_solo12_urdf"]
 
 SOLO12_URDF_RELPATH = "cmeel.prefix/share/example-robot-data/robots/solo_description/robots/solo12.urdf"
 LEGS = ("FL", "FR", "HL", "HR")
@@ -98,6 +99,20 @@ def default_joint_angle(joint_name: str) -> float:
     return {"HAA": 0.0, "HFE": sign * math.pi / 4, "KFE": -sign * math.pi / 2}[kind]
 
 
+@dataclass(frozen=True, kw_only=True)
+class Collider:
+    """One primitive collider, in its link's frame (no rotation: capsules lie along the link's z axis).
+
+    ``size`` follows MuJoCo's geom sizes [m]: box (hx, hy, hz) half extents, capsule (radius, half length of the
+    cylinder part), sphere (radius,)."""
+
+    label: str
+    link: str
+    kind: Literal["box", "capsule", "sphere"]
+    pos: tuple[float, float, float]
+    size: tuple[float, ...]
+
+
 @dataclass
 class Solo12:
     """What the framework knows of Solo12, read from its URDF with yourdfpy.
@@ -140,6 +155,49 @@ class Solo12:
             if sorted(actuated) != sorted(self.joint_names):
                 raise ValueError(f"robot.urdf={self.urdf_path}: expected Solo12's 12 joints, found {actuated}")
         return self._urdf
+
+    def colliders(self) -> list[Collider]:
+        """The primitive colliders that replace the STL meshes (SPEC.md), in simulation order: the base box, then per
+        leg (FL, FR, HL, HR) the thigh capsule, the shank capsule and the foot sphere. Newton's ``Solo12Sim`` and the
+        MuJoCo scene of ``dominic_newton.sim2sim`` are both built from this list."""
+        cfg = self.cfg
+        r = cfg.leg_capsule_radius
+        out = [
+            Collider(
+                label="base_collider",
+                link="base_link",
+                kind="box",
+                pos=(0.0, 0.0, 0.0),
+                size=tuple(0.5 * e for e in cfg.base_box),
+            )
+        ]
+        for leg in LEGS:
+            side = 1.0 if leg[1] == "L" else -1.0
+            # thigh: along -z of the HFE frame towards the knee (0.16 m), shank: from the knee towards the foot
+            out += [
+                Collider(
+                    label=f"{leg}_thigh_collider",
+                    link=f"{leg}_UPPER_LEG",
+                    kind="capsule",
+                    pos=(0.0, side * 0.02, -0.08),
+                    size=(r, 0.05),
+                ),
+                Collider(
+                    label=f"{leg}_shank_collider",
+                    link=f"{leg}_LOWER_LEG",
+                    kind="capsule",
+                    pos=(0.0, side * 0.008, -0.075),
+                    size=(r, 0.045),
+                ),
+                Collider(
+                    label=f"{leg}_foot_collider",
+                    link=f"{leg}_LOWER_LEG",
+                    kind="sphere",
+                    pos=(0.0, side * 0.008, cfg.foot_offset_z),
+                    size=(cfg.foot_radius,),
+                ),
+            ]
+        return out
 
     def _mesh_path(self, fname: str) -> str:
         # package://example-robot-data/robots/... -> <share>/example-robot-data/robots/...

@@ -103,37 +103,19 @@ class Solo12Sim:
         base = body_names.index("base_link")
         # massless colliders: the URDF's inertials already carry the robot's 2.5 kg
         shape_cfg = newton.ModelBuilder.ShapeConfig(density=0.0)
-        hx, hy, hz = (0.5 * e for e in cfg.base_box)
-        b.add_shape_box(base, hx=hx, hy=hy, hz=hz, cfg=shape_cfg, label="base_collider")
-        r = cfg.leg_capsule_radius
-        for leg in ("FL", "FR", "HL", "HR"):
-            side = 1.0 if leg[1] == "L" else -1.0
-            upper = body_names.index(f"{leg}_UPPER_LEG")
-            lower = body_names.index(f"{leg}_LOWER_LEG")
-            # thigh: along -z of the HFE frame towards the knee (0.16 m), shank: from the knee towards the foot
-            b.add_shape_capsule(
-                upper,
-                xform=wp.transform(wp.vec3(0.0, side * 0.02, -0.08), wp.quat_identity()),
-                radius=r,
-                half_height=0.05,
-                cfg=shape_cfg,
-                label=f"{leg}_thigh_collider",
-            )
-            b.add_shape_capsule(
-                lower,
-                xform=wp.transform(wp.vec3(0.0, side * 0.008, -0.075), wp.quat_identity()),
-                radius=r,
-                half_height=0.045,
-                cfg=shape_cfg,
-                label=f"{leg}_shank_collider",
-            )
-            b.add_shape_sphere(
-                lower,
-                xform=wp.transform(wp.vec3(0.0, side * 0.008, cfg.foot_offset_z), wp.quat_identity()),
-                radius=cfg.foot_radius,
-                cfg=shape_cfg,
-                label=f"{leg}_foot_collider",
-            )
+        for c in self.robot.colliders():
+            body = body_names.index(c.link)
+            xform = wp.transform(wp.vec3(*c.pos), wp.quat_identity())
+            if c.kind == "box":
+                hx, hy, hz = c.size
+                b.add_shape_box(body, xform=xform, hx=hx, hy=hy, hz=hz, cfg=shape_cfg, label=c.label)
+            elif c.kind == "capsule":
+                radius, half_height = c.size
+                b.add_shape_capsule(
+                    body, xform=xform, radius=radius, half_height=half_height, cfg=shape_cfg, label=c.label
+                )
+            else:
+                b.add_shape_sphere(body, xform=xform, radius=c.size[0], cfg=shape_cfg, label=c.label)
         robot_shapes = list(range(first_robot_shape, b.shape_count))
         # a robot never collides with itself (as in the original): only with the terrain
         for i, a in enumerate(robot_shapes):
