@@ -27,3 +27,22 @@ def boxes_env():
 
     cfg = LocalNavEnvCfg(num_envs=8, terrain="boxes", terrain_rows=2, terrain_cols=2, seed=2)
     return LocalNavEnv(cfg, device="cpu")
+
+
+@pytest.fixture(scope="session")
+def smoke_run(tmp_path_factory):
+    """A run directory trained by ``examples/train_solo.py --preset smoke`` (about 20 s on 2 cores): 2 skills."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    run_dir = tmp_path_factory.mktemp("smoke") / "run"
+    train = Path(__file__).resolve().parents[1] / "examples" / "train_solo.py"
+    res = subprocess.run(
+        [sys.executable, str(train), "--preset", "smoke", "--run-dir", str(run_dir)],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    return run_dir
