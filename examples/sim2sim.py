@@ -1,0 +1,143 @@
+"""Sim-to-sim: every skill of a run on the 1.4 m evaluation box in MuJoCo C and in Newton, side by side.
+
+    python examples/sim2sim.py runs/<run>                  # or a checkpoint file
+    python examples/sim2sim.py runs/<run> --seeds 4 --steps 150
+
+Both simulators start every skill from the same placement (the paper's evaluation: in front of the box, the target
+behind it), without observation noise, pushes or domain randomisation, and run the same deterministic policy (the
+mean of pi^z). Printed per skill: success rate (final distance < 0.25 m), final distance and falls in MuJoCo and in
+Newton, the side each passed the box on, and the largest distance between the two simulators' base paths.
+``--out-dir`` (default ``<run-dir>/sim2sim``) receives ``sim2sim.json``, ``scene.xml`` (the MuJoCo scene as MJCF)
+and ``sim2sim.rrd`` (Rerun: Newton's paths as in play_skills, MuJoCo's under ``topdown/mujoco`` / ``world/mujoco``).
+CPU only: MuJoCo C runs one world per ``MjData`` on the host.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import tyro
+
+
+@dataclass(kw_only=True)
+class Sim2SimArgs:
+    """Play the skills of a DOMiNiC checkpoint in MuJoCo C and in Newton."""
+
+    run: tyro.conf.Positional[str]
+    """A run directory (its checkpoints/latest.pt) or a checkpoint file."""
+    seeds: int = 1
+    """Episodes per skill (>= 1): seed 0 starts on the axis, the others with small lateral / yaw offsets."""
+    steps: int | None = None
+    """Policy steps per episode, in [1, 300] (default: the whole 6 s episode)."""
+    distance: float = 3.5
+    """Spawn-to-target distance [m], more than the box's 1.4 m."""
+    seed: int = 0
+    """Seed of the start offsets."""
+    out_dir: str | None = None
+    """Where sim2sim.json, scene.xml and sim2sim.rrd go (default: <run-dir>/sim2sim)."""
+
+
+def main(args: Sim2SimArgs) -> dict:
+    from rich.console import Console
+    from rich.table import Table
+
+    from dominic_newton.env import LocalNavEnv
+    from dominic_newton.export import load_learner, run_env_cfg
+    from dominic_newton.sim2sim import MujocoSolo12, sim2sim_env_cfg
+    from dominic_newton.viz import evaluation, rollout
+    from dominic_newton.viz.training import policy_act
+
+    if args.seeds < 1:
+        raise ValueError(f"--seeds: got {args.seeds}, allowed: an integer >= 1")
+    if args.steps is not None and not 1 <= args.steps <= 300:
+        raise ValueError(f"--steps: got {args.steps}, allowed: an integer in [1, 300]")
+    if not args.distance > 1.4:
+        raise ValueError(f"--distance: got {args.distance}, allowed: a number > 1.4 (m, the box's side)")
+    console = Console()
+    ckpt_path, cfg, algo = load_learner(args.run)
+    num_skills = algo.num_skills
+    env_cfg = sim2sim_env_cfg(run_env_cfg(cfg), num_skills * args.seeds)
+    newton = LocalNavEnv(env_cfg, device="cpu")
+    mujoco_env = MujocoSolo12(env_cfg, newton.robot, newton.terrain, num_worlds=num_skills * args.seeds)
+    scenario = rollout.eval_box_scenario(
+        newton.terrain,
+        num_skills=num_skills,
+        num_seeds=args.seeds,
+        distance=args.distance,
+        target_height=env_cfg.target_height,
+        seed=args.seed,
+    )
+    act = policy_act(algo)
+    runs = {
+        "mujoco": rollout.rollout_skills(mujoco_env, act, scenario, num_steps=args.steps, record_bodies=False),
+        "newton": rollout.rollout_skills(newton, act, scenario, num_steps=args.steps, record_bodies=False),
+    }
+    sides = {name: rollout.box_sides(r, scenario) for name, r in runs.items()}
+    gap = np.linalg.norm(runs["mujoco"].xy - runs["newton"].xy, axis=-1).max(axis=-1)  # [S, E] [m]
+
+    table = Table(title=f"{ckpt_path}: {num_skills} skills x {args.seeds} seeds on the 1.4 m box, MuJoCo | Newton")
+    for col in ("skill", "success", "final distance [m]", "falls", "side", "max path gap [m]"):
+        table.add_column(col, justify="right")
+    report = {"checkpoint": str(ckpt_path), "seeds": args.seeds, "steps": runs["newton"].xy.shape[2], "skills": []}
+    for z in range(num_skills):
+        row = {"skill": z, "max_path_gap": float(gap[z].max())}
+        for name, r in runs.items():
+            row[name] = dict(
+                success_rate=float(evaluation.success(r.final_distance[z]).mean()),
+                final_distance=float(r.final_distance[z].mean()),
+                falls=int(r.terminated[z].sum()),
+                sides=sides[name][z],
+            )
+        report["skills"].append(row)
+        m, n = row["mujoco"], row["newton"]
+        table.add_row(
+            f"skill {z}",
+            f"{m['success_rate']:.2f} | {n['success_rate']:.2f}",
+            f"{m['final_distance']:.3f} | {n['final_distance']:.3f}",
+            f"{m['falls']} | {n['falls']}",
+            f"{','.join(m['sides'])} | {','.join(n['sides'])}",
+            f"{row['max_path_gap']:.3f}",
+        )
+    console.print(table)
+
+    run_dir = ckpt_path.parent.parent if ckpt_path.parent.name == "checkpoints" else ckpt_path.parent
+    out = Path(args.out_dir) if args.out_dir else run_dir / "sim2sim"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "scene.xml").write_text(mujoco_env.mjcf())
+    (out / "sim2sim.json").write_text(json.dumps(report, indent=2))
+    _record(out / "sim2sim.rrd", newton, runs, group_names=tuple(newton.reward_group_names))
+    console.print(f"wrote {out / 'sim2sim.json'}, {out / 'scene.xml'}, {out / 'sim2sim.rrd'}")
+    return report
+
+
+def _record(path: Path, newton, runs: dict, *, group_names: tuple[str, ...]) -> None:
+    """Newton's rollouts as play_skills logs them, MuJoCo's base paths beside them (thin, same skill colours)."""
+    import rerun as rr
+
+    from dominic_newton.viz import recording
+    from dominic_newton.viz.colors import skill_color_rgb
+
+    rec = recording.open_recording(path, mode="save", blueprint=recording.make_blueprint(group_names=group_names))
+    terrain = newton.terrain
+    recording.log_terrain(rec, terrain.vertices, terrain.faces, terrain.boxes)
+    recording.log_skill_rollouts(rec, runs["newton"], group_names=group_names)
+    r = runs["mujoco"]
+    for z in range(r.xy.shape[0]):
+        color = skill_color_rgb(z)
+        screen = r.xy[z] * np.array([1.0, -1.0])  # the top-down view's (x, -y)
+        rec.log(f"topdown/mujoco/skill_{z}", rr.LineStrips2D(list(screen), colors=[color], radii=0.006), static=True)
+        path3 = np.concatenate([r.xy[z], r.z[z][..., None]], axis=-1)
+        rec.log(f"world/mujoco/skill_{z}", rr.LineStrips3D(list(path3), colors=[color], radii=0.004), static=True)
+    recording.close_recording(rec)
+
+
+if __name__ == "__main__":
+    try:
+        main(tyro.cli(Sim2SimArgs))
+    except ValueError as err:
+        print(f"sim2sim.py: {err}", file=sys.stderr)
+        sys.exit(2)
