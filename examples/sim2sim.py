@@ -32,7 +32,7 @@ class Sim2SimArgs:
     seeds: int = 1
     """Episodes per skill (>= 1): seed 0 starts on the axis, the others with small lateral / yaw offsets."""
     steps: int | None = None
-    """Policy steps per episode, in [1, 300] (default: the whole 6 s episode)."""
+    """Policy steps per episode, in [1, episode length] (default: the whole 6 s episode, 300 steps)."""
     distance: float = 3.5
     """Spawn-to-target distance [m], more than the box's 1.4 m."""
     seed: int = 0
@@ -53,14 +53,14 @@ def main(args: Sim2SimArgs) -> dict:
 
     if args.seeds < 1:
         raise ValueError(f"--seeds: got {args.seeds}, allowed: an integer >= 1")
-    if args.steps is not None and not 1 <= args.steps <= 300:
-        raise ValueError(f"--steps: got {args.steps}, allowed: an integer in [1, 300]")
     if not args.distance > 1.4:
         raise ValueError(f"--distance: got {args.distance}, allowed: a number > 1.4 (m, the box's side)")
     console = Console()
     ckpt_path, cfg, algo = load_learner(args.run)
     num_skills = algo.num_skills
     env_cfg = sim2sim_env_cfg(run_env_cfg(cfg), num_skills * args.seeds)
+    if args.steps is not None and not 1 <= args.steps <= env_cfg.max_episode_length:
+        raise ValueError(f"--steps: got {args.steps}, allowed: an integer in [1, {env_cfg.max_episode_length}]")
     newton = LocalNavEnv(env_cfg, device="cpu")
     mujoco_env = MujocoSolo12(env_cfg, newton.robot, newton.terrain, num_worlds=num_skills * args.seeds)
     scenario = rollout.eval_box_scenario(

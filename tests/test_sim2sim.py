@@ -63,8 +63,10 @@ def test_mujoco_scene_matches_newtons_mujoco_model(sims):
     others = [i for i in range(1, ours.nbody) if i not in legs]
     # base_link's principal axes come out in another order; the rest match axis for axis
     np.testing.assert_allclose(np.sort(ours.body_inertia[others]), np.sort(theirs.body_inertia[others]), rtol=1e-5)
-    # The lower legs carry the fixed foot link. MuJoCo fuses it into the parallel-axis sum computed here; Newton 1.8's
-    # collapse_fixed_joints gives about twice that (2.99e-4 against 1.49e-4 kg m^2 about the leg's long axes).
+    # The lower legs carry the fixed foot link. MuJoCo fuses it about the merged COM, as the parallel-axis sum here
+    # does (1.49e-4 kg m^2 about the leg's long axes). Newton 1.8's collapse_fixed_joints keeps the leg's own tensor
+    # and adds the foot's shifted to the lower-leg frame origin (the knee), not to the merged COM: 1.20e-4 + 1.78e-4
+    # = 2.99e-4, about twice as much (the pattern a review of newton PR #2692 points out in its fixed-joint merger).
     m1, c1 = 0.03070001, np.array([0.0, 0.00787644, -0.08928215])
     i1 = np.array([[1.2024e-4, 0.0, 0.0], [0.0, 1.2029e-4, 3.05e-6], [0.0, 3.05e-6, 2.16e-6]])
     m2, c2, i2 = 0.00693606, np.array([0.0, 0.008, -0.16 + 0.00035767]), np.diag([5.7e-7, 8.4e-7, 5.3e-7])
