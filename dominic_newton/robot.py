@@ -199,6 +199,40 @@ class Solo12:
             ]
         return out
 
+    def fused_inertias(self) -> dict[str, list[list[float]]]:
+        """Inertia tensors [kg m^2] about the merged centre of mass, in the link frame, of every link that absorbs a
+        fixed child (Solo12: each lower leg and its foot), by the parallel-axis sum of the URDF's inertials:
+        I = sum_i R_i I_i R_i^T + m_i (|d_i|^2 E - d_i d_i^T), d_i = c_i - c, c the merged centre of mass.
+
+        Newton 1.8's ``collapse_fixed_joints`` shifts the child's inertia to the parent frame's origin instead and
+        keeps the parent's own tensor about its own centre of mass: about twice the lower legs' inertia (2.99e-4
+        against 1.49e-4 kg m^2); ``Solo12Sim`` writes these values over it."""
+        import numpy as np
+
+        links = {link.name: link for link in self.urdf.robot.links}
+
+        def inertial(link, to_parent: np.ndarray):
+            """(mass, centre of mass, inertia about it) in the parent frame, for a link placed by ``to_parent``."""
+            it = link.inertial
+            pose = to_parent @ (it.origin if it.origin is not None else np.eye(4))
+            rot = pose[:3, :3]
+            return float(it.mass), pose[:3, 3], rot @ np.asarray(it.inertia) @ rot.T
+
+        out = {}
+        for joint in self.urdf.robot.joints:
+            child = links[joint.child]
+            if joint.type != "fixed" or child.inertial is None:
+                continue
+            parts = [inertial(links[joint.parent], np.eye(4)), inertial(child, np.asarray(joint.origin))]
+            mass = sum(m for m, _, _ in parts)
+            com = sum(m * c for m, c, _ in parts) / mass
+            total = np.zeros((3, 3))
+            for m, c, inertia in parts:
+                d = c - com
+                total += inertia + m * (d @ d * np.eye(3) - np.outer(d, d))
+            out[joint.parent] = total.tolist()
+        return out
+
     def _mesh_path(self, fname: str) -> str:
         # package://example-robot-data/robots/... -> <share>/example-robot-data/robots/...
         if fname.startswith("package://"):

@@ -100,6 +100,10 @@ class Solo12Sim:
         first_robot_shape = b.shape_count
         body_names = [label.split("/")[-1] for label in b.body_label]
         self.body_names = body_names
+        # the links that absorbed a fixed child (the lower legs and their feet): the parallel-axis inertia, in place of
+        # Newton's (Solo12.fused_inertias says what Newton 1.8 gets wrong)
+        for link, inertia in self.robot.fused_inertias().items():
+            b.body_inertia[body_names.index(link)] = wp.mat33(*[x for row in inertia for x in row])
         base = body_names.index("base_link")
         # massless colliders: the URDF's inertials already carry the robot's 2.5 kg
         shape_cfg = newton.ModelBuilder.ShapeConfig(density=0.0)

@@ -264,3 +264,22 @@ def test_state_dict_round_trip_replays_bit_for_bit(boxes_env):
     assert torch.equal(first, second)
     with pytest.raises(ValueError, match="num_envs"):
         env.load_state_dict({**saved, "num_envs": 9})
+
+
+def test_lower_legs_carry_the_parallel_axis_inertia_of_leg_and_foot(flat_env):
+    """Newton 1.8 merges the fixed foot into the lower leg with the foot's inertia shifted to the knee (2.99e-4 kg m^2);
+    the simulated model has the parallel-axis value about the merged centre of mass (1.49e-4), from the URDF here."""
+    import numpy as np
+
+    m1, c1 = 0.03070001, np.array([0.0, 0.00787644, -0.08928215])  # solo12.urdf: FL_LOWER_LEG
+    i1 = np.array([[1.2024e-4, 0.0, 0.0], [0.0, 1.2029e-4, 3.05e-6], [0.0, 3.05e-6, 2.16e-6]])
+    m2, c2, i2 = 0.00693606, np.array([0.0, 0.008, -0.16 + 0.00035767]), np.diag([5.7e-7, 8.4e-7, 5.3e-7])  # FL_FOOT
+    c = (m1 * c1 + m2 * c2) / (m1 + m2)
+    shift = lambda m, d: m * (d @ d * np.eye(3) - np.outer(d, d))  # noqa: E731
+    expected = i1 + shift(m1, c1 - c) + i2 + shift(m2, c2 - c)
+    sim = flat_env.sim
+    inertia = sim.model.body_inertia.numpy()
+    body = sim.body_names.index("FL_LOWER_LEG")
+    np.testing.assert_allclose(inertia[body], expected, rtol=1e-4, atol=1e-10)
+    np.testing.assert_allclose(sim.model.body_com.numpy()[body], c, atol=1e-6)
+    np.testing.assert_allclose(sim.model.body_mass.numpy()[body], m1 + m2, rtol=1e-6)

@@ -48,7 +48,7 @@ def sims():
 
 def test_mujoco_scene_matches_newtons_mujoco_model(sims):
     """Our MJCF against the MuJoCo model Newton's SolverMuJoCo converts its own model into (same bodies, joints,
-    colliders, contact and solver parameters), except the lower legs' inertia (see below)."""
+    colliders, contact and solver parameters, inertias)."""
     newton, mj = sims
     ours, theirs = mj.model, newton.sim.solver.mj_model
     names = [ours.body(i).name for i in range(1, ours.nbody)]
@@ -60,13 +60,12 @@ def test_mujoco_scene_matches_newtons_mujoco_model(sims):
     np.testing.assert_allclose(ours.dof_armature, theirs.dof_armature, atol=1e-7)
     np.testing.assert_allclose(ours.jnt_axis, theirs.jnt_axis, atol=1e-7)
     legs = [i for i, n in enumerate(names, start=1) if n.endswith("LOWER_LEG")]
-    others = [i for i in range(1, ours.nbody) if i not in legs]
     # base_link's principal axes come out in another order; the rest match axis for axis
-    np.testing.assert_allclose(np.sort(ours.body_inertia[others]), np.sort(theirs.body_inertia[others]), rtol=1e-5)
+    np.testing.assert_allclose(np.sort(ours.body_inertia), np.sort(theirs.body_inertia), rtol=1e-5)
     # The lower legs carry the fixed foot link. MuJoCo fuses it about the merged COM, as the parallel-axis sum here
-    # does (1.49e-4 kg m^2 about the leg's long axes). Newton 1.8's collapse_fixed_joints keeps the leg's own tensor
-    # and adds the foot's shifted to the lower-leg frame origin (the knee), not to the merged COM: 1.20e-4 + 1.78e-4
-    # = 2.99e-4, about twice as much (the pattern a review of newton PR #2692 points out in its fixed-joint merger).
+    # does (1.49e-4 kg m^2 about the leg's long axes). Newton 1.8's collapse_fixed_joints alone keeps the leg's own
+    # tensor and adds the foot's shifted to the lower-leg frame origin (the knee), not to the merged COM: 1.20e-4 +
+    # 1.78e-4 = 2.99e-4 (the pattern a review of newton PR #2692 points out); Solo12Sim writes the fused values over it.
     m1, c1 = 0.03070001, np.array([0.0, 0.00787644, -0.08928215])
     i1 = np.array([[1.2024e-4, 0.0, 0.0], [0.0, 1.2029e-4, 3.05e-6], [0.0, 3.05e-6, 2.16e-6]])
     m2, c2, i2 = 0.00693606, np.array([0.0, 0.008, -0.16 + 0.00035767]), np.diag([5.7e-7, 8.4e-7, 5.3e-7])
@@ -75,7 +74,7 @@ def test_mujoco_scene_matches_newtons_mujoco_model(sims):
     fused = np.linalg.eigvalsh(i1 + shift(m1, c1 - c) + i2 + shift(m2, c2 - c))
     for i in legs:
         np.testing.assert_allclose(np.sort(ours.body_inertia[i]), fused, rtol=1e-5)
-        assert theirs.body_inertia[i].max() > 1.9 * fused.max()
+        np.testing.assert_allclose(np.sort(theirs.body_inertia[i]), fused, rtol=1e-5)
     robot = lambda m: [g for g in range(m.ngeom) if m.geom_bodyid[g] > 0]  # noqa: E731
     g_ours, g_theirs = robot(ours), robot(theirs)
     assert len(g_ours) == len(g_theirs) == 13
@@ -125,11 +124,11 @@ def trot(steps: int, dt: float) -> torch.Tensor:
 def test_open_loop_base_trajectory_matches_newton(sims):
     """2 s of the same actions after a drop from 0.4 m: world 0 holds the default pose, world 1 trots in place
     (``trot``) and turns by up to 0.15 rad. Tolerance over the whole 2 s: 2 cm on the base position, 0.05 rad on the
-    yaw. Measured here: 0.7 mm (standing) and 5.4 mm, 19 mrad (trot). The gap grows with the gait's vigour (a 3 Hz
-    trot: 2.4 cm, 42 mrad; a violent one: 20 cm after 2 s): open-loop contact sequences diverge. Its sources, as far
-    as found: the lower legs' inertia (see the scene test; with Newton's inertias copied into MuJoCo the trot's gaps
-    fall to 4.4 mm and 13 mrad), and the rest the contact models (Newton's collision pipeline against the terrain
-    mesh, MuJoCo's native sphere / capsule / box against a plane and a box) and float32 against float64."""
+    yaw. Measured here: 0.7 mm (standing) and 4.0 mm, 12 mrad (trot; 5.4 mm and 19 mrad while Newton's lower legs had
+    twice their inertia, see the scene test). The gap grows with the gait's vigour (before the inertia fix: a 3 Hz
+    trot 2.4 cm, 42 mrad; a violent one 20 cm after 2 s): open-loop contact sequences diverge. Its sources, as far as
+    found: the contact models (Newton's collision pipeline against the terrain mesh, MuJoCo's native sphere / capsule
+    / box against a plane and a box) and float32 against float64."""
     newton, mj = sims
     steps = 100
     actions = torch.zeros(steps, 2, 12)
