@@ -24,7 +24,8 @@ import numpy as np
 import torch
 import warp as wp
 
-from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg, resolve_device
+from dominic_newton.config import resolve_device
+from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
 from dominic_newton.kernels import control as kcontrol
 from dominic_newton.robot import Solo12Cfg
 
@@ -56,6 +57,10 @@ def bench_ceiling(env: LocalNavEnv, steps: int) -> float:
         target = wp.zeros((N, 12), dtype=float)
         default_q = wp.array(np.array(env.robot.default_q, np.float32))
         torque_sq = wp.zeros(N, dtype=float)
+        control = kcontrol.ControlParams()  # PD without the actuator delay: the raw simulation
+        control.action_scale, control.action_clip, control.delay_substeps = rc.action_scale, 100.0, 0
+        control.kp, control.kd, control.torque_limit = rc.kp, rc.kd, rc.torque_limit
+        control = wp.array([control], dtype=kcontrol.ControlParams)
 
         def policy_step():
             wp.launch(_moving_targets_kernel, dim=(N, 12), inputs=[default_q, tick, target])
@@ -70,10 +75,7 @@ def bench_ceiling(env: LocalNavEnv, steps: int) -> float:
                         target,
                         target,
                         s,
-                        0,
-                        rc.kp,
-                        rc.kd,
-                        rc.torque_limit,
+                        control,
                     ],
                     outputs=[sim.control.joint_f.reshape((N, -1)), torque_sq],
                 )

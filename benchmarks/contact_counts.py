@@ -17,7 +17,8 @@ import time
 import numpy as np
 import torch
 
-from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg, resolve_device
+from dominic_newton.config import resolve_device
+from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
 from dominic_newton.robot import Solo12Cfg
 
 

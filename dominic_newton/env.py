@@ -3,13 +3,16 @@
 ``LocalNavEnv`` owns the task: actions to PD torques with the actuator delay, the reward groups, terminations,
 masked resets, the curriculum, domain randomisation and the observation, all as Warp kernels on the sim's device.
 Torch sees every buffer through zero-copy views made once; ``step`` copies the actions in, runs one recorded
-sequence of launches (a CUDA graph on GPUs) and copies the outputs out, with no host synchronisation.
+sequence of launches (a CUDA graph on GPUs) and copies the outputs out, with no host synchronisation. The config's
+scalars reach the kernels as parameter structs in device memory (``set_cfg`` rewrites them on a built env).
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field, fields
+import ctypes
+import os
+import sys
+import tempfile
 
 import numpy as np
 import torch
@@ -20,246 +23,46 @@ from dominic_newton.kernels import features as kfeatures
 from dominic_newton.kernels import observations as kobs
 from dominic_newton.kernels import resets as kresets
 from dominic_newton.kernels import rewards as krewards
-from dominic_newton.terrains import TERRAIN_KINDS, Terrain, build_terrain, make_terrain_cfg
-from dominic_newton.terrains.curriculum import CURRICULUM_DOWN_DISTANCE, CURRICULUM_UP_DISTANCE
+from dominic_newton.terrains import Terrain, build_terrain
+from dominic_newton.terrains.curriculum import CURRICULUM_DOWN_DISTANCE
 
-from .robot import Solo12, Solo12Cfg
+from .config import bad, changed_fixed_fields, resolve_device
+from .env_cfg import FEATURE_KINDS, LocalNavEnvCfg
+from .robot import Solo12
 from .sim import Solo12Sim
 
-__all__ = ["FEATURE_KINDS", "LocalNavEnv", "LocalNavEnvCfg", "resolve_device"]
+__all__ = ["FEATURE_KINDS", "LocalNavEnv", "LocalNavEnvCfg"]
 
-FEATURE_KINDS = tuple(kfeatures.FEATURE_DIMS)
 SCAN_POINTS_PER_SIDE = 11
 SCAN_SPACING = 0.1
+_NO_DRIVER = "Could not find or load the NVIDIA CUDA driver"
 
 
-@dataclass(kw_only=True)
-class LocalNavEnvCfg:
-    """The local-navigation task (SPEC.md, "Task"). Units SI; times in seconds."""
-
-    num_envs: int = 4096
-    """Number of simulated worlds (one robot each), >= 1."""
-    terrain: str = "boxes"
-    """Terrain kind: flat, barrier, boxes, mixed (barrier and box columns) or eval_box (the 1.4 m evaluation box)."""
-    terrain_rows: int | None = None
-    """Difficulty rows of the tile grid; None takes the kind's preset (20, or 1 for flat / eval_box)."""
-    terrain_cols: int | None = None
-    """Columns (tile types) of the grid; None takes the kind's preset (5, or 1 for flat / eval_box)."""
-    terrain_seed: int = 0
-    """Seed of the terrain generator, >= 0."""
-    features: str = "velocity_direction"
-    """Diversity features phi(s): velocity_direction (3) or velocity_joints (15)."""
-    seed: int = 0
-    """Seed of resets, noise, pushes and domain randomisation, >= 0."""
-    sim_dt: float = 0.005
-    """Physics step [s], in (0, 0.02]."""
-    decimation: int = 4
-    """Physics steps per policy step, an even number in [2, 16] (even: the state double buffer ends where it began)."""
-    episode_length_s: float = 6.0
-    """Fixed episode length [s] (300 policy steps at 50 Hz)."""
-    task_window_s: float = 1.0
-    """The task reward is given only during the last task_window_s of the episode [s]."""
-    random_episode_start: bool = True
-    """Spread the first episodes over the horizon (random initial clock) so a batch mixes episode phases."""
-    robot: Solo12Cfg = field(default_factory=Solo12Cfg)
-    """Solo12's physical parameters."""
-
-    observation_noise: bool = True
-    """Add uniform sensor noise to the observation."""
-    noise_lin_vel: float = 0.2
-    """Noise half-width on the base linear velocity [m/s]."""
-    noise_ang_vel: float = 0.2
-    """Noise half-width on the base angular velocity [rad/s]."""
-    noise_joint_pos: float = 0.05
-    """Noise half-width on joint positions [rad]."""
-    noise_joint_vel: float = 0.5
-    """Noise half-width on joint velocities [rad/s]."""
-    noise_gravity: float = 0.1
-    """Noise half-width on the projected gravity."""
-    noise_heights: float = 0.02
-    """Noise half-width on the height scan [m]."""
-    noise_command: float = 0.05
-    """Noise half-width on the target position and yaw error."""
-    obs_clip: float = 100.0
-    """Observations are clipped to +-obs_clip."""
-    action_clip: float = 100.0
-    """Actions are clipped to +-action_clip before scaling."""
-
-    friction_range: tuple[float, float] = (0.5, 1.5)
-    """Friction coefficient of each world's robot, drawn once per world from U[lo, hi]."""
-    added_mass_range: tuple[float, float] = (-0.5, 0.5)
-    """Mass added to each world's base [kg], drawn once per world from U[lo, hi]."""
-    push_interval_s: float = 2.0
-    """Random base velocity kick every push_interval_s of an episode [s]; 0 disables pushes."""
-    push_lin_vel: float = 0.5
-    """Push half-width on the planar base velocity [m/s]."""
-    push_ang_vel: float = 0.5
-    """Push half-width on the base angular velocity [rad/s]."""
-
-    spawn_xy: float = 2.0
-    """Spawn square half-width around the tile centre [m]."""
-    joint_pos_noise: float = 0.5
-    """Joint angles at reset: default +- this [rad]."""
-    joint_vel_noise: float = 0.5
-    """Joint velocities at reset: +- this [rad/s]."""
-    target_radius: tuple[float, float] = (1.0, 4.0)
-    """The target lies on a ring of these radii around the spawn [m]."""
-    target_height: float = 0.25
-    """Target height above the terrain [m]: Solo12's nominal base height, so |x*_b| measures a reachable pose."""
-    min_base_height: float = 0.1
-    """Termination: base lower than terrain + this [m]."""
-    max_base_speed: float = 50.0
-    """A base faster than this [m/s] counts as a physics blow-up and is reset."""
-    curriculum: bool = True
-    """Move a robot one difficulty row up (final distance < 0.25 m) or down (> 2 m) at each episode end."""
-
-    sigma_action_rate: float = 1.0
-    """Regulariser: sigma of the action rate |a_t - a_(t-1)|."""
-    sigma_contact: float = 1.0
-    """Regulariser: sigma of the number of non-foot colliders in contact."""
-    sigma_foot_force: float = 1.0
-    """Regulariser: sigma of the horizontal foot force over the robot's weight."""
-    sigma_gravity: float = 1.0
-    """Regulariser: sigma of |g_b - g_w| (roll and pitch)."""
-    sigma_torque: float = 300.0
-    """Regulariser: sigma of the sum over substeps of sum_j tau_j^2 [N^2 m^2]."""
-    sigma_stall: float = 0.1
-    """Regulariser: sigma of max(stall_speed - |v_xy|, 0) while the target is far [m/s]."""
-    stall_speed: float = 0.3
-    """Regulariser: the minimum planar speed while the target is far [m/s]."""
-    sigma_joint_default: float = 5.0
-    """Style: sigma of |q - q0| [rad]."""
-    joint_default_cap: float = 0.9
-    """Style: r_q = min(exp(-(|q - q0| / sigma)^2), cap) / cap, in (0, 1]."""
-    reach_radius: float = 0.25
-    """The target counts as reached within this distance [m] (yaw reward, stall, success)."""
-    contact_threshold: float = 0.1
-    """A collider is in contact when its contact force exceeds this [N]."""
-
-    def __post_init__(self):
-        """Check every field: ValueError("LocalNavEnvCfg.<field>=<value>: must be ...") for the first bad one."""
-        _check_int(self, "num_envs", 1, 1 << 20)
-        _check_choice(self, "terrain", TERRAIN_KINDS)
-        for name in ("terrain_rows", "terrain_cols"):
-            if getattr(self, name) is not None:
-                _check_int(self, name, 1, 1000)
-        _check_int(self, "terrain_seed", 0, 2**31 - 1)
-        _check_choice(self, "features", FEATURE_KINDS)
-        _check_int(self, "seed", 0, 2**31 - 1)
-        _check_float(self, "sim_dt", 1e-4, 0.02)
-        _check_int(self, "decimation", 2, 16)
-        if self.decimation % 2:
-            raise ValueError(f"LocalNavEnvCfg.decimation={self.decimation!r}: must be an even integer in [2, 16]")
-        if not isinstance(self.robot, Solo12Cfg):
-            raise ValueError(f"LocalNavEnvCfg.robot={self.robot!r}: must be a Solo12Cfg")
-        if self.robot.actuator_delay_substeps > self.decimation:
-            raise ValueError(
-                f"LocalNavEnvCfg.decimation={self.decimation!r}: must be >= "
-                f"Solo12Cfg.actuator_delay_substeps={self.robot.actuator_delay_substeps} (the delay fits in one step)"
-            )
-        _check_float(self, "episode_length_s", 2 * self.sim_dt * self.decimation, 3600.0)
-        _check_float(self, "task_window_s", 0.0, self.episode_length_s)
-        for name in ("random_episode_start", "observation_noise", "curriculum"):
-            _check_bool(self, name)
-        for name in (
-            "noise_lin_vel",
-            "noise_ang_vel",
-            "noise_joint_pos",
-            "noise_joint_vel",
-            "noise_gravity",
-            "noise_heights",
-            "noise_command",
-            "push_interval_s",
-            "push_lin_vel",
-            "push_ang_vel",
-            "spawn_xy",
-            "joint_pos_noise",
-            "joint_vel_noise",
-            "target_height",
-        ):
-            _check_float(self, name, 0.0, 1e3)
-        for name in ("obs_clip", "action_clip", "max_base_speed"):
-            _check_float(self, name, 1e-3, 1e6)
-        _check_float(self, "min_base_height", 0.0, 1.0)
-        _check_range(self, "friction_range", 0.0, 10.0)
-        _check_range(self, "added_mass_range", -2.0, 10.0)
-        _check_range(self, "target_radius", 0.0, 100.0)
-        for f in fields(self):
-            if f.name.startswith("sigma_"):
-                _check_float(self, f.name, 1e-6, 1e9, open_low=True)
-        _check_float(self, "stall_speed", 0.0, 10.0)
-        _check_float(self, "joint_default_cap", 1e-6, 1.0)
-        _check_float(self, "reach_radius", 1e-3, 10.0)
-        _check_float(self, "contact_threshold", 0.0, 1e3)
-
-    @property
-    def step_dt(self) -> float:
-        """Policy step [s]."""
-        return self.sim_dt * self.decimation
-
-    @property
-    def max_episode_length(self) -> int:
-        """Episode length in policy steps."""
-        return int(round(self.episode_length_s / self.step_dt))
-
-
-def _check_int(cfg, name, lo, hi):
-    v = getattr(cfg, name)
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
-        raise ValueError(f"{type(cfg).__name__}.{name}={v!r}: must be an integer in [{lo}, {hi}]")
-
-
-def _is_real(x) -> bool:
-    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
-
-
-def _check_float(cfg, name, lo, hi, open_low=False):
-    v = getattr(cfg, name)
-    ok = _is_real(v) and math.isfinite(v)
-    ok = ok and (v > lo if open_low else v >= lo) and v <= hi
-    if not ok:
-        raise ValueError(
-            f"{type(cfg).__name__}.{name}={v!r}: must be a finite number in {'(' if open_low else '['}{lo}, {hi}]"
-        )
-
-
-def _check_range(cfg, name, lo, hi):
-    v = getattr(cfg, name)
-    ok = isinstance(v, (tuple, list)) and len(v) == 2
-    ok = ok and all(_is_real(x) and math.isfinite(x) for x in v)
-    if not ok or not lo <= v[0] <= v[1] <= hi:
-        raise ValueError(f"{type(cfg).__name__}.{name}={v!r}: must be a pair lo <= hi within [{lo}, {hi}]")
-
-
-def _check_bool(cfg, name):
-    v = getattr(cfg, name)
-    if not isinstance(v, bool):
-        raise ValueError(f"{type(cfg).__name__}.{name}={v!r}: must be True or False")
-
-
-def _check_choice(cfg, name, choices):
-    v = getattr(cfg, name)
-    if not isinstance(v, str) or v not in choices:
-        raise ValueError(f"{type(cfg).__name__}.{name}={v!r}: allowed {', '.join(choices)}")
-
-
-def resolve_device(device: str | torch.device | None) -> str:
-    """'cpu' or 'cuda:N' (None: cuda:0 where there is a GPU, else cpu); a clear error for anything else."""
-    if device is None:
-        return "cuda:0" if torch.cuda.is_available() else "cpu"
-    name = str(device)
-    if name == "cpu":
-        return name
-    if name == "cuda":
-        name = "cuda:0"
-    if name.startswith("cuda:") and name[5:].isdigit():
-        if not torch.cuda.is_available():
-            raise ValueError(f"device={name!r}: no CUDA device is available here (allowed: cpu)")
-        count = torch.cuda.device_count()
-        if int(name[5:]) >= count:
-            raise ValueError(f"device={name!r}: allowed cpu or cuda:0 .. cuda:{count - 1}")
-        return name
-    raise ValueError(f"device={name!r}: allowed 'cpu' or 'cuda:N'")
+def _init_warp() -> None:
+    """``wp.init()``, without the line Warp's native library prints on every start where no CUDA driver is installed
+    ("Could not find or load the NVIDIA CUDA driver"); everything else it writes to stderr is passed through."""
+    if wp.config.log_level < wp.LOG_WARNING:
+        wp.config.log_level = wp.LOG_WARNING  # Warp 1.19 reports every module load at INFO (compilation still warns)
+    names = ("nvcuda.dll",) if sys.platform == "win32" else ("libcuda.so", "libcuda.so.1")
+    for name in names:
+        try:
+            ctypes.CDLL(name)
+            wp.init()  # a driver is there: nothing to hide
+            return
+        except OSError:
+            pass
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as captured:
+        os.dup2(captured.fileno(), 2)
+        try:
+            wp.init()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        captured.seek(0)
+        text = captured.read().decode(errors="replace")
+    sys.stderr.write("".join(line for line in text.splitlines(keepends=True) if _NO_DRIVER not in line))
 
 
 class LocalNavEnv:
@@ -280,10 +83,7 @@ class LocalNavEnv:
             raise TypeError(f"cfg: expected LocalNavEnvCfg, got {type(cfg).__name__}")
         self.cfg = cfg
         device = resolve_device(device)
-        # Warp 1.19 reports every module load at INFO; keep a training log readable (compilation still warns)
-        if wp.config.log_level < wp.LOG_WARNING:
-            wp.config.log_level = wp.LOG_WARNING
-        wp.init()
+        _init_warp()
         self.wp_device = wp.get_device(device)
         self.device = torch.device(device)
         if self.wp_device.is_cuda:
@@ -292,12 +92,7 @@ class LocalNavEnv:
             # legacy default stream, so the step can be captured in a CUDA graph on it.
             torch.cuda.set_stream(wp.stream_to_torch(self.wp_device.stream))
         self.robot = Solo12(cfg.robot)
-        overrides = {"seed": cfg.terrain_seed}
-        if cfg.terrain_rows is not None:
-            overrides["rows"] = cfg.terrain_rows
-        if cfg.terrain_cols is not None:
-            overrides["cols"] = cfg.terrain_cols
-        self.terrain: Terrain = build_terrain(make_terrain_cfg(cfg.terrain, **overrides))
+        self.terrain: Terrain = build_terrain(cfg.terrain_cfg())
 
         N = self.num_envs = cfg.num_envs
         self.num_obs = kobs.OBS_DIM
@@ -336,17 +131,19 @@ class LocalNavEnv:
         self._bounds_hi = wp.vec2(xmax, ymax)
         self._tile_origins = wp.array(t.tile_origins.astype(np.float32), dtype=wp.vec3)
         self._default_q = wp.array(np.array(self.robot.default_q, np.float32), dtype=f32)
-        self._target_clamp = wp.array(np.array(self.robot.target_clamp, np.float32), dtype=f32)
+        self._target_clamp = wp.zeros(kcontrol.NUM_JOINTS, dtype=f32)
         offs = (np.arange(SCAN_POINTS_PER_SIDE) - (SCAN_POINTS_PER_SIDE - 1) / 2) * SCAN_SPACING
         gx, gy = np.meshgrid(offs, offs, indexing="ij")
         self._scan_offsets = wp.array(np.stack([gx.ravel(), gy.ravel()], 1).astype(np.float32), dtype=wp.vec2)
         self._shape_is_foot = wp.array(np.array(self.sim.robot_shape_is_foot, np.int32), dtype=wp.int32)
         self._n_robot_shapes = len(self.sim.robot_shape_is_foot)
 
-        self._reward_params = wp.zeros(krewards.PARAM_COUNT, dtype=f32)
-        self._reset_params = wp.zeros(kresets.RESET_PARAM_COUNT, dtype=f32)
-        self._noise = wp.zeros(kobs.NOISE_COUNT, dtype=f32)
-        self.apply_cfg()
+        # the config's scalars, one struct per kernel family in device memory: what a recorded graph reads
+        self._reward_params = wp.zeros(1, dtype=krewards.RewardParams)
+        self._reset_params = wp.zeros(1, dtype=kresets.ResetParams)
+        self._obs_params = wp.zeros(1, dtype=kobs.ObsParams)
+        self._control_params = wp.zeros(1, dtype=kcontrol.ControlParams)
+        self._write_params()
 
         self._seed = wp.array([cfg.seed * 1000003 % (2**31 - 1)], dtype=wp.int32)
         self._actions_in = wp.zeros((N, 12), dtype=f32)
@@ -364,7 +161,6 @@ class LocalNavEnv:
         self._target_yaw = wp.zeros(N, dtype=f32)
         self._episode_step = wp.zeros(N, dtype=wp.int32)
         self._valid = wp.ones(N, dtype=wp.bool)
-        self._terminated = wp.zeros(N, dtype=wp.bool)
         self._time_outs = wp.zeros(N, dtype=wp.bool)
         self._nonfinite = wp.zeros(N, dtype=wp.bool)
         self._dones = wp.zeros(N, dtype=wp.bool)
@@ -393,54 +189,83 @@ class LocalNavEnv:
         self.base_pos_w = jq[:, 0:3]
         self.base_quat_w = jq[:, 3:7]
         self.joint_pos = jq[:, 7:19]
-        self.base_vel_w = tt(self.sim.state_0.joint_qd).view(N, -1)[:, 0:3]
         self.body_q = tt(self.sim.state_0.body_q).view(N, self.sim.bodies_per_world, 7)
         self.target_pos_w = tt(self._target_pos).view(N, 3)
         self.target_yaw = tt(self._target_yaw)
         self.episode_step = tt(self._episode_step)
         self.terrain_row = self._env_row_t
 
-    def apply_cfg(self):
-        """(Re)write the reward, reset and noise parameters from ``self.cfg`` to the device (no recompilation)."""
-        cfg = self.cfg
-        rp = np.zeros(krewards.PARAM_COUNT, np.float32)
-        rp[krewards.P_SIGMA_ACTION_RATE] = cfg.sigma_action_rate
-        rp[krewards.P_SIGMA_CONTACT] = cfg.sigma_contact
-        rp[krewards.P_SIGMA_FOOT_FORCE] = cfg.sigma_foot_force
-        rp[krewards.P_SIGMA_GRAVITY] = cfg.sigma_gravity
-        rp[krewards.P_SIGMA_TORQUE] = cfg.sigma_torque
-        rp[krewards.P_SIGMA_STALL] = cfg.sigma_stall
-        rp[krewards.P_SIGMA_JOINT_DEFAULT] = cfg.sigma_joint_default
-        rp[krewards.P_JOINT_DEFAULT_CAP] = cfg.joint_default_cap
-        rp[krewards.P_STALL_SPEED] = cfg.stall_speed
-        rp[krewards.P_REACH_RADIUS] = cfg.reach_radius
-        rp[krewards.P_CONTACT_THRESHOLD] = cfg.contact_threshold
-        rp[krewards.P_WEIGHT] = self.sim.robot_mass * 9.81
-        self._reward_params.assign(rp)
-        sp = np.zeros(kresets.RESET_PARAM_COUNT, np.float32)
-        sp[kresets.R_SPAWN_XY] = cfg.spawn_xy
-        sp[kresets.R_SPAWN_HEIGHT] = cfg.robot.spawn_height
-        sp[kresets.R_JOINT_POS] = cfg.joint_pos_noise
-        sp[kresets.R_JOINT_VEL] = cfg.joint_vel_noise
-        sp[kresets.R_TARGET_MIN], sp[kresets.R_TARGET_MAX] = cfg.target_radius
-        sp[kresets.R_TARGET_HEIGHT] = cfg.target_height
-        sp[kresets.R_MIN_HEIGHT] = cfg.min_base_height
-        sp[kresets.R_UP_DISTANCE] = CURRICULUM_UP_DISTANCE
-        sp[kresets.R_DOWN_DISTANCE] = CURRICULUM_DOWN_DISTANCE
-        sp[kresets.R_MAX_SPEED] = cfg.max_base_speed
-        sp[kresets.R_PUSH_LIN] = cfg.push_lin_vel
-        sp[kresets.R_PUSH_ANG] = cfg.push_ang_vel
-        self._reset_params.assign(sp)
-        nz = np.zeros(kobs.NOISE_COUNT, np.float32)
-        if cfg.observation_noise:
-            nz[kobs.N_LIN_VEL] = cfg.noise_lin_vel
-            nz[kobs.N_ANG_VEL] = cfg.noise_ang_vel
-            nz[kobs.N_JOINT_POS] = cfg.noise_joint_pos
-            nz[kobs.N_JOINT_VEL] = cfg.noise_joint_vel
-            nz[kobs.N_GRAVITY] = cfg.noise_gravity
-            nz[kobs.N_HEIGHTS] = cfg.noise_heights
-            nz[kobs.N_COMMAND] = cfg.noise_command
-        self._noise.assign(nz)
+    def set_cfg(self, cfg: LocalNavEnvCfg) -> None:
+        """Take a new configuration on this built env (e.g. ``dataclasses.replace(env.cfg, sigma_torque=200.0)``).
+
+        Rewards, observation noise and clip, resets, pushes, the curriculum and the control read their parameters
+        from device arrays, rewritten here: the next step uses the new values, on the CPU and in a recorded CUDA graph
+        alike, without recompiling anything. A new value of a ``FIXED`` field (worlds, terrain, features, seed,
+        physics step, decimation, episode length, domain randomisation, spawn square, the robot's geometry) is
+        refused with a one-line ValueError naming the flag: that needs a new ``LocalNavEnv``."""
+        if not isinstance(cfg, LocalNavEnvCfg):
+            raise TypeError(f"cfg: expected LocalNavEnvCfg, got {type(cfg).__name__}")
+        for flag, old, new in changed_fixed_fields(self.cfg, cfg, "env."):
+            bad(flag, new, f"{old!r} on a built env (it is fixed when the env is built: build a new LocalNavEnv)")
+        self.cfg = cfg
+        self.robot = Solo12(cfg.robot)  # same URDF and joints (FIXED); gains and clamps follow the config
+        with wp.ScopedDevice(self.wp_device):
+            self._write_params()
+
+    def _write_params(self):
+        """Write the config's scalars to the device (host -> device copies on the env's stream, between steps)."""
+        cfg, rc = self.cfg, self.cfg.robot
+        rp = krewards.RewardParams()
+        rp.sigma_action_rate = cfg.sigma_action_rate
+        rp.sigma_contact = cfg.sigma_contact
+        rp.sigma_foot_force = cfg.sigma_foot_force
+        rp.sigma_gravity = cfg.sigma_gravity
+        rp.sigma_torque = cfg.sigma_torque
+        rp.sigma_stall = cfg.sigma_stall
+        rp.sigma_joint_default = cfg.sigma_joint_default
+        rp.joint_default_cap = cfg.joint_default_cap
+        rp.stall_speed = cfg.stall_speed
+        rp.reach_radius = cfg.reach_radius
+        rp.contact_threshold = cfg.contact_threshold
+        rp.weight = self.sim.robot_mass * 9.81
+        rp.task_window = int(round(cfg.task_window_s / self.step_dt))
+        self._reward_params.assign([rp])
+        sp = kresets.ResetParams()
+        sp.spawn_xy = cfg.spawn_xy
+        sp.spawn_height = rc.spawn_height
+        sp.joint_pos_noise = cfg.joint_pos_noise
+        sp.joint_vel_noise = cfg.joint_vel_noise
+        sp.target_radius_min, sp.target_radius_max = cfg.target_radius
+        sp.target_height = cfg.target_height
+        sp.min_base_height = cfg.min_base_height
+        sp.max_base_speed = cfg.max_base_speed
+        sp.curriculum = int(cfg.curriculum)
+        sp.curriculum_up_distance = cfg.reach_radius
+        sp.curriculum_down_distance = CURRICULUM_DOWN_DISTANCE
+        sp.push_interval = int(round(cfg.push_interval_s / self.step_dt)) if cfg.push_interval_s > 0 else 0
+        sp.push_lin_vel = cfg.push_lin_vel
+        sp.push_ang_vel = cfg.push_ang_vel
+        self._reset_params.assign([sp])
+        op = kobs.ObsParams()
+        on = cfg.observation_noise
+        op.noise_lin_vel = cfg.noise_lin_vel if on else 0.0
+        op.noise_ang_vel = cfg.noise_ang_vel if on else 0.0
+        op.noise_joint_pos = cfg.noise_joint_pos if on else 0.0
+        op.noise_joint_vel = cfg.noise_joint_vel if on else 0.0
+        op.noise_gravity = cfg.noise_gravity if on else 0.0
+        op.noise_heights = cfg.noise_heights if on else 0.0
+        op.noise_command = cfg.noise_command if on else 0.0
+        op.obs_clip = cfg.obs_clip
+        self._obs_params.assign([op])
+        cp = kcontrol.ControlParams()
+        cp.action_scale = rc.action_scale
+        cp.action_clip = cfg.action_clip
+        cp.kp = rc.kp
+        cp.kd = rc.kd
+        cp.torque_limit = rc.torque_limit
+        cp.delay_substeps = rc.actuator_delay_substeps
+        self._control_params.assign([cp])
+        self._target_clamp.assign(np.array(self.robot.target_clamp, np.float32))
 
     # ------------------------------------------------------------------ kernels
     def _q2(self):
@@ -495,9 +320,8 @@ class LocalNavEnv:
                 self._target_yaw,
                 self._episode_step,
                 self.max_episode_length,
-                self._noise,
+                self._obs_params,
                 self._seed,
-                self.cfg.obs_clip,
             ],
             outputs=[self._obs],
         )
@@ -509,33 +333,27 @@ class LocalNavEnv:
                 q2,
                 self._scan_offsets,
                 self._z_top,
-                self._noise,
+                self._obs_params,
                 self._seed,
-                self.cfg.obs_clip,
             ],
             outputs=[self._obs],
         )
 
     def _step_launches(self):
         """Everything one policy step does, as launches only (recorded once into a CUDA graph on GPUs)."""
-        cfg, N, rc = self.cfg, self.num_envs, self.cfg.robot
+        # Only FIXED fields of the config are read here (decimation, features); every other scalar comes from the
+        # parameter structs in device memory, so a recorded graph holds no value that set_cfg could change.
+        cfg, N = self.cfg, self.num_envs
         wp.launch(
             kcontrol.action_kernel,
             dim=(N, 12),
-            inputs=[
-                self._actions_in,
-                self._default_q,
-                self._target_clamp,
-                rc.action_scale,
-                cfg.action_clip,
-            ],
+            inputs=[self._actions_in, self._default_q, self._target_clamp, self._control_params],
             outputs=[self._target_prev, self._target_curr, self._actions],
         )
-        push_interval = int(round(cfg.push_interval_s / self.step_dt)) if cfg.push_interval_s > 0 else 0
         wp.launch(
             kresets.push_kernel,
             dim=N,
-            inputs=[self._episode_step, push_interval, self._seed, self._reset_params],
+            inputs=[self._episode_step, self._seed, self._reset_params],
             outputs=[self._qd2()],
         )
         self._torque_sq.zero_()
@@ -549,10 +367,7 @@ class LocalNavEnv:
                     self._target_prev,
                     self._target_curr,
                     s,
-                    rc.actuator_delay_substeps,
-                    rc.kp,
-                    rc.kd,
-                    rc.torque_limit,
+                    self._control_params,
                 ],
                 outputs=[self.sim.control.joint_f.reshape((N, -1)), self._torque_sq],
             )
@@ -574,7 +389,6 @@ class LocalNavEnv:
             outputs=[
                 self._episode_step,
                 self._valid,
-                self._terminated,
                 self._time_outs,
                 self._nonfinite,
                 self._dones,
@@ -596,7 +410,6 @@ class LocalNavEnv:
                 self._target_yaw,
                 self._episode_step,
                 self.max_episode_length,
-                int(round(cfg.task_window_s / self.step_dt)),
                 self._reward_params,
                 self._valid,
             ],
@@ -618,7 +431,6 @@ class LocalNavEnv:
                 self._target_distance,
                 self.terrain.rows,
                 self._reset_params,
-                int(cfg.curriculum),
             ],
             outputs=[self._env_row],
         )

@@ -1,8 +1,9 @@
 """Solo12: the robot description (URDF, joints, default pose, colliders, PD gains).
 
-The URDF comes from the installed ``example-robot-data`` package (never a copied file). yourdfpy reads it for the
-facts the rest of the framework needs (joint order, link names, visual meshes for the viewer); Newton loads it
-for simulation, with the STL collision meshes replaced by primitives as SPEC.md prescribes.
+The URDF comes from the installed ``example-robot-data`` package (never a copied file). Newton loads it for
+simulation, with the STL collision meshes replaced by primitives as SPEC.md prescribes (``Solo12.colliders``);
+yourdfpy parses it for its joints (``Solo12.urdf``), the viewer for its visual meshes
+(``dominic_newton.viz.recording.load_robot_visuals``).
 """
 
 from __future__ import annotations
@@ -11,7 +12,9 @@ import math
 import pathlib
 import sys
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Annotated, Literal
+
+from .config import FIXED, Check, bad, check_fields
 
 __all__ = ["SOLO12_URDF_RELPATH", "Collider", "Solo12", "Solo12Cfg", "find_solo12_urdf"]
 
@@ -36,60 +39,55 @@ def find_solo12_urdf() -> pathlib.Path:
     )
 
 
-@dataclass(kw_only=True)
-class Solo12Cfg:
-    """Physical parameters of Solo12 (SPEC.md, "Task")."""
+POSITIVE = Check(gt=0.0)
 
-    urdf: str | None = None
+
+@dataclass(frozen=True, kw_only=True)
+class Solo12Cfg:
+    """Physical parameters of Solo12 (SPEC.md, "Task"); the ``--env.robot.*`` flags of ``train_solo.py``."""
+
+    urdf: Annotated[str | None, FIXED] = None
     """Path of solo12.urdf; None finds it in the installed example-robot-data package."""
-    kp: float = 2.5
+    kp: Annotated[float, POSITIVE] = 2.5
     """PD stiffness [N m / rad]."""
-    kd: float = 0.1
+    kd: Annotated[float, POSITIVE] = 0.1
     """PD damping [N m s / rad]."""
-    torque_limit: float = 2.5
+    torque_limit: Annotated[float, POSITIVE] = 2.5
     """Symmetric joint torque limit [N m]."""
-    action_scale: float = 0.25
+    action_scale: Annotated[float, POSITIVE] = 0.25
     """Joint target = default pose + action_scale * action [rad]."""
-    actuator_delay_substeps: int = 3
+    actuator_delay_substeps: Annotated[int, Check(ge=0, le=16)] = 3
     """Actuator delay in physics substeps (3 x 5 ms = 15 ms); at most the decimation."""
-    armature: float = 0.01
+    armature: Annotated[float, Check(ge=0.0, le=10.0), FIXED] = 0.01
     """Joint armature [kg m^2] (rotor inertia), keeps the light legs numerically stiff-safe."""
-    hip_clamp: float = 0.9
+    hip_clamp: Annotated[float, Check(gt=0.0, le=2 * math.pi)] = 0.9
     """|HAA target| limit [rad]."""
-    thigh_clamp: float = math.pi / 2
+    thigh_clamp: Annotated[float, Check(gt=0.0, le=2 * math.pi)] = math.pi / 2
     """|HFE target| limit [rad]."""
-    knee_clamp: float = math.pi
+    knee_clamp: Annotated[float, Check(gt=0.0, le=2 * math.pi)] = math.pi
     """|KFE target| limit [rad]."""
-    spawn_height: float = 0.4
-    """Base height above the terrain at spawn [m]."""
-    base_box: tuple[float, float, float] = (0.45, 0.10, 0.04)
+    spawn_height: Annotated[float, POSITIVE] = 0.4
+    """Base height above the terrain at spawn [m] (training resets and evaluation placements)."""
+    base_box: Annotated[tuple[float, float, float], Check(gt=0.0, le=2.0), FIXED] = (0.45, 0.10, 0.04)
     """Base collider extents [m]."""
-    foot_radius: float = 0.0175
+    foot_radius: Annotated[float, POSITIVE, FIXED] = 0.0175
     """Foot sphere radius [m]."""
-    foot_offset_z: float = -0.16
+    foot_offset_z: Annotated[float, Check(ge=-1.0, le=1.0), FIXED] = -0.16
     """Foot sphere centre below the knee, in the lower-leg frame [m]."""
-    leg_capsule_radius: float = 0.012
+    leg_capsule_radius: Annotated[float, POSITIVE, FIXED] = 0.012
     """Radius of the thigh and shank capsules [m] (their contacts are penalised)."""
-    contact_gap: float = 0.02
+    contact_gap: Annotated[float, Check(gt=0.0, le=0.2), FIXED] = 0.02
     """Contact detection distance [m] of every collider and of the terrain, in (0, 0.2]: shape pairs closer than this
     become (speculative) contacts for the solver. Newton's default, 0.1 m, doubles the collision work with the
     capsules' and the base's speculative contacts (H100, 4096 worlds: 322 ms against 162 ms of collision kernels per
     48-step rollout, docs/performance.md); 2 cm still covers 4 m/s of approach within one 5 ms substep."""
 
     def __post_init__(self):
-        for name in ("kp", "kd", "torque_limit", "action_scale", "spawn_height", "foot_radius", "leg_capsule_radius"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"Solo12Cfg.{name}={value!r}: must be a finite number > 0")
-        gap = self.contact_gap
-        if not (isinstance(gap, (int, float)) and math.isfinite(gap) and 0.0 < gap <= 0.2):
-            raise ValueError(f"Solo12Cfg.contact_gap={gap!r}: must be a number in (0, 0.2] [m]")
-        if not (isinstance(self.actuator_delay_substeps, int) and 0 <= self.actuator_delay_substeps <= 16):
-            raise ValueError(
-                f"Solo12Cfg.actuator_delay_substeps={self.actuator_delay_substeps!r}: must be an integer in [0, 16]"
-            )
+        check_fields(self, "env.robot.")
+
+    def _check_relations(self, prefix: str) -> None:
         if self.urdf is not None and not pathlib.Path(self.urdf).is_file():
-            raise ValueError(f"Solo12Cfg.urdf={self.urdf!r}: no such file (pass a solo12.urdf path or None)")
+            bad(f"{prefix}urdf", self.urdf, "an existing solo12.urdf file, or None (the installed example-robot-data)")
 
 
 def default_joint_angle(joint_name: str) -> float:
@@ -115,7 +113,7 @@ class Collider:
 
 @dataclass
 class Solo12:
-    """What the framework knows of Solo12, read from its URDF with yourdfpy.
+    """What the framework knows of Solo12: its URDF, joint order, default pose and target clamps.
 
     Attributes:
         cfg: the physical parameters.
@@ -123,7 +121,6 @@ class Solo12:
         joint_names: the 12 actuated joints, leg-major (FL, FR, HL, HR) and HAA, HFE, KFE within a leg.
         default_q: default joint angles [rad], same order.
         target_clamp: |target| limit per joint [rad], same order.
-        foot_links: the four lower-leg links that carry the foot spheres.
     """
 
     cfg: Solo12Cfg = field(default_factory=Solo12Cfg)
@@ -131,7 +128,6 @@ class Solo12:
     joint_names: list[str] = field(init=False)
     default_q: list[float] = field(init=False)
     target_clamp: list[float] = field(init=False)
-    foot_links: list[str] = field(init=False)
 
     def __post_init__(self):
         self.urdf_path = pathlib.Path(self.cfg.urdf) if self.cfg.urdf else find_solo12_urdf()
@@ -139,12 +135,11 @@ class Solo12:
         self.default_q = [default_joint_angle(n) for n in self.joint_names]
         clamp = {"HAA": self.cfg.hip_clamp, "HFE": self.cfg.thigh_clamp, "KFE": self.cfg.knee_clamp}
         self.target_clamp = [clamp[n.split("_")[1]] for n in self.joint_names]
-        self.foot_links = [f"{leg}_LOWER_LEG" for leg in LEGS]
         self._urdf = None
 
     @property
     def urdf(self):
-        """The yourdfpy model (parsed lazily; meshes are loaded only when the viewer asks for them)."""
+        """The yourdfpy model (parsed lazily, without meshes; its joints are checked against Solo12's 12)."""
         if self._urdf is None:
             import yourdfpy
 
@@ -205,14 +200,3 @@ class Solo12:
             share = self.urdf_path.parents[3]
             return str(share / fname[len("package://") :])
         return str(self.urdf_path.parent / fname)
-
-    def visual_meshes(self) -> dict[str, list[tuple[str, list[list[float]]]]]:
-        """Visual meshes per link: link name -> [(mesh file path, 4x4 origin in the link frame)]."""
-        out: dict[str, list[tuple[str, list[list[float]]]]] = {}
-        for link in self.urdf.robot.links:
-            for visual in link.visuals:
-                if visual.geometry is None or visual.geometry.mesh is None:
-                    continue
-                origin = visual.origin.tolist() if visual.origin is not None else None
-                out.setdefault(link.name, []).append((self._mesh_path(visual.geometry.mesh.filename), origin))
-        return out

@@ -5,13 +5,24 @@ import warp as wp
 from .common import BASE_COORDS, BASE_DOFS, NUM_JOINTS
 
 
+@wp.struct
+class ControlParams:
+    """What the control kernels read from the config (``Solo12Cfg`` and ``LocalNavEnvCfg.action_clip``)."""
+
+    action_scale: float  # joint target = default + action_scale * action [rad]
+    action_clip: float  # actions are clipped to +- this before scaling
+    kp: float  # PD stiffness [N m / rad]
+    kd: float  # PD damping [N m s / rad]
+    torque_limit: float  # |tau| limit [N m]
+    delay_substeps: int  # actuator delay in physics substeps
+
+
 @wp.kernel
 def action_kernel(
     actions: wp.array2d[float],
     default_q: wp.array[float],
     target_clamp: wp.array[float],
-    action_scale: float,
-    action_clip: float,
+    params: wp.array[ControlParams],
     # in/out
     target_prev: wp.array2d[float],
     target_curr: wp.array2d[float],
@@ -19,15 +30,16 @@ def action_kernel(
 ):
     """q_target = clamp(q0 + scale * a); the previous target stays in ``target_prev`` for the delay."""
     w, j = wp.tid()
+    p = params[0]
     a = actions[w, j]
     # a non-finite action (a diverged policy) holds the default pose instead of saturating a joint
     if not wp.isfinite(a):
         a = 0.0
-    a = wp.clamp(a, -action_clip, action_clip)
+    a = wp.clamp(a, -p.action_clip, p.action_clip)
     actions_clipped[w, j] = a
     lim = target_clamp[j]
     target_prev[w, j] = target_curr[w, j]
-    target_curr[w, j] = wp.clamp(default_q[j] + action_scale * a, -lim, lim)
+    target_curr[w, j] = wp.clamp(default_q[j] + p.action_scale * a, -lim, lim)
 
 
 @wp.kernel
@@ -37,10 +49,7 @@ def pd_torque_kernel(
     target_prev: wp.array2d[float],
     target_curr: wp.array2d[float],
     substep: int,
-    delay_substeps: int,
-    kp: float,
-    kd: float,
-    torque_limit: float,
+    params: wp.array[ControlParams],
     # out
     joint_f: wp.array2d[float],
     torque_sq_sum: wp.array[float],
@@ -52,16 +61,17 @@ def pd_torque_kernel(
     (the regulariser's torque term).
     """
     w, j = wp.tid()
+    p = params[0]
     q_star = target_curr[w, j]
-    if substep < delay_substeps:
+    if substep < p.delay_substeps:
         q_star = target_prev[w, j]
     q = joint_q[w, BASE_COORDS + j]
     qd = joint_qd[w, BASE_DOFS + j]
-    tau = wp.clamp(kp * (q_star - q) - kd * qd, -torque_limit, torque_limit)
+    tau = wp.clamp(p.kp * (q_star - q) - p.kd * qd, -p.torque_limit, p.torque_limit)
     if not wp.isfinite(tau):
         tau = 0.0
     joint_f[w, BASE_DOFS + j] = tau
     wp.atomic_add(torque_sq_sum, w, tau * tau)
 
 
-__all__ = ["NUM_JOINTS", "action_kernel", "pd_torque_kernel"]
+__all__ = ["NUM_JOINTS", "ControlParams", "action_kernel", "pd_torque_kernel"]

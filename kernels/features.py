@@ -8,10 +8,13 @@
 
 import warp as wp
 
+from dominic_newton.env_cfg import FEATURE_KINDS
+
 from .common import BASE_COORDS, NUM_JOINTS, base_quat
 
-FEATURE_DIMS = {"velocity_direction": 3, "velocity_joints": 15}
-FEATURE_IDS = {"velocity_direction": 0, "velocity_joints": 1}
+FEATURE_DIMS = dict(zip(FEATURE_KINDS, (3, 15), strict=True))
+"""Dimension d of each feature map (the kernel's ``kind`` is the map's index in ``FEATURE_KINDS``)."""
+FEATURE_IDS = {kind: i for i, kind in enumerate(FEATURE_KINDS)}
 MIN_SPEED = 0.05
 
 

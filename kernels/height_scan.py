@@ -21,8 +21,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-OFF_TERRAIN_HEIGHT = 0.0
-"""Height [m] reported where the downward ray misses the terrain mesh (same as ``terrains.OFF_TERRAIN_HEIGHT``)."""
+from dominic_newton.terrains.grid import OFF_TERRAIN_HEIGHT
 
 RAY_MAX_T = 1.0e4
 """Longest ray [m]: any terrain below ``z_top`` is hit."""

@@ -11,7 +11,7 @@ Layout of ``obs [N, 171]``:
     166:169 target position in the base yaw frame     noise command
     169     yaw error wrap(target yaw - yaw)          noise command
     170     remaining time (T - t) / T
-Everything is clipped to +-clip. Noise is U[-scale, scale] per channel, drawn from ``wp.rand_init(seed[0], .)``
+Everything is clipped to +-obs_clip. Noise is U[-scale, scale] per channel, drawn from ``wp.rand_init(seed[0], .)``
 with a seed that ``advance_seed_kernel`` moves on every step (graph-replayable).
 """
 
@@ -39,15 +39,20 @@ OBS_SLICES = {
     "remaining_time": (TARGET_START + 4, TARGET_START + 5),
 }
 
-# indices into the noise-scale array
-N_LIN_VEL = 0
-N_ANG_VEL = 1
-N_JOINT_POS = 2
-N_JOINT_VEL = 3
-N_GRAVITY = 4
-N_HEIGHTS = 5
-N_COMMAND = 6
-NOISE_COUNT = 7
+
+@wp.struct
+class ObsParams:
+    """What the observation kernels read from the config: noise half-widths (0 without observation noise) and the
+    clip (``LocalNavEnvCfg`` fields of the same names)."""
+
+    noise_lin_vel: float
+    noise_ang_vel: float
+    noise_joint_pos: float
+    noise_joint_vel: float
+    noise_gravity: float
+    noise_heights: float
+    noise_command: float
+    obs_clip: float
 
 
 @wp.func
@@ -76,14 +81,15 @@ def observation_kernel(
     target_yaw: wp.array[float],
     episode_step: wp.array[wp.int32],
     max_episode_length: int,
-    noise: wp.array[float],
+    params: wp.array[ObsParams],
     seed: wp.array[wp.int32],
-    clip: float,
     # out
     obs: wp.array2d[float],
 ):
     """Every observation entry of world ``w`` except the height scan."""
     w = wp.tid()
+    n = params[0]
+    clip = n.obs_clip
     base = w * OBS_DIM
     s = seed[0]
     q = base_quat(joint_q, w)
@@ -92,22 +98,22 @@ def observation_kernel(
     w_b = wp.quat_rotate_inv(q, wp.vec3(joint_qd[w, 3], joint_qd[w, 4], joint_qd[w, 5]))
     g_b = wp.quat_rotate_inv(q, wp.vec3(0.0, 0.0, -1.0))
     for k in range(3):
-        obs[w, k] = clipped(noisy(v_b[k], noise[N_LIN_VEL], wp.rand_init(s, base + k)), clip)
-        obs[w, 3 + k] = clipped(noisy(w_b[k], noise[N_ANG_VEL], wp.rand_init(s, base + 3 + k)), clip)
-        obs[w, 30 + k] = clipped(noisy(g_b[k], noise[N_GRAVITY], wp.rand_init(s, base + 30 + k)), clip)
+        obs[w, k] = clipped(noisy(v_b[k], n.noise_lin_vel, wp.rand_init(s, base + k)), clip)
+        obs[w, 3 + k] = clipped(noisy(w_b[k], n.noise_ang_vel, wp.rand_init(s, base + 3 + k)), clip)
+        obs[w, 30 + k] = clipped(noisy(g_b[k], n.noise_gravity, wp.rand_init(s, base + 30 + k)), clip)
     for j in range(NUM_JOINTS):
         dq = joint_q[w, BASE_COORDS + j] - default_q[j]
-        obs[w, 6 + j] = clipped(noisy(dq, noise[N_JOINT_POS], wp.rand_init(s, base + 6 + j)), clip)
+        obs[w, 6 + j] = clipped(noisy(dq, n.noise_joint_pos, wp.rand_init(s, base + 6 + j)), clip)
         qd = joint_qd[w, BASE_DOFS + j]
-        obs[w, 18 + j] = clipped(noisy(qd, noise[N_JOINT_VEL], wp.rand_init(s, base + 18 + j)), clip)
+        obs[w, 18 + j] = clipped(noisy(qd, n.noise_joint_vel, wp.rand_init(s, base + 18 + j)), clip)
         obs[w, ACTIONS_START + j] = clipped(last_actions[w, j], clip)
     yaw = yaw_of(q)
     x_b = yaw_frame(target_pos_w[w] - p, yaw)
     for k in range(3):
         c = TARGET_START + k
-        obs[w, c] = clipped(noisy(x_b[k], noise[N_COMMAND], wp.rand_init(s, base + c)), clip)
+        obs[w, c] = clipped(noisy(x_b[k], n.noise_command, wp.rand_init(s, base + c)), clip)
     c = TARGET_START + 3
-    obs[w, c] = clipped(noisy(wrap_to_pi(target_yaw[w] - yaw), noise[N_COMMAND], wp.rand_init(s, base + c)), clip)
+    obs[w, c] = clipped(noisy(wrap_to_pi(target_yaw[w] - yaw), n.noise_command, wp.rand_init(s, base + c)), clip)
     T = float(max_episode_length)
     obs[w, TARGET_START + 4] = (T - float(episode_step[w])) / T
 
@@ -118,18 +124,18 @@ def scan_kernel(
     joint_q: wp.array2d[float],
     offsets_b: wp.array[wp.vec2],
     z_top: float,
-    noise: wp.array[float],
+    params: wp.array[ObsParams],
     seed: wp.array[wp.int32],
-    clip: float,
     # out
     obs: wp.array2d[float],
 ):
     """Launch (N, 121): obs[w, 33 + k] = terrain height at scan point k - base height (+ noise)."""
     w, k = wp.tid()
+    n = params[0]
     q = base_quat(joint_q, w)
     h = scan_point_height(mesh_id, base_pos(joint_q, w), yaw_of(q), offsets_b[k], z_top)
     c = SCAN_START + k
-    obs[w, c] = clipped(noisy(h, noise[N_HEIGHTS], wp.rand_init(seed[0], w * OBS_DIM + c)), clip)
+    obs[w, c] = clipped(noisy(h, n.noise_heights, wp.rand_init(seed[0], w * OBS_DIM + c)), n.obs_clip)
 
 
-__all__ = ["NOISE_COUNT", "OBS_DIM", "OBS_SLICES", "advance_seed_kernel", "observation_kernel", "scan_kernel"]
+__all__ = ["OBS_DIM", "ObsParams", "OBS_SLICES", "advance_seed_kernel", "observation_kernel", "scan_kernel"]

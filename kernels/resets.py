@@ -10,21 +10,26 @@ from dominic_newton.kernels.height_scan import terrain_height
 
 from .common import BASE_COORDS, BASE_DOFS, NUM_JOINTS, base_pos
 
-# indices into the reset-parameter array
-R_SPAWN_XY = 0  # +- half-width of the spawn square around the tile centre [m]
-R_SPAWN_HEIGHT = 1  # base height above the terrain at spawn [m]
-R_JOINT_POS = 2  # +- joint angle noise [rad]
-R_JOINT_VEL = 3  # +- joint velocity noise [rad/s]
-R_TARGET_MIN = 4  # target ring inner radius [m]
-R_TARGET_MAX = 5  # target ring outer radius [m]
-R_TARGET_HEIGHT = 6  # target height above the terrain [m] (the nominal base height)
-R_MIN_HEIGHT = 7  # termination: base lower than terrain + this [m]
-R_UP_DISTANCE = 8  # curriculum: final distance below this moves a row up [m]
-R_DOWN_DISTANCE = 9  # curriculum: final distance above this moves a row down [m]
-R_MAX_SPEED = 10  # blow-up: base speed above this [m/s] counts as a non-finite state
-R_PUSH_LIN = 11  # +- push on the planar base velocity [m/s]
-R_PUSH_ANG = 12  # +- push on the base angular velocity [rad/s]
-RESET_PARAM_COUNT = 13
+
+@wp.struct
+class ResetParams:
+    """What the reset, termination, curriculum and push kernels read from the config (``LocalNavEnvCfg``; SI units)."""
+
+    spawn_xy: float  # +- half-width of the spawn square around the tile centre [m]
+    spawn_height: float  # base height above the terrain at spawn [m]
+    joint_pos_noise: float  # +- joint angle noise [rad]
+    joint_vel_noise: float  # +- joint velocity noise [rad/s]
+    target_radius_min: float  # target ring inner radius [m]
+    target_radius_max: float  # target ring outer radius [m]
+    target_height: float  # target height above the terrain [m] (the nominal base height)
+    min_base_height: float  # termination: base lower than terrain + this [m]
+    max_base_speed: float  # blow-up: base speed above this [m/s] counts as a non-finite state
+    curriculum: int  # 1: move rows at episode ends, 0: keep them
+    curriculum_up_distance: float  # final distance below this moves a row up [m] (the reach radius)
+    curriculum_down_distance: float  # final distance above this moves a row down [m]
+    push_interval: int  # policy steps between pushes; 0: no pushes
+    push_lin_vel: float  # +- push on the planar base velocity [m/s]
+    push_ang_vel: float  # +- push on the base angular velocity [rad/s]
 
 
 @wp.kernel
@@ -36,18 +41,17 @@ def termination_kernel(
     bounds_lo: wp.vec2,
     bounds_hi: wp.vec2,
     max_episode_length: int,
-    params: wp.array[float],
+    params: wp.array[ResetParams],
     # in/out
     episode_step: wp.array[wp.int32],
     # out
     valid: wp.array[wp.bool],
-    terminated: wp.array[wp.bool],
     time_outs: wp.array[wp.bool],
     nonfinite: wp.array[wp.bool],
     dones: wp.array[wp.bool],
 ):
     """Advance the episode clock and decide who ends: a fall (base below terrain + 0.1 m), a time-out (300 steps)
-    or a physics blow-up (non-finite state, a base faster than ``R_MAX_SPEED`` or outside the terrain's bounds)."""
+    or a physics blow-up (non-finite state, a base faster than ``max_base_speed`` or outside the terrain's bounds)."""
     w = wp.tid()
     episode_step[w] = episode_step[w] + 1
     ok = bool(True)
@@ -58,20 +62,20 @@ def termination_kernel(
         if not wp.isfinite(joint_qd[w, k]):
             ok = False
     fell = bool(False)
+    p = params[0]
     if ok:
-        p = base_pos(joint_q, w)
+        pos = base_pos(joint_q, w)
         speed = wp.length(wp.vec3(joint_qd[w, 0], joint_qd[w, 1], joint_qd[w, 2]))
-        if speed > params[R_MAX_SPEED]:
+        if speed > p.max_base_speed:
             ok = False
-        if p[0] < bounds_lo[0] or p[1] < bounds_lo[1] or p[0] > bounds_hi[0] or p[1] > bounds_hi[1]:
+        if pos[0] < bounds_lo[0] or pos[1] < bounds_lo[1] or pos[0] > bounds_hi[0] or pos[1] > bounds_hi[1]:
             ok = False
         if ok:
-            ground = terrain_height(mesh_id, p[0], p[1], z_top)
-            fell = p[2] < ground + params[R_MIN_HEIGHT]
+            ground = terrain_height(mesh_id, pos[0], pos[1], z_top)
+            fell = pos[2] < ground + p.min_base_height
     out = episode_step[w] >= max_episode_length
     valid[w] = ok
     nonfinite[w] = not ok
-    terminated[w] = fell or (not ok)
     time_outs[w] = out and ok and (not fell)
     dones[w] = fell or out or (not ok)
 
@@ -82,20 +86,21 @@ def curriculum_kernel(
     valid: wp.array[wp.bool],
     target_distance: wp.array[float],
     rows: int,
-    params: wp.array[float],
-    enabled: int,
+    params: wp.array[ResetParams],
     # in/out
     env_row: wp.array[wp.int32],
 ):
-    """Up one difficulty row when the episode ends within 0.25 m of the target, down when farther than 2 m."""
+    """Up one difficulty row when the episode ends within the reach radius of the target, down when farther than
+    ``curriculum_down_distance``."""
     w = wp.tid()
-    if enabled == 0 or not dones[w] or not valid[w]:
+    p = params[0]
+    if p.curriculum == 0 or not dones[w] or not valid[w]:
         return
     d = target_distance[w]
     r = env_row[w]
-    if d < params[R_UP_DISTANCE]:
+    if d < p.curriculum_up_distance:
         r = r + 1
-    elif d > params[R_DOWN_DISTANCE]:
+    elif d > p.curriculum_down_distance:
         r = r - 1
     env_row[w] = wp.clamp(r, 0, rows - 1)
 
@@ -138,7 +143,7 @@ def reset_kernel(
     env_row: wp.array[wp.int32],
     env_col: wp.array[wp.int32],
     default_q: wp.array[float],
-    params: wp.array[float],
+    params: wp.array[ResetParams],
     random_episode_start: int,
     max_episode_length: int,
     # out (only masked worlds are written)
@@ -152,27 +157,29 @@ def reset_kernel(
     target_curr: wp.array2d[float],
 ):
     """Spawn world ``w`` afresh on its tile: xy +-2 m around the tile centre, random yaw, 0.4 m above the terrain,
-    joints default +-0.5 rad at +-0.5 rad/s, the target on a 1-4 m ring at a uniform direction and yaw."""
+    joints default +-0.5 rad at +-0.5 rad/s, the target on a 1-4 m ring at a uniform direction and yaw (SPEC.md's
+    values, the defaults of ``ResetParams``' config fields)."""
     w = wp.tid()
     if not mask[w]:
         return
+    p = params[0]
     state = wp.rand_init(seed[0] * 7919 + salt, w)
     origin = tile_origins[env_row[w], env_col[w]]
-    xy = params[R_SPAWN_XY]
+    xy = p.spawn_xy
     x = origin[0] + xy * (2.0 * wp.randf(state) - 1.0)
     y = origin[1] + xy * (2.0 * wp.randf(state) - 1.0)
     yaw = wp.pi * (2.0 * wp.randf(state) - 1.0)
-    z = terrain_height(mesh_id, x, y, z_top) + params[R_SPAWN_HEIGHT]
+    z = terrain_height(mesh_id, x, y, z_top) + p.spawn_height
     place_base(joint_q, joint_qd, w, wp.vec3(x, y, z), yaw)
     for j in range(NUM_JOINTS):
-        joint_q[w, BASE_COORDS + j] = default_q[j] + params[R_JOINT_POS] * (2.0 * wp.randf(state) - 1.0)
-        joint_qd[w, BASE_DOFS + j] = params[R_JOINT_VEL] * (2.0 * wp.randf(state) - 1.0)
+        joint_q[w, BASE_COORDS + j] = default_q[j] + p.joint_pos_noise * (2.0 * wp.randf(state) - 1.0)
+        joint_qd[w, BASE_DOFS + j] = p.joint_vel_noise * (2.0 * wp.randf(state) - 1.0)
         clear_action_history(default_q, w, j, last_actions, target_prev, target_curr)
-    r = params[R_TARGET_MIN] + (params[R_TARGET_MAX] - params[R_TARGET_MIN]) * wp.randf(state)
+    r = p.target_radius_min + (p.target_radius_max - p.target_radius_min) * wp.randf(state)
     heading = wp.pi * (2.0 * wp.randf(state) - 1.0)
     tx = x + r * wp.cos(heading)
     ty = y + r * wp.sin(heading)
-    target_pos_w[w] = wp.vec3(tx, ty, terrain_height(mesh_id, tx, ty, z_top) + params[R_TARGET_HEIGHT])
+    target_pos_w[w] = wp.vec3(tx, ty, terrain_height(mesh_id, tx, ty, z_top) + p.target_height)
     target_yaw[w] = wp.pi * (2.0 * wp.randf(state) - 1.0)
     start = int(0)
     if random_episode_start != 0:
@@ -213,36 +220,30 @@ def place_kernel(
 @wp.kernel
 def push_kernel(
     episode_step: wp.array[wp.int32],
-    interval: int,
     seed: wp.array[wp.int32],
-    params: wp.array[float],
+    params: wp.array[ResetParams],
     # in/out
     joint_qd: wp.array2d[float],
 ):
-    """Every ``interval`` policy steps of its episode a world's base gets a random velocity kick (SPEC: every 2 s,
+    """Every ``push_interval`` policy steps of its episode a world's base gets a random velocity kick (SPEC: every 2 s,
     up to 0.5 m/s planar and 0.5 rad/s angular)."""
     w = wp.tid()
+    p = params[0]
     t = episode_step[w]
+    interval = p.push_interval
     if interval <= 0 or t == 0 or t % interval != 0:
         return
     state = wp.rand_init(seed[0] * 104729 + 17, w)
-    lin = params[R_PUSH_LIN]
-    ang = params[R_PUSH_ANG]
+    lin = p.push_lin_vel
+    ang = p.push_ang_vel
     joint_qd[w, 0] = joint_qd[w, 0] + lin * (2.0 * wp.randf(state) - 1.0)
     joint_qd[w, 1] = joint_qd[w, 1] + lin * (2.0 * wp.randf(state) - 1.0)
     for k in range(3):
         joint_qd[w, 3 + k] = joint_qd[w, 3 + k] + ang * (2.0 * wp.randf(state) - 1.0)
 
 
-@wp.kernel
-def copy_flagged_kernel(src: wp.array[wp.bool], dst: wp.array[wp.bool]):
-    w = wp.tid()
-    dst[w] = src[w]
-
-
 __all__ = [
-    "RESET_PARAM_COUNT",
-    "copy_flagged_kernel",
+    "ResetParams",
     "curriculum_kernel",
     "place_kernel",
     "push_kernel",

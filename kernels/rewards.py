@@ -1,8 +1,9 @@
 """The three reward groups of the paper (eqs. task-reward ... sacrifiable-reward), one fused kernel.
 
 Every term is a ``@wp.func``; ``reward_kernel`` writes all terms of all worlds ``terms [N, TERM_COUNT]`` and the three
-groups ``groups [N, 3]`` (task, regulariser, style). Sigmas and thresholds live in a device array (``params``, indexed
-by the ``P_*`` constants) so that retuning a reward needs no recompilation.
+groups ``groups [N, 3]`` (task, regulariser, style). Sigmas and thresholds are the fields of one ``RewardParams`` struct
+in a device array (``params[0]``, read by name), so retuning a reward needs no recompilation and a recorded CUDA graph
+reads the new values.
 
 Task (sum), only in the last ``task_window`` policy steps (the last second):
     r_pos = 1 / (1 + |x*_b|),  r_yaw = 1 / (1 + |theta*_b|) * (|x*_b| <= 0.25)
@@ -37,20 +38,24 @@ TERM_NAMES = (
 TERM_COUNT = len(TERM_NAMES)
 GROUP_NAMES = ("task", "regularizer", "style")
 
-# indices into the params array
-P_SIGMA_ACTION_RATE = 0
-P_SIGMA_CONTACT = 1
-P_SIGMA_FOOT_FORCE = 2
-P_SIGMA_GRAVITY = 3
-P_SIGMA_TORQUE = 4
-P_SIGMA_STALL = 5
-P_SIGMA_JOINT_DEFAULT = 6
-P_JOINT_DEFAULT_CAP = 7
-P_STALL_SPEED = 8
-P_REACH_RADIUS = 9
-P_CONTACT_THRESHOLD = 10
-P_WEIGHT = 11  # m g [N] of the robot
-PARAM_COUNT = 12
+
+@wp.struct
+class RewardParams:
+    """What the reward kernel reads from the config (``LocalNavEnvCfg`` fields of the same names; SI units)."""
+
+    sigma_action_rate: float
+    sigma_contact: float
+    sigma_foot_force: float
+    sigma_gravity: float
+    sigma_torque: float
+    sigma_stall: float
+    sigma_joint_default: float
+    joint_default_cap: float
+    stall_speed: float
+    reach_radius: float
+    contact_threshold: float
+    weight: float  # m g [N] of the robot
+    task_window: int  # policy steps at the end of the episode with a task reward
 
 
 @wp.func
@@ -108,8 +113,7 @@ def reward_kernel(
     target_yaw: wp.array[float],
     episode_step: wp.array[wp.int32],
     max_episode_length: int,
-    task_window: int,
-    params: wp.array[float],
+    params: wp.array[RewardParams],
     valid: wp.array[wp.bool],
     # outputs
     terms: wp.array2d[float],
@@ -127,13 +131,14 @@ def reward_kernel(
         groups[w, 2] = 0.0
         target_distance[w] = 0.0
         return
-    reach = params[P_REACH_RADIUS]
+    p = params[0]
+    reach = p.reach_radius
     q = base_quat(joint_q, w)
-    p = base_pos(joint_q, w)
+    pos = base_pos(joint_q, w)
     yaw = yaw_of(q)
 
     # target in the base frame x*_b and yaw error theta*_b
-    to_target_w = target_pos_w[w] - p
+    to_target_w = target_pos_w[w] - pos
     dist = wp.length(to_target_w)
     target_distance[w] = dist
     yaw_err = wrap_to_pi(target_yaw[w] - yaw)
@@ -141,7 +146,7 @@ def reward_kernel(
     # task group: only in the last second of the episode
     r_pos = float(0.0)
     r_yaw = float(0.0)
-    if episode_step[w] > max_episode_length - task_window:
+    if episode_step[w] > max_episode_length - p.task_window:
         r_pos = position_reward(dist)
         r_yaw = yaw_reward(dist, yaw_err, reach)
 
@@ -153,7 +158,7 @@ def reward_kernel(
         da_sq += da * da
         dq = joint_q[w, BASE_COORDS + j] - default_q[j]
         dq_sq += dq * dq
-    r_action_rate = exp_sq(wp.sqrt(da_sq), params[P_SIGMA_ACTION_RATE])
+    r_action_rate = exp_sq(wp.sqrt(da_sq), p.sigma_action_rate)
 
     n_contact = float(0.0)
     foot_xy = float(0.0)
@@ -161,22 +166,22 @@ def reward_kernel(
         f = shape_force[w, k]
         if shape_is_foot[k] != 0:
             foot_xy += wp.sqrt(f[0] * f[0] + f[1] * f[1])
-        elif wp.length(f) > params[P_CONTACT_THRESHOLD]:
+        elif wp.length(f) > p.contact_threshold:
             n_contact += 1.0
-    r_contact = exp_sq(n_contact, params[P_SIGMA_CONTACT])
-    r_foot = exp_sq(foot_xy / params[P_WEIGHT], params[P_SIGMA_FOOT_FORCE])
+    r_contact = exp_sq(n_contact, p.sigma_contact)
+    r_foot = exp_sq(foot_xy / p.weight, p.sigma_foot_force)
 
     g_b = wp.quat_rotate_inv(q, wp.vec3(0.0, 0.0, -1.0))
-    r_gravity = exp_sq(wp.length(g_b - wp.vec3(0.0, 0.0, -1.0)), params[P_SIGMA_GRAVITY])
-    r_torque = exp_sq(torque_sq_sum[w], params[P_SIGMA_TORQUE])
+    r_gravity = exp_sq(wp.length(g_b - wp.vec3(0.0, 0.0, -1.0)), p.sigma_gravity)
+    r_torque = exp_sq(torque_sq_sum[w], p.sigma_torque)
 
     vx = joint_qd[w, 0]
     vy = joint_qd[w, 1]
     speed_xy = wp.sqrt(vx * vx + vy * vy)
-    r_stall = exp_sq(stall_value(speed_xy, dist, params[P_STALL_SPEED], reach), params[P_SIGMA_STALL])
+    r_stall = exp_sq(stall_value(speed_xy, dist, p.stall_speed, reach), p.sigma_stall)
 
     # style group
-    r_q = joint_default_reward(wp.sqrt(dq_sq), params[P_SIGMA_JOINT_DEFAULT], params[P_JOINT_DEFAULT_CAP])
+    r_q = joint_default_reward(wp.sqrt(dq_sq), p.sigma_joint_default, p.joint_default_cap)
     r_ft = float(1.0)
     r_mt = float(1.0)
     if dist > reach:
@@ -199,4 +204,4 @@ def reward_kernel(
     groups[w, 2] = r_q * r_ft * r_mt
 
 
-__all__ = ["GROUP_NAMES", "PARAM_COUNT", "TERM_COUNT", "TERM_NAMES", "reward_kernel"]
+__all__ = ["GROUP_NAMES", "TERM_COUNT", "TERM_NAMES", "RewardParams", "reward_kernel"]

@@ -1,7 +1,7 @@
 """Procedural trimesh terrains (pure NumPy + trimesh): tile generators, the tile grid and the curriculum rule."""
 
 from .config import TERRAIN_KINDS, TILE_KINDS, TerrainCfg, make_terrain_cfg
-from .curriculum import CURRICULUM_DOWN_DISTANCE, CURRICULUM_UP_DISTANCE, curriculum_update
+from .curriculum import CURRICULUM_DOWN_DISTANCE, curriculum_update
 from .grid import OFF_TERRAIN_HEIGHT, Terrain, build_terrain, column_kinds, row_difficulty, tile_rng
 from .tiles import (
     MIN_BOX_HEIGHT,
@@ -21,7 +21,6 @@ from .tiles import (
 
 __all__ = [
     "CURRICULUM_DOWN_DISTANCE",
-    "CURRICULUM_UP_DISTANCE",
     "MIN_BOX_HEIGHT",
     "OFF_TERRAIN_HEIGHT",
     "TERRAIN_KINDS",

@@ -1,6 +1,7 @@
 """Terrain curriculum (SPEC.md): after an episode a robot moves one row (difficulty level) up when its final
-distance to the target is below 0.25 m, one row down when it is above 2.0 m, and stays otherwise; rows are clamped to
-[0, rows - 1]. This NumPy function is the reference; the environment applies the same rule on the device:
+distance to the target is below the reach radius (0.25 m, ``LocalNavEnvCfg.reach_radius``), one row down when it is
+above 2.0 m, and stays otherwise; rows are clamped to [0, rows - 1]. This NumPy function is the reference; the
+environment applies the same rule on the device:
 
     row' = clip(row + [dist < up_distance] - [dist > down_distance], 0, rows - 1)
 """
@@ -8,9 +9,6 @@ distance to the target is below 0.25 m, one row down when it is above 2.0 m, and
 from __future__ import annotations
 
 import numpy as np
-
-CURRICULUM_UP_DISTANCE = 0.25
-"""Final distance to the target [m] below which a robot moves one difficulty row up."""
 
 CURRICULUM_DOWN_DISTANCE = 2.0
 """Final distance to the target [m] above which a robot moves one difficulty row down."""
@@ -21,7 +19,7 @@ def curriculum_update(
     final_distance: np.ndarray | float,
     rows: int,
     *,
-    up_distance: float = CURRICULUM_UP_DISTANCE,
+    up_distance: float,
     down_distance: float = CURRICULUM_DOWN_DISTANCE,
 ) -> np.ndarray:
     """New difficulty row of each robot.
@@ -30,7 +28,7 @@ def curriculum_update(
         row: int [N] (or scalar) current row in [0, rows - 1].
         final_distance: float [N] (or scalar) distance base -> target at the end of the episode [m].
         rows: number of rows (>= 1).
-        up_distance, down_distance: thresholds [m], up_distance <= down_distance.
+        up_distance: the reach radius [m]; down_distance [m], at least up_distance.
 
     Returns:
         int64 [N] (or a 0-d array): clip(row + (d < up) - (d > down), 0, rows - 1).

@@ -46,3 +46,32 @@ def smoke_run(tmp_path_factory):
     )
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     return run_dir
+
+
+def step_before_and_after_retuning(env):
+    """One policy step from the same state with ``env.cfg`` and, after ``env.set_cfg``, with sigma_torque doubled
+    and obs_clip 0.5; the env's config is restored afterwards. Three steps come first, so that on a GPU the step is
+    already a recorded CUDA graph when the config changes. Returns ``(before, after)``, each ``(obs, info)``."""
+    import dataclasses
+
+    import torch
+
+    env.reset()
+    gen = torch.Generator().manual_seed(5)
+    actions = [torch.randn(env.num_envs, 12, generator=gen).to(env.device) for _ in range(4)]
+    for a in actions[:3]:
+        env.step(a)
+    saved, cfg0 = env.state_dict(), env.cfg
+    try:
+        obs0, _, _, info0 = env.step(actions[3])
+        env.load_state_dict(saved)
+        env.set_cfg(dataclasses.replace(cfg0, sigma_torque=2 * cfg0.sigma_torque, obs_clip=0.5))
+        obs1, _, _, info1 = env.step(actions[3])
+    finally:
+        env.set_cfg(cfg0)
+    return (obs0, info0), (obs1, info1)
+
+
+@pytest.fixture(scope="session")
+def retuned_step():
+    return step_before_and_after_retuning

@@ -1,5 +1,5 @@
-"""Property tests over the configuration space: every invalid TrainCfg / LocalNavEnvCfg is refused with one line that
-names the field (the command-line flag for TrainCfg), every valid one passes, and a few valid env configs build.
+"""Property tests over the configuration space: every invalid TrainCfg / LocalNavEnvCfg / Solo12Cfg is refused with one
+line that names the command-line flag (``--env.robot.kp``), every valid one passes, and a few valid env configs build.
 
 The tables below are the specification of what is allowed, written independently of the validation code: for each
 field a strategy of valid values, a strategy of arbitrary values (wrong types, NaN, infinities, out of range) and a
@@ -351,6 +351,10 @@ def train_fields(p: dict) -> list:
     ]
 
 
+def dashed(name: str) -> str:
+    return name.replace("_", "-")
+
+
 def _set(cfg, path: str, value) -> None:
     *parents, name = path.split(".")
     obj = cfg
@@ -443,7 +447,7 @@ def _check_train(cfg, rows):
 
 
 # ---------------------------------------------------------------------------------------------------------------------
-# LocalNavEnvCfg: (field, valid values, arbitrary values, allowed(value, cfg))
+# LocalNavEnvCfg and Solo12Cfg: (field, valid values, arbitrary values, allowed(value, cfg))
 
 
 def env_fields() -> list:
@@ -451,10 +455,10 @@ def env_fields() -> list:
     from dominic_newton.terrains import TERRAIN_KINDS
 
     f = st.floats
-    delay = 3  # Solo12Cfg.actuator_delay_substeps, the default robot
 
     @edged.with_edges([0, 2, 3, 4, 5, 16, 17, 18, 4.0])
     def decimation_ok(v, c):
+        delay = c.robot.actuator_delay_substeps if hasattr(c, "robot") else 3  # the env table keeps the default robot
         return int_in(2, 16)(v) and v % 2 == 0 and v >= delay
 
     @edged.with_edges([0.0, 0.01, 0.04, 0.08, 3600.0, 3600.5, math.nan])
@@ -464,6 +468,11 @@ def env_fields() -> list:
     @edged.with_edges([0.0, -1e-9, 1.0, 3600.0, 1e9, math.nan])
     def window_ok(v, c):
         return is_num(v) and 0 <= v <= c.episode_length_s
+
+    @edged.with_edges([0.0, 2.0, 2.12, 2.1214, 3.0, 1e3, 1e3 + 1, -1.0, math.nan])
+    def spawn_ok(v, c):
+        # the barrier ring (inner radius 3 m) must clear the spawn square's corners
+        return num_in(0, 1e3)(v) and (c.terrain not in ("barrier", "mixed") or math.sqrt(2) * v < 3.0)
 
     def pair(lo, hi):
         def ok(v, c=None):
@@ -484,28 +493,19 @@ def env_fields() -> list:
 
     nonneg = [
         "noise_lin_vel", "noise_ang_vel", "noise_joint_pos", "noise_joint_vel", "noise_gravity", "noise_heights",
-        "noise_command", "push_interval_s", "push_lin_vel", "push_ang_vel", "spawn_xy", "joint_pos_noise",
-        "joint_vel_noise", "target_height",
+        "noise_command", "push_interval_s", "push_lin_vel", "push_ang_vel", "joint_pos_noise", "joint_vel_noise",
+        "target_height",
     ]  # fmt: skip
     sigmas = [
         "sigma_action_rate", "sigma_contact", "sigma_foot_force", "sigma_gravity", "sigma_torque", "sigma_stall",
         "sigma_joint_default",
     ]  # fmt: skip
+    optional_count = lambda v, c: v is None or int_in(1, 1000)(v)  # noqa: E731
     rows = [
         ("num_envs", st.integers(1, 4096), WIDE_INT, int_in(1, 2**20)),
         ("terrain", st.sampled_from(TERRAIN_KINDS), WIDE_STR, one_of(*TERRAIN_KINDS)),
-        (
-            "terrain_rows",
-            st.one_of(st.none(), st.integers(1, 1000)),
-            WIDE_INT,
-            lambda v, c: v is None or int_in(1, 1000)(v),
-        ),  # noqa: E501
-        (
-            "terrain_cols",
-            st.one_of(st.none(), st.integers(1, 1000)),
-            WIDE_INT,
-            lambda v, c: v is None or int_in(1, 1000)(v),
-        ),  # noqa: E501
+        ("terrain_rows", st.one_of(st.none(), st.integers(1, 1000)), WIDE_INT, optional_count),
+        ("terrain_cols", st.one_of(st.none(), st.integers(1, 1000)), WIDE_INT, optional_count),
         ("terrain_seed", st.integers(0, 2**31 - 1), WIDE_INT, int_in(0, 2**31 - 1)),
         ("features", st.sampled_from(FEATURE_KINDS), WIDE_STR, one_of(*FEATURE_KINDS)),
         ("seed", st.integers(0, 2**31 - 1), WIDE_INT, int_in(0, 2**31 - 1)),
@@ -517,6 +517,7 @@ def env_fields() -> list:
         ("observation_noise", st.booleans(), WIDE_BOOL, lambda v, c: isinstance(v, bool)),
         ("curriculum", st.booleans(), WIDE_BOOL, lambda v, c: isinstance(v, bool)),
         *[(n, f(0.0, 1e3), WIDE_FLOAT, num_in(0, 1e3)) for n in nonneg],
+        ("spawn_xy", f(0.0, 2.0), WIDE_FLOAT, spawn_ok),
         *[(n, f(1e-3, 1e6), WIDE_FLOAT, num_in(1e-3, 1e6)) for n in ("obs_clip", "action_clip", "max_base_speed")],
         ("min_base_height", f(0.0, 1.0), WIDE_FLOAT, num_in(0, 1)),
         ("friction_range", valid_pair(0.0, 10.0), wide_pair(), pair(0.0, 10.0)),
@@ -531,16 +532,45 @@ def env_fields() -> list:
     return rows
 
 
-def test_the_table_covers_every_env_field():
-    from dominic_newton.env import LocalNavEnvCfg
+def robot_fields() -> list:
+    f = st.floats
+    positive = num_in(0, lo_open=True)
+    angle = num_in(0, 2 * math.pi, lo_open=True)
 
-    names = {f.name for f in dataclasses.fields(LocalNavEnvCfg)} - {"robot"}  # Solo12Cfg: tests/test_env.py
-    assert names == {row[0] for row in env_fields()}
+    @edged.with_edges([None, "", "/nonexistent/solo12.urdf", 0])
+    def urdf_ok(v, c):
+        return v is None or (isinstance(v, str) and Path(v).is_file())
+
+    @edged.with_edges([(0.45, 0.1, 0.04), (0.0, 0.1, 0.1), (2.0, 2.0, 2.0), (2.1, 1.0, 1.0), (1.0, 1.0), [1, 1, 1]])
+    def box_ok(v, c):
+        return triple(lambda x: 0 < x <= 2)(v)
+
+    return [
+        ("urdf", st.just(None), st.one_of(st.none(), WIDE_STR), urdf_ok),
+        *[
+            (n, f(1e-3, 100.0), WIDE_FLOAT, positive)
+            for n in ("kp", "kd", "torque_limit", "action_scale", "spawn_height", "foot_radius", "leg_capsule_radius")
+        ],
+        ("actuator_delay_substeps", st.integers(0, 4), WIDE_INT, int_in(0, 16)),
+        ("armature", f(0.0, 10.0), WIDE_FLOAT, num_in(0, 10)),
+        *[(n, f(1e-3, 6.0), WIDE_FLOAT, angle) for n in ("hip_clamp", "thigh_clamp", "knee_clamp")],
+        ("base_box", st.tuples(*[f(1e-3, 2.0)] * 3), WIDE_TRIPLE, box_ok),
+        ("foot_offset_z", f(-1.0, 1.0), WIDE_FLOAT, num_in(-1, 1)),
+        ("contact_gap", f(1e-4, 0.2), WIDE_FLOAT, num_in(0, 0.2, lo_open=True)),
+    ]
+
+
+def test_the_tables_cover_every_env_and_robot_field():
+    from dominic_newton.env import LocalNavEnvCfg
+    from dominic_newton.robot import Solo12Cfg
+
+    assert {f.name for f in dataclasses.fields(LocalNavEnvCfg)} - {"robot"} == {row[0] for row in env_fields()}
+    assert {f.name for f in dataclasses.fields(Solo12Cfg)} == {row[0] for row in robot_fields()}
 
 
 @settings(max_examples=400, deadline=None)
 @given(data=st.data())
-def test_env_cfg_refuses_exactly_the_invalid_configs_naming_a_bad_field(data):
+def test_env_cfg_refuses_exactly_the_invalid_configs_naming_a_bad_flag(data):
     from dominic_newton.env import LocalNavEnvCfg
 
     rows = env_fields()
@@ -550,14 +580,25 @@ def test_env_cfg_refuses_exactly_the_invalid_configs_naming_a_bad_field(data):
     chosen = data.draw(st.lists(st.sampled_from(range(len(rows))), max_size=2, unique=True), label="mutated")
     for i in chosen:
         values[rows[i][0]] = data.draw(rows[i][2], label=rows[i][0])
-    _check_env(values, rows)
+    _check_cfg(values, rows, "env.")
+
+
+@settings(max_examples=200, deadline=None)
+@given(data=st.data())
+def test_robot_cfg_refuses_exactly_the_invalid_configs_naming_a_bad_flag(data):
+    rows = robot_fields()
+    values = {name: data.draw(valid, label=name) for name, valid, _, _ in rows}
+    chosen = data.draw(st.lists(st.sampled_from(range(len(rows))), max_size=2, unique=True), label="mutated")
+    for i in chosen:
+        values[rows[i][0]] = data.draw(rows[i][2], label=rows[i][0])
+    _check_cfg(values, rows, "env.robot.")
 
 
 ENV_ROW_IDS = [
     "num_envs", "terrain", "terrain_rows", "terrain_seed", "features", "seed", "sim_dt", "decimation",
-    "episode_length_s", "task_window_s", "observation_noise", "noise_joint_vel", "push_interval_s", "obs_clip",
-    "max_base_speed", "min_base_height", "friction_range", "added_mass_range", "target_radius", "sigma_torque",
-    "joint_default_cap", "reach_radius", "contact_threshold",
+    "episode_length_s", "task_window_s", "observation_noise", "noise_joint_vel", "push_interval_s", "spawn_xy",
+    "obs_clip", "max_base_speed", "min_base_height", "friction_range", "added_mass_range", "target_radius",
+    "sigma_torque", "joint_default_cap", "reach_radius", "contact_threshold",
 ]  # fmt: skip
 
 
@@ -571,12 +612,28 @@ def test_each_env_field_on_and_beside_its_bounds(name, data):
     values["task_window_s"] = min(values["task_window_s"], values["episode_length_s"])
     edges = getattr(row[3], "edges", [])
     values[name] = data.draw(st.one_of(st.sampled_from(edges), row[2]) if edges else row[2], label=name)
-    _check_env(values, rows)
+    _check_cfg(values, rows, "env.")
 
 
-def _check_env(values: dict, rows: list) -> None:
+@pytest.mark.parametrize("name", ["urdf", "kp", "actuator_delay_substeps", "knee_clamp", "base_box", "contact_gap"])
+@settings(max_examples=20, deadline=None)
+@given(data=st.data())
+def test_each_robot_field_on_and_beside_its_bounds(name, data):
+    rows = robot_fields()
+    row = next(r for r in rows if r[0] == name)
+    values = {n: data.draw(valid, label=n) for n, valid, _, _ in rows}
+    edges = getattr(row[3], "edges", [])
+    values[name] = data.draw(st.one_of(st.sampled_from(edges), row[2]) if edges else row[2], label=name)
+    _check_cfg(values, rows, "env.robot.")
+
+
+def _check_cfg(values: dict, rows: list, prefix: str) -> None:
+    """Build the config (LocalNavEnvCfg for ``env.``, Solo12Cfg for ``env.robot.``) from ``values``: it must fail
+    with one line naming the flag of a field the table does not allow, or pass when the table allows every one."""
     from dominic_newton.env import LocalNavEnvCfg
+    from dominic_newton.robot import Solo12Cfg
 
+    cls = LocalNavEnvCfg if prefix == "env." else Solo12Cfg
     view = type("Cfg", (), values)
 
     def allowed(row) -> bool:
@@ -587,13 +644,13 @@ def _check_env(values: dict, rows: list) -> None:
 
     bad = [row for row in rows if not allowed(row)]
     if not bad:
-        LocalNavEnvCfg(**values)
+        cls(**values)
         return
     with pytest.raises(ValueError) as info:
-        LocalNavEnvCfg(**values)
+        cls(**values)
     msg = str(info.value)
-    assert "\n" not in msg, msg
-    named = [row for row in bad if msg.startswith(f"LocalNavEnvCfg.{row[0]}=")]
+    assert "\n" not in msg and "allowed" in msg, msg
+    named = [row for row in bad if msg.startswith(f"--{prefix}{dashed(row[0])}:")]
     assert named, (msg, [row[0] for row in bad])
     value = values[named[0][0]]
     if isinstance(value, (int, float, str)) and not (isinstance(value, float) and math.isnan(value)):

@@ -31,6 +31,15 @@ def test_env_step_is_one_graph_without_host_syncs(cuda_env):
     assert obs.device.type == "cuda" and torch.isfinite(obs).all() and torch.isfinite(rew).all()
 
 
+def test_set_cfg_reaches_the_recorded_graph(cuda_env, retuned_step):
+    """The step is a recorded graph when the config changes: the new sigma and clip are what the replay reads."""
+    (obs0, info0), (obs1, info1) = retuned_step(cuda_env)
+    assert cuda_env._graph is not None
+    torque0, torque1 = info0["reward_terms"]["torque"], info1["reward_terms"]["torque"]
+    torch.testing.assert_close(torque1, torque0**0.25, rtol=1e-5, atol=1e-6)
+    assert obs0[:, :-1].abs().max() > 0.5 and obs1[:, :-1].abs().max() <= 0.5  # the last entry is the clock
+
+
 @pytest.mark.skipif(not wp.is_cpu_available(), reason="Warp's CPU backend (warp-clang) is not installed")
 def test_cuda_matches_cpu_physics_closely(cuda_env):
     """Same placement on both devices, zero actions for 0.5 s: the base heights agree (MuJoCo Warp on both)."""

@@ -1,5 +1,6 @@
 """LocalNavEnv on Warp's CPU device: the real Newton simulation, small world counts, shared session envs."""
 
+import dataclasses
 import math
 
 import newton
@@ -10,6 +11,7 @@ import warp as wp
 
 from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
 from dominic_newton.kernels.observations import OBS_DIM, OBS_SLICES
+from dominic_newton.robot import Solo12Cfg
 
 
 def yaw_of(q):
@@ -203,33 +205,63 @@ def test_nonfinite_worlds_are_reset_and_reported(boxes_env):
 
 
 @pytest.mark.parametrize(
-    ("overrides", "field"),
+    ("overrides", "flag"),
     [
-        ({"num_envs": 0}, "num_envs"),
-        ({"num_envs": -3}, "num_envs"),
-        ({"terrain": "lava"}, "terrain"),
-        ({"features": "colour"}, "features"),
-        ({"decimation": 3}, "decimation"),
-        ({"sim_dt": -0.01}, "sim_dt"),
-        ({"friction_range": (1.5, 0.5)}, "friction_range"),
-        ({"sigma_torque": 0.0}, "sigma_torque"),
+        ({"num_envs": 0}, "--env.num-envs: got 0,"),
+        ({"num_envs": -3}, "--env.num-envs: got -3,"),
+        ({"terrain": "lava"}, "--env.terrain: got 'lava', allowed: one of 'flat'"),
+        ({"features": "colour"}, "--env.features: got 'colour'"),
+        ({"decimation": 3}, "--env.decimation: got 3, allowed: an even integer"),
+        ({"sim_dt": -0.01}, "--env.sim-dt: got -0.01, allowed: a number in [0.0001, 0.02]"),
+        ({"friction_range": (1.5, 0.5)}, "--env.friction-range: got [1.5, 0.5], allowed: two numbers LO HI"),
+        ({"sigma_torque": 0.0}, "--env.sigma-torque: got 0.0, allowed: a number in (1e-06, 1e+09]"),
+        ({"terrain": "barrier", "spawn_xy": 2.5}, "--env.spawn-xy: got 2.5, allowed: < 2.1213"),
+        ({"robot": Solo12Cfg(actuator_delay_substeps=6)}, "--env.decimation: got 4, allowed: >= --env.robot.actuator"),
     ],
 )
-def test_bad_config_names_the_field(overrides, field):
-    with pytest.raises(ValueError, match=field):
+def test_bad_config_names_the_flag(overrides, flag):
+    with pytest.raises(ValueError) as err:
         LocalNavEnvCfg(**overrides)
+    assert str(err.value).startswith(flag) and "\n" not in str(err.value), str(err.value)
 
 
 def test_missing_urdf_and_bad_device_fail_clearly():
-    from dominic_newton.robot import Solo12Cfg
-
-    with pytest.raises(ValueError, match="urdf"):
+    with pytest.raises(ValueError, match="--env.robot.urdf: got '/nonexistent/solo12.urdf'"):
         Solo12Cfg(urdf="/nonexistent/solo12.urdf")
     for gap in (0.0, -0.01, 0.5, float("nan"), "0.02"):
-        with pytest.raises(ValueError, match=r"contact_gap.*\(0, 0.2\]"):
+        with pytest.raises(ValueError, match=r"--env.robot.contact-gap: .*\(0, 0.2\]"):
             Solo12Cfg(contact_gap=gap)
-    with pytest.raises(ValueError, match="device"):
+    with pytest.raises(ValueError, match=r"--device: got 'tpu:0', allowed: 'cpu', 'cuda' or 'cuda:N'"):
         LocalNavEnv(LocalNavEnvCfg(num_envs=1, terrain="flat"), device="tpu:0")
+
+
+def test_set_cfg_retunes_a_built_env_and_refuses_what_is_built_in(boxes_env, retuned_step):
+    """A new sigma and clip take effect from the next step (the parameter structs in device memory, the same path a
+    recorded CUDA graph reads: tests/test_cuda.py); a FIXED field is refused and the env keeps its config."""
+    env = boxes_env
+    (obs0, info0), (obs1, info1) = retuned_step(env)
+    t0, t1 = info0["reward_terms"], info1["reward_terms"]
+    # same physics: r = exp(-(x / sigma)^2), so doubling sigma takes the fourth root of the term
+    torch.testing.assert_close(t1["torque"], t0["torque"] ** 0.25, rtol=1e-5, atol=1e-6)
+    assert ((t1["torque"] - t0["torque"]).abs() > 1e-4).all()  # far beyond the tolerance: the change is seen
+    for name in env.reward_term_names:
+        if name != "torque":
+            assert torch.equal(t1[name], t0[name]), name
+    # every entry but the remaining time (in [0, 1], never clipped) is clipped to the new obs_clip
+    assert obs0[:, :-1].abs().max() > 0.5 and obs1[:, :-1].abs().max() <= 0.5
+    torch.testing.assert_close(obs1[:, :-1], obs0[:, :-1].clamp(-0.5, 0.5), rtol=0, atol=0)
+    cfg = env.cfg
+    for change, flag in (
+        (dict(decimation=6), "--env.decimation: got 6, allowed: 4 on a built env"),
+        (dict(terrain="flat"), "--env.terrain: got 'flat', allowed: 'boxes' on a built env"),
+        (dict(robot=dataclasses.replace(cfg.robot, contact_gap=0.03)), "--env.robot.contact-gap: got 0.03, allowed"),
+    ):
+        with pytest.raises(ValueError) as err:
+            env.set_cfg(dataclasses.replace(cfg, **change))
+        assert str(err.value).startswith(flag), str(err.value)
+        assert env.cfg is cfg
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        env.cfg.sigma_torque = 1.0
 
 
 def test_contact_gap_reaches_every_collider_and_the_terrain(flat_env):

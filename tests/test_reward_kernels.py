@@ -41,20 +41,29 @@ def random_state(rng):
     return joint_q.astype(np.float32), joint_qd.astype(np.float32), rpy[:, 2]
 
 
-PARAMS = {
-    kr.P_SIGMA_ACTION_RATE: 1.0,
-    kr.P_SIGMA_CONTACT: 1.0,
-    kr.P_SIGMA_FOOT_FORCE: 1.0,
-    kr.P_SIGMA_GRAVITY: 1.0,
-    kr.P_SIGMA_TORQUE: 300.0,
-    kr.P_SIGMA_STALL: 0.1,
-    kr.P_SIGMA_JOINT_DEFAULT: 5.0,
-    kr.P_JOINT_DEFAULT_CAP: 0.9,
-    kr.P_STALL_SPEED: 0.3,
-    kr.P_REACH_RADIUS: 0.25,
-    kr.P_CONTACT_THRESHOLD: 0.1,
-    kr.P_WEIGHT: 2.5 * 9.81,
-}
+PARAMS = dict(
+    sigma_action_rate=1.0,
+    sigma_contact=1.0,
+    sigma_foot_force=1.0,
+    sigma_gravity=1.0,
+    sigma_torque=300.0,
+    sigma_stall=0.1,
+    sigma_joint_default=5.0,
+    joint_default_cap=0.9,
+    stall_speed=0.3,
+    reach_radius=0.25,
+    contact_threshold=0.1,
+    weight=2.5 * 9.81,
+)
+
+
+def params(struct, **values):
+    """A one-element device array of a kernel parameter struct, every field set by name."""
+    p = struct()
+    for name, value in values.items():
+        setattr(p, name, value)
+    assert set(values) == set(struct.vars), set(struct.vars) ^ set(values)  # no field left at zero by accident
+    return wp.array([p], dtype=struct, device=DEV)
 
 
 def reference_rewards(
@@ -100,9 +109,6 @@ def run_reward_kernel(
 ):  # fmt: skip
     """kr.reward_kernel on NumPy inputs (the arguments of ``reference_rewards``, plus the valid-world mask):
     returns terms [N, TERM_COUNT], groups [N, 3] and the target distance [N] as NumPy arrays."""
-    params = np.zeros(kr.PARAM_COUNT, np.float32)
-    for k, v in PARAMS.items():
-        params[k] = v
     valid = np.ones(N, bool) if valid is None else valid
     terms = wp.zeros((N, kr.TERM_COUNT), dtype=float, device=DEV)
     groups = wp.zeros((N, 3), dtype=float, device=DEV)
@@ -123,8 +129,7 @@ def run_reward_kernel(
             wp.array(target_yaw, device=DEV),
             wp.array(step, dtype=wp.int32, device=DEV),
             T,
-            window,
-            wp.array(params, device=DEV),
+            params(kr.RewardParams, **PARAMS, task_window=window),
             wp.array(valid, dtype=wp.bool, device=DEV),
         ],
         outputs=[terms, groups, dist],
@@ -233,10 +238,15 @@ def test_pd_kernel_applies_the_delayed_target_and_sums_squared_torques():
                 wp.array(prev, device=DEV),
                 wp.array(curr, device=DEV),
                 substep,
-                delay,
-                kp,
-                kd,
-                lim,
+                params(
+                    kcontrol.ControlParams,
+                    kp=kp,
+                    kd=kd,
+                    torque_limit=lim,
+                    delay_substeps=delay,
+                    action_scale=0.25,
+                    action_clip=100.0,
+                ),
             ],
             outputs=[joint_f, torque_sq],
             device=DEV,
@@ -262,8 +272,15 @@ def test_action_kernel_scales_clamps_and_keeps_the_previous_target():
             wp.array(actions, device=DEV),
             wp.array(Q0, device=DEV),
             wp.array(np.array(robot.target_clamp, np.float32), device=DEV),
-            0.25,
-            100.0,
+            params(
+                kcontrol.ControlParams,
+                action_scale=0.25,
+                action_clip=100.0,
+                kp=2.5,
+                kd=0.1,
+                torque_limit=2.5,
+                delay_substeps=3,
+            ),
         ],
         outputs=[prev, curr, clipped],
         device=DEV,
@@ -282,8 +299,8 @@ def test_curriculum_kernel_matches_reference_rule():
     row = rng.integers(0, rows, n).astype(np.int32)
     dist = rng.choice([0.1, 0.24, 0.26, 1.0, 1.99, 2.01, 3.0], n).astype(np.float32)
     dones = rng.random(n) < 0.7
-    params = np.zeros(kresets.RESET_PARAM_COUNT, np.float32)
-    params[kresets.R_UP_DISTANCE], params[kresets.R_DOWN_DISTANCE] = 0.25, 2.0
+    reset = dict.fromkeys(kresets.ResetParams.vars, 0.0) | dict(push_interval=0, curriculum=1)
+    reset.update(curriculum_up_distance=0.25, curriculum_down_distance=2.0)
     env_row = wp.array(row, dtype=wp.int32, device=DEV)
     wp.launch(
         kresets.curriculum_kernel,
@@ -293,12 +310,11 @@ def test_curriculum_kernel_matches_reference_rule():
             wp.ones(n, dtype=wp.bool, device=DEV),
             wp.array(dist, device=DEV),
             rows,
-            wp.array(params, device=DEV),
-            1,
+            params(kresets.ResetParams, **reset),
         ],
         outputs=[env_row],
         device=DEV,
     )
-    ref = np.where(dones, curriculum_update(row, dist, rows), row)
+    ref = np.where(dones, curriculum_update(row, dist, rows, up_distance=0.25, down_distance=2.0), row)
     np.testing.assert_array_equal(env_row.numpy(), ref)
     assert (ref != row).any()

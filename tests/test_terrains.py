@@ -250,10 +250,10 @@ def test_curriculum_update_hand_cases():
     row = np.array([2, 2, 2, 2, 2, 4, 0, 0, 4])
     dist = np.array([0.1, 3.0, 1.0, 0.25, 2.0, 0.0, 5.0, 0.1, 2.5])
     expected = [3, 1, 2, 2, 2, 4, 0, 1, 3]  # up, down, stay, stay (not < 0.25), stay (not > 2), clamp top/bottom
-    np.testing.assert_array_equal(curriculum_update(row, dist, rows), expected)
-    assert curriculum_update(0, 0.0, 1) == 0
+    np.testing.assert_array_equal(curriculum_update(row, dist, rows, up_distance=0.25), expected)
+    assert curriculum_update(0, 0.0, 1, up_distance=0.25) == 0
     with pytest.raises(ValueError, match="rows"):
-        curriculum_update(row, dist, 0)
+        curriculum_update(row, dist, 0, up_distance=0.25)
 
 
 def test_random_boxes_rejects_bad_difficulty():
