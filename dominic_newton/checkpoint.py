@@ -163,16 +163,18 @@ def check_checkpoint_cfg(ckpt: dict, path: str | os.PathLike, cfg: TrainCfg, *, 
     """Compare the sizes a checkpoint was trained with to ``cfg``'s before anything is built: the number of skills,
     the feature map (feature_dim), the hidden layers and, for ``resume``, num_envs (the simulation and the rollout in
     flight belong to that many worlds). ValueError naming the file, the flag and both values."""
-    saved = ckpt.get("cfg", {})
+    try:
+        saved = cfg_from_dict(ckpt.get("cfg", {}))
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"{path}: checkpoint's config does not load ({e})") from None
     pairs = [
-        ("dominic.num-skills", saved.get("dominic", {}).get("num_skills"), cfg.dominic.num_skills),
-        ("dominic.features", saved.get("dominic", {}).get("features"), cfg.dominic.features),
-        ("network.hidden", saved.get("network", {}).get("hidden"), list(cfg.network.hidden)),
+        ("dominic.num-skills", saved.dominic.num_skills, cfg.dominic.num_skills),
+        ("env.features", saved.env.features, cfg.env.features),
+        ("network.hidden", list(saved.network.hidden), list(cfg.network.hidden)),
     ]
     if resume:
-        pairs.append(("num-envs", saved.get("num_envs"), cfg.num_envs))
+        pairs.append(("env.num-envs", saved.env.num_envs, cfg.env.num_envs))
     for flag, was, now in pairs:
-        was = list(was) if isinstance(was, tuple) else was
         if was != now:
             raise ValueError(f"{path}: checkpoint has --{flag} {was!r}, this run {now!r} (mismatched checkpoint)")
 
@@ -199,7 +201,7 @@ def _compare_sizes(ckpt: dict, path: Path, alg: DominicPPO, num_envs: int | None
     if psi[0] != alg.num_skills:
         bad(f"{psi[0]} skills, this run --dominic.num-skills {alg.num_skills}")
     if psi[1] != alg.feature_dim:
-        bad(f"feature_dim {psi[1]}, this run {alg.feature_dim} (--dominic.features)")
+        bad(f"feature_dim {psi[1]}, this run {alg.feature_dim} (--env.features)")
     if tuple(a["mu"].shape) != tuple(alg.mu.shape):
         bad(f"{a['mu'].shape[0]} reward groups, this env has {alg.num_groups}")
     own = alg.nets.state_dict()
@@ -213,7 +215,7 @@ def _compare_sizes(ckpt: dict, path: Path, alg: DominicPPO, num_envs: int | None
         bad(f"network entries {missing[:3]} missing")
     env_state = ckpt.get("env")
     if num_envs is not None and env_state is not None and env_state.get("num_envs") != num_envs:
-        bad(f"--num-envs {env_state.get('num_envs')}, this run {num_envs} (a resumed run keeps its worlds)")
+        bad(f"--env.num-envs {env_state.get('num_envs')}, this run {num_envs} (a resumed run keeps its worlds)")
 
 
 def checkpoint_cfg(path: str | os.PathLike) -> TrainCfg:

@@ -6,8 +6,8 @@ masks baked in (a masked unit's outgoing weights are zeroed, which is exactly th
 ``policy.json`` (see :func:`policy_manifest`) describes how to build the observation, how an action becomes joint
 torques, and the timing. ``pip install -e ".[export]"`` brings onnx and onnxruntime.
 
-The environment configuration of a run is the default ``LocalNavEnvCfg`` with the run's features, as
-``examples/play_skills.py`` builds it (:func:`run_env_cfg`).
+The environment configuration of a run is the one saved with it (``TrainCfg.env``, :func:`run_env_cfg`), as
+``examples/play_skills.py`` evaluates it.
 """
 
 from __future__ import annotations
@@ -47,10 +47,8 @@ _OBS_DOC = {
 
 
 def run_env_cfg(cfg):
-    """The ``LocalNavEnvCfg`` of a training run: the defaults with the run's features (as play_skills builds it)."""
-    from dominic_newton.env import LocalNavEnvCfg
-
-    return LocalNavEnvCfg(features=cfg.dominic.features)
+    """The ``LocalNavEnvCfg`` of a training run: the one saved in its ``TrainCfg`` (as play_skills evaluates it)."""
+    return cfg.env
 
 
 def load_learner(path: str | Path, *, device: str = "cpu"):
@@ -70,7 +68,7 @@ def load_learner(path: str | Path, *, device: str = "cpu"):
         num_obs=OBS_DIM,
         num_actions=12,
         num_reward_groups=len(ckpt.get("group_names", ("task", "regularizer", "style"))),
-        feature_dim=FEATURE_DIMS[cfg.dominic.features],
+        feature_dim=FEATURE_DIMS[cfg.env.features],
         num_envs=1,
         device=torch.device(device),
     )

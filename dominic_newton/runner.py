@@ -42,6 +42,7 @@ from .checkpoint import (
     resolve_checkpoint,
     set_rng_state,
 )
+from .config import resolve_device
 from .train_cfg import TrainCfg, cfg_to_dict
 
 __all__ = ["Runner", "ProgressDisplay", "make_env"]
@@ -56,11 +57,10 @@ def seed_everything(seed: int) -> None:
 
 
 def make_env(cfg: TrainCfg, device: str):
-    """Build the LocalNavEnv of a training config (imported here: the learner itself never needs Newton)."""
-    from .env import LocalNavEnv, LocalNavEnvCfg
+    """Build the LocalNavEnv of a training config, ``cfg.env`` (imported here: the learner never needs Newton)."""
+    from .env import LocalNavEnv
 
-    env_cfg = LocalNavEnvCfg(num_envs=cfg.num_envs, terrain=cfg.terrain, features=cfg.dominic.features, seed=cfg.seed)
-    return LocalNavEnv(env_cfg, device=device)
+    return LocalNavEnv(cfg.env, device=device)
 
 
 class Runner:
@@ -86,14 +86,14 @@ class Runner:
     ):
         cfg.validate()
         self.cfg = cfg
-        device = device or cfg.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
+        device = resolve_device(device or cfg.device)
         self.device = torch.device(device)
         if cfg.torch_threads is not None:
             torch.set_num_threads(cfg.torch_threads)
         seed_everything(cfg.seed)
         self.env = env if env is not None else make_env(cfg, device)
         e = self.env
-        self.group_names = tuple(getattr(e, "reward_group_names", ("task", "regularizer", "style")))
+        self.group_names = tuple(e.reward_group_names)
         self.term_names = tuple(getattr(e, "reward_term_names", ()))
         self.alg = DominicPPO.for_env(
             e,
@@ -204,7 +204,7 @@ class Runner:
         rows = ckpt.get("curriculum_rows")
         if rows is not None and hasattr(self.env, "terrain_row") and tuple(rows.shape) != (self.env.num_envs,):
             raise ValueError(
-                f"{p}: checkpoint does not match this run: --num-envs {rows.shape[0]}, this run "
+                f"{p}: checkpoint does not match this run: --env.num-envs {rows.shape[0]}, this run "
                 f"{self.env.num_envs} (the curriculum rows belong to that many worlds)"
             )
         self._resume_state = None
@@ -401,8 +401,7 @@ class Runner:
 
     def _reach_radius(self) -> float:
         """The distance [m] under which an episode's end counts as a success: the env's reach radius."""
-        cfg = getattr(self.env, "cfg", None)
-        return float(getattr(cfg, "reach_radius", 0.25))
+        return float(self.env.cfg.reach_radius)
 
     def _constraint(self, vbar: list[float], v_star: list[float]) -> tuple[dict | None, dict | None]:
         """Constraint satisfaction per group, mean and worst over skills of vbar^{j,z} / (alpha^j v*_j) (>= 1: met),

@@ -41,7 +41,7 @@ def main(args: ExportArgs) -> list[Path]:
     run_dir = ckpt_path.parent.parent if ckpt_path.parent.name == "checkpoints" else ckpt_path.parent
     out = Path(args.out) if args.out else run_dir / "export"
     env_cfg = run_env_cfg(cfg)
-    source = dict(checkpoint=str(ckpt_path), phase=algo.phase, features=cfg.dominic.features)
+    source = dict(checkpoint=str(ckpt_path), phase=algo.phase, features=cfg.env.features)
     written = export_skills(algo, env_cfg, Solo12(env_cfg.robot), out, source=source)
     # observations of the training distribution's scale: the normaliser's mean and std, widened
     g = torch.Generator().manual_seed(0)

@@ -81,7 +81,7 @@ def build_learner(ckpt: dict, cfg, env):
 def main(args: PlayArgs) -> dict:
     from rich.console import Console
 
-    from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
+    from dominic_newton.env import LocalNavEnv
     from dominic_newton.viz import evaluation, plot, recording, rollout
     from dominic_newton.viz.training import evaluation_env_cfg, policy_act
 
@@ -95,9 +95,8 @@ def main(args: PlayArgs) -> dict:
     ckpt_path, ckpt, cfg = load_checkpoint(args.checkpoint, device=args.device)
     num_skills = cfg.dominic.num_skills
     num_worlds = num_skills * args.seeds
-    # The training env's configuration (as the runner builds it), moved to the evaluation scene.
-    env_cfg = LocalNavEnvCfg(features=cfg.dominic.features)
-    env_cfg = evaluation_env_cfg(env_cfg, num_worlds, pushes=args.pushes)
+    # The run's own env configuration (saved in the checkpoint), moved to the evaluation scene.
+    env_cfg = evaluation_env_cfg(cfg.env, num_worlds, pushes=args.pushes)
     env_cfg = dataclasses.replace(env_cfg, seed=args.seed)
     if args.terrain == "boxes":
         env_cfg = dataclasses.replace(env_cfg, terrain="boxes", terrain_rows=4, terrain_cols=4)

@@ -4,18 +4,21 @@ Examples:
   python examples/train_solo.py                                  # paper preset on cuda:0, else the cpu preset
   python examples/train_solo.py --preset smoke --run-dir /tmp/smoke
   python examples/train_solo.py --dominic.alpha 0.9 0.8 0.5 --dominic.intrinsic vdw --dominic.l0 2.0
+  python examples/train_solo.py --env.sigma-torque 200 --env.push-interval-s 0   # any env / robot field: --env.*
   python examples/train_solo.py --resume runs/<stamp>            # continue a run from its latest checkpoint
   python examples/train_solo.py --expert runs/<stamp>/checkpoints/expert.pt   # skip phase 1
 
-The run directory holds config.yaml, metrics.jsonl (one line per iteration) and checkpoints/; Ctrl-C saves a
-checkpoint first.
+The run directory holds config.yaml (the whole configuration, the environment's included), metrics.jsonl (one line
+per iteration) and checkpoints/; Ctrl-C saves a checkpoint first.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import io
+import re
 import sys
 
 import torch
@@ -36,6 +39,8 @@ def parse_cfg(argv: list[str]) -> TrainCfg:
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--preset", default=None)
     pre.add_argument("--resume", default=None)
+    pre.add_argument("--seed", default=None)
+    pre.add_argument("--env.seed", dest="env_seed", default=None)
     known, _ = pre.parse_known_args(argv)
     if known.resume is not None and known.preset is None:
         from dominic_newton.checkpoint import checkpoint_cfg, resolve_checkpoint
@@ -52,6 +57,11 @@ def parse_cfg(argv: list[str]) -> TrainCfg:
     else:
         preset = known.preset if known.preset in PRESETS else ("paper" if torch.cuda.is_available() else "cpu")
         base = PRESETS[preset]()
+    # --seed S seeds the env too, unless --env.seed says otherwise (a default edit, like a preset's); an invalid S is
+    # left to the validation, which names --seed.
+    if known.seed is not None and known.env_seed is None and re.fullmatch(r"\d{1,10}", known.seed):
+        if int(known.seed) <= 2**31 - 1:
+            base.env = dataclasses.replace(base.env, seed=int(known.seed))
     # tyro documents every field in --help and rejects unknown flags, unknown choices and unparsable values itself;
     # its boxed message becomes our one line.
     err = io.StringIO()
@@ -81,6 +91,8 @@ def _one_line(boxed: str) -> str:
     if not paragraphs:
         return "invalid command line (see --help)"
     message = " ".join(" ".join(paragraphs[0]).split())
+    # a config's own check raised inside tyro ("Error parsing env: --env.x: got ..."): keep our message
+    message = re.sub(r"^Error parsing [\w.-]+: (?=--)", "", message)
     for par in paragraphs[1:]:
         if par[0].lower().startswith("perhaps you meant"):
             flags = [t.split()[0] for t in par[1:] if t.startswith("-")]
@@ -134,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:  # sizes only the built env knows (observation size, network shapes)
         return _fail(f"--{'resume' if cfg.resume is not None else 'expert'}: {e}")
     print(
-        f"{PROG}: run dir {runner.run_dir} | device {runner.device} | preset {cfg.preset} | {cfg.num_envs} envs | "
+        f"{PROG}: run dir {runner.run_dir} | device {runner.device} | preset {cfg.preset} | {cfg.env.num_envs} envs | "
         f"iteration {runner.iteration} / {runner.total_iterations}",
         flush=True,
     )

@@ -75,3 +75,17 @@ def step_before_and_after_retuning(env):
 @pytest.fixture(scope="session")
 def retuned_step():
     return step_before_and_after_retuning
+
+
+@pytest.fixture(scope="session")
+def legacy_layout():
+    """``legacy_layout(cfg_dict)``: a config dict of today's tree as ``cfg_to_dict(TrainCfg)`` wrote it before
+    ``TrainCfg.env`` (checkpoint version 2, commit 092e964): top-level num_envs / terrain / seed, dominic.features."""
+
+    def convert(cfg: dict) -> dict:
+        old = {k: v for k, v in cfg.items() if k != "env"}
+        old["num_envs"], old["terrain"], old["seed"] = cfg["env"]["num_envs"], cfg["env"]["terrain"], cfg["seed"]
+        old["dominic"] = {**cfg["dominic"], "features": cfg["env"]["features"]}
+        return old
+
+    return convert

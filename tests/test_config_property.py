@@ -18,7 +18,7 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dominic_newton.train_cfg import TrainCfg, smoke_cfg
+from dominic_newton.train_cfg import smoke_cfg
 
 # ---------------------------------------------------------------------------------------------------------------------
 # value kinds
@@ -129,7 +129,7 @@ def _device_ok(v, c=None):
     return index < torch.cuda.device_count()
 
 
-def train_fields(p: dict) -> list:
+def train_own_fields(p: dict) -> list:
     def resume_ok(v, c):
         if v is None:
             return True
@@ -147,7 +147,7 @@ def train_fields(p: dict) -> list:
 
     @edged.with_edges([0, 1, 4, 10**7, 2.0])
     def minibatches_ok(v, c):
-        return int_in(1, c.num_envs * c.schedule.num_steps_per_env)(v)
+        return int_in(1, c.env.num_envs * c.schedule.num_steps_per_env)(v)
 
     @edged.with_edges([-10.0, 10.0, 1.0, -1.0, 10.5, math.nan, math.inf])
     def mu_init_ok(v, c):
@@ -177,15 +177,7 @@ def train_fields(p: dict) -> list:
             st.one_of(WIDE_STR, st.sampled_from(["cuda", "cuda:0", "tpu"])),
             _device_ok,
         ),  # noqa: E501
-        ("num_envs", "num-envs", st.integers(4, 5000), WIDE_INT, int_in(1, 2**20)),
         ("seed", "seed", st.integers(0, 2**31 - 1), WIDE_INT, int_in(0, 2**31 - 1)),
-        (
-            "terrain",
-            "terrain",
-            st.sampled_from(["flat", "barrier", "boxes", "mixed", "eval_box"]),
-            WIDE_STR,
-            one_of("flat", "barrier", "boxes", "mixed", "eval_box"),
-        ),
         (
             "viz",
             "viz",
@@ -220,13 +212,6 @@ def train_fields(p: dict) -> list:
             WIDE_STR,
             one_of("repulsive", "vdw"),
         ),  # noqa: E501
-        (
-            "dominic.features",
-            "dominic.features",
-            st.sampled_from(["velocity_direction", "velocity_joints"]),
-            WIDE_STR,
-            one_of("velocity_direction", "velocity_joints"),
-        ),
         (
             "dominic.mask_keep_prob",
             "dominic.mask-keep-prob",
@@ -351,16 +336,40 @@ def train_fields(p: dict) -> list:
     ]
 
 
+def train_fields(p: dict) -> list:
+    return train_own_fields(p) + env_rows_of_train()
+
+
+def env_rows_of_train() -> list:
+    """The env and robot tables below as rows of TrainCfg (``env.<field>``, ``env.robot.<field>``); at least 4 worlds,
+    so that every valid minibatch count fits the batch."""
+
+    def of_env(pred):
+        return edged(lambda v, c: pred(v, c.env), getattr(pred, "edges", []))
+
+    def of_robot(pred):
+        return edged(lambda v, c: pred(v, c.env.robot), getattr(pred, "edges", []))
+
+    rows = []
+    for name, valid, wide, pred in env_fields():
+        valid = st.integers(4, 4096) if name == "num_envs" else valid
+        rows.append((f"env.{name}", f"env.{dashed(name)}", valid, wide, of_env(pred)))
+    for name, valid, wide, pred in robot_fields():
+        rows.append((f"env.robot.{name}", f"env.robot.{dashed(name)}", valid, wide, of_robot(pred)))
+    return rows
+
+
 def dashed(name: str) -> str:
     return name.replace("_", "-")
 
 
 def _set(cfg, path: str, value) -> None:
+    """Set a field anywhere in the tree, frozen configs (env, robot) included: what validate() must then catch."""
     *parents, name = path.split(".")
     obj = cfg
     for part in parents:
         obj = getattr(obj, part)
-    setattr(obj, name, value)
+    object.__setattr__(obj, name, value)
 
 
 def _get(cfg, path: str):
@@ -376,15 +385,16 @@ def paths(tmp_path_factory):
 
 
 def test_the_table_covers_every_train_field(paths):
-    """A new field without a row here would go untested: every leaf field of TrainCfg has one."""
-    leaves = set()
-    for f in dataclasses.fields(TrainCfg):
-        sub = getattr(smoke_cfg(), f.name)
-        if dataclasses.is_dataclass(sub):
-            leaves |= {f"{f.name}.{g.name}" for g in dataclasses.fields(sub)}
-        else:
-            leaves.add(f.name)
-    assert leaves == {row[0] for row in train_fields(paths)}
+    """A new field without a row here would go untested: every leaf field of TrainCfg (env and robot too) has one."""
+
+    def leaves(obj, prefix=""):
+        out = set()
+        for f in dataclasses.fields(obj):
+            sub = getattr(obj, f.name)
+            out |= leaves(sub, f"{prefix}{f.name}.") if dataclasses.is_dataclass(sub) else {prefix + f.name}
+        return out
+
+    assert leaves(smoke_cfg()) == {row[0] for row in train_fields(paths)}
 
 
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -402,7 +412,9 @@ def test_train_cfg_refuses_exactly_the_invalid_configs_naming_a_bad_flag(paths, 
 
 
 _NO_PATHS = dict.fromkeys(("new_run", "run_with_ckpt", "afile", "blocked", "empty", "missing"), "")
-TRAIN_ROW_IDS = [row[0] for row in train_fields(_NO_PATHS)]
+# the env's own rows run one by one below (test_each_env_field...); here a few of them as flags of the whole tree
+TRAIN_ROW_IDS = [row[0] for row in train_own_fields(_NO_PATHS)]
+TRAIN_ROW_IDS += ["env.num_envs", "env.decimation", "env.sigma_torque", "env.robot.kp", "env.robot.urdf"]
 
 
 @pytest.mark.parametrize("path", TRAIN_ROW_IDS)

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import subprocess
 import sys
@@ -155,3 +156,81 @@ def test_play_skills_on_a_smoke_checkpoint(tmp_path):
         [Path(sys.executable).with_name("rerun"), "rrd", "verify", eval_dir / "eval.rrd"], capture_output=True
     )
     assert verify.returncode == 0, verify.stderr
+
+
+def _play_module():
+    """examples/play_skills.py as a module (its main() runs in this process)."""
+    if "play_skills" not in sys.modules:
+        spec = importlib.util.spec_from_file_location("play_skills", ROOT / "examples" / "play_skills.py")
+        sys.modules["play_skills"] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(sys.modules["play_skills"])
+    return sys.modules["play_skills"]
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    """A smoke run trained with two env fields off their defaults (the issue's command line)."""
+    train = ROOT / "examples" / "train_solo.py"
+    if not train.exists():
+        pytest.fail("examples/train_solo.py is missing: play_skills needs a smoke checkpoint from it")
+    run_dir = tmp_path_factory.mktemp("play") / "run"
+    args = ["--preset", "smoke", "--run-dir", str(run_dir), "--env.sigma-torque", "200", "--env.push-interval-s", "0"]
+    res = subprocess.run([sys.executable, str(train), *args], capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    return run_dir
+
+
+@pytest.mark.slow
+def test_an_old_run_is_evaluated_in_its_own_env_after_a_default_changes(smoke_run, tmp_path, monkeypatch):
+    """play_skills builds the env from the checkpoint's saved config: the run's sigma_torque (200) whatever the
+    default says, and a default changed since does not move its numbers. A checkpoint whose config says otherwise
+    does (the config is really what the evaluation reads)."""
+    from dominic_newton.checkpoint import load_checkpoint
+    from dominic_newton.env_cfg import LocalNavEnvCfg
+
+    play = _play_module()
+    ckpt_path = smoke_run / "checkpoints" / "latest.pt"
+
+    def evaluate(path, name):
+        args = play.PlayArgs(checkpoint=str(path), seeds=1, steps=40, robot=False, out_dir=str(tmp_path / name))
+        report = play.main(args)
+        return np.array([s["value"] for s in report["skills"]]), [s["final_distance"] for s in report["skills"]]
+
+    values, dist = evaluate(ckpt_path, "before")
+    monkeypatch.setitem(LocalNavEnvCfg.__init__.__kwdefaults__, "sigma_torque", 1.0)
+    monkeypatch.setitem(LocalNavEnvCfg.__init__.__kwdefaults__, "reach_radius", 2.0)
+    assert LocalNavEnvCfg().sigma_torque == 1.0  # the default did change
+    again, dist_again = evaluate(ckpt_path, "after")
+    np.testing.assert_array_equal(again, values)
+    assert dist_again == dist
+
+    ckpt = load_checkpoint(ckpt_path)
+    ckpt["cfg"]["env"]["sigma_torque"] = 300.0
+    torch.save(ckpt, tmp_path / "sigma300.pt")
+    other, dist_other = evaluate(tmp_path / "sigma300.pt", "sigma300")
+    assert dist_other == dist  # same physics
+    assert (other[:, 1] > values[:, 1]).all()  # a wider sigma: a larger regulariser value (its torque term)
+    np.testing.assert_array_equal(other[:, [0, 2]], values[:, [0, 2]])
+
+
+def test_a_checkpoint_of_the_old_layout_is_evaluated_in_the_env_it_trained_in(
+    smoke_run, tmp_path, monkeypatch, legacy_layout
+):
+    """A checkpoint written before the env joined the config tree (top-level num_envs / terrain / seed,
+    dominic.features, no env entry) is evaluated in that version's defaults, pinned, not in today's."""
+    from dominic_newton.checkpoint import load_checkpoint
+    from dominic_newton.env_cfg import LocalNavEnvCfg
+    from dominic_newton.train_cfg import cfg_from_dict
+
+    ckpt = load_checkpoint(smoke_run / "checkpoints" / "compact.pt")
+    old = legacy_layout(ckpt["cfg"])
+    assert "env" not in old and old["num_envs"] == 4
+    ckpt["cfg"] = old
+    torch.save(ckpt, tmp_path / "old.pt")
+    monkeypatch.setitem(LocalNavEnvCfg.__init__.__kwdefaults__, "sigma_torque", 1.0)
+    cfg = cfg_from_dict(old)
+    assert cfg.env.sigma_torque == 300.0 and (cfg.env.num_envs, cfg.env.terrain, cfg.env.seed) == (4, "flat", 0)
+    report = _play_module().main(
+        _play_module().PlayArgs(checkpoint=str(tmp_path / "old.pt"), seeds=1, steps=20, robot=False)
+    )
+    assert len(report["skills"]) == 2 and all(np.isfinite(s["final_distance"]) for s in report["skills"])

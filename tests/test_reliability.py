@@ -83,8 +83,8 @@ def reference(shared_env, tmp_path_factory):
     "args,flag,value",
     [
         (["--dominic.intrinsic", "foo"], "--dominic.intrinsic", "foo"),  # tyro's choice check, as one line
-        (["--num-envs", "abc"], "--num-envs", "abc"),  # tyro's parse error, as one line
-        (["--num-env", "4"], "--num-env", "perhaps you meant --num-envs"),  # tyro's unknown flag and its suggestion
+        (["--env.num-envs", "abc"], "--env.num-envs", "abc"),  # tyro's parse error, as one line
+        (["--env.num-env", "4"], "--env.num-env", "perhaps you meant --env.num-envs"),  # tyro's unknown flag
         (["--ppo.gamma", "1.0"], "--ppo.gamma", "1.0"),
         (["--ppo.num-minibatches", "33"], "--ppo.num-minibatches", "33"),  # > 4 envs x 8 steps
         (["--network.hidden", "32", "0"], "--network.hidden", "[32, 0]"),
@@ -293,10 +293,10 @@ def bad_checkpoints(reference, tmp_path_factory):
         (["--resume", "{bad}/empty.pt"], ["--resume", "empty.pt", "not a readable checkpoint"]),
         (["--preset", "smoke", "--expert", "{bad}/truncated.pt"], ["--expert", "truncated.pt", "not a readable"]),
         (["--resume", "{run}", "--dominic.num-skills", "3"], ["latest.pt", "--dominic.num-skills 2", "this run 3"]),
-        (["--resume", "{run}", "--num-envs", "8"], ["latest.pt", "--num-envs 4", "this run 8"]),
+        (["--resume", "{run}", "--env.num-envs", "8"], ["latest.pt", "--env.num-envs 4", "this run 8"]),
         (
-            ["--preset", "smoke", "--expert", "{run}/checkpoints/expert.pt", "--dominic.features", "velocity_joints"],
-            ["--expert", "expert.pt", "--dominic.features 'velocity_direction'", "'velocity_joints'"],
+            ["--preset", "smoke", "--expert", "{run}/checkpoints/expert.pt", "--env.features", "velocity_joints"],
+            ["--expert", "expert.pt", "--env.features 'velocity_direction'", "'velocity_joints'"],
         ),
     ],
     ids=[
@@ -347,7 +347,7 @@ def test_checkpoint_of_another_observation_size_or_feature_dim_is_refused_by_the
         runner.load_expert(obs)
     with pytest.raises(ValueError, match=r"feat15\.pt: .*feature_dim 15, this run 3"):
         runner.load(feat)
-    with pytest.raises(ValueError, match=r"envs8\.pt: .*--num-envs 8, this run 4"):
+    with pytest.raises(ValueError, match=r"envs8\.pt: .*--env.num-envs 8, this run 4"):
         runner.load(envs)
     runner.load_expert(envs)  # an expert's networks do not depend on the number of worlds
     runner2 = Runner(cfg, env=env, display=False)

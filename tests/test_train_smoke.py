@@ -115,7 +115,10 @@ def test_start_from_saved_expert_skips_phase_one(smoke_run, tmp_path):
         (["--dominic.alpha", "0.9", "1.5", "0.7"], "--dominic.alpha"),
         (["--dominic.l0", "0"], "--dominic.l0"),
         (["--dominic.num-skills", "1"], "--dominic.num-skills"),
-        (["--num-envs", "0"], "--num-envs"),
+        (["--env.num-envs", "0"], "--env.num-envs"),
+        (["--env.sigma-torque", "-1"], "--env.sigma-torque"),
+        (["--env.robot.kp", "0"], "--env.robot.kp"),
+        (["--env.decimation", "3"], "--env.decimation"),
         (["--device", "tpu"], "--device"),
     ],
 )
@@ -151,7 +154,7 @@ def test_paper_preset_is_spec_and_configs_round_trip():
 
     c = paper_cfg()
     s, p, d = c.schedule, c.ppo, c.dominic
-    assert (c.num_envs, s.num_steps_per_env, s.warm_start_iterations) == (4096, 48, 800)
+    assert (c.env.num_envs, c.env.terrain, s.num_steps_per_env, s.warm_start_iterations) == (4096, "mixed", 48, 800)
     assert s.warm_start_iterations + s.diversity_iterations == 2000
     assert (p.num_epochs, p.num_minibatches, p.clip_coef, p.entropy_coef, p.learning_rate) == (5, 4, 0.2, 0.03, 1e-3)
     assert (p.gamma, p.gae_lambda, p.max_grad_norm, p.use_clipped_value_loss) == (0.99, 0.95, 1.0, True)
@@ -169,6 +172,8 @@ def test_paper_preset_is_spec_and_configs_round_trip():
         cfg = make()
         cfg.validate()
         assert cfg_from_dict(cfg_to_dict(cfg)) == cfg
+    with pytest.raises(ValueError, match="unknown field env.sigma_torq "):
+        cfg_from_dict({**cfg_to_dict(c), "env": {"sigma_torq": 1.0}})
 
 
 def test_compact_checkpoint_is_small_and_resumes_on_a_fresh_simulation(smoke_run, tmp_path):
@@ -184,7 +189,7 @@ def test_compact_checkpoint_is_small_and_resumes_on_a_fresh_simulation(smoke_run
     assert compact["iteration"] == full["iteration"] == total
     assert "env" not in compact and "rollout" not in compact and "initial_states" not in compact["alg"]
     assert "env" in full and "initial_states" in full["alg"]
-    assert compact["curriculum_rows"].shape == (smoke_cfg().num_envs,)
+    assert compact["curriculum_rows"].shape == (smoke_cfg().env.num_envs,)
     for key in ("mu", "vbar", "psi", "v_star"):
         assert torch.equal(compact["alg"][key], full["alg"][key]), key
     assert (ckpts / "compact.pt").stat().st_size < (ckpts / "latest.pt").stat().st_size
@@ -208,11 +213,43 @@ def test_compact_checkpoint_is_small_and_resumes_on_a_fresh_simulation(smoke_run
     assert load_checkpoint(copy / "checkpoints" / "latest.pt")["iteration"] == total
 
 
+def test_a_checkpoint_of_the_old_config_layout_resumes(smoke_run, tmp_path, legacy_layout, monkeypatch):
+    """A checkpoint written before the env joined the config tree (the GPU run in flight when it did) resumes with
+    --resume: its env is that version's defaults with its num_envs / terrain / features / seed, pinned, and the
+    resumed run's config.yaml and checkpoints carry the whole tree from then on."""
+    import shutil
+
+    import yaml
+
+    from dominic_newton.env_cfg import LocalNavEnvCfg
+    from dominic_newton.train_cfg import LEGACY_ENV, cfg_from_dict
+
+    run_dir, _ = smoke_run
+    old = legacy_layout(load_checkpoint(run_dir / "checkpoints" / "compact.pt")["cfg"])
+    assert "env" not in old and "features" in old["dominic"]
+    cfg = cfg_from_dict(old)
+    assert cfg.env == LocalNavEnvCfg(num_envs=4, terrain="flat", features="velocity_direction", seed=0)
+    monkeypatch.setitem(LocalNavEnvCfg.__init__.__kwdefaults__, "sigma_torque", 1.0)  # a default changes later:
+    assert cfg_from_dict(old).env.sigma_torque == LEGACY_ENV["sigma_torque"] == 300.0  # the old run's env does not
+    monkeypatch.undo()
+
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir / "checkpoints", copy / "checkpoints")
+    ckpt = load_checkpoint(copy / "checkpoints" / "expert.pt")
+    ckpt["cfg"] = old
+    torch.save(ckpt, copy / "checkpoints" / "expert.pt")
+    proc = train("--resume", str(copy / "checkpoints" / "expert.pt"))
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    saved = yaml.safe_load((copy / "config.yaml").read_text())
+    assert saved["env"]["num_envs"] == 4 and saved["env"]["sigma_torque"] == 300.0 and "num_envs" not in saved
+    assert load_checkpoint(copy / "checkpoints" / "latest.pt")["cfg"]["env"] == saved["env"]
+
+
 def test_compact_resume_restores_the_curriculum_rows(tmp_path):
     cfg = smoke_cfg()
-    cfg.terrain, cfg.run_dir = "boxes", str(tmp_path / "a")
+    cfg.env, cfg.run_dir = dataclasses.replace(cfg.env, terrain="boxes"), str(tmp_path / "a")
     runner = Runner(cfg, display=False)
-    rows = torch.arange(cfg.num_envs, dtype=torch.int32) % runner.env.terrain.rows
+    rows = torch.arange(cfg.env.num_envs, dtype=torch.int32) % runner.env.terrain.rows
     runner.env.terrain_row.copy_(rows)
     runner.save_compact("compact.pt")
     again = Runner(dataclasses.replace(cfg, run_dir=str(tmp_path / "b")), display=False)
