@@ -243,9 +243,7 @@ def onnx_max_error(path: str | Path, algo, skill: int, obs: torch.Tensor) -> flo
 
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     (onnx_actions,) = session.run([OUTPUT_NAME], {INPUT_NAME: obs.float().cpu().numpy()})
-    with torch.no_grad():
-        x = algo.normalizer(obs.to(algo.device))
-        skills = torch.full((obs.shape[0],), skill, dtype=torch.long, device=algo.device)
-        ref = algo.nets.policy.distribution(x, skills).mean.cpu()
+    skills = torch.full((obs.shape[0],), skill, dtype=torch.long, device=algo.device)
+    ref = algo.act_inference(obs.to(algo.device), skills).cpu()
     d = (torch.from_numpy(onnx_actions) - ref).abs()
     return float(d.max()) if bool(torch.isfinite(d).all()) else math.inf

@@ -9,7 +9,7 @@ solimp, friction 1 / 0.005 / 0.0001, contacts from zero distance on).
 
 ``MujocoSolo12`` runs N independent worlds (one ``MjData`` each) behind the part of ``LocalNavEnv``'s interface that
 the evaluation rollouts use (``reset_to``, ``step``, ``base_pos_w``, ``base_quat_w``), so
-``dominic_newton.viz.rollout.rollout_skills`` drives both simulators with the same code. Control and observation
+``dominic_newton.evaluation.rollout_skills`` drives both simulators with the same code. Control and observation
 are written out again here in NumPy, from the same constants: target = clamp(q0 + 0.25 a), the 15 ms (3 physics
 steps) actuator delay, PD torques tau = clamp(kp (q* - q) - kd qd, +-2.5) applied as joint forces every 5 ms, and
 the 171 observation entries including the 11 x 11 height scan (``mj_ray`` against the terrain geoms). No
@@ -46,7 +46,7 @@ def sim2sim_env_cfg(env_cfg, num_worlds: int):
     observation noise, pushes or domain randomisation (friction 1, no added mass), as the MuJoCo scene is."""
     import dataclasses
 
-    from dominic_newton.viz.training import evaluation_env_cfg
+    from dominic_newton.evaluation import evaluation_env_cfg
 
     cfg = evaluation_env_cfg(env_cfg, num_worlds)
     return dataclasses.replace(cfg, observation_noise=False, friction_range=(1.0, 1.0), added_mass_range=(0.0, 0.0))

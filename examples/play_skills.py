@@ -4,16 +4,20 @@
     python examples/play_skills.py runs/<run> --seeds 8 --spawn
     python examples/play_skills.py runs/<run> --terrain boxes  # random tiles of the box terrain instead
 
+The environment is the run's own, from the configuration saved in the checkpoint (rewards, noise, robot, ...), moved
+to the evaluation scene: the terrain, the number of worlds, no curriculum, no pushes unless ``--pushes``
+(``dominic_newton.evaluation.evaluation_env_cfg``). A run is evaluated in the env it trained in, whatever today's
+defaults are.
+
 Writes ``eval.rrd`` (Rerun: top-down paths with yaw arrows, the robots in 3D, time series), ``eval.png`` (the
 paper's top-down figure) and ``eval.json`` into ``--out-dir`` (default: ``<run-dir>/eval``) and prints, per skill:
-success rate (final distance < 0.25 m), final distance, the value per reward group as a percentage of the
-expert's v*, the side it passed the box on (over / left / right / none) and its psi's distance to the nearest other
-skill, then the diversity of psi.
+success rate (final distance within the run's reach radius), final distance, the value per reward group as a
+percentage of the expert's v*, the side it passed the box on (over / left / right / none) and its psi's distance to
+the nearest other skill, then the diversity of psi. The table is plain text of about 80 columns.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import sys
 from dataclasses import dataclass
@@ -44,7 +48,7 @@ class PlayArgs:
     pushes: bool = False
     """Keep the training pushes during the evaluation."""
     device: str = "cpu"
-    """Torch / Warp device ('cpu', 'cuda:0')."""
+    """Torch / Warp device ('cpu', 'cuda' or 'cuda:N'); a few dozen worlds run well on the CPU."""
     out_dir: str | None = None
     """Where eval.rrd, eval.png and eval.json go (default: <run-dir>/eval)."""
     robot: bool = True
@@ -55,94 +59,75 @@ class PlayArgs:
     """Serve the Rerun web viewer on localhost (keeps running until Ctrl-C)."""
 
 
-def load_checkpoint(path: str | Path, *, device: str):
+def load_run(path: str | Path, *, device: str):
     """(checkpoint file, checkpoint dict, TrainCfg) of a run directory (its checkpoints/latest.pt) or a file."""
-    from dominic_newton.checkpoint import load_checkpoint as load
-    from dominic_newton.checkpoint import resolve_checkpoint
+    from dominic_newton.checkpoint import load_checkpoint, resolve_checkpoint
     from dominic_newton.train_cfg import cfg_from_dict
 
     try:
         ckpt_path = resolve_checkpoint(path)
     except FileNotFoundError as err:
         raise ValueError(f"checkpoint: {err} (pass a run directory or a .pt file)") from None
-    ckpt = load(ckpt_path, map_location=device)
+    ckpt = load_checkpoint(ckpt_path, map_location=device)
     return ckpt_path, ckpt, cfg_from_dict(ckpt["cfg"])
-
-
-def build_learner(ckpt: dict, cfg, env):
-    """The ``DominicPPO`` of a checkpoint, sized for ``env`` (its worlds and observation / action sizes)."""
-    from dominic_newton.algo.ppo import DominicPPO
-
-    algo = DominicPPO.for_env(env, dominic=cfg.dominic, ppo=cfg.ppo, network=cfg.network, num_steps=1, seed=cfg.seed)
-    algo.load_state_dict(ckpt["alg"], optimizers=False)
-    return algo
 
 
 def main(args: PlayArgs) -> dict:
     from rich.console import Console
 
+    from dominic_newton import evaluation as ev
+    from dominic_newton.config import bad, resolve_device
     from dominic_newton.env import LocalNavEnv
-    from dominic_newton.viz import evaluation, plot, recording, rollout
-    from dominic_newton.viz.training import evaluation_env_cfg, policy_act
+    from dominic_newton.viz import plot, recording
 
-    if args.seeds < 1:
-        raise ValueError(f"--seeds: got {args.seeds}, allowed: an integer >= 1")
+    if not (isinstance(args.seeds, int) and args.seeds >= 1):
+        bad("seeds", args.seeds, "an integer >= 1")
     if not args.distance > 0:
-        raise ValueError(f"--distance: got {args.distance}, allowed: a number > 0 (m)")
+        bad("distance", args.distance, "a number > 0 [m]")
     if args.spawn and args.web:
         raise ValueError("--spawn and --web: pick one viewer")
-    console = Console()
-    ckpt_path, ckpt, cfg = load_checkpoint(args.checkpoint, device=args.device)
+    device = resolve_device(args.device)
+    console = Console(highlight=False)
+    ckpt_path, ckpt, cfg = load_run(args.checkpoint, device=device)
     num_skills = cfg.dominic.num_skills
     num_worlds = num_skills * args.seeds
-    # The run's own env configuration (saved in the checkpoint), moved to the evaluation scene.
-    env_cfg = evaluation_env_cfg(cfg.env, num_worlds, pushes=args.pushes)
-    env_cfg = dataclasses.replace(env_cfg, seed=args.seed)
-    if args.terrain == "boxes":
-        env_cfg = dataclasses.replace(env_cfg, terrain="boxes", terrain_rows=4, terrain_cols=4)
-    env = LocalNavEnv(env_cfg, device=args.device)
-    algo = build_learner(ckpt, cfg, env)
-    if args.terrain == "eval_box":
-        scenario = rollout.eval_box_scenario(
-            env.terrain,
-            num_skills=num_skills,
-            num_seeds=args.seeds,
-            distance=args.distance,
-            target_height=env_cfg.target_height,
-            seed=args.seed,
-        )
-    else:
-        scenario = rollout.random_tile_scenario(
-            env.terrain,
-            num_skills=num_skills,
-            num_seeds=args.seeds,
-            distance=args.distance,
-            target_height=env_cfg.target_height,
-            seed=args.seed,
-        )
+    env_cfg = ev.evaluation_env_cfg(cfg.env, num_worlds, terrain=args.terrain, pushes=args.pushes, seed=args.seed)
+    if args.steps is not None and not 1 <= args.steps <= env_cfg.max_episode_length:
+        bad("steps", args.steps, f"an integer in [1, {env_cfg.max_episode_length}] (the episode) or None")
+    env = LocalNavEnv(env_cfg, device=device)
+    algo = ev.load_learner(ckpt, cfg, env)
+    make_scenario = ev.eval_box_scenario if args.terrain == "eval_box" else ev.random_tile_scenario
+    scenario = make_scenario(
+        env.terrain,
+        num_skills=num_skills,
+        num_seeds=args.seeds,
+        distance=args.distance,
+        spawn_height=env_cfg.robot.spawn_height,
+        target_height=env_cfg.target_height,
+        seed=args.seed,
+    )
     console.print(
         f"[bold]{ckpt_path}[/]: phase {algo.phase}, {num_skills} skills x {args.seeds} seeds on '{args.terrain}', "
-        f"device {args.device}"
+        f"device {device}"
     )
-    r = rollout.rollout_skills(env, policy_act(algo), scenario, num_steps=args.steps, record_bodies=args.robot)
-    sides = rollout.box_sides(r, scenario)
+    r = ev.rollout_skills(env, algo.act_inference, scenario, num_steps=args.steps, record_bodies=args.robot)
+    sides = ev.box_sides(r, scenario)
 
     # psi: the learner's (training initial states), the SF network's at the evaluation starts, and measured here.
     psi_train = algo.psi.cpu().numpy() if algo.phase != "expert" else None
-    with torch.no_grad():
-        obs0 = torch.as_tensor(r.initial_obs.reshape(num_worlds, -1), device=algo.device)
-        skills = torch.as_tensor(scenario.skills, device=algo.device)
-        psi_sf = algo.nets.successor_features(algo.normalizer(obs0), skills).cpu().numpy()
-    psi_sf = psi_sf.reshape(num_skills, args.seeds, -1).mean(axis=1)
-    psi_mc = rollout.monte_carlo_psi(r, cfg.dominic.gamma_sf)
+    obs0 = torch.as_tensor(r.initial_obs.reshape(num_worlds, -1), device=algo.device)
+    skills = torch.as_tensor(scenario.skills, device=algo.device)
+    psi_sf = algo.psi_inference(obs0, skills).cpu().numpy().reshape(num_skills, args.seeds, -1).mean(axis=1)
+    psi_mc = ev.monte_carlo_psi(r, cfg.dominic.gamma_sf)
     v_star = algo.v_star.cpu().numpy() if algo.v_star_set else None
-    rows = evaluation.summarize_skills(
+    rows = ev.summarize_skills(
         final_distance=r.final_distance,
         rewards=r.rewards,
         gamma=cfg.ppo.gamma,
         sides=sides,
         v_star=v_star,
         psi=psi_train if psi_train is not None and num_skills >= 2 else None,
+        success_radius=env_cfg.reach_radius,
     )
     group_names = tuple(env.reward_group_names)
 
@@ -175,7 +160,7 @@ def main(args: PlayArgs) -> dict:
         mode = "spawn" if args.spawn else "web" if args.web else "save"
         pts = np.concatenate([r.xy.reshape(-1, 2), r.target_xy.reshape(-1, 2)])
         if boxes is not None and len(boxes):
-            pts = np.concatenate([pts, evaluation.box_footprints(boxes).reshape(-1, 2)])
+            pts = np.concatenate([pts, ev.box_footprints(boxes).reshape(-1, 2)])
         lo, hi = pts.min(axis=0) - 0.5, pts.max(axis=0) + 0.5
         blueprint = recording.make_blueprint(group_names=group_names, topdown_bounds=tuple(zip(lo, hi, strict=True)))
         rec = recording.open_recording(out_dir / "eval.rrd", mode=mode, open_browser=args.web, blueprint=blueprint)
@@ -188,9 +173,13 @@ def main(args: PlayArgs) -> dict:
     else:
         console.print("[yellow]rerun-sdk is not installed: no eval.rrd[/]")
 
-    title = f"DOMiNiC skills on '{args.terrain}' (values: discounted return-to-go over visited states"
-    title += ", % of the expert's v*)" if v_star is not None else "; no expert v* in this checkpoint)"
-    console.print(evaluation.summary_table(rows, group_names, title=title))
+    values = "% of the expert's v*" if v_star is not None else "values (no expert v* in this checkpoint)"
+    print(
+        f"\nskills on '{args.terrain}': success = final distance < {env_cfg.reach_radius:g} m, dist = mean final "
+        f"distance [m],\n{', '.join(group_names)} = discounted return-to-go over visited states, {values},\n"
+        "over / left / right / none = episodes per side of the box, psi nn = distance to the nearest other psi\n"
+    )
+    print(ev.format_summary(rows, group_names), flush=True)
     if r.xy.shape[2] < env.max_episode_length:
         console.print(
             f"[yellow]--steps {r.xy.shape[2]} < the episode's {env.max_episode_length}: returns are truncated (and the "
@@ -219,7 +208,7 @@ def main(args: PlayArgs) -> dict:
     if num_skills >= 2:
         for name, psi in (("psi_train", psi_train), ("psi_sf_eval", psi_sf), ("psi_mc_eval", psi_mc)):
             if psi is not None:
-                report[f"diversity_{name}"] = evaluation.psi_diversity(psi)[0]
+                report[f"diversity_{name}"] = ev.psi_diversity(psi)[0]
         console.print(
             "diversity (mean distance to the nearest other psi): "
             + ", ".join(
@@ -235,15 +224,16 @@ def main(args: PlayArgs) -> dict:
     if v_star is not None:
         vbar = algo.vbar.cpu().numpy()  # [m, n]
         with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.where(np.abs(v_star[:, None]) > evaluation.V_STAR_EPS, vbar / v_star[:, None], np.nan)
+            ratio = np.where(np.abs(v_star[:, None]) > ev.V_STAR_EPS, vbar / v_star[:, None], np.nan)
         report["train_vbar_over_v_star"] = [_finite_or_none(row) for row in ratio]
         alpha = np.asarray(cfg.dominic.alpha)
+
+        def pct(x: float) -> str:
+            return f"{100 * x:.0f}%" if np.isfinite(x) else "-"
+
         console.print(
             "training: vbar / v* per group (mean over skills; the constraint asks >= alpha): "
-            + ", ".join(
-                f"{g} {evaluation.fmt_value(100 * ratio[j].mean(), True)} (alpha {alpha[j]:.1f})"
-                for j, g in enumerate(group_names)
-            )
+            + ", ".join(f"{g} {pct(ratio[j].mean())} (alpha {alpha[j]:.1f})" for j, g in enumerate(group_names))
         )
     (out_dir / "eval.json").write_text(json.dumps(report, indent=2))
     written.append(out_dir / "eval.json")

@@ -45,11 +45,10 @@ def main(args: Sim2SimArgs) -> dict:
     from rich.console import Console
     from rich.table import Table
 
+    from dominic_newton import evaluation as ev
     from dominic_newton.env import LocalNavEnv
     from dominic_newton.export import load_learner, run_env_cfg
     from dominic_newton.sim2sim import MujocoSolo12, sim2sim_env_cfg
-    from dominic_newton.viz import evaluation, rollout
-    from dominic_newton.viz.training import policy_act
 
     if args.seeds < 1:
         raise ValueError(f"--seeds: got {args.seeds}, allowed: an integer >= 1")
@@ -63,20 +62,21 @@ def main(args: Sim2SimArgs) -> dict:
         raise ValueError(f"--steps: got {args.steps}, allowed: an integer in [1, {env_cfg.max_episode_length}]")
     newton = LocalNavEnv(env_cfg, device="cpu")
     mujoco_env = MujocoSolo12(env_cfg, newton.robot, newton.terrain, num_worlds=num_skills * args.seeds)
-    scenario = rollout.eval_box_scenario(
+    scenario = ev.eval_box_scenario(
         newton.terrain,
         num_skills=num_skills,
         num_seeds=args.seeds,
         distance=args.distance,
+        spawn_height=env_cfg.robot.spawn_height,
         target_height=env_cfg.target_height,
         seed=args.seed,
     )
-    act = policy_act(algo)
+    act = algo.act_inference
     runs = {
-        "mujoco": rollout.rollout_skills(mujoco_env, act, scenario, num_steps=args.steps, record_bodies=False),
-        "newton": rollout.rollout_skills(newton, act, scenario, num_steps=args.steps, record_bodies=False),
+        "mujoco": ev.rollout_skills(mujoco_env, act, scenario, num_steps=args.steps, record_bodies=False),
+        "newton": ev.rollout_skills(newton, act, scenario, num_steps=args.steps, record_bodies=False),
     }
-    sides = {name: rollout.box_sides(r, scenario) for name, r in runs.items()}
+    sides = {name: ev.box_sides(r, scenario) for name, r in runs.items()}
     gap = np.linalg.norm(runs["mujoco"].xy - runs["newton"].xy, axis=-1).max(axis=-1)  # [S, E] [m]
 
     table = Table(title=f"{ckpt_path}: {num_skills} skills x {args.seeds} seeds on the 1.4 m box, MuJoCo | Newton")
@@ -87,7 +87,7 @@ def main(args: Sim2SimArgs) -> dict:
         row = {"skill": z, "max_path_gap": float(gap[z].max())}
         for name, r in runs.items():
             row[name] = dict(
-                success_rate=float(evaluation.success(r.final_distance[z]).mean()),
+                success_rate=float(ev.success(r.final_distance[z], radius=env_cfg.reach_radius).mean()),
                 final_distance=float(r.final_distance[z].mean()),
                 falls=int(r.terminated[z].sum()),
                 sides=sides[name][z],

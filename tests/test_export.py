@@ -50,7 +50,7 @@ def learner():
 def _torch_actions(algo, obs, skill):
     with torch.no_grad():
         z = torch.full((obs.shape[0],), skill, dtype=torch.long)
-        return algo.nets.policy.distribution(algo.normalizer(obs), z).mean.numpy()
+        return algo.act_inference(obs, z).numpy()
 
 
 def test_each_exported_skill_matches_the_torch_policy(learner, tmp_path):

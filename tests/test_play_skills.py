@@ -1,8 +1,9 @@
 """Skill evaluation on the real simulator (Warp CPU): rollouts on the evaluation box, the training logger, and
-``examples/play_skills.py`` on a smoke checkpoint."""
+``examples/play_skills.py`` on a smoke checkpoint: in the env the run trained in, and with a readable table."""
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import os
 import subprocess
@@ -13,9 +14,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
+import yaml
 
-from dominic_newton.viz import rollout
-from dominic_newton.viz.training import evaluation_env_cfg, make_training_logger
+from dominic_newton import evaluation as ev
+from dominic_newton.viz.training import make_training_logger
 
 ROOT = Path(__file__).resolve().parents[1]
 NUM_SKILLS, NUM_SEEDS = 2, 1
@@ -26,8 +28,8 @@ def eval_env():
     """2 worlds on the evaluation box, as the training logger builds them from a training config."""
     from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
 
-    cfg = evaluation_env_cfg(LocalNavEnvCfg(num_envs=64, terrain="flat", seed=5), NUM_SKILLS * NUM_SEEDS)
-    return LocalNavEnv(cfg, device="cpu")
+    run = LocalNavEnvCfg(num_envs=64, terrain="flat", seed=5, sigma_torque=200.0, curriculum=True)
+    return LocalNavEnv(ev.evaluation_env_cfg(run, NUM_SKILLS * NUM_SEEDS), device="cpu")
 
 
 def _algo(env):
@@ -42,19 +44,26 @@ def _algo(env):
 def test_evaluation_env_cfg_moves_to_the_box(eval_env):
     cfg = eval_env.cfg
     assert cfg.terrain == "eval_box" and cfg.num_envs == 2 and not cfg.curriculum and not cfg.random_episode_start
-    assert cfg.push_lin_vel == 0.0 and cfg.push_ang_vel == 0.0 and cfg.seed == 5
+    assert cfg.push_interval_s == 0.0 and cfg.seed == 5 and cfg.sigma_torque == 200.0  # the run's rewards are kept
+    run = dataclasses.replace(cfg, push_interval_s=2.0)
+    boxes = ev.evaluation_env_cfg(run, 3, terrain="boxes", pushes=True, seed=9)
+    assert (boxes.terrain, boxes.terrain_rows, boxes.seed, boxes.push_interval_s) == ("boxes", 4, 9, 2.0)
     box = eval_env.terrain.boxes
     np.testing.assert_allclose(box, [[0, 0, 0.1, 1.4, 1.4, 0.2, 0]], atol=1e-6)
 
 
 def test_rollout_on_eval_box_matches_the_env_state(eval_env):
     env = eval_env
-    sc = rollout.eval_box_scenario(
-        env.terrain, num_skills=NUM_SKILLS, num_seeds=NUM_SEEDS, target_height=env.cfg.target_height
+    sc = ev.eval_box_scenario(
+        env.terrain,
+        num_skills=NUM_SKILLS,
+        num_seeds=NUM_SEEDS,
+        spawn_height=env.cfg.robot.spawn_height,
+        target_height=env.cfg.target_height,
     )
     default_pose = lambda obs, skills: torch.zeros(obs.shape[0], env.num_actions)  # hold the default joint pose
     steps = 40
-    r = rollout.rollout_skills(env, default_pose, sc, num_steps=steps)
+    r = ev.rollout_skills(env, default_pose, sc, num_steps=steps)
     assert r.xy.shape == (NUM_SKILLS, NUM_SEEDS, steps, 2)
     assert r.body_q.shape == (NUM_SKILLS, NUM_SEEDS, steps, len(env.body_names), 7)
     # The first sample is the placement; the base link's transform is the base pose.
@@ -70,7 +79,7 @@ def test_rollout_on_eval_box_matches_the_env_state(eval_env):
     np.testing.assert_allclose(r.final_distance[:, 0], dist0, atol=0.25)
     # Outside the last second no task reward; the robot never crossed the box centre line.
     assert np.all(r.rewards[..., 0] == 0.0)
-    assert rollout.box_sides(r, sc) == [["none"], ["none"]]
+    assert ev.box_sides(r, sc) == [["none"], ["none"]]
     # The URDF visuals posed by the recorded transforms (x, y, z, w quaternions) stand on the ground like the physics:
     # the feet touch z = 0, nothing sinks below it.
     from dominic_newton.viz.recording import load_robot_visuals
@@ -87,7 +96,7 @@ def test_rollout_on_eval_box_matches_the_env_state(eval_env):
     np.testing.assert_allclose(feet, 0.0, atol=0.015)
     assert min(lowest.values()) > -0.015
     # A second rollout starts from the same placement again (reset_to restarts every episode at t = 0).
-    r2 = rollout.rollout_skills(env, default_pose, sc, num_steps=steps, record_bodies=False)
+    r2 = ev.rollout_skills(env, default_pose, sc, num_steps=steps, record_bodies=False)
     assert r2.body_q is None
     np.testing.assert_allclose(r2.xy[:, :, 0], r.xy[:, :, 0], atol=1e-6)
 
@@ -100,7 +109,8 @@ def test_training_logger_writes_curves_and_skill_rollouts(tmp_path, eval_env):
     runner = SimpleNamespace(env=eval_env, alg=algo)
     logger = make_training_logger(tmp_path, "save", every_k=2, num_seeds=NUM_SEEDS, eval_steps=10)
     for it in range(3):
-        logger(runner, it, {"fps": 100.0 + it, "sigma_mu": torch.tensor([1.0, 1.0, 1.0])})
+        metrics = {"fps": 100.0 + it, "sigma_mu": torch.tensor([1.0, 1.0, 1.0]), "reward_terms": {"torque": 0.5}}
+        logger(runner, it, metrics)
     logger.close()
     logger.close()  # idempotent
     path = tmp_path / "skills.rrd"
@@ -111,6 +121,7 @@ def test_training_logger_writes_curves_and_skill_rollouts(tmp_path, eval_env):
         rb = chunk.to_record_batch()
         entities.setdefault(chunk.entity_path, []).append(rb)
     assert "/training/fps" in entities and "/training/sigma_mu/task" in entities
+    assert "/training/reward_terms/torque" in entities  # the per-term means of metrics.jsonl, a panel of their own
     for z in range(NUM_SKILLS):
         # Evaluations at iterations 0 and 2: two versions of each skill's path on the iteration timeline.
         paths = entities[f"/topdown/skills/skill_{z}/path"]
@@ -122,40 +133,6 @@ def test_training_logger_writes_curves_and_skill_rollouts(tmp_path, eval_env):
     fps = [v for rb in entities["/training/fps"] for v in rb.column("Scalars:scalars").to_pylist()]
     assert fps == [[100.0], [101.0], [102.0]]
     assert "/training/eval/success_rate" in entities and "/world/terrain" in entities
-
-
-@pytest.mark.slow
-def test_play_skills_on_a_smoke_checkpoint(tmp_path):
-    train = ROOT / "examples" / "train_solo.py"
-    if not train.exists():
-        pytest.fail("examples/train_solo.py is missing: play_skills needs a smoke checkpoint from it")
-    run_dir = tmp_path / "run"
-    res = subprocess.run(
-        [sys.executable, str(train), "--preset", "smoke", "--run-dir", str(run_dir)],
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    res = subprocess.run(
-        [sys.executable, str(ROOT / "examples" / "play_skills.py"), str(run_dir), "--seeds", "2", "--steps", "30"],
-        capture_output=True,
-        text=True,
-        timeout=900,
-        env={**os.environ, "COLUMNS": "200"},
-    )
-    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    out = res.stdout
-    for z in range(2):
-        assert f"skill {z}" in out
-    assert "success" in out and "over" in out and "left" in out and "right" in out
-    eval_dir = run_dir / "eval"
-    for name in ("eval.rrd", "eval.png", "eval.json"):
-        assert (eval_dir / name).stat().st_size > 0
-    verify = subprocess.run(
-        [Path(sys.executable).with_name("rerun"), "rrd", "verify", eval_dir / "eval.rrd"], capture_output=True
-    )
-    assert verify.returncode == 0, verify.stderr
 
 
 def _play_module():
@@ -178,6 +155,42 @@ def smoke_run(tmp_path_factory):
     res = subprocess.run([sys.executable, str(train), *args], capture_output=True, text=True, timeout=900)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     return run_dir
+
+
+@pytest.mark.slow
+def test_play_skills_on_a_smoke_checkpoint(smoke_run):
+    run_dir = smoke_run
+    # the flags are in the saved configuration, and play_skills evaluates with them (next test)
+    from dominic_newton.checkpoint import checkpoint_cfg
+
+    saved = yaml.safe_load((run_dir / "config.yaml").read_text())["env"]
+    assert (saved["sigma_torque"], saved["push_interval_s"]) == (200.0, 0.0)
+    for name in ("latest.pt", "compact.pt", "expert.pt"):
+        cfg = checkpoint_cfg(run_dir / "checkpoints" / name).env
+        assert (cfg.sigma_torque, cfg.push_interval_s) == (200.0, 0.0), name
+    env = {k: v for k, v in os.environ.items() if k != "COLUMNS"}  # piped, as in a CI log: no terminal width
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "play_skills.py"), str(run_dir), "--seeds", "2", "--steps", "30"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env=env,
+    )
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    out = res.stdout.splitlines()
+    header = next(line for line in out if line.startswith("skill "))
+    assert header.split() == ["skill", "success", "dist", "task", "regularizer", "style", *ev.BOX_SIDES, "psi", "nn"]
+    table = out[out.index(header) : out.index(header) + 2 + 2 + 1]  # header, 2 skills, the rule, "all"
+    assert [line.split()[0] for line in table] == ["skill", "0", "1", "-" * len(header), "all"]
+    assert max(len(line) for line in table) <= 80
+    assert "Could not find or load the NVIDIA CUDA driver" not in res.stderr
+    eval_dir = run_dir / "eval"
+    for name in ("eval.rrd", "eval.png", "eval.json"):
+        assert (eval_dir / name).stat().st_size > 0
+    verify = subprocess.run(
+        [Path(sys.executable).with_name("rerun"), "rrd", "verify", eval_dir / "eval.rrd"], capture_output=True
+    )
+    assert verify.returncode == 0, verify.stderr
 
 
 @pytest.mark.slow

@@ -178,6 +178,28 @@ def test_state_dict_round_trip():
     assert torch.equal(a.normalizer.mean, b.normalizer.mean)
 
 
+def test_act_inference_is_the_policy_mean_of_each_skill_and_leaves_the_learner_alone():
+    alg = make_alg(num_envs=4, num_obs=6)
+    obs = torch.randn(4, 6, generator=torch.Generator().manual_seed(1)) * 3 + 1
+    alg.act(obs)  # normaliser statistics to apply
+    before = {k: v.clone() for k, v in alg.normalizer.state_dict().items()}
+    step, initial = alg.storage.step, alg.initial_states.ptr.clone()
+    skills = torch.tensor([0, 1, 0, 1])
+    a = alg.act_inference(obs, skills)
+    # by hand: mask of skill z on every hidden layer, on normalised observations, the mean of the Gaussian
+    ref = alg.nets.policy.distribution((obs - before["mean"]) / (before["var"].sqrt() + alg.normalizer.eps), skills)
+    torch.testing.assert_close(a, ref.mean)
+    torch.testing.assert_close(alg.act_inference(obs, skills), a, rtol=0, atol=0)  # deterministic
+    same_obs = obs[:1].repeat(2, 1)
+    other = alg.act_inference(same_obs, torch.tensor([0, 1]))
+    assert not torch.allclose(other[0], other[1])  # the skill selects the mask
+    psi = alg.psi_inference(obs, skills)
+    assert psi.shape == (4, alg.feature_dim) and torch.isfinite(psi).all()
+    for k, v in alg.normalizer.state_dict().items():
+        assert torch.equal(v, before[k]), k  # applied, not updated
+    assert alg.storage.step == step and torch.equal(alg.initial_states.ptr, initial)
+
+
 def test_skill_assignment():
     fixed = make_alg(num_envs=6, num_skills=3)
     np.testing.assert_array_equal(fixed.skills.numpy(), [0, 1, 2, 0, 1, 2])

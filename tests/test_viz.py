@@ -13,8 +13,9 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from dominic_newton import evaluation as ev
+from dominic_newton.robot import find_solo12_urdf
 from dominic_newton.terrains import build_terrain, make_terrain_cfg
-from dominic_newton.viz import evaluation as ev
 from dominic_newton.viz import plot, recording
 from dominic_newton.viz.colors import SKILL_COLORS_HEX, skill_color_rgb
 
@@ -77,10 +78,11 @@ def test_recording_headless_verifies_and_holds_entities(tmp_path):
     num_skills, num_seeds, num_steps, dt = 4, 2, 60, 0.02
     xy, yaw = _arc_trajectories(num_skills, num_seeds, num_steps)
     terrain = build_terrain(make_terrain_cfg("eval_box"))  # the 1.4 m x 1.4 m x 0.2 m box at the origin
-    visuals = recording.load_robot_visuals(recording.find_solo12_urdf(), BODIES_MERGED_FEET)
+    visuals = recording.load_robot_visuals(find_solo12_urdf(), BODIES_MERGED_FEET)
 
     path = tmp_path / "eval.rrd"
-    rec = recording.open_recording(path, mode="save")
+    blueprint = recording.make_blueprint(group_names=("task", "regularizer", "style"))
+    rec = recording.open_recording(path, mode="save", blueprint=blueprint)
     recording.log_terrain(rec, terrain.vertices, terrain.faces, boxes=terrain.boxes)
     recording.log_skill_trajectories(
         rec, xy, yaw, dt=dt, z=np.full(xy.shape[:3], 0.3), targets=np.tile([2.0, 0.0], (num_skills, num_seeds, 1))
@@ -127,7 +129,7 @@ def test_recording_headless_verifies_and_holds_entities(tmp_path):
 
 
 def test_robot_visuals_merge_fixed_links_through_joint_origin():
-    urdf = recording.find_solo12_urdf()
+    urdf = find_solo12_urdf()
     merged = {v.name: v for v in recording.load_robot_visuals(urdf, BODIES_MERGED_FEET)}
     separate = {v.name: v for v in recording.load_robot_visuals(urdf, BODIES_ALL)}
     assert set(merged) == set(separate) == {"base_link", *LINKS, "FL_FOOT", "FR_FOOT", "HL_FOOT", "HR_FOOT"}
@@ -152,7 +154,7 @@ def test_open_recording_rejects_bad_mode(tmp_path):
     with pytest.raises(ValueError, match="mode"):
         recording.open_recording(tmp_path / "x.rrd", mode="browser")
     with pytest.raises(ValueError, match="topdown_bounds"):
-        recording.make_blueprint(topdown_bounds=((1.0, -1.0), (0.0, 1.0)))
+        recording.make_blueprint(group_names=("task",), topdown_bounds=((1.0, -1.0), (0.0, 1.0)))
 
 
 def test_trajectory_shape_errors(tmp_path):
@@ -265,8 +267,6 @@ def test_psi_diversity_nearest_neighbour():
 
 
 def test_summarize_skills_rows_and_table():
-    from rich.console import Console
-
     final = np.array([[0.1, 0.3, 0.2], [1.0, 2.0, 0.05]])
     rewards = np.zeros((2, 3, 4, 3))
     rewards[0, :, -1, 0] = 1.0  # skill 0: task reward 1 at the last of 4 steps
@@ -279,6 +279,7 @@ def test_summarize_skills_rows_and_table():
         sides=[["over", "left", "over"], ["right", "none", "right"]],
         v_star=[1.0, 2.0, 1.0],
         psi=np.array([[0.0, 1.0], [0.0, 3.0]]),
+        success_radius=0.25,
     )
     assert [r.success_rate for r in rows] == pytest.approx([2 / 3, 1 / 3])
     assert rows[0].final_distance_mean == pytest.approx(0.2)
@@ -291,19 +292,24 @@ def test_summarize_skills_rows_and_table():
     assert rows[0].sides == {"over": 2, "left": 1, "right": 0, "none": 0}
     assert rows[1].sides == {"over": 0, "left": 0, "right": 2, "none": 1}
     assert rows[0].psi_nearest == pytest.approx(2.0)
-    console = Console(width=200, record=True)
-    console.print(ev.summary_table(rows, ("task", "regularizer", "style")))
-    text = console.export_text()
-    assert "skill 1" in text and "task [% v*]" in text and "67%" in text
+    wider = ev.summarize_skills(final_distance=final, rewards=rewards, gamma=gamma, success_radius=0.35)
+    assert [r.success_rate for r in wider] == pytest.approx([1.0, 1 / 3])  # the radius is the caller's (the env's)
+    lines = ev.format_summary(rows, ("task", "regularizer", "style")).splitlines()
+    assert lines[0].split() == ["skill", "success", "dist", "task", "regularizer", "style", *ev.BOX_SIDES, "psi", "nn"]
+    assert lines[1].split() == ["0", "67%", "0.20", "47%", "0%", "0%", "2", "1", "0", "0", "2.000"]
+    assert lines[-1].split()[:3] == ["all", "50%", "0.61"] and set(lines[-2]) == {"-"}
+    assert max(len(line) for line in lines) <= 80
     with pytest.raises(ValueError, match="sides"):
-        ev.summarize_skills(final_distance=final, rewards=rewards, gamma=0.5, sides=[["up"] * 3, ["over"] * 3])
+        ev.summarize_skills(
+            final_distance=final, rewards=rewards, gamma=0.5, sides=[["up"] * 3, ["over"] * 3], success_radius=0.25
+        )
 
 
 def _scenario(num_skills: int, num_seeds: int):
-    from dominic_newton.viz import rollout
-
     terrain = build_terrain(make_terrain_cfg("eval_box"))
-    return rollout.eval_box_scenario(terrain, num_skills=num_skills, num_seeds=num_seeds, seed=3)
+    return ev.eval_box_scenario(
+        terrain, num_skills=num_skills, num_seeds=num_seeds, spawn_height=0.4, target_height=0.25, seed=3
+    )
 
 
 def test_eval_box_scenario_places_start_and_target_around_the_box():
@@ -316,15 +322,18 @@ def test_eval_box_scenario_places_start_and_target_around_the_box():
     y = sc.start_pos_w[:, 1].reshape(3, 4)
     assert np.all(y[:, 0] == 0.0) and np.all(np.abs(y) <= 0.1) and np.all(y == y[0])
     np.testing.assert_allclose(sc.boxes, np.tile([0, 0, 0.1, 1.4, 1.4, 0.2, 0], (12, 1)), atol=1e-6)
-    from dominic_newton.viz import rollout
-
     with pytest.raises(ValueError, match="distance"):
-        rollout.eval_box_scenario(build_terrain(make_terrain_cfg("eval_box")), num_skills=1, num_seeds=1, distance=1.0)
+        ev.eval_box_scenario(
+            build_terrain(make_terrain_cfg("eval_box")),
+            num_skills=1,
+            num_seeds=1,
+            distance=1.0,
+            spawn_height=0.4,
+            target_height=0.25,
+        )
 
 
 def test_assemble_rollouts_freezes_after_termination():
-    from dominic_newton.viz import rollout
-
     sc = _scenario(2, 1)
     t, n = 6, 2
     pos = np.zeros((t, n, 3))
@@ -347,7 +356,7 @@ def test_assemble_rollouts_freezes_after_termination():
         done=done,
         obs0=np.zeros((n, 171)),
     )
-    r = rollout.assemble_rollouts(host, None, sc, t, 0.02)
+    r = ev.assemble_rollouts(host, None, sc, t, 0.02)
     assert r.xy.shape == (2, 1, t, 2) and r.rewards.shape == (2, 1, t, 3)
     assert list(r.terminated[:, 0]) == [False, True]
     np.testing.assert_allclose(r.final_distance[:, 0], [dist[-1, 0], dist[2, 1]])
@@ -355,11 +364,11 @@ def test_assemble_rollouts_freezes_after_termination():
     assert r.rewards[1, 0, :, 0].tolist() == [1, 1, 1, 0, 0, 0]
     np.testing.assert_allclose(r.yaw[:, 0, 0], yaw)
     np.testing.assert_allclose(r.base_speed[0, 0], 5.0)
-    np.testing.assert_allclose(rollout.monte_carlo_psi(r, 0.5)[1], [1 + 0.5 + 0.25] * 3)
+    np.testing.assert_allclose(ev.monte_carlo_psi(r, 0.5)[1], [1 + 0.5 + 0.25] * 3)
 
 
 def test_yaw_from_quaternion():
-    from dominic_newton.viz.rollout import yaw_from_quat_xyzw
+    from dominic_newton.evaluation import yaw_from_quat_xyzw
 
     rng = np.random.default_rng(0)
     yaw = rng.uniform(-np.pi, np.pi, 50)
@@ -415,7 +424,7 @@ def test_classify_box_side_is_invariant_to_rotation_and_mirrors(bulge, theta, ce
 
 
 def test_log_robot_poses_one_instant(tmp_path):
-    visuals = recording.load_robot_visuals(recording.find_solo12_urdf(), BODIES_MERGED_FEET)
+    visuals = recording.load_robot_visuals(find_solo12_urdf(), BODIES_MERGED_FEET)
     body_q = np.zeros((len(BODIES_MERGED_FEET), 7), dtype=np.float32)
     body_q[:, :3] = np.arange(len(BODIES_MERGED_FEET))[:, None] * [1.0, 2.0, 3.0]
     body_q[:, 6] = 1.0

@@ -1,10 +1,10 @@
-"""Rerun recordings, figures and the paper's evaluation of skills (``dominic_newton.viz``).
+"""Rerun recordings and figures of skills (``dominic_newton.viz``): it draws, the evaluation itself is
+``dominic_newton.evaluation``.
 
 Modules (import them explicitly; this package imports nothing, so env and learner code never pull in rerun):
   - ``colors``: the skill palette shared by every view.
-  - ``evaluation``: pure NumPy: box side (over / left / right), success, returns, psi diversity, the table.
   - ``plot``: the paper's top-down figure with matplotlib.
   - ``recording``: Rerun recordings (top-down 2D, 3D robot and terrain, time series) and their blueprint.
-  - ``rollout``: evaluation scenarios (the box, random tiles) and skill rollouts copied to the host once.
-  - ``training``: the training logger plugged into the runner (``make_training_logger``).
+  - ``training``: the training logger plugged into the runner (``make_training_logger``): curves, including the
+    reward terms, and an evaluation on the box every K iterations.
 """

@@ -7,8 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dominic_newton.evaluation import box_footprints
+
 from .colors import skill_color_hex
-from .evaluation import box_footprints
 
 
 def _check_trajectories(xy, yaw) -> tuple[np.ndarray, np.ndarray]:

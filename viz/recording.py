@@ -29,8 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dominic_newton.evaluation import as_boxes, box_footprints
+
 from .colors import skill_color_rgb
-from .evaluation import as_boxes, box_footprints
 
 APPLICATION_ID: str = "dominic_newton"
 """Rerun application id of every recording this package writes (the viewer keys blueprints by it)."""
@@ -66,6 +67,7 @@ TRAINING_PANELS: tuple[tuple[str, str], ...] = (
     ("mean_return", "Episode return per group"),
     ("constraint", "Constraint vbar / (alpha v*)"),
     ("sigma_mu", "sigma(mu) per group"),
+    ("reward_terms", "Reward terms (mean per step)"),
     ("eval", "Evaluation on the box"),
     ("losses", "Losses"),
 )
@@ -74,15 +76,15 @@ TRAINING_PANELS: tuple[tuple[str, str], ...] = (
 
 def make_blueprint(
     *,
+    group_names: Sequence[str],
     training: bool = False,
-    group_names: Sequence[str] = ("task", "regularizer", "style"),
     topdown_bounds: tuple[tuple[float, float], tuple[float, float]] | None = None,
 ):
     """The default layout: top-down view | (3D view over time series); with ``training`` a tab of training curves.
 
     Args:
+        group_names: reward groups (the env's ``reward_group_names``), one time-series tab each.
         training: add a tab with the ``training/**`` curves.
-        group_names: reward groups, one time-series tab each.
         topdown_bounds: ((xmin, xmax), (ymin, ymax)) the top-down view frames at first (m, world frame); None
             frames everything (the whole terrain).
     """
@@ -139,7 +141,7 @@ def open_recording(
         mode: one of :data:`VIZ_MODES`.
         application_id: Rerun application id.
         recording_id: recording id (random when None).
-        blueprint: default blueprint; :func:`make_blueprint` when None.
+        blueprint: default blueprint (:func:`make_blueprint`); None leaves the layout to the viewer.
         viewer_port: gRPC port of the native viewer (``spawn``) or of the served stream (``web``).
         web_port: HTTP port of the web viewer (``web``).
         open_browser: open a browser tab on the web viewer (``web``).
@@ -150,7 +152,6 @@ def open_recording(
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    bp = make_blueprint() if blueprint is None else blueprint
     rec = rr.RecordingStream(application_id, recording_id=recording_id)
     sinks = [rr.FileSink(str(path))]
     if mode == "spawn":
@@ -160,7 +161,7 @@ def open_recording(
         sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{viewer_port}/proxy"))
     elif mode == "web":
         sinks.append(rr.GrpcServerSink(port=viewer_port))
-    rec.set_sinks(*sinks, default_blueprint=bp)
+    rec.set_sinks(*sinks, default_blueprint=blueprint)
     if mode == "web":
         rr.serve_web_viewer(web_port=web_port, open_browser=open_browser, connect_to=_local_proxy(viewer_port))
         print(f"rerun: web viewer on http://localhost:{web_port} (stream {_local_proxy(viewer_port)})", flush=True)
@@ -441,13 +442,6 @@ def log_training_metrics(rec, iteration: int, metrics: dict[str, float]) -> None
 # --------------------------------------------------------------------------------------------------------------
 
 
-def find_solo12_urdf() -> Path:
-    """Path of example-robot-data's solo12.urdf (the robot description's lookup on ``sys.path``)."""
-    from dominic_newton.robot import find_solo12_urdf as find
-
-    return Path(find())
-
-
 @dataclass(kw_only=True)
 class LinkVisual:
     """The visual mesh of one simulated body, in that body's frame."""
@@ -652,7 +646,7 @@ def log_skill_rollouts(
     arrow_every: int = 15,
     log_meshes: bool = True,
 ) -> None:
-    """Log a :class:`~dominic_newton.viz.rollout.SkillRollouts`: paths and yaw arrows, series (seed means) and,
+    """Log a :class:`~dominic_newton.evaluation.SkillRollouts`: paths and yaw arrows, series (seed means) and,
     with ``visuals`` and recorded ``body_q``, the posed robots of every skill.
 
     Args:

@@ -3,13 +3,13 @@
 
 The runner calls ``logger(runner, iteration, metrics)`` after each iteration (``on_iteration``). Device-to-host
 copies happen only in this logger: the metrics of the iteration (once), and the evaluation rollout every
-``every_k`` iterations (once per rollout, see :func:`dominic_newton.viz.rollout.rollout_skills`).
+``every_k`` iterations (once per rollout, see :func:`dominic_newton.evaluation.rollout_skills`). The evaluation env
+is the runner's env configuration moved to the box (:func:`dominic_newton.evaluation.evaluation_env_cfg`).
 """
 
 from __future__ import annotations
 
 import atexit
-import dataclasses
 import numbers
 from pathlib import Path
 
@@ -36,8 +36,8 @@ def make_training_logger(
     """The ``on_iteration`` callback of the runner, or None for ``mode="none"`` (nothing is imported then).
 
     Args:
-        run_dir: the run directory; the recording is ``<run_dir>/skills.rrd``. None: the runner's ``run_dir``,
-            read at the first call (the recording opens then).
+        run_dir: the run directory; the recording is ``<run_dir>/skills.rrd``, opened at the first call (the
+            blueprint needs the env's reward groups). None: the runner's ``run_dir``.
         mode: one of :data:`TRAINING_VIZ_MODES` (``--viz``).
         every_k: evaluate every skill every this many iterations (>= 1), starting at iteration 0.
         num_seeds: episodes per skill in each evaluation (>= 1).
@@ -102,34 +102,6 @@ def flatten_metrics(metrics: dict, group_names: tuple[str, ...] = ()) -> dict[st
     return out
 
 
-def evaluation_env_cfg(train_env_cfg, num_worlds: int, *, pushes: bool = False):
-    """The training env's configuration moved to the evaluation box: ``num_worlds`` worlds on ``eval_box``, clock
-    starting at 0, no curriculum and (unless ``pushes``) no pushes; noise and domain randomisation as in training."""
-    overrides = dict(
-        num_envs=num_worlds,
-        terrain="eval_box",
-        terrain_rows=None,
-        terrain_cols=None,
-        random_episode_start=False,
-        curriculum=False,
-    )
-    if not pushes:
-        overrides.update(push_lin_vel=0.0, push_ang_vel=0.0)
-    return dataclasses.replace(train_env_cfg, **overrides)
-
-
-def policy_act(algo):
-    """Deterministic skill-conditioned actions of a ``DominicPPO``: the mean of pi(a | s, z) (obs normalised, the
-    normaliser not updated). Returns ``act(obs [N, D], skills [N]) -> actions [N, A]``."""
-    import torch
-
-    def act(obs, skills):
-        with torch.no_grad():
-            return algo.nets.policy.distribution(algo.normalizer(obs), skills).mean
-
-    return act
-
-
 class TrainingLogger:
     """See :func:`make_training_logger`. Call it as ``logger(runner, iteration, metrics)``; ``close()`` at the end
     (also registered with ``atexit``)."""
@@ -159,7 +131,6 @@ class TrainingLogger:
         self.num_seeds = num_seeds
         self.eval_steps = eval_steps
         self.robot = robot
-        self.group_names: tuple[str, ...] = ("task", "regularizer", "style")
         self.rec = None
         self.path: Path | None = None
         self._env = None
@@ -167,18 +138,16 @@ class TrainingLogger:
         self._visuals = None
         self._meshes_logged = False
         self._closed = False
-        if run_dir is not None:
-            self._open(run_dir)
         atexit.register(self.close)
 
-    def _open(self, run_dir: Path) -> None:
+    def _open(self, run_dir: Path, group_names: tuple[str, ...]) -> None:
         from . import recording
 
         self.path = Path(run_dir) / RECORDING_NAME
         self.rec = recording.open_recording(
             self.path,
             mode=self.mode,
-            blueprint=recording.make_blueprint(training=True),
+            blueprint=recording.make_blueprint(group_names=group_names, training=True),
             viewer_port=self.viewer_port,
             web_port=self.web_port,
         )
@@ -188,58 +157,58 @@ class TrainingLogger:
 
         if self._closed:
             return
+        group_names = tuple(runner.env.reward_group_names)
         if self.rec is None:
-            self._open(Path(runner.run_dir))
-        env = runner.env
-        self.group_names = tuple(getattr(env, "reward_group_names", self.group_names))
-        recording.log_training_metrics(self.rec, iteration, flatten_metrics(metrics, self.group_names))
+            self._open(Path(self.run_dir or runner.run_dir), group_names)
+        recording.log_training_metrics(self.rec, iteration, flatten_metrics(metrics, group_names))
         if iteration % self.every_k == 0:
             self.evaluate(runner, iteration)
 
     def evaluate(self, runner, iteration: int) -> None:
         """Roll out every skill once per seed on the evaluation box and log it at ``iteration``."""
+        from dominic_newton import evaluation as ev
+
         from . import recording
-        from .evaluation import psi_diversity, success
-        from .rollout import box_sides, eval_box_scenario, monte_carlo_psi, rollout_skills
 
         algo = runner.alg
         num_skills = int(algo.num_skills)
         if self._env is None:
             from dominic_newton.env import LocalNavEnv
 
-            cfg = evaluation_env_cfg(runner.env.cfg, num_skills * self.num_seeds)
+            cfg = ev.evaluation_env_cfg(runner.env.cfg, num_skills * self.num_seeds)
             self._env = LocalNavEnv(cfg, device=runner.env.device)
-            self._scenario = eval_box_scenario(
+            self._scenario = ev.eval_box_scenario(
                 self._env.terrain,
                 num_skills=num_skills,
                 num_seeds=self.num_seeds,
+                spawn_height=cfg.robot.spawn_height,
                 target_height=cfg.target_height,
             )
             if self.robot:
                 self._visuals = recording.load_robot_visuals(self._env.robot.urdf_path, self._env.body_names)
             terrain = self._env.terrain
             recording.log_terrain(self.rec, terrain.vertices, terrain.faces, terrain.boxes)
-        r = rollout_skills(
-            self._env, policy_act(algo), self._scenario, num_steps=self.eval_steps, record_bodies=self.robot
+        r = ev.rollout_skills(
+            self._env, algo.act_inference, self._scenario, num_steps=self.eval_steps, record_bodies=self.robot
         )
         recording.log_skill_rollouts(
             self.rec,
             r,
-            group_names=self.group_names,
+            group_names=tuple(self._env.reward_group_names),
             visuals=self._visuals,
             iteration=iteration,
             log_meshes=not self._meshes_logged,
         )
         self._meshes_logged = True
-        sides = box_sides(r, self._scenario)
+        sides = ev.box_sides(r, self._scenario)
         summary = {
-            "eval/success_rate": float(success(r.final_distance).mean()),
+            "eval/success_rate": float(ev.success(r.final_distance, radius=self._env.cfg.reach_radius).mean()),
             "eval/final_distance": float(r.final_distance.mean()),
         }
         for side in ("over", "left", "right"):
             summary[f"eval/{side}"] = float(np.mean([s == side for row in sides for s in row]))
         if num_skills >= 2:
-            summary["eval/diversity_mc_psi"] = psi_diversity(monte_carlo_psi(r, algo.dcfg.gamma_sf))[0]
+            summary["eval/diversity_mc_psi"] = ev.psi_diversity(ev.monte_carlo_psi(r, algo.dcfg.gamma_sf))[0]
         recording.log_training_metrics(self.rec, iteration, summary)
 
     def close(self) -> None:

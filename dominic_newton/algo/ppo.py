@@ -259,6 +259,17 @@ class DominicPPO:
         return actions
 
     @torch.no_grad()
+    def act_inference(self, obs: torch.Tensor, skills: torch.Tensor) -> torch.Tensor:
+        """Deterministic actions [N, A] of skills [N] for raw observations obs [N, D]: the mean of pi(a | s, z) (the
+        normaliser is applied, not updated; nothing of the rollout is touched). For evaluation."""
+        return self.nets.policy.distribution(self.normalizer(obs), skills).mean
+
+    @torch.no_grad()
+    def psi_inference(self, obs: torch.Tensor, skills: torch.Tensor) -> torch.Tensor:
+        """The successor features psi^z(s) [N, d] of skills [N] at raw observations obs [N, D]."""
+        return self.nets.successor_features(self.normalizer(obs), skills)
+
+    @torch.no_grad()
     def process_env_step(self, rewards: torch.Tensor, dones: torch.Tensor, info: dict) -> None:
         """Store the transition started by the last ``act``: rewards [N, m], dones [N], info["features"] [N, d]."""
         self.storage.add(**self._step, rewards=rewards, features=info["features"], dones=dones)

@@ -1,0 +1,744 @@
+"""The paper's evaluation of skills: scenarios, rollouts and per-skill summaries (success, returns, the side of the
+box, psi diversity); ``examples/play_skills.py`` and the training viewer use it, ``dominic_newton.viz`` only draws.
+
+- The evaluation env is the run's own environment configuration with the scene's overrides on top
+  (:func:`evaluation_env_cfg`): a run is evaluated in the env it trained in, whatever today's defaults are.
+- Scenarios place every skill (:func:`eval_box_scenario`: the 1.4 m box between spawn and target;
+  :func:`random_tile_scenario`), :func:`rollout_skills` runs one episode of every world and copies it to the host
+  once, the rest is NumPy on those host arrays.
+
+Conventions: positions in metres in the world frame, yaw in radians, ``S`` skills, ``E`` seeds (episodes per skill),
+``T`` policy steps, ``G`` reward groups, ``D`` successor-feature dimension. World ``w = z * E + e`` of a scenario runs
+skill ``z`` from seed ``e``. Torch is imported inside the functions that need it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "BOX_SIDES",
+    "EvalScenario",
+    "SkillRollouts",
+    "SkillSummary",
+    "as_boxes",
+    "box_footprints",
+    "box_sides",
+    "classify_box_side",
+    "discounted_return_to_go",
+    "eval_box_scenario",
+    "evaluation_env_cfg",
+    "format_summary",
+    "load_learner",
+    "monte_carlo_psi",
+    "psi_diversity",
+    "random_tile_scenario",
+    "rollout_skills",
+    "success",
+    "summarize_skills",
+]
+
+
+def evaluation_env_cfg(run_env_cfg, num_worlds: int, *, terrain: str = "eval_box", pushes: bool = False, seed=None):
+    """The run's environment configuration moved to the evaluation scene: ``num_worlds`` worlds on ``terrain``
+    (``eval_box``: the 1.4 m box; ``boxes``: a 4 x 4 grid of box tiles), the clock starting at 0, no curriculum and
+    (unless ``pushes``) no pushes; ``seed`` (None: the run's) seeds the noise and the domain randomisation. Every
+    other field (rewards, noise, robot, ...) is the run's."""
+    grid = dict(terrain_rows=4, terrain_cols=4) if terrain == "boxes" else dict(terrain_rows=None, terrain_cols=None)
+    overrides = dict(num_envs=num_worlds, terrain=terrain, **grid, random_episode_start=False, curriculum=False)
+    if not pushes:
+        overrides["push_interval_s"] = 0.0
+    if seed is not None:
+        overrides["seed"] = seed
+    return dataclasses.replace(run_env_cfg, **overrides)
+
+
+def load_learner(ckpt: dict, cfg, env):
+    """The ``DominicPPO`` of a checkpoint (its networks, normaliser, multipliers, psi and v*) sized for ``env``;
+    ``cfg`` is the run's ``TrainCfg``."""
+    from .algo.ppo import DominicPPO
+
+    algo = DominicPPO.for_env(env, dominic=cfg.dominic, ppo=cfg.ppo, network=cfg.network, num_steps=1, seed=cfg.seed)
+    algo.load_state_dict(ckpt["alg"], optimizers=False)
+    return algo
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# scenarios and rollouts
+
+
+@dataclass(kw_only=True)
+class EvalScenario:
+    """Where every world starts and where its target is."""
+
+    num_skills: int
+    """S."""
+    num_seeds: int
+    """E (episodes per skill)."""
+    start_pos_w: np.ndarray
+    """[S * E, 3] base spawn positions (m), world frame."""
+    start_yaw: np.ndarray
+    """[S * E] base yaw at spawn (rad)."""
+    target_pos_w: np.ndarray
+    """[S * E, 3] target positions (m)."""
+    target_yaw: np.ndarray
+    """[S * E] target yaw (rad)."""
+    boxes: np.ndarray | None
+    """[S * E, 7] the obstacle each world must get past (cx, cy, cz, sx, sy, sz, yaw), or None when the scenario
+    has no single obstacle (random tiles)."""
+
+    @property
+    def skills(self) -> np.ndarray:
+        """[S * E] skill of each world."""
+        return np.repeat(np.arange(self.num_skills), self.num_seeds)
+
+    @property
+    def num_worlds(self) -> int:
+        return self.num_skills * self.num_seeds
+
+
+def _check_counts(num_skills: int, num_seeds: int) -> None:
+    if num_skills < 1:
+        raise ValueError(f"num_skills must be >= 1, got {num_skills}")
+    if num_seeds < 1:
+        raise ValueError(f"num_seeds must be >= 1, got {num_seeds}")
+
+
+def eval_box_scenario(
+    terrain,
+    *,
+    num_skills: int,
+    num_seeds: int,
+    distance: float = 3.5,
+    spawn_height: float,
+    target_height: float,
+    lateral_jitter: float = 0.1,
+    yaw_jitter: float = 0.1,
+    seed: int = 0,
+) -> EvalScenario:
+    """The paper's test: start in front of the evaluation box, target behind it, facing it.
+
+    The box is the terrain's obstacle nearest the origin (the ``eval_box`` terrain has one, centred at the origin).
+    Travel is along +x: start ``(cx - distance / 2, cy + dy)``, target ``(cx + distance / 2, cy)``, target yaw 0.
+    Seed 0 of every skill starts exactly on the axis facing the target; other seeds add ``dy ~ U(+-lateral_jitter)``
+    and a yaw offset ``U(+-yaw_jitter)`` drawn from ``seed`` (the same offsets for every skill).
+
+    Args:
+        terrain: a ``dominic_newton.terrains.Terrain`` (``boxes``, ``height_at``).
+        num_skills: S.
+        num_seeds: E.
+        distance: start-to-target distance (m); must clear the box (> its side length).
+        spawn_height: base height above the terrain at the start (m; the env's ``robot.spawn_height``).
+        target_height: target height above the terrain (m; the env's ``target_height``).
+        lateral_jitter: half-range of the lateral start offset (m, >= 0).
+        yaw_jitter: half-range of the start yaw offset (rad, >= 0).
+        seed: seed of the offsets.
+    """
+    _check_counts(num_skills, num_seeds)
+    boxes = as_boxes(terrain.boxes)
+    if len(boxes) == 0:
+        raise ValueError("terrain has no box: eval_box_scenario needs the 'eval_box' terrain (or any with a box)")
+    box = boxes[np.argmin(np.linalg.norm(boxes[:, :2], axis=1))]
+    if not distance > max(box[3], box[4]):
+        raise ValueError(f"distance must exceed the box side {max(box[3], box[4]):.2f} m, got {distance}")
+    if lateral_jitter < 0 or yaw_jitter < 0:
+        raise ValueError(f"jitters must be >= 0, got lateral_jitter={lateral_jitter}, yaw_jitter={yaw_jitter}")
+    rng = np.random.default_rng(seed)
+    dy = rng.uniform(-lateral_jitter, lateral_jitter, num_seeds)
+    dyaw = rng.uniform(-yaw_jitter, yaw_jitter, num_seeds)
+    dy[0], dyaw[0] = 0.0, 0.0
+    n = num_skills * num_seeds
+    start = np.zeros((n, 3))
+    start[:, 0] = box[0] - 0.5 * distance
+    start[:, 1] = box[1] + np.tile(dy, num_skills)
+    target = np.zeros((n, 3))
+    target[:, 0] = box[0] + 0.5 * distance
+    target[:, 1] = box[1]
+    yaw = np.tile(dyaw, num_skills)
+    heights = (spawn_height, target_height)
+    return _finish(terrain, num_skills, num_seeds, start, yaw, target, np.zeros(n), heights, boxes=box)
+
+
+def random_tile_scenario(
+    terrain,
+    *,
+    num_skills: int,
+    num_seeds: int,
+    distance: float = 3.5,
+    spawn_height: float,
+    target_height: float,
+    seed: int = 0,
+) -> EvalScenario:
+    """Start at random tile centres, target ``distance`` away in a random direction, facing the target.
+
+    Seed ``e`` uses the same tile, direction and target for every skill, so skills are compared on equal terms.
+    ``spawn_height`` and ``target_height``: base and target heights above the terrain (m; the env's
+    ``robot.spawn_height`` and ``target_height``).
+    """
+    _check_counts(num_skills, num_seeds)
+    if not distance > 0:
+        raise ValueError(f"distance must be > 0, got {distance}")
+    rng = np.random.default_rng(seed)
+    origins = np.asarray(terrain.tile_origins, dtype=np.float64).reshape(-1, 3)
+    tiles = rng.integers(0, len(origins), num_seeds)
+    heading = rng.uniform(-np.pi, np.pi, num_seeds)
+    start_e = origins[tiles] - 0.5 * distance * np.stack([np.cos(heading), np.sin(heading), 0 * heading], axis=1)
+    target_e = start_e + distance * np.stack([np.cos(heading), np.sin(heading), 0 * heading], axis=1)
+    start = np.tile(start_e, (num_skills, 1))
+    target = np.tile(target_e, (num_skills, 1))
+    yaw = np.tile(heading, num_skills)
+    heights = (spawn_height, target_height)
+    return _finish(terrain, num_skills, num_seeds, start, yaw, target, yaw.copy(), heights, boxes=None)
+
+
+def _finish(terrain, num_skills, num_seeds, start, start_yaw, target, target_yaw, heights, *, boxes) -> EvalScenario:
+    start = start.copy()
+    target = target.copy()
+    start[:, 2] = terrain.height_at(start[:, :2]) + heights[0]
+    target[:, 2] = terrain.height_at(target[:, :2]) + heights[1]
+    n = num_skills * num_seeds
+    return EvalScenario(
+        num_skills=num_skills,
+        num_seeds=num_seeds,
+        start_pos_w=start.astype(np.float32),
+        start_yaw=np.asarray(start_yaw, dtype=np.float32),
+        target_pos_w=target.astype(np.float32),
+        target_yaw=np.asarray(target_yaw, dtype=np.float32),
+        boxes=None if boxes is None else np.tile(np.asarray(boxes, dtype=np.float32), (n, 1)),
+    )
+
+
+@dataclass(kw_only=True)
+class SkillRollouts:
+    """One episode per world, on the host, reshaped to [S, E, ...]. Steps after a termination repeat the last valid
+    sample (and carry zero reward), so paths end where the robot fell."""
+
+    dt: float
+    """Policy step (s)."""
+    xy: np.ndarray
+    """[S, E, T, 2] base position (m) before each step."""
+    z: np.ndarray
+    """[S, E, T] base height (m)."""
+    yaw: np.ndarray
+    """[S, E, T] base yaw (rad)."""
+    base_speed: np.ndarray
+    """[S, E, T] base speed (m/s), finite differences of the base position."""
+    target_distance: np.ndarray
+    """[S, E, T] base-target distance (m) after each step."""
+    rewards: np.ndarray
+    """[S, E, T, G] rewards per group."""
+    features: np.ndarray
+    """[S, E, T, d] phi(s_{t+1})."""
+    final_distance: np.ndarray
+    """[S, E] distance at the end of the episode (or at the termination)."""
+    terminated: np.ndarray
+    """[S, E] bool: the episode ended before its last step (fell)."""
+    start_xy: np.ndarray
+    """[S, E, 2] spawn positions (m)."""
+    target_xy: np.ndarray
+    """[S, E, 2] targets (m)."""
+    body_q: np.ndarray | None
+    """[S, E, T, B, 7] link transforms (px, py, pz, qx, qy, qz, qw) before each step, or None."""
+    initial_obs: np.ndarray
+    """[S, E, num_obs] observation at the start (for the SF network's psi^z(s_0))."""
+
+
+def yaw_from_quat_xyzw(q: np.ndarray) -> np.ndarray:
+    """Yaw (rad) of quaternions [..., 4] (x, y, z, w): atan2(2 (w z + x y), 1 - 2 (y^2 + z^2))."""
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def rollout_skills(
+    env,
+    act: Callable,
+    scenario: EvalScenario,
+    *,
+    num_steps: int | None = None,
+    record_bodies: bool = True,
+) -> SkillRollouts:
+    """Run one episode of every world of ``scenario`` with ``act`` and return it on the host.
+
+    Args:
+        env: a ``LocalNavEnv`` with exactly ``scenario.num_worlds`` worlds.
+        act: ``act(obs [N, num_obs], skills [N] int64) -> actions [N, num_actions]`` (torch, env.device).
+        scenario: where the worlds start.
+        num_steps: steps to run (default: the episode length, ``env.max_episode_length``).
+        record_bodies: also record every link's transform (for the 3D robot).
+    """
+    import torch
+
+    n = scenario.num_worlds
+    if env.num_envs != n:
+        raise ValueError(f"env.num_envs must equal the scenario's S * E = {n}, got {env.num_envs}")
+    steps = int(env.max_episode_length if num_steps is None else num_steps)
+    if not 1 <= steps <= env.max_episode_length:
+        raise ValueError(f"num_steps must be in [1, {env.max_episode_length}], got {num_steps}")
+    dev = env.device
+
+    def t(x):
+        return torch.as_tensor(np.asarray(x), dtype=torch.float32, device=dev)
+
+    skills = torch.as_tensor(scenario.skills, dtype=torch.long, device=dev)
+    obs = env.reset_to(t(scenario.start_pos_w), t(scenario.start_yaw), t(scenario.target_pos_w), t(scenario.target_yaw))
+    initial_obs = obs.clone()
+    # Device buffers [T, N, ...], filled by device-side copies only.
+    pos = torch.zeros(steps, n, 3, device=dev)
+    quat = torch.zeros(steps, n, 4, device=dev)
+    dist = torch.zeros(steps, n, device=dev)
+    rew = torch.zeros(steps, n, env.num_reward_groups, device=dev)
+    feat = torch.zeros(steps, n, env.feature_dim, device=dev)
+    done = torch.zeros(steps, n, dtype=torch.bool, device=dev)
+    body = torch.zeros(steps, *env.body_q.shape, device=dev) if record_bodies else None
+    with torch.no_grad():
+        for k in range(steps):
+            pos[k].copy_(env.base_pos_w)
+            quat[k].copy_(env.base_quat_w)
+            if body is not None:
+                body[k].copy_(env.body_q)
+            obs, rewards, dones, info = env.step(act(obs, skills))
+            rew[k].copy_(rewards)
+            dist[k].copy_(info["target_distance"])
+            feat[k].copy_(info["features"])
+            done[k].copy_(dones)
+    # The one device -> host transfer of the evaluation.
+    host = {
+        name: x.cpu().numpy()
+        for name, x in dict(pos=pos, quat=quat, dist=dist, rew=rew, feat=feat, done=done, obs0=initial_obs).items()
+    }
+    body_np = body.cpu().numpy() if body is not None else None
+    return assemble_rollouts(host, body_np, scenario, steps, float(env.step_dt))
+
+
+def assemble_rollouts(
+    host: dict, body: np.ndarray | None, scenario: EvalScenario, steps: int, dt: float
+) -> SkillRollouts:
+    """Host arrays [T, N, ...] -> :class:`SkillRollouts` [S, E, T, ...], frozen after the first done."""
+    s, e = scenario.num_skills, scenario.num_seeds
+    done = host["done"]  # [T, N]
+    # First done index per world; a done at the last step is the regular time-out.
+    first = np.where(done.any(axis=0), done.argmax(axis=0), steps - 1)
+    terminated = first < steps - 1
+    k = np.arange(steps)[:, None]
+    valid = k <= first[None, :]  # [T, N] steps that belong to the first episode
+    # State before step k is valid for k <= first; clamp the index so later samples repeat the last valid one.
+    idx = np.minimum(k, first[None, :])  # [T, N]
+    cols = np.arange(done.shape[1])[None, :]
+
+    def freeze(x):  # x [T, N, ...]
+        return x[idx, cols]
+
+    pos = freeze(host["pos"])
+    quat = freeze(host["quat"])
+    dist = freeze(host["dist"])
+    rew = host["rew"] * valid[..., None]
+    feat = host["feat"] * valid[..., None]
+    speed = np.zeros(pos.shape[:2])
+    speed[1:] = np.linalg.norm(np.diff(pos, axis=0), axis=-1) / dt
+    speed[0] = speed[1] if steps > 1 else 0.0
+    final = host["dist"][first, np.arange(done.shape[1])]
+
+    def se(x):  # [T, N, ...] -> [S, E, T, ...]
+        x = np.moveaxis(x, 0, 1)
+        return x.reshape(s, e, *x.shape[1:])
+
+    body_se = None
+    if body is not None:
+        body_se = se(body[idx, cols])
+    return SkillRollouts(
+        dt=dt,
+        xy=se(pos[..., :2]).astype(np.float64),
+        z=se(pos[..., 2]).astype(np.float64),
+        yaw=se(yaw_from_quat_xyzw(quat.astype(np.float64))),
+        base_speed=se(speed),
+        target_distance=se(dist).astype(np.float64),
+        rewards=se(rew).astype(np.float64),
+        features=se(feat).astype(np.float64),
+        final_distance=final.reshape(s, e).astype(np.float64),
+        terminated=terminated.reshape(s, e),
+        start_xy=scenario.start_pos_w[:, :2].reshape(s, e, 2).astype(np.float64),
+        target_xy=scenario.target_pos_w[:, :2].reshape(s, e, 2).astype(np.float64),
+        body_q=body_se,
+        initial_obs=host["obs0"].reshape(s, e, -1),
+    )
+
+
+def box_sides(rollouts: SkillRollouts, scenario: EvalScenario) -> list[list[str]] | None:
+    """:func:`classify_box_side` of every episode, [S][E]; None without a box."""
+    if scenario.boxes is None:
+        return None
+    s, e = scenario.num_skills, scenario.num_seeds
+    boxes = scenario.boxes.reshape(s, e, 7)
+    return [
+        [
+            classify_box_side(
+                rollouts.xy[i, j],
+                boxes[i, j, :2],
+                boxes[i, j, 3:5],
+                rollouts.start_xy[i, j],
+                rollouts.target_xy[i, j],
+                box_yaw=float(boxes[i, j, 6]),
+            )
+            for j in range(e)
+        ]
+        for i in range(s)
+    ]
+
+
+def monte_carlo_psi(rollouts: SkillRollouts, gamma_sf: float) -> np.ndarray:
+    """psi^z measured in the rollouts [S, d]: mean over seeds of sum_t gamma_sf^t phi(s_{t+1}) (what the SF network
+    predicts at the start, eq. FE_SFs, up to the episode's truncation)."""
+    if not 0.0 <= gamma_sf < 1.0:
+        raise ValueError(f"gamma_sf must be in [0, 1), got {gamma_sf}")
+    t = rollouts.features.shape[2]
+    w = gamma_sf ** np.arange(t)
+    return np.einsum("setd,t->sed", rollouts.features, w).mean(axis=1)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# summaries (NumPy on the host arrays)
+
+
+BOX_SIDES: tuple[str, ...] = ("over", "left", "right", "none")
+"""Outcomes of :func:`classify_box_side`."""
+
+V_STAR_EPS: float = 1e-6
+"""Expert values with |v*| at or below this give no percentage (NaN)."""
+
+
+def _as_xy(name: str, value, shape: tuple[int, ...] = (2,)) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr}")
+    return arr
+
+
+def as_boxes(boxes) -> np.ndarray:
+    """Obstacles as [K, 7] (cx, cy, cz, sx, sy, sz, yaw) (m, rad), the terrain's convention; [K, 6] means yaw 0."""
+    b = np.asarray(boxes, dtype=np.float64)
+    if b.size == 0:
+        return np.zeros((0, 7))
+    if b.ndim != 2 or b.shape[1] not in (6, 7):
+        raise ValueError(f"boxes must have shape [K, 7] (centre xyz, size xyz, yaw) or [K, 6], got {b.shape}")
+    if b.shape[1] == 6:
+        b = np.concatenate([b, np.zeros((len(b), 1))], axis=1)
+    return b
+
+
+def box_footprints(boxes) -> np.ndarray:
+    """Corners [K, 4, 2] (m, counter-clockwise) of the xy footprints of boxes [K, 7] or [K, 6]."""
+    b = as_boxes(boxes)
+    unit = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+    local = unit[None] * b[:, None, 3:5]
+    c, s = np.cos(b[:, 6])[:, None], np.sin(b[:, 6])[:, None]
+    # p_w = centre + R_z(yaw) p_local
+    x = c * local[..., 0] - s * local[..., 1] + b[:, None, 0]
+    y = s * local[..., 0] + c * local[..., 1] + b[:, None, 1]
+    return np.stack([x, y], axis=-1)
+
+
+def _polyline_hits_box(pts: np.ndarray, half: np.ndarray) -> bool:
+    """Whether a polyline [T, 2] (box frame) touches the box |x| <= half[0], |y| <= half[1] (slab test)."""
+    if np.any(np.all(np.abs(pts) <= half, axis=1)):
+        return True
+    p0, d = pts[:-1], pts[1:] - pts[:-1]
+    # Segment p0 + t d, t in [0, 1], is inside slab k for t between (-h_k - p0_k) / d_k and (h_k - p0_k) / d_k.
+    t_lo, t_hi = np.zeros(len(p0)), np.ones(len(p0))
+    for k in range(2):
+        moving = np.abs(d[:, k]) > 1e-12
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a = (-half[k] - p0[:, k]) / d[:, k]
+            b = (half[k] - p0[:, k]) / d[:, k]
+        t_lo = np.where(moving, np.maximum(t_lo, np.minimum(a, b)), t_lo)
+        t_hi = np.where(moving, np.minimum(t_hi, np.maximum(a, b)), t_hi)
+        # A segment parallel to slab k is inside it everywhere or nowhere.
+        t_hi = np.where(~moving & (np.abs(p0[:, k]) > half[k]), -1.0, t_hi)
+    return bool(np.any(t_lo <= t_hi))
+
+
+def classify_box_side(
+    xy,
+    box_center,
+    box_size,
+    start,
+    target,
+    *,
+    box_yaw: float = 0.0,
+    margin: float = 0.0,
+) -> str:
+    """Which way a base trajectory got past a box: ``"over"``, ``"left"``, ``"right"`` or ``"none"``.
+
+    - ``"over"``: the trajectory (the polyline through its samples) touches the box footprint grown by
+      ``margin``, i.e. the robot climbed onto the box.
+    - ``"left"`` / ``"right"``: the trajectory crossed the line through the box centre perpendicular to the
+      travel direction ``d = target - start`` outside the footprint; left / right as seen when facing along ``d``
+      (left: ``d x (p - c) > 0``, the z component of the cross product).
+    - ``"none"``: it did neither (stopped in front of the box or turned back before reaching its centre line).
+
+    Args:
+        xy: base positions [T, 2] (m), world frame, in time order.
+        box_center: box centre [2] (m).
+        box_size: box side lengths, a scalar or [2] (m), along the box's own x and y axes.
+        start: spawn position [2] (m).
+        target: target position [2] (m); must differ from ``start``.
+        box_yaw: rotation of the box about z (rad).
+        margin: grows the footprint by this much on every side (m, >= 0).
+    """
+    pts = np.asarray(xy, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 1:
+        raise ValueError(f"xy must have shape [T >= 1, 2], got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("xy must be finite")
+    c = _as_xy("box_center", box_center)
+    size = np.broadcast_to(np.asarray(box_size, dtype=np.float64), (2,))
+    if not np.all(size > 0.0):
+        raise ValueError(f"box_size must be > 0, got {box_size}")
+    if margin < 0.0:
+        raise ValueError(f"margin must be >= 0, got {margin}")
+    p0 = _as_xy("start", start)
+    p1 = _as_xy("target", target)
+    travel = p1 - p0
+    length = float(np.linalg.norm(travel))
+    if length < 1e-9:
+        raise ValueError(f"target must differ from start, got start={p0}, target={p1}")
+
+    # Footprint test in the box frame: |R(-yaw) (p - c)| <= size / 2 + margin, per axis.
+    rel = pts - c
+    cy, sy = np.cos(box_yaw), np.sin(box_yaw)
+    local = np.stack([cy * rel[:, 0] + sy * rel[:, 1], -sy * rel[:, 0] + cy * rel[:, 1]], axis=1)
+    if _polyline_hits_box(local, 0.5 * size + margin):
+        return "over"
+
+    # Along-track s = d_hat . (p - c) and lateral l = d_hat x (p - c) (positive = left of the travel direction).
+    d_hat = travel / length
+    s = rel @ d_hat
+    lateral = d_hat[0] * rel[:, 1] - d_hat[1] * rel[:, 0]
+    crossing = np.nonzero((s[:-1] < 0.0) & (s[1:] >= 0.0))[0]
+    if crossing.size == 0:
+        return "none"
+    i = int(crossing[0])
+    # Linear interpolation of the lateral offset where s = 0 between samples i and i + 1.
+    w = -s[i] / (s[i + 1] - s[i])
+    l_cross = (1.0 - w) * lateral[i] + w * lateral[i + 1]
+    return "left" if l_cross > 0.0 else "right"
+
+
+def success(final_distance, *, radius: float) -> np.ndarray:
+    """Boolean array, True where the final base-target distance (m) is below ``radius`` (m; the env's
+    ``reach_radius``)."""
+    if radius <= 0.0:
+        raise ValueError(f"radius must be > 0, got {radius}")
+    return np.asarray(final_distance, dtype=np.float64) < radius
+
+
+def discounted_return_to_go(rewards, gamma: float) -> np.ndarray:
+    """Monte-Carlo return from every step of a fixed-length episode, not bootstrapped at the end.
+
+    ``G_t = r_t + gamma G_{t+1}``, ``G_T = 0`` (time-outs are not bootstrapped, SPEC.md).
+
+    Args:
+        rewards: [..., T, G] rewards per step and group.
+        gamma: discount in [0, 1].
+
+    Returns:
+        [..., T, G] float64.
+    """
+    if not 0.0 <= gamma <= 1.0:
+        raise ValueError(f"gamma must be in [0, 1], got {gamma}")
+    r = np.asarray(rewards, dtype=np.float64)
+    if r.ndim < 2:
+        raise ValueError(f"rewards must have shape [..., T, G], got {r.shape}")
+    out = np.empty_like(r)
+    acc = np.zeros(r.shape[:-2] + r.shape[-1:])
+    for t in range(r.shape[-2] - 1, -1, -1):
+        acc = r[..., t, :] + gamma * acc
+        out[..., t, :] = acc
+    return out
+
+
+def psi_diversity(psi) -> tuple[float, np.ndarray]:
+    """The paper's diversity: mean over skills of the distance from psi^z to its nearest other psi^k.
+
+    Args:
+        psi: successor features [S >= 2, D].
+
+    Returns:
+        (diversity, nearest [S]) with ``nearest[z] = min_{k != z} ||psi^z - psi^k||``.
+    """
+    p = np.asarray(psi, dtype=np.float64)
+    if p.ndim != 2 or p.shape[0] < 2:
+        raise ValueError(f"psi must have shape [S >= 2, D], got {p.shape}")
+    dist = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1)
+    np.fill_diagonal(dist, np.inf)
+    nearest = dist.min(axis=1)
+    return float(nearest.mean()), nearest
+
+
+@dataclass(kw_only=True)
+class SkillSummary:
+    """Evaluation of one skill over its seeds."""
+
+    skill: int
+    """Skill index z."""
+    success_rate: float
+    """Fraction of seeds whose final distance is below the success radius."""
+    final_distance_mean: float
+    """Mean final base-target distance (m)."""
+    final_distance_std: float
+    """Standard deviation of the final distance over seeds (m)."""
+    value: np.ndarray
+    """[G] mean over seeds and visited states of the discounted return-to-go per group."""
+    value_pct: np.ndarray | None
+    """[G] ``100 * value / v*`` per group (NaN where |v*| <= V_STAR_EPS), or None without the expert's v*."""
+    sides: dict[str, int] | None = None
+    """How many seeds passed the box over / left / right / none of these; None without a box."""
+    psi_nearest: float | None = None
+    """Distance from this skill's psi to the nearest other skill's psi, or None."""
+
+
+def summarize_skills(
+    *,
+    final_distance,
+    rewards,
+    gamma: float,
+    sides: list[list[str]] | None = None,
+    v_star=None,
+    psi=None,
+    success_radius: float,
+) -> list[SkillSummary]:
+    """Per-skill rows of the evaluation table.
+
+    The value per group is the Monte-Carlo analogue of what the learner constrains: the discounted return-to-go
+    averaged over every visited state of the episode (:func:`discounted_return_to_go`), then over seeds; as a
+    percentage of the expert's v* it reads like the paper's "% of the expert's return".
+
+    Args:
+        final_distance: [S, E] final base-target distance (m).
+        rewards: [S, E, T, G] rewards per step.
+        gamma: discount of the values (the learner's gamma).
+        sides: [S][E] outcomes of :func:`classify_box_side`, or None.
+        v_star: [G] the expert's values, or None.
+        psi: [S, D] successor features, or None.
+        success_radius: success threshold (m): the env's ``reach_radius``.
+    """
+    fd = np.asarray(final_distance, dtype=np.float64)
+    r = np.asarray(rewards, dtype=np.float64)
+    if fd.ndim != 2:
+        raise ValueError(f"final_distance must have shape [S, E], got {fd.shape}")
+    if r.ndim != 4 or r.shape[:2] != fd.shape:
+        raise ValueError(f"rewards must have shape [S, E, T, G] with [S, E] = {fd.shape}, got {r.shape}")
+    num_skills = fd.shape[0]
+    values = discounted_return_to_go(r, gamma).mean(axis=(1, 2))  # [S, G]
+    vs = None
+    if v_star is not None:
+        vs = np.asarray(v_star, dtype=np.float64)
+        if vs.shape != (r.shape[-1],):
+            raise ValueError(f"v_star must have shape [{r.shape[-1]}], got {vs.shape}")
+    if sides is not None and (len(sides) != num_skills or any(len(s) != fd.shape[1] for s in sides)):
+        raise ValueError(f"sides must be [S={num_skills}][E={fd.shape[1]}] lists")
+    nearest = None
+    if psi is not None:
+        p = np.asarray(psi)
+        if p.shape[0] != num_skills:
+            raise ValueError(f"psi must have {num_skills} rows, got shape {p.shape}")
+        _, nearest = psi_diversity(p)
+    ok = success(fd, radius=success_radius)
+    rows = []
+    for z in range(num_skills):
+        counts = None
+        if sides is not None:
+            counts = {k: 0 for k in BOX_SIDES}
+            for side in sides[z]:
+                if side not in counts:
+                    raise ValueError(f"sides[{z}] holds {side!r}; allowed: {BOX_SIDES}")
+                counts[side] += 1
+        pct = None
+        if vs is not None:
+            # A v* of (about) zero has no meaningful percentage: NaN, shown as "-".
+            with np.errstate(divide="ignore", invalid="ignore"):
+                pct = np.where(np.abs(vs) > V_STAR_EPS, 100.0 * values[z] / vs, np.nan)
+        rows.append(
+            SkillSummary(
+                skill=z,
+                success_rate=float(ok[z].mean()),
+                final_distance_mean=float(fd[z].mean()),
+                final_distance_std=float(fd[z].std()),
+                value=values[z],
+                value_pct=pct,
+                sides=counts,
+                psi_nearest=None if nearest is None else float(nearest[z]),
+            )
+        )
+    return rows
+
+
+def _fmt_value(v: float, pct: bool) -> str:
+    """A value or percentage for the table; "-" for NaN / inf."""
+    if not np.isfinite(v):
+        return "-"
+    return f"{v:.0f}%" if pct else f"{v:.2f}"
+
+
+def format_summary(rows: list[SkillSummary], group_names: tuple[str, ...]) -> str:
+    """The table of :func:`summarize_skills` rows as plain text (one line per skill and one for all): fixed-width
+    columns under short headers, about 80 columns for three reward groups, so it reads the same in a terminal, a
+    file or a CI log. Columns: ``success`` (share of seeds that ended within the reach radius), ``dist`` (mean final
+    distance [m]), one column per reward group (the value in % of the expert's v*, or the value without v*), the
+    episodes that passed the box ``over`` / ``left`` / ``right`` / ``none``, ``psi nn`` (distance from the skill's
+    psi to the nearest other skill's)."""
+    pct = bool(rows) and rows[0].value_pct is not None
+    header = ["skill", "success", "dist", *group_names, *BOX_SIDES, "psi nn"]
+
+    def cells(name: str, success_rate, dist, values, sides, psi) -> list[str]:
+        return [
+            name,
+            f"{100 * success_rate:.0f}%",
+            f"{dist:.2f}",
+            *[_fmt_value(v, pct) for v in values],
+            *[str(sides[s]) if sides is not None else "-" for s in BOX_SIDES],
+            psi,
+        ]
+
+    lines = [
+        cells(
+            str(r.skill),
+            r.success_rate,
+            r.final_distance_mean,
+            r.value_pct if pct else r.value,
+            r.sides,
+            "-" if r.psi_nearest is None else f"{r.psi_nearest:.3f}",
+        )
+        for r in rows
+    ]
+    if rows:
+        nearest = [r.psi_nearest for r in rows if r.psi_nearest is not None]
+        sides = {s: sum(r.sides[s] for r in rows) for s in BOX_SIDES} if rows[0].sides is not None else None
+        lines.append(
+            cells(
+                "all",
+                np.mean([r.success_rate for r in rows]),
+                np.mean([r.final_distance_mean for r in rows]),
+                np.mean([r.value_pct if pct else r.value for r in rows], axis=0),
+                sides,
+                f"{np.mean(nearest):.3f}" if nearest else "-",
+            )
+        )
+    widths = [max(len(c[k]) for c in [header, *lines]) for k in range(len(header))]
+    side_cols = range(3 + len(group_names), 3 + len(group_names) + len(BOX_SIDES))
+
+    def join(row: list[str]) -> str:
+        out = row[0].ljust(widths[0])
+        for k in range(1, len(row)):
+            out += (" " if k - 1 in side_cols and k in side_cols else "  ") + row[k].rjust(widths[k])
+        return out.rstrip()
+
+    text = [join(header)] + [join(r) for r in lines[:-1]]
+    if rows:
+        text += ["-" * len(join(header)), join(lines[-1])]
+    return "\n".join(text)
