@@ -253,7 +253,6 @@ class DominicPPO:
             skills=self.skills,
             actions=actions,
             log_probs=dist.log_prob(actions).sum(dim=-1),
-            action_mean=dist.mean,
             values=self.nets.values(x, self.skills),
         )
         return actions

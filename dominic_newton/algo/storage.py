@@ -14,7 +14,7 @@ class RolloutStorage:
 
     Per step t (filled by ``add``): ``obs`` the *normalised* observation s_t the policy saw [T, N, D], ``initial``
     whether s_t is an episode's first state [T, N], ``skills`` z [T, N], ``actions`` [T, N, A], ``log_probs`` [T, N],
-    ``action_mean`` [T, N, A], ``rewards`` extrinsic r_e [T, N, m], ``features`` phi(s_{t+1}) [T, N, d],
+    ``rewards`` extrinsic r_e [T, N, m], ``features`` phi(s_{t+1}) [T, N, d],
     ``dones`` [T, N], ``values`` V(s_t) [T, N, m+1] (m extrinsic groups, then the intrinsic value).
     Filled by the algorithm after the rollout: ``next_obs`` s_{t+1} [T, N, D] (pre-reset successors are not needed:
     done cuts every bootstrap), ``intrinsic`` r_i [T, N], ``advantages`` and ``returns`` [T, N, m+1], ``sf_targets``
@@ -44,7 +44,6 @@ class RolloutStorage:
         self.skills = z(t, n, dtype=torch.long)
         self.actions = z(t, n, num_actions)
         self.log_probs = z(t, n)
-        self.action_mean = z(t, n, num_actions)
         self.rewards = z(t, n, num_groups)
         self.features = z(t, n, feature_dim)
         self.dones = z(t, n, dtype=torch.bool)
@@ -63,7 +62,6 @@ class RolloutStorage:
         skills: torch.Tensor,
         actions: torch.Tensor,
         log_probs: torch.Tensor,
-        action_mean: torch.Tensor,
         values: torch.Tensor,
         rewards: torch.Tensor,
         features: torch.Tensor,
@@ -78,7 +76,6 @@ class RolloutStorage:
         self.skills[t].copy_(skills)
         self.actions[t].copy_(actions)
         self.log_probs[t].copy_(log_probs)
-        self.action_mean[t].copy_(action_mean)
         self.values[t].copy_(values)
         self.rewards[t].copy_(rewards)
         self.features[t].copy_(features)
