@@ -54,7 +54,9 @@ def test_masks_fixed_by_seed_keep_probability_and_saved():
 
 def test_masked_units_have_zero_activation_and_zero_gradient():
     net = make_mlp(hidden=(32, 16), keep_prob=0.5)
-    x = torch.randn(1, 7)
+    # a seeded input: drawn from the global RNG, the last claim (a kept unit gets a gradient) failed for about 1 in 70
+    # draws, whichever the tests before this one had consumed
+    x = torch.randn(1, 7, generator=torch.Generator().manual_seed(0))
     skill = torch.tensor([2])
     dead = net.mask_0[2, 0] == 0
     assert dead.any() and (~dead).any()
