@@ -58,6 +58,7 @@ def test_smoke_runs_all_three_phases_and_writes_the_run_dir(smoke_run):
     assert recs[-1]["diversity"] is not None and recs[-1]["v_star"] is not None
     assert (run_dir / "config.yaml").is_file()
     assert "diversity" in proc.stdout  # the progress display
+    assert "Could not find or load the NVIDIA CUDA driver" not in proc.stderr  # Warp's line on GPU-less machines
 
 
 def test_checkpoint_loads_with_everything(smoke_run):
