@@ -1,8 +1,10 @@
 """Skill evaluation on the real simulator (Warp CPU): rollouts on the evaluation box, the training logger, and
-``examples/play_skills.py`` on a smoke checkpoint."""
+``examples/play_skills.py`` on a smoke checkpoint: in the env the run trained in, and with a readable table."""
 
 from __future__ import annotations
 
+import dataclasses
+import importlib.util
 import os
 import subprocess
 import sys
@@ -12,9 +14,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
+import yaml
 
-from dominic_newton.viz import rollout
-from dominic_newton.viz.training import evaluation_env_cfg, make_training_logger
+from dominic_newton import evaluation as ev
+from dominic_newton.viz.training import make_training_logger
 
 ROOT = Path(__file__).resolve().parents[1]
 NUM_SKILLS, NUM_SEEDS = 2, 1
@@ -25,8 +28,8 @@ def eval_env():
     """2 worlds on the evaluation box, as the training logger builds them from a training config."""
     from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
 
-    cfg = evaluation_env_cfg(LocalNavEnvCfg(num_envs=64, terrain="flat", seed=5), NUM_SKILLS * NUM_SEEDS)
-    return LocalNavEnv(cfg, device="cpu")
+    run = LocalNavEnvCfg(num_envs=64, terrain="flat", seed=5, sigma_torque=200.0, curriculum=True)
+    return LocalNavEnv(ev.evaluation_env_cfg(run, NUM_SKILLS * NUM_SEEDS), device="cpu")
 
 
 def _algo(env):
@@ -41,19 +44,26 @@ def _algo(env):
 def test_evaluation_env_cfg_moves_to_the_box(eval_env):
     cfg = eval_env.cfg
     assert cfg.terrain == "eval_box" and cfg.num_envs == 2 and not cfg.curriculum and not cfg.random_episode_start
-    assert cfg.push_lin_vel == 0.0 and cfg.push_ang_vel == 0.0 and cfg.seed == 5
+    assert cfg.push_interval_s == 0.0 and cfg.seed == 5 and cfg.sigma_torque == 200.0  # the run's rewards are kept
+    run = dataclasses.replace(cfg, push_interval_s=2.0)
+    boxes = ev.evaluation_env_cfg(run, 3, terrain="boxes", pushes=True, seed=9)
+    assert (boxes.terrain, boxes.terrain_rows, boxes.seed, boxes.push_interval_s) == ("boxes", 4, 9, 2.0)
     box = eval_env.terrain.boxes
     np.testing.assert_allclose(box, [[0, 0, 0.1, 1.4, 1.4, 0.2, 0]], atol=1e-6)
 
 
 def test_rollout_on_eval_box_matches_the_env_state(eval_env):
     env = eval_env
-    sc = rollout.eval_box_scenario(
-        env.terrain, num_skills=NUM_SKILLS, num_seeds=NUM_SEEDS, target_height=env.cfg.target_height
+    sc = ev.eval_box_scenario(
+        env.terrain,
+        num_skills=NUM_SKILLS,
+        num_seeds=NUM_SEEDS,
+        spawn_height=env.cfg.robot.spawn_height,
+        target_height=env.cfg.target_height,
     )
     default_pose = lambda obs, skills: torch.zeros(obs.shape[0], env.num_actions)  # hold the default joint pose
     steps = 40
-    r = rollout.rollout_skills(env, default_pose, sc, num_steps=steps)
+    r = ev.rollout_skills(env, default_pose, sc, num_steps=steps)
     assert r.xy.shape == (NUM_SKILLS, NUM_SEEDS, steps, 2)
     assert r.body_q.shape == (NUM_SKILLS, NUM_SEEDS, steps, len(env.body_names), 7)
     # The first sample is the placement; the base link's transform is the base pose.
@@ -69,7 +79,7 @@ def test_rollout_on_eval_box_matches_the_env_state(eval_env):
     np.testing.assert_allclose(r.final_distance[:, 0], dist0, atol=0.25)
     # Outside the last second no task reward; the robot never crossed the box centre line.
     assert np.all(r.rewards[..., 0] == 0.0)
-    assert rollout.box_sides(r, sc) == [["none"], ["none"]]
+    assert ev.box_sides(r, sc) == [["none"], ["none"]]
     # The URDF visuals posed by the recorded transforms (x, y, z, w quaternions) stand on the ground like the physics:
     # the feet touch z = 0, nothing sinks below it.
     from dominic_newton.viz.recording import load_robot_visuals
@@ -86,7 +96,7 @@ def test_rollout_on_eval_box_matches_the_env_state(eval_env):
     np.testing.assert_allclose(feet, 0.0, atol=0.015)
     assert min(lowest.values()) > -0.015
     # A second rollout starts from the same placement again (reset_to restarts every episode at t = 0).
-    r2 = rollout.rollout_skills(env, default_pose, sc, num_steps=steps, record_bodies=False)
+    r2 = ev.rollout_skills(env, default_pose, sc, num_steps=steps, record_bodies=False)
     assert r2.body_q is None
     np.testing.assert_allclose(r2.xy[:, :, 0], r.xy[:, :, 0], atol=1e-6)
 
@@ -99,7 +109,8 @@ def test_training_logger_writes_curves_and_skill_rollouts(tmp_path, eval_env):
     runner = SimpleNamespace(env=eval_env, alg=algo)
     logger = make_training_logger(tmp_path, "save", every_k=2, num_seeds=NUM_SEEDS, eval_steps=10)
     for it in range(3):
-        logger(runner, it, {"fps": 100.0 + it, "sigma_mu": torch.tensor([1.0, 1.0, 1.0])})
+        metrics = {"fps": 100.0 + it, "sigma_mu": torch.tensor([1.0, 1.0, 1.0]), "reward_terms": {"torque": 0.5}}
+        logger(runner, it, metrics)
     logger.close()
     logger.close()  # idempotent
     path = tmp_path / "skills.rrd"
@@ -110,6 +121,7 @@ def test_training_logger_writes_curves_and_skill_rollouts(tmp_path, eval_env):
         rb = chunk.to_record_batch()
         entities.setdefault(chunk.entity_path, []).append(rb)
     assert "/training/fps" in entities and "/training/sigma_mu/task" in entities
+    assert "/training/reward_terms/torque" in entities  # the per-term means of metrics.jsonl, a panel of their own
     for z in range(NUM_SKILLS):
         # Evaluations at iterations 0 and 2: two versions of each skill's path on the iteration timeline.
         paths = entities[f"/topdown/skills/skill_{z}/path"]
@@ -123,31 +135,55 @@ def test_training_logger_writes_curves_and_skill_rollouts(tmp_path, eval_env):
     assert "/training/eval/success_rate" in entities and "/world/terrain" in entities
 
 
-@pytest.mark.slow
-def test_play_skills_on_a_smoke_checkpoint(tmp_path):
+def _play_module():
+    """examples/play_skills.py as a module (its main() runs in this process)."""
+    if "play_skills" not in sys.modules:
+        spec = importlib.util.spec_from_file_location("play_skills", ROOT / "examples" / "play_skills.py")
+        sys.modules["play_skills"] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(sys.modules["play_skills"])
+    return sys.modules["play_skills"]
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    """A smoke run trained with two env fields off their defaults (the issue's command line)."""
     train = ROOT / "examples" / "train_solo.py"
     if not train.exists():
         pytest.fail("examples/train_solo.py is missing: play_skills needs a smoke checkpoint from it")
-    run_dir = tmp_path / "run"
-    res = subprocess.run(
-        [sys.executable, str(train), "--preset", "smoke", "--run-dir", str(run_dir)],
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
+    run_dir = tmp_path_factory.mktemp("play") / "run"
+    args = ["--preset", "smoke", "--run-dir", str(run_dir), "--env.sigma-torque", "200", "--env.push-interval-s", "0"]
+    res = subprocess.run([sys.executable, str(train), *args], capture_output=True, text=True, timeout=900)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    return run_dir
+
+
+@pytest.mark.slow
+def test_play_skills_on_a_smoke_checkpoint(smoke_run):
+    run_dir = smoke_run
+    # the flags are in the saved configuration, and play_skills evaluates with them (next test)
+    from dominic_newton.checkpoint import checkpoint_cfg
+
+    saved = yaml.safe_load((run_dir / "config.yaml").read_text())["env"]
+    assert (saved["sigma_torque"], saved["push_interval_s"]) == (200.0, 0.0)
+    for name in ("latest.pt", "compact.pt", "expert.pt"):
+        cfg = checkpoint_cfg(run_dir / "checkpoints" / name).env
+        assert (cfg.sigma_torque, cfg.push_interval_s) == (200.0, 0.0), name
+    env = {k: v for k, v in os.environ.items() if k != "COLUMNS"}  # piped, as in a CI log: no terminal width
     res = subprocess.run(
         [sys.executable, str(ROOT / "examples" / "play_skills.py"), str(run_dir), "--seeds", "2", "--steps", "30"],
         capture_output=True,
         text=True,
         timeout=900,
-        env={**os.environ, "COLUMNS": "200"},
+        env=env,
     )
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    out = res.stdout
-    for z in range(2):
-        assert f"skill {z}" in out
-    assert "success" in out and "over" in out and "left" in out and "right" in out
+    out = res.stdout.splitlines()
+    header = next(line for line in out if line.startswith("skill "))
+    assert header.split() == ["skill", "success", "dist", "task", "regularizer", "style", *ev.BOX_SIDES, "psi", "nn"]
+    table = out[out.index(header) : out.index(header) + 2 + 2 + 1]  # header, 2 skills, the rule, "all"
+    assert [line.split()[0] for line in table] == ["skill", "0", "1", "-" * len(header), "all"]
+    assert max(len(line) for line in table) <= 80
+    assert "Could not find or load the NVIDIA CUDA driver" not in res.stderr
     eval_dir = run_dir / "eval"
     for name in ("eval.rrd", "eval.png", "eval.json"):
         assert (eval_dir / name).stat().st_size > 0
@@ -155,3 +191,59 @@ def test_play_skills_on_a_smoke_checkpoint(tmp_path):
         [Path(sys.executable).with_name("rerun"), "rrd", "verify", eval_dir / "eval.rrd"], capture_output=True
     )
     assert verify.returncode == 0, verify.stderr
+
+
+@pytest.mark.slow
+def test_an_old_run_is_evaluated_in_its_own_env_after_a_default_changes(smoke_run, tmp_path, monkeypatch):
+    """play_skills builds the env from the checkpoint's saved config: the run's sigma_torque (200) whatever the
+    default says, and a default changed since does not move its numbers. A checkpoint whose config says otherwise
+    does (the config is really what the evaluation reads)."""
+    from dominic_newton.checkpoint import load_checkpoint
+    from dominic_newton.env_cfg import LocalNavEnvCfg
+
+    play = _play_module()
+    ckpt_path = smoke_run / "checkpoints" / "latest.pt"
+
+    def evaluate(path, name):
+        args = play.PlayArgs(checkpoint=str(path), seeds=1, steps=40, robot=False, out_dir=str(tmp_path / name))
+        report = play.main(args)
+        return np.array([s["value"] for s in report["skills"]]), [s["final_distance"] for s in report["skills"]]
+
+    values, dist = evaluate(ckpt_path, "before")
+    monkeypatch.setitem(LocalNavEnvCfg.__init__.__kwdefaults__, "sigma_torque", 1.0)
+    monkeypatch.setitem(LocalNavEnvCfg.__init__.__kwdefaults__, "reach_radius", 2.0)
+    assert LocalNavEnvCfg().sigma_torque == 1.0  # the default did change
+    again, dist_again = evaluate(ckpt_path, "after")
+    np.testing.assert_array_equal(again, values)
+    assert dist_again == dist
+
+    ckpt = load_checkpoint(ckpt_path)
+    ckpt["cfg"]["env"]["sigma_torque"] = 300.0
+    torch.save(ckpt, tmp_path / "sigma300.pt")
+    other, dist_other = evaluate(tmp_path / "sigma300.pt", "sigma300")
+    assert dist_other == dist  # same physics
+    assert (other[:, 1] > values[:, 1]).all()  # a wider sigma: a larger regulariser value (its torque term)
+    np.testing.assert_array_equal(other[:, [0, 2]], values[:, [0, 2]])
+
+
+def test_a_checkpoint_of_the_old_layout_is_evaluated_in_the_env_it_trained_in(
+    smoke_run, tmp_path, monkeypatch, legacy_layout
+):
+    """A checkpoint written before the env joined the config tree (top-level num_envs / terrain / seed,
+    dominic.features, no env entry) is evaluated in that version's defaults, pinned, not in today's."""
+    from dominic_newton.checkpoint import load_checkpoint
+    from dominic_newton.env_cfg import LocalNavEnvCfg
+    from dominic_newton.train_cfg import cfg_from_dict
+
+    ckpt = load_checkpoint(smoke_run / "checkpoints" / "compact.pt")
+    old = legacy_layout(ckpt["cfg"])
+    assert "env" not in old and old["num_envs"] == 4
+    ckpt["cfg"] = old
+    torch.save(ckpt, tmp_path / "old.pt")
+    monkeypatch.setitem(LocalNavEnvCfg.__init__.__kwdefaults__, "sigma_torque", 1.0)
+    cfg = cfg_from_dict(old)
+    assert cfg.env.sigma_torque == 300.0 and (cfg.env.num_envs, cfg.env.terrain, cfg.env.seed) == (4, "flat", 0)
+    report = _play_module().main(
+        _play_module().PlayArgs(checkpoint=str(tmp_path / "old.pt"), seeds=1, steps=20, robot=False)
+    )
+    assert len(report["skills"]) == 2 and all(np.isfinite(s["final_distance"]) for s in report["skills"])

@@ -253,10 +253,20 @@ class DominicPPO:
             skills=self.skills,
             actions=actions,
             log_probs=dist.log_prob(actions).sum(dim=-1),
-            action_mean=dist.mean,
             values=self.nets.values(x, self.skills),
         )
         return actions
+
+    @torch.no_grad()
+    def act_inference(self, obs: torch.Tensor, skills: torch.Tensor) -> torch.Tensor:
+        """Deterministic actions [N, A] of skills [N] for raw observations obs [N, D]: the mean of pi(a | s, z) (the
+        normaliser is applied, not updated; nothing of the rollout is touched). For evaluation."""
+        return self.nets.policy.distribution(self.normalizer(obs), skills).mean
+
+    @torch.no_grad()
+    def psi_inference(self, obs: torch.Tensor, skills: torch.Tensor) -> torch.Tensor:
+        """The successor features psi^z(s) [N, d] of skills [N] at raw observations obs [N, D]."""
+        return self.nets.successor_features(self.normalizer(obs), skills)
 
     @torch.no_grad()
     def process_env_step(self, rewards: torch.Tensor, dones: torch.Tensor, info: dict) -> None:
