@@ -145,7 +145,7 @@ def _play_module():
 
 
 @pytest.fixture(scope="module")
-def smoke_run(tmp_path_factory):
+def smoke_run_with_env_flags(tmp_path_factory):
     """A smoke run trained with two env fields off their defaults (the issue's command line)."""
     train = ROOT / "examples" / "train_solo.py"
     if not train.exists():
@@ -158,8 +158,8 @@ def smoke_run(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_play_skills_on_a_smoke_checkpoint(smoke_run):
-    run_dir = smoke_run
+def test_play_skills_on_a_smoke_checkpoint(smoke_run_with_env_flags):
+    run_dir = smoke_run_with_env_flags
     # the flags are in the saved configuration, and play_skills evaluates with them (next test)
     from dominic_newton.checkpoint import checkpoint_cfg
 
@@ -194,7 +194,9 @@ def test_play_skills_on_a_smoke_checkpoint(smoke_run):
 
 
 @pytest.mark.slow
-def test_an_old_run_is_evaluated_in_its_own_env_after_a_default_changes(smoke_run, tmp_path, monkeypatch):
+def test_an_old_run_is_evaluated_in_its_own_env_after_a_default_changes(
+    smoke_run_with_env_flags, tmp_path, monkeypatch
+):
     """play_skills builds the env from the checkpoint's saved config: the run's sigma_torque (200) whatever the
     default says, and a default changed since does not move its numbers. A checkpoint whose config says otherwise
     does (the config is really what the evaluation reads)."""
@@ -202,7 +204,7 @@ def test_an_old_run_is_evaluated_in_its_own_env_after_a_default_changes(smoke_ru
     from dominic_newton.env_cfg import LocalNavEnvCfg
 
     play = _play_module()
-    ckpt_path = smoke_run / "checkpoints" / "latest.pt"
+    ckpt_path = smoke_run_with_env_flags / "checkpoints" / "latest.pt"
 
     def evaluate(path, name):
         args = play.PlayArgs(checkpoint=str(path), seeds=1, steps=40, robot=False, out_dir=str(tmp_path / name))
@@ -227,7 +229,7 @@ def test_an_old_run_is_evaluated_in_its_own_env_after_a_default_changes(smoke_ru
 
 
 def test_a_checkpoint_of_the_old_layout_is_evaluated_in_the_env_it_trained_in(
-    smoke_run, tmp_path, monkeypatch, legacy_layout
+    smoke_run_with_env_flags, tmp_path, monkeypatch, legacy_layout
 ):
     """A checkpoint written before the env joined the config tree (top-level num_envs / terrain / seed,
     dominic.features, no env entry) is evaluated in that version's defaults, pinned, not in today's."""
@@ -235,7 +237,7 @@ def test_a_checkpoint_of_the_old_layout_is_evaluated_in_the_env_it_trained_in(
     from dominic_newton.env_cfg import LocalNavEnvCfg
     from dominic_newton.train_cfg import cfg_from_dict
 
-    ckpt = load_checkpoint(smoke_run / "checkpoints" / "compact.pt")
+    ckpt = load_checkpoint(smoke_run_with_env_flags / "checkpoints" / "compact.pt")
     old = legacy_layout(ckpt["cfg"])
     assert "env" not in old and old["num_envs"] == 4
     ckpt["cfg"] = old

@@ -33,15 +33,15 @@ def records(run_dir: Path) -> list[dict]:
 
 
 @pytest.fixture(scope="module")
-def smoke_run(tmp_path_factory):
+def smoke_training(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("smoke") / "run"
     proc = train("--preset", "smoke", "--run-dir", str(run_dir))
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return run_dir, proc
 
 
-def test_smoke_runs_all_three_phases_and_writes_the_run_dir(smoke_run):
-    run_dir, proc = smoke_run
+def test_smoke_runs_all_three_phases_and_writes_the_run_dir(smoke_training):
+    run_dir, proc = smoke_training
     cfg = smoke_cfg()
     recs = records(run_dir)
     s = cfg.schedule
@@ -61,8 +61,8 @@ def test_smoke_runs_all_three_phases_and_writes_the_run_dir(smoke_run):
     assert "Could not find or load the NVIDIA CUDA driver" not in proc.stderr  # Warp's line on GPU-less machines
 
 
-def test_checkpoint_loads_with_everything(smoke_run):
-    run_dir, _ = smoke_run
+def test_checkpoint_loads_with_everything(smoke_training):
+    run_dir, _ = smoke_training
     ckpt_dir = run_dir / "checkpoints"
     assert not list(ckpt_dir.glob("*.tmp"))
     total = smoke_cfg().schedule.total_iterations
@@ -79,8 +79,8 @@ def test_checkpoint_loads_with_everything(smoke_run):
     assert torch.equal(expert["alg"]["v_star"], latest["alg"]["v_star"])  # v* fixed after the expert
 
 
-def test_resume_continues_from_the_checkpoint_iteration(smoke_run):
-    run_dir, _ = smoke_run
+def test_resume_continues_from_the_checkpoint_iteration(smoke_training):
+    run_dir, _ = smoke_training
     before = len(records(run_dir))
     ckpt = run_dir / "checkpoints" / "model_000003.pt"
     assert load_checkpoint(ckpt)["iteration"] == 3
@@ -98,8 +98,8 @@ def test_resume_continues_from_the_checkpoint_iteration(smoke_run):
             assert r[key] == first[r["iteration"]][key], (r["iteration"], key)
 
 
-def test_start_from_saved_expert_skips_phase_one(smoke_run, tmp_path):
-    run_dir, _ = smoke_run
+def test_start_from_saved_expert_skips_phase_one(smoke_training, tmp_path):
+    run_dir, _ = smoke_training
     out = tmp_path / "from_expert"
     proc = train("--preset", "smoke", "--run-dir", str(out), "--expert", str(run_dir / "checkpoints" / "expert.pt"))
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
@@ -177,12 +177,12 @@ def test_paper_preset_is_spec_and_configs_round_trip():
         cfg_from_dict({**cfg_to_dict(c), "env": {"sigma_torq": 1.0}})
 
 
-def test_compact_checkpoint_is_small_and_resumes_on_a_fresh_simulation(smoke_run, tmp_path):
+def test_compact_checkpoint_is_small_and_resumes_on_a_fresh_simulation(smoke_training, tmp_path):
     """compact.pt / expert.pt carry the learner without the simulation; --resume from one starts the env afresh and
     continues the schedule from the saved iteration with the saved v*, multipliers and normaliser."""
     import shutil
 
-    run_dir, _ = smoke_run
+    run_dir, _ = smoke_training
     ckpts = run_dir / "checkpoints"
     total = smoke_cfg().schedule.total_iterations
     compact = load_checkpoint(ckpts / "compact.pt")
@@ -214,7 +214,7 @@ def test_compact_checkpoint_is_small_and_resumes_on_a_fresh_simulation(smoke_run
     assert load_checkpoint(copy / "checkpoints" / "latest.pt")["iteration"] == total
 
 
-def test_a_checkpoint_of_the_old_config_layout_resumes(smoke_run, tmp_path, legacy_layout, monkeypatch):
+def test_a_checkpoint_of_the_old_config_layout_resumes(smoke_training, tmp_path, legacy_layout, monkeypatch):
     """A checkpoint written before the env joined the config tree (the GPU run in flight when it did) resumes with
     --resume: its env is that version's defaults with its num_envs / terrain / features / seed, pinned, and the
     resumed run's config.yaml and checkpoints carry the whole tree from then on."""
@@ -225,7 +225,7 @@ def test_a_checkpoint_of_the_old_config_layout_resumes(smoke_run, tmp_path, lega
     from dominic_newton.env_cfg import LocalNavEnvCfg
     from dominic_newton.train_cfg import LEGACY_ENV, cfg_from_dict
 
-    run_dir, _ = smoke_run
+    run_dir, _ = smoke_training
     old = legacy_layout(load_checkpoint(run_dir / "checkpoints" / "compact.pt")["cfg"])
     assert "env" not in old and "features" in old["dominic"]
     cfg = cfg_from_dict(old)
@@ -269,8 +269,8 @@ class _RunsCodeOnLoad:
         return (Path.touch, (self.marker,))
 
 
-def test_a_checkpoint_holding_a_pickled_object_is_refused_without_running_it(smoke_run, tmp_path):
-    run_dir, _ = smoke_run
+def test_a_checkpoint_holding_a_pickled_object_is_refused_without_running_it(smoke_training, tmp_path):
+    run_dir, _ = smoke_training
     ckpt = load_checkpoint(run_dir / "checkpoints" / "compact.pt")
     marker = tmp_path / "code_ran"
     ckpt["payload"] = _RunsCodeOnLoad(marker)
@@ -285,10 +285,10 @@ def test_a_checkpoint_holding_a_pickled_object_is_refused_without_running_it(smo
     assert not marker.exists()
 
 
-def test_plot_run_draws_every_training_figure_of_a_run(smoke_run, tmp_path):
+def test_plot_run_draws_every_training_figure_of_a_run(smoke_training, tmp_path):
     import matplotlib.image as mpimg
 
-    run_dir, _ = smoke_run
+    run_dir, _ = smoke_training
     out = tmp_path / "plots"
     script = ROOT / "examples" / "plot_run.py"
     proc = subprocess.run(
