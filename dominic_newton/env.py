@@ -101,7 +101,11 @@ class LocalNavEnv:
         self.feature_dim = kfeatures.FEATURE_DIMS[cfg.features]
         self.max_episode_length = cfg.max_episode_length
         self.step_dt = cfg.step_dt
+        # World w takes the random stream of world w % member_worlds (a population member's slice replays a single
+        # run of member_worlds worlds; cfg.member_worlds).
+        period = cfg.member_worlds or N
         rng = np.random.default_rng(cfg.seed)
+        friction, added_mass = rng.uniform(*cfg.friction_range, period), rng.uniform(*cfg.added_mass_range, period)
         with wp.ScopedDevice(self.wp_device):
             self.sim = Solo12Sim(
                 self.robot,
@@ -110,8 +114,8 @@ class LocalNavEnv:
                 world_count=N,
                 device=device,
                 sim_dt=cfg.sim_dt,
-                friction=rng.uniform(*cfg.friction_range, N),
-                added_base_mass=rng.uniform(*cfg.added_mass_range, N),
+                friction=np.tile(friction, N // period),
+                added_base_mass=np.tile(added_mass, N // period),
             )
             self._allocate(rng)
         self.body_names = self.sim.body_names
@@ -165,7 +169,9 @@ class LocalNavEnv:
         self._nonfinite = wp.zeros(N, dtype=wp.bool)
         self._dones = wp.zeros(N, dtype=wp.bool)
         self._reset_mask = wp.zeros(N, dtype=wp.bool)
-        self._env_col = wp.array((np.arange(N) % t.cols).astype(np.int32), dtype=wp.int32)
+        rng_world = np.arange(N) % (cfg.member_worlds or N)
+        self._rng_world = wp.array(rng_world.astype(np.int32), dtype=wp.int32)
+        self._env_col = wp.array((rng_world % t.cols).astype(np.int32), dtype=wp.int32)
         self._env_row = wp.zeros(N, dtype=wp.int32)
         self._place_pos = wp.zeros(N, dtype=wp.vec3)
         self._place_yaw = wp.zeros(N, dtype=f32)
@@ -281,6 +287,7 @@ class LocalNavEnv:
             inputs=[
                 mask,
                 self._seed,
+                self._rng_world,
                 salt,
                 self._mesh.id,
                 self._z_top,
@@ -322,6 +329,7 @@ class LocalNavEnv:
                 self.max_episode_length,
                 self._obs_params,
                 self._seed,
+                self._rng_world,
             ],
             outputs=[self._obs],
         )
@@ -335,6 +343,7 @@ class LocalNavEnv:
                 self._z_top,
                 self._obs_params,
                 self._seed,
+                self._rng_world,
             ],
             outputs=[self._obs],
         )
@@ -353,7 +362,7 @@ class LocalNavEnv:
         wp.launch(
             kresets.push_kernel,
             dim=N,
-            inputs=[self._episode_step, self._seed, self._reset_params],
+            inputs=[self._episode_step, self._seed, self._rng_world, self._reset_params],
             outputs=[self._qd2()],
         )
         self._torque_sq.zero_()

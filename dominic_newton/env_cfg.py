@@ -45,6 +45,10 @@ class LocalNavEnvCfg:
     """Diversity features phi(s): velocity_direction (3) or velocity_joints (15, the controllability study)."""
     seed: Annotated[int, SEED, FIXED] = 0
     """Seed of resets, noise, pushes and domain randomisation."""
+    member_worlds: Annotated[int | None, Check(ge=1, le=2**20), FIXED] = None
+    """Worlds per population member (``dominic_newton.population``): world w draws its resets, noise, pushes, domain
+    randomisation and tile column as world w % member_worlds would in an env of member_worlds worlds, so each
+    member's contiguous slice of worlds replays a single run's. None: num_envs (every world its own stream)."""
     sim_dt: Annotated[float, Check(ge=1e-4, le=0.02), FIXED] = 0.005
     """Physics step [s]."""
     decimation: Annotated[int, Check(ge=2, le=16), FIXED] = 4
@@ -136,6 +140,8 @@ class LocalNavEnvCfg:
         check_fields(self, "env.")
 
     def _check_relations(self, prefix: str) -> None:
+        if self.member_worlds is not None and self.num_envs % self.member_worlds:
+            bad(f"{prefix}member-worlds", self.member_worlds, f"a divisor of --{prefix}num-envs ({self.num_envs})")
         if self.decimation % 2:
             bad(
                 f"{prefix}decimation",

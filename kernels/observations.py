@@ -12,7 +12,8 @@ Layout of ``obs [N, 171]``:
     169     yaw error wrap(target yaw - yaw)          noise command
     170     remaining time (T - t) / T
 Everything is clipped to +-obs_clip. Noise is U[-scale, scale] per channel, drawn from ``wp.rand_init(seed[0], .)``
-with a seed that ``advance_seed_kernel`` moves on every step (graph-replayable).
+with a seed that ``advance_seed_kernel`` moves on every step (graph-replayable), per channel of the world's random
+stream ``rng_world[w]`` (``w`` itself, or ``w`` modulo the worlds of one population member).
 """
 
 import warp as wp
@@ -83,6 +84,7 @@ def observation_kernel(
     max_episode_length: int,
     params: wp.array[ObsParams],
     seed: wp.array[wp.int32],
+    rng_world: wp.array[wp.int32],
     # out
     obs: wp.array2d[float],
 ):
@@ -90,7 +92,7 @@ def observation_kernel(
     w = wp.tid()
     n = params[0]
     clip = n.obs_clip
-    base = w * OBS_DIM
+    base = rng_world[w] * OBS_DIM
     s = seed[0]
     q = base_quat(joint_q, w)
     p = base_pos(joint_q, w)
@@ -126,6 +128,7 @@ def scan_kernel(
     z_top: float,
     params: wp.array[ObsParams],
     seed: wp.array[wp.int32],
+    rng_world: wp.array[wp.int32],
     # out
     obs: wp.array2d[float],
 ):
@@ -135,7 +138,7 @@ def scan_kernel(
     q = base_quat(joint_q, w)
     h = scan_point_height(mesh_id, base_pos(joint_q, w), yaw_of(q), offsets_b[k], z_top)
     c = SCAN_START + k
-    obs[w, c] = clipped(noisy(h, n.noise_heights, wp.rand_init(seed[0], w * OBS_DIM + c)), n.obs_clip)
+    obs[w, c] = clipped(noisy(h, n.noise_heights, wp.rand_init(seed[0], rng_world[w] * OBS_DIM + c)), n.obs_clip)
 
 
 __all__ = ["OBS_DIM", "ObsParams", "OBS_SLICES", "advance_seed_kernel", "observation_kernel", "scan_kernel"]

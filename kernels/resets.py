@@ -136,6 +136,7 @@ def clear_action_history(
 def reset_kernel(
     mask: wp.array[wp.bool],
     seed: wp.array[wp.int32],
+    rng_world: wp.array[wp.int32],
     salt: int,
     mesh_id: wp.uint64,
     z_top: float,
@@ -163,7 +164,7 @@ def reset_kernel(
     if not mask[w]:
         return
     p = params[0]
-    state = wp.rand_init(seed[0] * 7919 + salt, w)
+    state = wp.rand_init(seed[0] * 7919 + salt, rng_world[w])
     origin = tile_origins[env_row[w], env_col[w]]
     xy = p.spawn_xy
     x = origin[0] + xy * (2.0 * wp.randf(state) - 1.0)
@@ -221,6 +222,7 @@ def place_kernel(
 def push_kernel(
     episode_step: wp.array[wp.int32],
     seed: wp.array[wp.int32],
+    rng_world: wp.array[wp.int32],
     params: wp.array[ResetParams],
     # in/out
     joint_qd: wp.array2d[float],
@@ -233,7 +235,7 @@ def push_kernel(
     interval = p.push_interval
     if interval <= 0 or t == 0 or t % interval != 0:
         return
-    state = wp.rand_init(seed[0] * 104729 + 17, w)
+    state = wp.rand_init(seed[0] * 104729 + 17, rng_world[w])
     lin = p.push_lin_vel
     ang = p.push_ang_vel
     joint_qd[w, 0] = joint_qd[w, 0] + lin * (2.0 * wp.randf(state) - 1.0)

@@ -94,7 +94,8 @@ class DominicPPO:
         num_steps: rollout length T.
         dominic, ppo, network: configuration.
         device: torch device.
-        seed: seeds the initial weights and the algorithm's own device generator (skill resampling, minibatches).
+        seed: seeds the initial weights and the algorithm's own device generator (action noise, skill resampling,
+            minibatches).
     """
 
     def __init__(
@@ -245,8 +246,10 @@ class DominicPPO:
         self.initial_states.add(obs, self.skills, self.initial)
         x = self.normalizer(obs)
         dist = self.nets.policy.distribution(x, self.skills)
-        # a = mean + std * eps: torch.normal(mean, std) checks std >= 0 on the host (a sync per call on CUDA).
-        actions = dist.loc + dist.scale * torch.randn_like(dist.loc)
+        # a = mean + std * eps: torch.normal(mean, std) checks std >= 0 on the host (a sync per call on CUDA). eps from
+        # the learner's own generator, so learners in one process (a population) draw what each would draw alone.
+        eps = torch.randn(dist.loc.shape, generator=self.generator, device=self.device)
+        actions = dist.loc + dist.scale * eps
         self._step = dict(
             obs=x,
             initial=self.initial,
