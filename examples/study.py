@@ -1,0 +1,154 @@
+"""The controllability study (paper, "Quality-Diversity Balance"): the alpha x l0 grid as populations of DOMiNiC runs.
+
+Each panel fixes two optimality ratios and varies the third over {0.5, 0.7, 0.9}: alpha_t [*, 0.7, 0.9], alpha_r
+[0.5, *, 0.7], alpha_s [0.5, 0.7, *]; every alpha runs at each l0 (VdW intrinsic reward). All members start from one
+shared expert (its networks, normaliser and v*) and run on one shared simulation, N worlds each
+(``dominic_newton.population``); ``--population-size`` splits the grid into populations run back to back.
+
+  python examples/study.py --expert runs/paper/checkpoints/expert.pt --out runs/study
+  python examples/study.py --expert EXPERT.pt --out runs/study --panel alpha_t --l0 10 40 --preset smoke --device cpu
+
+STUDY_DIR holds one run directory per member (config.yaml, metrics.jsonl, checkpoints/compact.pt) and study.json;
+running the same command again resumes every unfinished member from its compact checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+from dominic_newton.checkpoint import atomic_write, checkpoint_cfg
+from dominic_newton.train_cfg import PRESETS, TrainCfg
+
+PROG = "study.py"
+RATIOS = (0.5, 0.7, 0.9)
+PANELS = {  # the varied group's index and the alphas of each panel
+    "alpha_t": (0, [(a, 0.7, 0.9) for a in RATIOS]),
+    "alpha_r": (1, [(0.5, a, 0.7) for a in RATIOS]),
+    "alpha_s": (2, [(0.5, 0.7, a) for a in RATIOS]),
+}
+MEMBER_WORLDS = {"paper": 512, "cpu": 16, "smoke": 4}  # worlds per member
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--expert", required=True, help="the shared expert checkpoint (e.g. <run>/checkpoints/expert.pt)")
+    p.add_argument("--out", required=True, help="the study directory")
+    p.add_argument("--panel", choices=(*PANELS, "all"), default="all", help="which ratio to vary (default: all)")
+    p.add_argument("--l0", type=float, nargs="+", default=[10.0, 20.0, 30.0, 40.0], help="VdW distances l0 > 0")
+    p.add_argument("--preset", choices=tuple(PRESETS), default=None, help="schedule (default: paper on CUDA, else cpu)")
+    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda:0 when available)")
+    p.add_argument("--population-size", type=int, default=None, help="members per population (default: all)")
+    return p.parse_args(argv)
+
+
+def grid(panel: str, l0s: list[float]) -> list[dict]:
+    """The study's members: each distinct (alpha, l0) once, with the panels it belongs to."""
+    members: dict[tuple, dict] = {}
+    for name, (varied, alphas) in PANELS.items():
+        if panel not in (name, "all"):
+            continue
+        for alpha in alphas:
+            for l0 in l0s:
+                entry = members.setdefault((alpha, l0), dict(alpha=list(alpha), l0=l0, panels={}))
+                entry["panels"][name] = varied
+    for m in members.values():
+        a, l0 = m["alpha"], m["l0"]
+        m["name"] = f"alpha_{a[0]:g}_{a[1]:g}_{a[2]:g}_l0_{l0:g}"
+    return list(members.values())
+
+
+def member_cfg(expert: TrainCfg, preset: str, device: str | None, alpha: list[float], l0: float, run_dir: Path):
+    """A member's configuration: the expert's env, networks and PPO, the preset's schedule, the member's alpha, l0."""
+    base = PRESETS[preset]()
+    cfg = dataclasses.replace(
+        expert,
+        preset=preset,
+        device=device,
+        run_dir=str(run_dir),
+        resume=None,
+        expert=None,
+        viz="none",
+        torch_threads=base.torch_threads,
+        env=dataclasses.replace(expert.env, num_envs=MEMBER_WORLDS[preset]),
+        dominic=dataclasses.replace(expert.dominic, alpha=tuple(alpha), l0=l0, intrinsic="vdw"),
+        schedule=base.schedule,
+    )
+    cfg.validate()
+    return cfg
+
+
+def summary(run_dir: Path) -> dict | None:
+    """The last record's diversity and each group's vbar as a percentage of v* (mean over skills)."""
+    path = run_dir / "metrics.jsonl"
+    if not path.is_file() or not path.read_text().strip():
+        return None
+    last = json.loads(path.read_text().splitlines()[-1])
+    v_star = last["v_star"] or {}
+    percent = {g: (100.0 * v / v_star[g] if v is not None and v_star.get(g) else None) for g, v in last["vbar"].items()}
+    return dict(
+        iteration=last["iteration"], diversity=last["diversity"], return_percent=percent, constraint=last["constraint"]
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(sys.argv[1:] if argv is None else list(argv))
+    preset = args.preset or ("paper" if torch.cuda.is_available() else "cpu")
+    if any(not 0 < l0 <= 1e9 for l0 in args.l0):
+        return _fail(f"--l0: got {args.l0}, allowed: numbers in (0, 1e9]")
+    if args.population_size is not None and args.population_size < 1:
+        return _fail(f"--population-size: got {args.population_size}, allowed: an integer >= 1")
+    try:
+        expert = checkpoint_cfg(args.expert)
+    except (FileNotFoundError, ValueError) as e:
+        return _fail(f"--expert: {e}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    members = grid(args.panel, args.l0)
+    try:
+        cfgs = [member_cfg(expert, preset, args.device, m["alpha"], m["l0"], out / m["name"]) for m in members]
+    except ValueError as e:
+        return _fail(str(e))
+    study = dict(expert=str(args.expert), preset=preset, panels=list(PANELS), members=members)
+
+    from dominic_newton.population import Population
+
+    # Resume: members grouped by the iteration their compact checkpoint stands at (None: from the expert).
+    groups: dict[int | None, list[int]] = {}
+    total = cfgs[0].schedule.total_iterations
+    for k, cfg in enumerate(cfgs):
+        ckpt = Path(cfg.run_dir) / "checkpoints" / "compact.pt"
+        it = int(torch.load(ckpt, weights_only=True)["iteration"]) if ckpt.is_file() else None
+        if it != total:
+            groups.setdefault(it, []).append(k)
+    size = args.population_size or len(cfgs)
+    for it, ks in groups.items():
+        for start in range(0, len(ks), size):
+            batch = ks[start : start + size]
+            pop = Population([cfgs[k] for k in batch], device=args.device)
+            if it is None:
+                pop.load_expert(args.expert)
+            else:
+                pop.load()
+            print(f"{PROG}: {len(batch)} members from iteration {pop.iteration} / {total}", flush=True)
+            pop.learn()
+            study["env_steps_per_s"] = pop.env_steps_per_s
+    for m in members:
+        m["result"] = summary(out / m["name"])
+    atomic_write(out / "study.json", json.dumps(study, indent=1).encode())
+    print(f"{PROG}: done, {len(members)} members in {out}", flush=True)
+    return 0
+
+
+def _fail(message: str) -> int:
+    print(f"{PROG}: error: {message}", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
