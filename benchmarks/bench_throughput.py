@@ -7,8 +7,13 @@ For each world count it measures, as env-steps (policy steps x worlds) per secon
   (c) training: full DOMiNiC iterations (48-step rollout with the masked policy, then the PPO / SF / multiplier update);
 and prints a table with each as a ratio to (a), plus peak GPU memory, and writes JSON with the device's name.
 
+With ``--population P ...`` it measures instead, for each total world count, DOMiNiC populations of P members
+(``dominic_newton.population``: one shared sim, total / P worlds and one learner per member) as env-steps/s over whole
+diversity-phase iterations, with the ratio to P = 1 (the issue's goal: 12 x 512 at >= 70 % of one run at 6144).
+
     python benchmarks/bench_throughput.py                      # GPU: 1024 4096 8192 worlds; CPU: 16 64
     python benchmarks/bench_throughput.py --worlds 4096 --terrain boxes --out bench.json
+    python benchmarks/bench_throughput.py --population 1 4 12 36 --worlds 6144 --out population.json
 """
 
 from __future__ import annotations
@@ -176,6 +181,32 @@ def update_variants(alg, device: str, repeats: int) -> dict:
     return out
 
 
+def bench_population(worlds: int, size: int, iterations: int, device: str, terrain: str, num_steps: int) -> float:
+    """env-steps/s of a population of ``size`` members sharing ``worlds`` worlds, over the last of ``iterations``
+    diversity iterations (after one expert iteration, whose v* they start from); run dirs in a temporary folder."""
+    import tempfile
+
+    from dominic_newton.population import Population
+    from dominic_newton.train_cfg import ScheduleCfg, paper_cfg
+
+    if worlds % size:
+        raise SystemExit(f"--population: {size} does not divide --worlds {worlds}")
+    with tempfile.TemporaryDirectory() as tmp:
+        cfgs = []
+        for k in range(size):
+            cfg = paper_cfg()
+            cfg.device, cfg.run_dir = device, f"{tmp}/member{k}"
+            cfg.env = LocalNavEnvCfg(num_envs=worlds // size, terrain=terrain)
+            cfg.schedule = ScheduleCfg(
+                num_steps_per_env=num_steps, expert_iterations=1, warm_start_iterations=0,
+                diversity_iterations=iterations, save_interval=10**6,
+            )  # fmt: skip
+            cfgs.append(cfg)
+        pop = Population(cfgs, device=device, log=False)
+        pop.learn()
+        return pop.env_steps_per_s
+
+
 def profile_iteration(alg, rollout, obs, device: str, path: str) -> str:
     """One more iteration under torch.profiler; the kernels by total device time go to a text table at ``path``."""
     from torch.profiler import ProfilerActivity, profile
@@ -215,6 +246,7 @@ def main():
     p.add_argument("--num-steps-per-env", type=int, default=48)
     p.add_argument("--contact-gap", type=float, default=None, help="Solo12Cfg.contact_gap [m] (default: its default)")
     p.add_argument("--skip-training", action="store_true")
+    p.add_argument("--population", type=int, nargs="+", default=None, help="population sizes P over --worlds")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     p.add_argument("--profile", default=None, help="profile one more training iteration: table to PROFILE.<worlds>.txt")
     a = p.parse_args()
@@ -225,6 +257,21 @@ def main():
     iterations = a.iterations or (5 if cuda else 1)
     name = torch.cuda.get_device_name(device) if cuda else cpu_name()
     rows = []
+    if a.population:
+        for n in worlds:
+            for size in a.population:
+                r = {"worlds": n, "population": size, "member_worlds": n // size, "terrain": a.terrain}
+                r["training"] = bench_population(n, size, iterations, device, a.terrain, a.num_steps_per_env)
+                rows.append(r)
+                print(json.dumps(r), flush=True)
+        print(f"\n{name} ({device}), terrain {a.terrain}: DOMiNiC populations, env-steps/s (ratio to P = 1)")
+        print(f"{'worlds':>7} {'P':>4} {'worlds/P':>9} {'training':>18}")
+        for r in rows:
+            base = next((b["training"] for b in rows if b["worlds"] == r["worlds"] and b["population"] == 1), None)
+            ratio = f"({r['training'] / base:4.0%})" if base else ""
+            print(f"{r['worlds']:>7} {r['population']:>4} {r['member_worlds']:>9} {r['training']:>10.0f} {ratio}")
+        write_json(a.out, device, name, rows)
+        return
     for n in worlds:
         t0 = time.perf_counter()
         robot = Solo12Cfg() if a.contact_gap is None else Solo12Cfg(contact_gap=a.contact_gap)
@@ -255,8 +302,12 @@ def main():
         mem = f"{r.get('device_mem_used_gb', float('nan')):8.2f}"
         split = f"{r['rollout_s']:10.3f} {r['update_s']:9.3f}" if "training" in r else ""
         print(f"{r['worlds']:>7} {c:>12.0f} {r['env_step']:>10.0f} ({r['env_step'] / c:4.0%}) {tr} {mem} {split}")
-    if a.out:
-        with open(a.out, "w") as f:
+    write_json(a.out, device, name, rows)
+
+
+def write_json(path: str | None, device: str, name: str, rows: list[dict]) -> None:
+    if path:
+        with open(path, "w") as f:
             json.dump({"device": device, "name": name, "python": sys.version.split()[0], "results": rows}, f, indent=1)
 
 
