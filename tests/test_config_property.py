@@ -513,8 +513,14 @@ def env_fields() -> list:
         "sigma_joint_default",
     ]  # fmt: skip
     optional_count = lambda v, c: v is None or int_in(1, 1000)(v)  # noqa: E731
+
+    @edged.with_edges([None, 0, 1, 2, 3, 7, 2**20, 2**20 + 1, 2.0, True])
+    def member_worlds_ok(v, c):
+        return v is None or (int_in(1, 2**20)(v) and is_num(c.num_envs) and c.num_envs % v == 0)
+
     rows = [
         ("num_envs", st.integers(1, 4096), WIDE_INT, int_in(1, 2**20)),
+        ("member_worlds", st.one_of(st.none(), st.just(1)), WIDE_INT, member_worlds_ok),
         ("terrain", st.sampled_from(TERRAIN_KINDS), WIDE_STR, one_of(*TERRAIN_KINDS)),
         ("terrain_rows", st.one_of(st.none(), st.integers(1, 1000)), WIDE_INT, optional_count),
         ("terrain_cols", st.one_of(st.none(), st.integers(1, 1000)), WIDE_INT, optional_count),
@@ -607,7 +613,7 @@ def test_robot_cfg_refuses_exactly_the_invalid_configs_naming_a_bad_flag(data):
 
 
 ENV_ROW_IDS = [
-    "num_envs", "terrain", "terrain_rows", "terrain_seed", "features", "seed", "sim_dt", "decimation",
+    "num_envs", "member_worlds", "terrain", "terrain_rows", "terrain_seed", "features", "seed", "sim_dt", "decimation",
     "episode_length_s", "task_window_s", "observation_noise", "noise_joint_vel", "push_interval_s", "spawn_xy",
     "obs_clip", "max_base_speed", "min_base_height", "friction_range", "added_mass_range", "target_radius",
     "sigma_torque", "joint_default_cap", "reach_radius", "contact_threshold",
