@@ -9,11 +9,13 @@ and prints a table with each as a ratio to (a), plus peak GPU memory, and writes
 
     python benchmarks/bench_throughput.py                      # GPU: 1024 4096 8192 worlds; CPU: 16 64
     python benchmarks/bench_throughput.py --worlds 4096 --terrain boxes --out bench.json
+    python benchmarks/bench_throughput.py --worlds 4096 --terrain-collision mesh heightfield   # both, same call
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import platform
@@ -27,7 +29,7 @@ import warp as wp
 from dominic_newton.config import resolve_device
 from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
 from dominic_newton.kernels import control as kcontrol
-from dominic_newton.robot import Solo12Cfg
+from dominic_newton.robot import TERRAIN_COLLISIONS, Solo12Cfg
 
 
 @wp.kernel
@@ -214,9 +216,19 @@ def main():
     p.add_argument("--iterations", type=int, default=None, help="training iterations timed for (c)")
     p.add_argument("--num-steps-per-env", type=int, default=48)
     p.add_argument("--contact-gap", type=float, default=None, help="Solo12Cfg.contact_gap [m] (default: its default)")
+    p.add_argument(
+        "--terrain-collision",
+        nargs="+",
+        default=["mesh"],
+        choices=TERRAIN_COLLISIONS,
+        help="Solo12Cfg.terrain_collision values, each timed at every world count",
+    )
+    p.add_argument("--heightfield-resolution", type=float, default=None, help="Solo12Cfg.heightfield_resolution [m]")
     p.add_argument("--skip-training", action="store_true")
     p.add_argument("--out", default=None, help="write the results as JSON here")
-    p.add_argument("--profile", default=None, help="profile one more training iteration: table to PROFILE.<worlds>.txt")
+    p.add_argument(
+        "--profile", default=None, help="profile one more training iteration: table to PROFILE.<worlds>.<collision>.txt"
+    )
     a = p.parse_args()
     device = resolve_device(a.device)
     cuda = device.startswith("cuda")
@@ -224,19 +236,27 @@ def main():
     steps = a.steps or (300 if cuda else 20)
     iterations = a.iterations or (5 if cuda else 1)
     name = torch.cuda.get_device_name(device) if cuda else cpu_name()
+    robot_overrides = {
+        k: v
+        for k, v in (("contact_gap", a.contact_gap), ("heightfield_resolution", a.heightfield_resolution))
+        if v is not None
+    }
     rows = []
-    for n in worlds:
+    for n, collision in itertools.product(worlds, a.terrain_collision):
         t0 = time.perf_counter()
-        robot = Solo12Cfg() if a.contact_gap is None else Solo12Cfg(contact_gap=a.contact_gap)
+        robot = Solo12Cfg(terrain_collision=collision, **robot_overrides)
         env = LocalNavEnv(LocalNavEnvCfg(num_envs=n, terrain=a.terrain, robot=robot), device=device)
         build_s = time.perf_counter() - t0
         if cuda:
             torch.cuda.reset_peak_memory_stats(device)
         r = {"worlds": n, "terrain": a.terrain, "contact_gap": robot.contact_gap, "build_s": round(build_s, 1)}
+        r["terrain_collision"] = collision
+        if collision == "heightfield":
+            r["heightfield_resolution"] = robot.heightfield_resolution
         r["env_step"] = bench_env_step(env, steps, device)
         r["ceiling"] = bench_ceiling(env, steps)
         if not a.skip_training:
-            prof = f"{a.profile}.{n}.txt" if a.profile else None
+            prof = f"{a.profile}.{n}.{collision}.txt" if a.profile else None
             r.update(bench_training(env, iterations, device, a.num_steps_per_env, prof))
         if cuda:
             r["peak_torch_mem_gb"] = torch.cuda.max_memory_allocated(device) / 1e9
@@ -247,14 +267,24 @@ def main():
         del env
     gap = rows[0]["contact_gap"] if rows else None
     print(f"\n{name} ({device}), terrain {a.terrain}, contact gap {gap} m, env-steps/s (ratio to the raw ceiling)")
-    head = ("worlds", 7), ("ceiling", 12), ("env.step", 18), ("training", 18), ("mem GB", 8), ("rollout s", 10)
+    head = (
+        ("worlds", 7),
+        ("collision", 17),
+        ("ceiling", 12),
+        ("env.step", 18),
+        ("training", 18),
+        ("mem GB", 8),
+        ("rollout s", 10),
+    )
     print(" ".join(f"{h:>{w}}" for h, w in (*head, ("update s", 9))))
     for r in rows:
         c = r["ceiling"]
         tr = f"{r['training']:>10.0f} ({r['training'] / c:4.0%})" if "training" in r else f"{'-':>18}"
         mem = f"{r.get('device_mem_used_gb', float('nan')):8.2f}"
         split = f"{r['rollout_s']:10.3f} {r['update_s']:9.3f}" if "training" in r else ""
-        print(f"{r['worlds']:>7} {c:>12.0f} {r['env_step']:>10.0f} ({r['env_step'] / c:4.0%}) {tr} {mem} {split}")
+        kind = r["terrain_collision"] + (f" {r['heightfield_resolution']:g}" if "heightfield_resolution" in r else "")
+        step = f"{r['env_step']:>10.0f} ({r['env_step'] / c:4.0%})"
+        print(f"{r['worlds']:>7} {kind:>17} {c:>12.0f} {step} {tr} {mem} {split}")
     if a.out:
         with open(a.out, "w") as f:
             json.dump({"device": device, "name": name, "python": sys.version.split()[0], "results": rows}, f, indent=1)

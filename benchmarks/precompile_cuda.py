@@ -34,6 +34,7 @@ def exercise(runs: list[str]):
     import torch
 
     from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
+    from dominic_newton.robot import Solo12Cfg
 
     sys.path.insert(0, HERE)
     import bench_throughput as bt
@@ -51,6 +52,12 @@ def exercise(runs: list[str]):
                 torch.zeros(4),
             )
             env.step(torch.zeros(4, 12))
+    # the height-field terrain's collision kernels (bench_throughput.py --terrain-collision heightfield)
+    robot = Solo12Cfg(terrain_collision="heightfield")
+    cfg = LocalNavEnvCfg(num_envs=4, terrain="boxes", terrain_rows=2, terrain_cols=2, robot=robot)
+    env = LocalNavEnv(cfg, device="cpu")
+    bt.bench_env_step(env, 2, "cpu")
+    bt.bench_ceiling(env, 1)
     for cmd in runs:
         argv = shlex.split(cmd)
         saved = sys.argv

@@ -1,10 +1,11 @@
 """The one module that knows Newton's simulation API.
 
 ``Solo12Sim`` builds ``world_count`` Solo12 worlds from one robot builder (``ModelBuilder.replicate`` with zero
-spacing: worlds never collide with each other, so robots may overlap in space), one global static terrain
-mesh, Newton's ``CollisionPipeline`` (MuJoCo would treat a concave mesh as its convex hull) and ``SolverMuJoCo``
-(MuJoCo Warp). The env drives it one physics substep at a time and writes joint torques itself (PD in a Warp
-kernel, which makes the actuator delay and the torque penalty explicit); MuJoCo's own actuators are off.
+spacing: worlds never collide with each other, so robots may overlap in space), one global static terrain (the
+trimesh, or a height field sampled from it: ``Solo12Cfg.terrain_collision``), Newton's ``CollisionPipeline`` (MuJoCo
+would treat a concave mesh as its convex hull) and ``SolverMuJoCo`` (MuJoCo Warp). The env drives it one physics
+substep at a time and writes joint torques itself (PD in a Warp kernel, which makes the actuator delay and the torque
+penalty explicit); MuJoCo's own actuators are off.
 """
 
 from __future__ import annotations
@@ -16,6 +17,13 @@ import warp as wp
 from .robot import Solo12
 
 __all__ = ["Solo12Sim"]
+
+# MuJoCo Warp's (nconmax, njmax) per world for each terrain representation. A foot sphere on the mesh meets one or two
+# large triangles and keeps 1-2 contacts; on a height field it overlaps several small cells and Newton's per-pair
+# reduction keeps 6-14 (eval box, standing, 0.1-0.02 m cells: 24-74 contacts per world against 9 on the mesh; box
+# terrain, random actions: 27-93 against 7.5, benchmarks/contact_counts.py), which overflowed 32 / 64 and let the
+# solver drop contacts.
+_SOLVER_CAPACITY = {"mesh": (32, 64), "heightfield": (128, 512)}
 
 
 @wp.kernel
@@ -59,6 +67,8 @@ class Solo12Sim:
         ``bodies_per_world``, ``base_body`` (local index of base_link), ``robot_shape_labels`` and
         ``robot_shape_is_foot`` (the colliders whose contact forces are sensed), ``joint_coord_index`` (local
         coordinate index of each of the robot's 12 joints in ``Solo12.joint_names`` order) and ``joint_dof_index``.
+        ``terrain_shape`` is the terrain's shape index; ``heightfield`` the ``newton.Heightfield`` it collides as, or
+        None for the mesh.
     """
 
     def __init__(
@@ -149,14 +159,30 @@ class Solo12Sim:
         self.robot_mass = float(sum(b.body_mass))
         return b
 
+    def _add_terrain(self, main: newton.ModelBuilder, vertices: np.ndarray, faces: np.ndarray) -> int:
+        """The static terrain shape of ``Solo12Cfg.terrain_collision``, derived from the trimesh: the mesh itself, or a
+        height field whose node (row, col) is a downward ray cast onto it at x = x_min + col * res, y = y_min + row *
+        res (Newton's rasteriser; heights are linear inside a cell, so a box edge is a one-cell slope)."""
+        cfg = self.robot.cfg
+        self.heightfield = None
+        if cfg.terrain_collision == "mesh":
+            return main.add_shape_mesh(-1, mesh=newton.Mesh(vertices, faces.flatten()), label="terrain")
+        mesh = wp.Mesh(points=wp.array(vertices, dtype=wp.vec3), indices=wp.array(faces.flatten(), dtype=wp.int32))
+        span = float((vertices[:, :2].max(axis=0) - vertices[:, :2].min(axis=0)).max())
+        cells = int(np.ceil(span / cfg.heightfield_resolution)) + 2  # no cap: the resolution is what was asked
+        heightfield, xform = newton.Heightfield.create_from_mesh(
+            mesh, cfg.heightfield_resolution, max_cells_per_axis=cells
+        )
+        self.heightfield = heightfield
+        return main.add_shape_heightfield(xform=xform, heightfield=heightfield, label="terrain")
+
     def _build(self, vertices, faces, friction, added_base_mass):
         robot_builder = self._robot_builder()
         main = newton.ModelBuilder()
         main.rigid_gap = self.robot.cfg.contact_gap  # the terrain's
         newton.solvers.SolverMuJoCo.register_custom_attributes(main)
         main.replicate(robot_builder, self.world_count, spacing=(0.0, 0.0, 0.0))
-        terrain = newton.Mesh(np.asarray(vertices, np.float32), np.asarray(faces, np.int32).flatten())
-        self.terrain_shape = main.add_shape_mesh(-1, mesh=terrain, label="terrain")
+        self.terrain_shape = self._add_terrain(main, np.asarray(vertices, np.float32), np.asarray(faces, np.int32))
         self.model = main.finalize()
         m = self.model
 
@@ -186,7 +212,12 @@ class Solo12Sim:
         self.state_1 = m.state()
         self.control = m.control()
         newton.eval_fk(m, self.state_0.joint_q, self.state_0.joint_qd, self.state_0)
-        self.collision = newton.CollisionPipeline(m)
+        kind = self.robot.cfg.terrain_collision
+        nconmax, njmax = _SOLVER_CAPACITY[kind]
+        # the height field's contacts overflow the pipeline's own estimate (65 per world here): give it the solver's
+        self.collision = newton.CollisionPipeline(
+            m, rigid_contact_max=None if kind == "mesh" else nconmax * self.world_count
+        )
         self.contacts = self.collision.contacts()
         self.solver = newton.solvers.SolverMuJoCo(
             m,
@@ -195,8 +226,8 @@ class Solo12Sim:
             integrator="implicitfast",
             iterations=10,
             ls_iterations=10,
-            njmax=64,
-            nconmax=32,
+            njmax=njmax,
+            nconmax=nconmax,
             cone="pyramidal",
         )
         self.solver.notify_model_changed(

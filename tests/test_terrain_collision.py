@@ -1,0 +1,91 @@
+"""Solo12Cfg.terrain_collision: the height field sampled from the trimesh against the trimesh itself, on Warp's CPU
+device with the real simulation (the evaluation box: one 1.4 m x 1.4 m x 0.2 m box on flat ground)."""
+
+import numpy as np
+import pytest
+import torch
+
+from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
+from dominic_newton.robot import Solo12Cfg
+
+# worlds 0 and 1 on the box top, 2 and 3 on the ground beside it
+SPAWN_XY = [(0.0, 0.0), (0.3, -0.25), (2.5, 0.0), (-2.0, 1.5)]
+ON_BOX = np.array([True, True, False, False])
+
+
+def stand(terrain_collision: str):
+    """An env on the evaluation box and each world's base height [m] after 1 s standing in the default pose."""
+    robot = Solo12Cfg(terrain_collision=terrain_collision, heightfield_resolution=0.02)
+    cfg = LocalNavEnvCfg(
+        num_envs=len(SPAWN_XY),
+        terrain="eval_box",
+        robot=robot,
+        observation_noise=False,
+        push_interval_s=0.0,
+        random_episode_start=False,
+    )
+    env = LocalNavEnv(cfg, device="cpu")
+    n = env.num_envs
+    pos = torch.zeros(n, 3)
+    pos[:, :2] = torch.tensor(SPAWN_XY)
+    pos[:, 2] = torch.from_numpy(env.terrain.height_at(pos[:, :2].numpy())).float() + robot.spawn_height
+    env.reset_to(pos, torch.zeros(n), torch.tensor([[3.0, 0.0, 0.25]]).repeat(n, 1), torch.zeros(n))
+    ended = torch.zeros(n, dtype=torch.bool)
+    for _ in range(50):
+        _, _, dones, _ = env.step(torch.zeros(n, 12))
+        ended |= dones
+    assert not ended.any(), f"{terrain_collision}: a standing robot fell"
+    return env, env.base_pos_w[:, 2].numpy().copy()
+
+
+@pytest.fixture(scope="module")
+def standing():
+    return {kind: stand(kind) for kind in ("mesh", "heightfield")}
+
+
+def test_height_field_nodes_are_the_trimesh_heights_away_from_box_edges(standing):
+    env, _ = standing["heightfield"]
+    assert standing["mesh"][0].sim.heightfield is None
+    hf = env.sim.heightfield
+    (xmin, ymin), (xmax, ymax) = env.terrain.bounds
+    xs = np.linspace(xmin, xmax, hf.ncol)
+    ys = np.linspace(ymin, ymax, hf.nrow)
+    assert xs[1] - xs[0] == pytest.approx(0.02, rel=1e-3)
+    heights = hf.min_z + hf.data * (hf.max_z - hf.min_z)  # [nrow, ncol]: rows along y, columns along x
+    gx, gy = np.meshgrid(xs, ys)
+    expected = env.terrain.height_at(np.stack([gx, gy], -1))
+    box = env.terrain.boxes[0]
+    edge_distance = np.abs(np.maximum(np.abs(gx - box[0]), np.abs(gy - box[1])) - 0.5 * box[3])
+    inner = (edge_distance > 0.03) & (np.abs(gx) < xmax - 0.03) & (np.abs(gy) < ymax - 0.03)
+    np.testing.assert_allclose(heights[inner], expected[inner], atol=1e-5)
+    # both levels are there: the box top (70 x 70 nodes) and the ground
+    assert np.isclose(heights[inner], 0.2, atol=1e-5).sum() > 60 * 60 and np.isclose(heights[inner], 0.0).any()
+
+
+@pytest.mark.parametrize("kind", ["mesh", "heightfield"])
+def test_robot_stands_on_the_box_top_as_on_the_ground(standing, kind):
+    _, z = standing[kind]
+    # on the box the base stands as high above the box top as it stands above the ground beside it
+    np.testing.assert_allclose(z[ON_BOX] - 0.2, z[~ON_BOX].mean(), atol=3e-3)
+    assert np.all((z[~ON_BOX] > 0.15) & (z[~ON_BOX] < 0.3)), z
+
+
+def test_both_representations_stand_at_the_same_height(standing):
+    np.testing.assert_allclose(standing["heightfield"][1], standing["mesh"][1], atol=3e-3)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "allowed"),
+    [
+        ("terrain_collision", "boxes", "allowed mesh, heightfield"),
+        ("terrain_collision", None, "allowed mesh, heightfield"),
+        ("heightfield_resolution", 0.0, r"\[0.005, 0.5\]"),
+        ("heightfield_resolution", 1.0, r"\[0.005, 0.5\]"),
+        ("heightfield_resolution", float("nan"), r"\[0.005, 0.5\]"),
+        ("heightfield_resolution", "0.02", r"\[0.005, 0.5\]"),
+    ],
+)
+def test_terrain_collision_fields_are_validated(field, value, allowed):
+    with pytest.raises(ValueError, match=rf"^Solo12Cfg\.{field}=.*{allowed}") as err:
+        Solo12Cfg(**{field: value})
+    assert "\n" not in str(err.value)
