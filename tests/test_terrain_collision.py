@@ -43,35 +43,53 @@ def standing():
     return {kind: stand(kind) for kind in ("mesh", "heightfield")}
 
 
+def node_heights(env):
+    """The height field's node heights [nrow, ncol] [m] (rows along y, columns along x), the trimesh's heights at the
+    same points, and the nodes farther than 3 cm from every box edge and from the terrain's outline."""
+    hf = env.sim.heightfield
+    (xmin, ymin), (xmax, ymax) = env.terrain.bounds
+    gx, gy = np.meshgrid(np.linspace(xmin, xmax, hf.ncol), np.linspace(ymin, ymax, hf.nrow))
+    expected = env.terrain.height_at(np.stack([gx, gy], -1))
+    clear = (gx > xmin + 0.03) & (gx < xmax - 0.03) & (gy > ymin + 0.03) & (gy < ymax - 0.03)
+    for cx, cy, _, sx, sy, _, yaw in env.terrain.boxes:
+        assert yaw == 0.0  # random and evaluation boxes are axis-aligned
+        clear &= (np.abs(np.abs(gx - cx) - 0.5 * sx) > 0.03) | (np.abs(gy - cy) > 0.5 * sy + 0.03)
+        clear &= (np.abs(np.abs(gy - cy) - 0.5 * sy) > 0.03) | (np.abs(gx - cx) > 0.5 * sx + 0.03)
+    return hf.min_z + hf.data * (hf.max_z - hf.min_z), expected, clear
+
+
 def test_height_field_nodes_are_the_trimesh_heights_away_from_box_edges(standing):
     env, _ = standing["heightfield"]
     assert standing["mesh"][0].sim.heightfield is None
     hf = env.sim.heightfield
-    (xmin, ymin), (xmax, ymax) = env.terrain.bounds
-    xs = np.linspace(xmin, xmax, hf.ncol)
-    ys = np.linspace(ymin, ymax, hf.nrow)
-    assert xs[1] - xs[0] == pytest.approx(0.02, rel=1e-3)
-    heights = hf.min_z + hf.data * (hf.max_z - hf.min_z)  # [nrow, ncol]: rows along y, columns along x
-    gx, gy = np.meshgrid(xs, ys)
-    expected = env.terrain.height_at(np.stack([gx, gy], -1))
-    box = env.terrain.boxes[0]
-    edge_distance = np.abs(np.maximum(np.abs(gx - box[0]), np.abs(gy - box[1])) - 0.5 * box[3])
-    inner = (edge_distance > 0.03) & (np.abs(gx) < xmax - 0.03) & (np.abs(gy) < ymax - 0.03)
-    np.testing.assert_allclose(heights[inner], expected[inner], atol=1e-5)
+    assert 2 * hf.hx / (hf.ncol - 1) == pytest.approx(0.02, rel=1e-3)
+    heights, expected, clear = node_heights(env)
+    np.testing.assert_allclose(heights[clear], expected[clear], atol=1e-5)
     # both levels are there: the box top (70 x 70 nodes) and the ground
-    assert np.isclose(heights[inner], 0.2, atol=1e-5).sum() > 60 * 60 and np.isclose(heights[inner], 0.0).any()
+    assert np.isclose(heights[clear], 0.2, atol=1e-5).sum() > 60 * 60 and np.isclose(heights[clear], 0.0).any()
+
+
+def test_height_field_of_random_boxes_on_an_oblong_grid():
+    robot = Solo12Cfg(terrain_collision="heightfield", heightfield_resolution=0.05)
+    cfg = LocalNavEnvCfg(num_envs=1, terrain="boxes", terrain_rows=1, terrain_cols=2, robot=robot)
+    env = LocalNavEnv(cfg, device="cpu")
+    heights, expected, clear = node_heights(env)
+    assert heights.shape == (int(round(26.0 / 0.05)) + 1, int(round(18.0 / 0.05)) + 1)  # y: 2 tiles + border
+    np.testing.assert_allclose(heights[clear], expected[clear], atol=1e-5)
+    assert clear.mean() > 0.8 and len(np.unique(expected[clear].round(4))) > 5  # several box tops, not one level
 
 
 @pytest.mark.parametrize("kind", ["mesh", "heightfield"])
 def test_robot_stands_on_the_box_top_as_on_the_ground(standing, kind):
     _, z = standing[kind]
-    # on the box the base stands as high above the box top as it stands above the ground beside it
-    np.testing.assert_allclose(z[ON_BOX] - 0.2, z[~ON_BOX].mean(), atol=3e-3)
+    # on the box the base stands as high above the box top as it stands above the ground beside it (the standing pose
+    # still sways by a few mm after 1 s: robots on the same flat ground differ by up to 6 mm)
+    np.testing.assert_allclose(z[ON_BOX] - 0.2, z[~ON_BOX].mean(), atol=0.01)
     assert np.all((z[~ON_BOX] > 0.15) & (z[~ON_BOX] < 0.3)), z
 
 
 def test_both_representations_stand_at_the_same_height(standing):
-    np.testing.assert_allclose(standing["heightfield"][1], standing["mesh"][1], atol=3e-3)
+    np.testing.assert_allclose(standing["heightfield"][1], standing["mesh"][1], atol=0.01)
 
 
 @pytest.mark.parametrize(
