@@ -545,6 +545,8 @@ def env_fields() -> list:
 
 
 def robot_fields() -> list:
+    from dominic_newton.robot import TERRAIN_COLLISIONS
+
     f = st.floats
     positive = num_in(0, lo_open=True)
     angle = num_in(0, 2 * math.pi, lo_open=True)
@@ -569,6 +571,8 @@ def robot_fields() -> list:
         ("base_box", st.tuples(*[f(1e-3, 2.0)] * 3), WIDE_TRIPLE, box_ok),
         ("foot_offset_z", f(-1.0, 1.0), WIDE_FLOAT, num_in(-1, 1)),
         ("contact_gap", f(1e-4, 0.2), WIDE_FLOAT, num_in(0, 0.2, lo_open=True)),
+        ("terrain_collision", st.sampled_from(TERRAIN_COLLISIONS), WIDE_STR, one_of(*TERRAIN_COLLISIONS)),
+        ("heightfield_resolution", f(0.005, 0.5), WIDE_FLOAT, num_in(0.005, 0.5)),
     ]
 
 

@@ -93,17 +93,28 @@ def test_both_representations_stand_at_the_same_height(standing):
 
 
 @pytest.mark.parametrize(
-    ("field", "value", "allowed"),
+    ("value", "message"),
     [
-        ("terrain_collision", "boxes", "allowed mesh, heightfield"),
-        ("terrain_collision", None, "allowed mesh, heightfield"),
-        ("heightfield_resolution", 0.0, r"\[0.005, 0.5\]"),
-        ("heightfield_resolution", 1.0, r"\[0.005, 0.5\]"),
-        ("heightfield_resolution", float("nan"), r"\[0.005, 0.5\]"),
-        ("heightfield_resolution", "0.02", r"\[0.005, 0.5\]"),
+        (
+            dict(terrain_collision="boxes"),
+            "--env.robot.terrain-collision: got 'boxes', allowed: one of 'mesh', 'heightfield'",
+        ),
+        (
+            dict(terrain_collision=None),
+            "--env.robot.terrain-collision: got None, allowed: one of 'mesh', 'heightfield'",
+        ),
+        (
+            dict(heightfield_resolution=0.0),
+            "--env.robot.heightfield-resolution: got 0.0, allowed: a number in [0.005, 0.5]",
+        ),
+        (
+            dict(heightfield_resolution=0.6),
+            "--env.robot.heightfield-resolution: got 0.6, allowed: a number in [0.005, 0.5]",
+        ),
+        (dict(heightfield_resolution="0.02"), "--env.robot.heightfield-resolution: got '0.02', allowed: a number in"),
     ],
 )
-def test_terrain_collision_fields_are_validated(field, value, allowed):
-    with pytest.raises(ValueError, match=rf"^Solo12Cfg\.{field}=.*{allowed}") as err:
-        Solo12Cfg(**{field: value})
-    assert "\n" not in str(err.value)
+def test_terrain_collision_fields_are_validated(value, message):
+    with pytest.raises(ValueError) as err:
+        Solo12Cfg(**value)
+    assert str(err.value).startswith(message) and "\n" not in str(err.value)
