@@ -26,7 +26,7 @@ from typing import Any
 import torch
 
 from .config import resolve_device
-from .runner import EpisodeStats, Runner
+from .runner import EpisodeStats, Runner, guard_step
 from .train_cfg import TrainCfg
 
 __all__ = ["EnvSlice", "Population", "population_env_cfg"]
@@ -144,17 +144,7 @@ class Population:
             ]
             for _ in range(steps):
                 actions = torch.cat([m.alg.act(obs[m.env.worlds]) for m in members])
-                obs, rewards, dones, info = env.step(actions)
-                # As Runner.learn: a non-finite value the env did not catch never reaches a learner.
-                leak = ~(
-                    torch.isfinite(obs).all(dim=1)
-                    & torch.isfinite(rewards).all(dim=1)
-                    & torch.isfinite(info["features"]).all(dim=1)
-                )
-                obs = torch.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
-                rewards = torch.nan_to_num(rewards, nan=0.0, posinf=0.0, neginf=0.0)
-                info["features"] = torch.nan_to_num(info["features"], nan=0.0, posinf=0.0, neginf=0.0)
-                dones = dones | leak
+                obs, rewards, dones, leak, info = guard_step(*env.step(actions))
                 for m, stats, ep_return in zip(members, episodes, ep_returns, strict=True):
                     w = m.env.worlds
                     info_m = _slice_info(info, w)

@@ -279,18 +279,7 @@ class Runner:
                 episodes = EpisodeStats(m, len(self.term_names), reach_radius=self._reach_radius(), device=dev)
                 for _ in range(self.cfg.schedule.num_steps_per_env):
                     actions = alg.act(obs)
-                    obs, rewards, dones, info = env.step(actions)
-                    # Last line of defence: a non-finite value the env did not catch never reaches the learner (the
-                    # normaliser would keep it for the rest of the run). Zeroed, the transition cut, counted.
-                    leak = ~(
-                        torch.isfinite(obs).all(dim=1)
-                        & torch.isfinite(rewards).all(dim=1)
-                        & torch.isfinite(info["features"]).all(dim=1)
-                    )
-                    obs = torch.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
-                    rewards = torch.nan_to_num(rewards, nan=0.0, posinf=0.0, neginf=0.0)
-                    info["features"] = torch.nan_to_num(info["features"], nan=0.0, posinf=0.0, neginf=0.0)
-                    dones = dones | leak
+                    obs, rewards, dones, leak, info = guard_step(*env.step(actions))
                     alg.process_env_step(rewards, dones, info)
                     episodes.add(ep_return, rewards, dones, leak, info)
                 t1 = time.perf_counter()
@@ -418,6 +407,20 @@ class Runner:
             mean[name] = sum(ratios) / n if ok else None
             worst[name] = min(ratios) if ok else None
         return mean, worst
+
+
+def guard_step(obs: torch.Tensor, rewards: torch.Tensor, dones: torch.Tensor, info: dict):
+    """Last line of defence after ``env.step``: a non-finite value the env did not catch never reaches a learner (the
+    normaliser would keep it for the rest of the run). Such worlds are zeroed, their transition cut (done) and
+    flagged in ``leak [N]``. Returns ``(obs, rewards, dones, leak, info)``, ``info["features"]`` cleaned in place."""
+    leak = ~(
+        torch.isfinite(obs).all(dim=1)
+        & torch.isfinite(rewards).all(dim=1)
+        & torch.isfinite(info["features"]).all(dim=1)
+    )
+    clean = lambda x: torch.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0)  # noqa: E731
+    info["features"] = clean(info["features"])
+    return clean(obs), clean(rewards), dones | leak, leak, info
 
 
 class EpisodeStats:
