@@ -166,8 +166,7 @@ class Runner:
             group_names=list(self.group_names),
         )
         if compact:
-            if hasattr(self.env, "terrain_row"):
-                state["curriculum_rows"] = self.env.terrain_row.detach().cpu().clone()
+            state["curriculum_rows"] = self.env.terrain_row.detach().cpu().clone()
         elif hasattr(self.env, "state_dict") and self._ep_return is not None:
             # The simulation and the rollout in flight, so that a resumed run continues where this one stood.
             state["env"] = self.env.state_dict()
@@ -202,7 +201,7 @@ class Runner:
         p = resolve_checkpoint(path)
         check_checkpoint_sizes(ckpt, p, self.alg, self.env.num_envs)
         rows = ckpt.get("curriculum_rows")
-        if rows is not None and hasattr(self.env, "terrain_row") and tuple(rows.shape) != (self.env.num_envs,):
+        if rows is not None and tuple(rows.shape) != (self.env.num_envs,):
             raise ValueError(
                 f"{p}: checkpoint does not match this run: --env.num-envs {rows.shape[0]}, this run "
                 f"{self.env.num_envs} (the curriculum rows belong to that many worlds)"
@@ -211,7 +210,7 @@ class Runner:
         env_state = ckpt.get("env")
         if env_state is not None and hasattr(self.env, "load_state_dict"):
             self._resume_state = (env_state, ckpt.get("rollout"))
-        elif rows is not None and hasattr(self.env, "terrain_row"):
+        elif rows is not None:
             self.env.terrain_row.copy_(rows.to(self.env.terrain_row.device))
         self.alg.load_state_dict(ckpt["alg"])
         self.iteration = int(ckpt["iteration"])
@@ -316,10 +315,9 @@ class Runner:
         """One host read of every statistic; returns the metrics.jsonl record."""
         alg = self.alg
         steps = self.cfg.schedule.num_steps_per_env
-        level = self.env.terrain_row.float().mean() if hasattr(self.env, "terrain_row") else None
         flat = {
             **episodes.tensors(),
-            **({} if level is None else {"terrain_level": level}),
+            "terrain_level": self.env.terrain_row.float().mean(),
             "psi": alg.psi,
             "v_star": alg.v_star,
             "vbar_zs": alg.vbar,  # [m, n]
@@ -362,7 +360,7 @@ class Runner:
             "mean_return": per_group([s / count for s in host["ep_sum"]]) if count > 0 else None,
             "mean_reward": per_group([s / steps for s in host["reward_sum"]]),
             "reward_terms": {name: host["term_sum"][k] / steps for k, name in enumerate(self.term_names)},
-            "terrain_level": host["terrain_level"][0] if level is not None else None,
+            "terrain_level": host["terrain_level"][0],
             "success_rate": host["successes"][0] / count if count > 0 else None,
             "final_distance": host["final_dist"][0] / count if count > 0 else None,
             "nonfinite_resets": int(host["nonfinite"][0]),
