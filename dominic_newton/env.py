@@ -223,6 +223,7 @@ class LocalNavEnv:
         cfg, rc = self.cfg, self.cfg.robot
         rp = krewards.RewardParams()
         rp.sigma_action_rate = cfg.sigma_action_rate
+        rp.action_rate_scale = rc.action_scale if cfg.action_rate_of == "joint_targets" else 1.0
         rp.sigma_contact = cfg.sigma_contact
         rp.sigma_foot_force = cfg.sigma_foot_force
         rp.sigma_gravity = cfg.sigma_gravity

@@ -314,6 +314,9 @@ def cfg_from_dict(data: dict) -> TrainCfg:
         raise ValueError(f"config: expected a mapping, got {type(data).__name__}")
     if "env" not in data:
         data = _from_legacy_layout(data)
+    elif isinstance(data["env"], dict) and "action_rate_of" not in data["env"]:
+        # saved before the field existed: those runs' action rate was of the raw actions
+        data = {**data, "env": {**data["env"], "action_rate_of": "actions"}}
     return from_dict(TrainCfg, data)
 
 
@@ -346,7 +349,8 @@ LEGACY_ENV = {
     "action_clip": 100.0, "friction_range": [0.5, 1.5], "added_mass_range": [-0.5, 0.5], "push_interval_s": 2.0,
     "push_lin_vel": 0.5, "push_ang_vel": 0.5, "spawn_xy": 2.0, "joint_pos_noise": 0.5, "joint_vel_noise": 0.5,
     "target_radius": [1.0, 4.0], "target_height": 0.25, "min_base_height": 0.1, "max_base_speed": 50.0,
-    "curriculum": True, "sigma_action_rate": 1.0, "sigma_contact": 1.0, "sigma_foot_force": 1.0, "sigma_gravity": 1.0,
+    "curriculum": True, "action_rate_of": "actions", "sigma_action_rate": 1.0, "sigma_contact": 1.0,
+    "sigma_foot_force": 1.0, "sigma_gravity": 1.0,
     "sigma_torque": 300.0, "sigma_stall": 0.1, "stall_speed": 0.3, "sigma_joint_default": 5.0,
     "joint_default_cap": 0.9, "reach_radius": 0.25, "contact_threshold": 0.1,
 }

@@ -8,7 +8,8 @@ reads the new values.
 Task (sum), only in the last ``task_window`` policy steps (the last second):
     r_pos = 1 / (1 + |x*_b|),  r_yaw = 1 / (1 + |theta*_b|) * (|x*_b| <= 0.25)
 Regulariser (product of r_x = exp(-(x / sigma_x)^2)):
-    action rate x = |a_t - a_{t-1}|; non-foot contact x = number of non-foot colliders in contact (|F| > 0.1 N);
+    action rate x = s |a_t - a_{t-1}| (s = the action scale: the change of the joint targets; or 1);
+    non-foot contact x = number of non-foot colliders in contact (|F| > 0.1 N);
     horizontal foot force x = sum_feet |F_xy| / (m g) (dimensionless: the share of the weight pushed sideways);
     gravity x = |g_b - g_w| with unit gravity (roll and pitch); torque x = sum over the substeps of sum_j tau_j^2;
     stall x = max(0.3 - |v_xy|, 0) while |x*_b| > 0.25, else 0.
@@ -44,6 +45,7 @@ class RewardParams:
     """What the reward kernel reads from the config (``LocalNavEnvCfg`` fields of the same names; SI units)."""
 
     sigma_action_rate: float
+    action_rate_scale: float  # x = action_rate_scale * |a_t - a_(t-1)|
     sigma_contact: float
     sigma_foot_force: float
     sigma_gravity: float
@@ -158,7 +160,7 @@ def reward_kernel(
         da_sq += da * da
         dq = joint_q[w, BASE_COORDS + j] - default_q[j]
         dq_sq += dq * dq
-    r_action_rate = exp_sq(wp.sqrt(da_sq), p.sigma_action_rate)
+    r_action_rate = exp_sq(p.action_rate_scale * wp.sqrt(da_sq), p.sigma_action_rate)
 
     n_contact = float(0.0)
     foot_xy = float(0.0)

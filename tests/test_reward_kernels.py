@@ -43,6 +43,7 @@ def random_state(rng):
 
 PARAMS = dict(
     sigma_action_rate=1.0,
+    action_rate_scale=0.25,  # of the joint targets (action_scale 0.25)
     sigma_contact=1.0,
     sigma_foot_force=1.0,
     sigma_gravity=1.0,
@@ -78,7 +79,7 @@ def reference_rewards(
     active = step > T - window
     r_pos = np.where(active, 1 / (1 + dist), 0.0)
     r_yaw = np.where(active, 1 / (1 + np.abs(yaw_err)) * (dist <= 0.25), 0.0)
-    r_ar = e(np.linalg.norm(actions - last_actions, axis=1), 1.0)
+    r_ar = e(0.25 * np.linalg.norm(actions - last_actions, axis=1), 1.0)
     fnorm = np.linalg.norm(shape_force, axis=2)
     n_contact = ((fnorm > 0.1) & ~is_foot[None]).sum(1)
     r_c = e(n_contact, 1.0)
