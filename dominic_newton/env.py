@@ -73,14 +73,24 @@ class LocalNavEnv:
     (phi of the state each transition ended in, before any reset), ``reward_terms`` (name -> [N]),
     ``target_distance [N]`` [m] and ``nonfinite [N]`` (worlds reset after a physics blow-up). Returned tensors
     are fresh copies; the read-only views (``base_pos_w``, ...) follow the simulation.
+
+    ``shard=(rank, ranks)``: this env is one data-parallel rank's share of a run of ``ranks * cfg.num_envs`` worlds
+    (``dominic_newton.distributed``): its world w is the run's world ``rank * cfg.num_envs + w``, with that world's
+    random streams, tile column, friction and added mass, so the ranks' envs together simulate the worlds of the one
+    env of all of them. ``(0, 1)``: the whole run.
     """
 
     reward_group_names = krewards.GROUP_NAMES
     reward_term_names = krewards.TERM_NAMES
 
-    def __init__(self, cfg: LocalNavEnvCfg, device: str | torch.device | None = None):
+    def __init__(
+        self, cfg: LocalNavEnvCfg, device: str | torch.device | None = None, *, shard: tuple[int, int] = (0, 1)
+    ):
         if not isinstance(cfg, LocalNavEnvCfg):
             raise TypeError(f"cfg: expected LocalNavEnvCfg, got {type(cfg).__name__}")
+        rank, ranks = shard
+        if not 0 <= rank < ranks:
+            raise ValueError(f"shard: got {shard}, allowed: (rank, ranks) with 0 <= rank < ranks")
         self.cfg = cfg
         device = resolve_device(device)
         _init_warp()
@@ -101,9 +111,11 @@ class LocalNavEnv:
         self.feature_dim = kfeatures.FEATURE_DIMS[cfg.features]
         self.max_episode_length = cfg.max_episode_length
         self.step_dt = cfg.step_dt
-        # World w takes the random stream of world w % member_worlds (a population member's slice replays a single
-        # run of member_worlds worlds; cfg.member_worlds).
-        period = cfg.member_worlds or N
+        # World w is world rank N + w of the run (a data-parallel rank's share, ``shard``) and takes the random stream
+        # of that world modulo member_worlds (a population member's slice replays a single run of member_worlds
+        # worlds; cfg.member_worlds): resets, noise, pushes, tile column, friction and added mass.
+        period = cfg.member_worlds or N * ranks
+        rng_world = (rank * N + np.arange(N)) % period
         rng = np.random.default_rng(cfg.seed)
         friction, added_mass = rng.uniform(*cfg.friction_range, period), rng.uniform(*cfg.added_mass_range, period)
         with wp.ScopedDevice(self.wp_device):
@@ -114,16 +126,16 @@ class LocalNavEnv:
                 world_count=N,
                 device=device,
                 sim_dt=cfg.sim_dt,
-                friction=np.tile(friction, N // period),
-                added_base_mass=np.tile(added_mass, N // period),
+                friction=friction[rng_world],
+                added_base_mass=added_mass[rng_world],
             )
-            self._allocate(rng)
+            self._allocate(rng_world)
         self.body_names = self.sim.body_names
         self._graph = None
         self._first_reset = True
 
     # ------------------------------------------------------------------ buffers
-    def _allocate(self, rng: np.random.Generator):
+    def _allocate(self, rng_world: np.ndarray):
         cfg, N, t = self.cfg, self.num_envs, self.terrain
         f32 = wp.float32
         self._mesh = wp.Mesh(
@@ -169,7 +181,6 @@ class LocalNavEnv:
         self._nonfinite = wp.zeros(N, dtype=wp.bool)
         self._dones = wp.zeros(N, dtype=wp.bool)
         self._reset_mask = wp.zeros(N, dtype=wp.bool)
-        rng_world = np.arange(N) % (cfg.member_worlds or N)
         self._rng_world = wp.array(rng_world.astype(np.int32), dtype=wp.int32)
         self._env_col = wp.array((rng_world % t.cols).astype(np.int32), dtype=wp.int32)
         self._env_row = wp.zeros(N, dtype=wp.int32)
