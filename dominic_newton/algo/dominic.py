@@ -7,6 +7,8 @@ Every function is batched, has its shapes in its docstring, never syncs with the
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 
 __all__ = [
@@ -246,7 +248,12 @@ def sf_td_loss(
 
 
 def skill_mean(
-    values: torch.Tensor, skill: torch.Tensor, num_skills: int, weights: torch.Tensor | None = None
+    values: torch.Tensor,
+    skill: torch.Tensor,
+    num_skills: int,
+    weights: torch.Tensor | None = None,
+    *,
+    reduce: Callable[[torch.Tensor, torch.Tensor], None] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-skill mean of per-sample values by scatter (no loop over skills, no host sync).
 
@@ -255,6 +262,8 @@ def skill_mean(
         skill: [B] int64 skill of each sample.
         num_skills: n.
         weights: optional [B] sample weights (e.g. a 0/1 mask of initial states).
+        reduce: optional ``reduce(total [n, k], count [n])`` that sums both in place over other processes' samples
+            before the division (data parallel: ``Ranks.sum_``), so the mean is over all of them.
 
     Returns:
         (mean [n, k], count [n]); a skill without samples has mean 0 and count 0.
@@ -264,4 +273,6 @@ def skill_mean(
     total.index_add_(0, skill, values * w[:, None])
     count = torch.zeros(num_skills, dtype=values.dtype, device=values.device)
     count.index_add_(0, skill, w)
+    if reduce is not None:
+        reduce(total, count)
     return total / count.clamp_min(1e-12)[:, None], count

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import nn
 
-__all__ = ["EmpiricalNormalizer"]
+__all__ = ["EmpiricalNormalizer", "MomentsFn"]
+
+MomentsFn = Callable[[float, torch.Tensor, torch.Tensor], tuple[float | torch.Tensor, torch.Tensor, torch.Tensor]]
+"""``(count, mean [D], var [D]) -> (count, mean [D], var [D])``: the moments of a batch combined with others'."""
 
 
 class EmpiricalNormalizer(nn.Module):
@@ -17,12 +22,16 @@ class EmpiricalNormalizer(nn.Module):
         dim: feature size D.
         eps: added to the std (units of x).
         clip: symmetric clip of the normalised value.
+        combine_moments: optional ``combine_moments(count, mean [D], var [D]) -> (count, mean, var)`` that turns a
+            batch's moments into those of the union with other processes' batches (data parallel:
+            ``Ranks.combine_moments``), so that every process folds in the same statistics.
     """
 
-    def __init__(self, dim: int, *, eps: float = 1e-2, clip: float = 10.0):
+    def __init__(self, dim: int, *, eps: float = 1e-2, clip: float = 10.0, combine_moments: MomentsFn | None = None):
         super().__init__()
         self.eps = eps
         self.clip = clip
+        self.combine_moments = combine_moments
         self.register_buffer("mean", torch.zeros(dim))
         self.register_buffer("var", torch.ones(dim))
         self.register_buffer("count", torch.zeros((), dtype=torch.float64))
@@ -33,6 +42,8 @@ class EmpiricalNormalizer(nn.Module):
         batch_count = float(x.shape[0])
         batch_mean = x.mean(dim=0)
         batch_var = x.var(dim=0, unbiased=False)
+        if self.combine_moments is not None:
+            batch_count, batch_mean, batch_var = self.combine_moments(batch_count, batch_mean, batch_var)
         total = self.count + batch_count
         # Parallel combination of two (mean, M2) pairs: delta = mb - ma, mean = ma + delta nb / n,
         # M2 = M2a + M2b + delta^2 na nb / n.
