@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import torch
 
@@ -43,8 +43,11 @@ from .dominic import (
     vdw_reward,
 )
 from .networks import DominicNetworks
-from .normalizer import EmpiricalNormalizer
+from .normalizer import EmpiricalNormalizer, MomentsFn
 from .storage import InitialStateBuffer, RolloutStorage
+
+if TYPE_CHECKING:
+    from ..distributed import Ranks
 
 __all__ = ["DominicPPO", "PHASES", "Phase", "clipped_surrogate_loss", "clipped_value_loss", "normalize_advantages"]
 
@@ -80,9 +83,18 @@ def clipped_value_loss(
     return torch.maximum(err, (clipped - returns).square()).mean(dim=0)
 
 
-def normalize_advantages(adv: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
-    """Each stream normalised on its own over the batch: (A - mean) / (std + eps). adv [B, K] -> [B, K]."""
-    return (adv - adv.mean(dim=0)) / (adv.std(dim=0) + eps)
+def normalize_advantages(
+    adv: torch.Tensor, eps: float = 1e-8, *, combine_moments: MomentsFn | None = None
+) -> torch.Tensor:
+    """Each stream normalised on its own over the batch: (A - mean) / (std + eps). adv [B, K] -> [B, K].
+
+    ``combine_moments`` (data parallel: ``Ranks.combine_moments``): mean and std over the union of this batch and
+    the other processes' batches; std unbiased in both cases."""
+    if combine_moments is None:
+        return (adv - adv.mean(dim=0)) / (adv.std(dim=0) + eps)
+    count, mean, var = combine_moments(float(adv.shape[0]), adv.mean(dim=0), adv.var(dim=0, unbiased=False))
+    std = (var * (count / (count - 1.0))).sqrt()  # Bessel's correction, as Tensor.std
+    return (adv - mean) / (std + eps)
 
 
 class DominicPPO:
@@ -96,6 +108,11 @@ class DominicPPO:
         device: torch device.
         seed: seeds the initial weights and the algorithm's own device generator (action noise, skill resampling,
             minibatches).
+        ranks: data parallel (``dominic_newton.distributed``): this learner is one rank's, its ``num_envs`` worlds
+            that rank's share of the run's ``ranks.size * num_envs``; gradients, the normaliser's and the advantages'
+            moments and the sums behind vbar and psi are combined over the ranks, action noise and skill draws are
+            the rank's rows of draws for the whole run, and the initial-state buffer holds the rank's share
+            (ceil(capacity / G)) of ``dominic.initial_state_buffer``. Every rank then holds the same learner.
     """
 
     def __init__(
@@ -112,10 +129,17 @@ class DominicPPO:
         network: NetworkCfg,
         device: torch.device | str,
         seed: int = 0,
+        ranks: Ranks | None = None,
     ):
         self.device = torch.device(device)
         self.dcfg, self.pcfg, self.ncfg = dominic, ppo, network
         self.num_envs, self.num_steps = num_envs, num_steps
+        self.ranks = ranks
+        size = 1 if ranks is None else ranks.size
+        self.run_envs = size * num_envs  # the run's worlds; this learner's are rows self._rows of them
+        self._rows = slice(0, num_envs) if ranks is None else ranks.shard(num_envs)
+        self._combine_moments = None if ranks is None else ranks.combine_moments
+        self._sum_over_ranks = None if ranks is None else ranks.sum_
         self.num_skills, self.num_groups, self.feature_dim = dominic.num_skills, num_groups, feature_dim
         self.num_obs, self.num_actions = num_obs, num_actions
         self.seed = seed
@@ -123,7 +147,7 @@ class DominicPPO:
         n, m = self.num_skills, num_groups
 
         self.nets = self._build_networks(weight_seed=seed)
-        self.normalizer = EmpiricalNormalizer(num_obs).to(self.device)
+        self.normalizer = EmpiricalNormalizer(num_obs, combine_moments=self._combine_moments).to(self.device)
         self._build_optimizers()
 
         # Lagrange multipliers mu [m, n]; sigma(mu) weighs the extrinsic advantage of group j for skill z.
@@ -150,7 +174,7 @@ class DominicPPO:
             feature_dim=feature_dim,
             device=self.device,
         )
-        self.initial_states = InitialStateBuffer(dominic.initial_state_buffer, num_obs, self.device)
+        self.initial_states = InitialStateBuffer(-(-dominic.initial_state_buffer // size), num_obs, self.device)
         self.generator = torch.Generator(device=self.device).manual_seed(seed + 1)
         self.reset_skills()
         # Buffers the update's minibatch step reads and writes in place (so a recorded CUDA graph can replay it).
@@ -175,9 +199,11 @@ class DominicPPO:
         num_steps: int,
         seed: int = 0,
         device: torch.device | str | None = None,
+        ranks: Ranks | None = None,
     ) -> DominicPPO:
         """A learner sized for ``env`` (anything with the LocalNavEnv sizes: num_obs, num_actions,
-        num_reward_groups, feature_dim, num_envs, device); ``device`` defaults to the env's."""
+        num_reward_groups, feature_dim, num_envs, device); ``device`` defaults to the env's; ``ranks``: ``env`` is
+        a data-parallel rank's share of the run."""
         return cls(
             num_obs=env.num_obs,
             num_actions=env.num_actions,
@@ -190,6 +216,7 @@ class DominicPPO:
             network=network,
             device=env.device if device is None else device,
             seed=seed,
+            ranks=ranks,
         )
 
     # -- construction --------------------------------------------------------------------------------------------
@@ -224,12 +251,12 @@ class DominicPPO:
         self.reinit_done = True
 
     def reset_skills(self) -> None:
-        """Assign every env a skill (env i -> i % n, or uniform draws) and mark its next observation initial."""
-        envs = torch.arange(self.num_envs, device=self.device)
+        """Assign every env a skill (the run's env i -> i % n, or uniform draws) and mark its next observation
+        initial."""
         if self.dcfg.skill_assignment == "fixed":
-            self.skills = envs % self.num_skills
+            self.skills = torch.arange(self.run_envs, device=self.device)[self._rows] % self.num_skills
         else:
-            self.skills = torch.randint(self.num_skills, (self.num_envs,), generator=self.generator, device=self.device)
+            self.skills = self._draw_skills()
         self.initial = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
 
     # -- the interface the runner drives --------------------------------------------------------------------------
@@ -247,8 +274,10 @@ class DominicPPO:
         x = self.normalizer(obs)
         dist = self.nets.policy.distribution(x, self.skills)
         # a = mean + std * eps: torch.normal(mean, std) checks std >= 0 on the host (a sync per call on CUDA). eps from
-        # the learner's own generator, so learners in one process (a population) draw what each would draw alone.
-        eps = torch.randn(dist.loc.shape, generator=self.generator, device=self.device)
+        # the learner's own generator, so learners in one process (a population) draw what each would draw alone;
+        # drawn for the whole run, of which this learner's worlds are rows (data parallel: the generator stays the
+        # same on every rank, and each world gets the noise it gets in a single run).
+        eps = torch.randn((self.run_envs, self.num_actions), generator=self.generator, device=self.device)[self._rows]
         actions = dist.loc + dist.scale * eps
         self._step = dict(
             obs=x,
@@ -278,8 +307,12 @@ class DominicPPO:
         # The observation after a done is the next episode's first: an initial state s_0, possibly of a new skill.
         self.initial = dones.clone()
         if self.dcfg.skill_assignment == "resample":
-            draw = torch.randint(self.num_skills, (self.num_envs,), generator=self.generator, device=self.device)
-            self.skills = torch.where(dones, draw, self.skills)
+            self.skills = torch.where(dones, self._draw_skills(), self.skills)
+
+    def _draw_skills(self) -> torch.Tensor:
+        """A uniform skill for each of this learner's worlds [N] (its rows of a draw for the run's worlds)."""
+        draw = torch.randint(self.num_skills, (self.run_envs,), generator=self.generator, device=self.device)
+        return draw[self._rows]
 
     def intrinsic_reward(self, features: torch.Tensor, skills: torch.Tensor) -> torch.Tensor:
         """r_i [B] of features phi(s') [B, d] under the current psi^z (repulsive or VdW, ``dominic.intrinsic``)."""
@@ -323,7 +356,7 @@ class DominicPPO:
         s = self.storage
         self._stream_weight.fill_(1.0)
         self._stream_weight[m:].fill_(1.0 if self.phase == "diversity" else 0.0)  # intrinsic critic: diversity only
-        self._adv.copy_(normalize_advantages(s.flat("advantages")))
+        self._adv.copy_(normalize_advantages(s.flat("advantages"), combine_moments=self._combine_moments))
         for v in self._stats.values():
             v.zero_()
         use_graph = p.cuda_graph and self.device.type == "cuda"
@@ -341,6 +374,8 @@ class DominicPPO:
         s.clear()
         out = {k: v / num_updates for k, v in self._stats.items()}
         out.update(self.statistics())
+        if self.ranks is not None:  # the run's losses and r_i: means over the ranks (the rest is the same on each)
+            self.ranks.mean_(*(out[k] for k in (*self._stats, "intrinsic_reward")))
         return out
 
     def _minibatch_step(self, idx: torch.Tensor) -> None:
@@ -365,6 +400,8 @@ class DominicPPO:
         loss = surrogate + p.value_coef * (value_losses * self._stream_weight).sum() - p.entropy_coef * entropy
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        if self.ranks is not None:  # the run's gradient, before the clipping measures it
+            self.ranks.average_gradients(self.optimizer)
         torch.nn.utils.clip_grad_norm_(self.nets.policy.parameters(), p.max_grad_norm)
         torch.nn.utils.clip_grad_norm_(self.nets.critics.parameters(), p.max_grad_norm)
         self.optimizer.step()
@@ -376,6 +413,8 @@ class DominicPPO:
             )
             self.sf_optimizer.zero_grad(set_to_none=True)
             sf_loss.backward()
+            if self.ranks is not None:
+                self.ranks.average_gradients(self.sf_optimizer)
             torch.nn.utils.clip_grad_norm_(self.nets.sf.parameters(), p.max_grad_norm)
             self.sf_optimizer.step()
             self._stats["sf"].add_(sf_loss.detach())
@@ -441,7 +480,7 @@ class DominicPPO:
     @torch.no_grad()
     def _update_value_averages(self, returns_ext: torch.Tensor, skills: torch.Tensor) -> None:
         """vbar^{j,z} <- a vbar^{j,z} + (1 - a) v^{j,z}, v^{j,z} the mean value target of skill z's samples [B, m]."""
-        v, count = skill_mean(returns_ext, skills, self.num_skills)  # [n, m], [n]
+        v, count = skill_mean(returns_ext, skills, self.num_skills, reduce=self._sum_over_ranks)  # [n, m], [n]
         v = v.T
         has = count > 0
         a = self.dcfg.value_avg_decay
@@ -464,7 +503,7 @@ class DominicPPO:
         """psi^z = mean over the stored initial states of skill z of psi^z(s_0) (eq. FE_SFs), current SF network."""
         buf = self.initial_states
         psi_s0 = self.nets.successor_features(self.normalizer(buf.obs), buf.skills)
-        mean, count = skill_mean(psi_s0, buf.skills, self.num_skills, weights=buf.valid)
+        mean, count = skill_mean(psi_s0, buf.skills, self.num_skills, weights=buf.valid, reduce=self._sum_over_ranks)
         self.psi.copy_(torch.where((count > 0)[:, None], mean, self.psi))
 
     @torch.no_grad()
