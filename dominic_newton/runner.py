@@ -11,10 +11,18 @@ Run directory:
     (no simulation: a few MB, resumable on any machine) and ``expert.pt`` the expert in compact form. Each is written
     to a temporary file and renamed (atomic); ``dominic_newton.checkpoint`` describes both forms. A checkpoint's
     ``iteration`` is the number of completed iterations, i.e. the next one to run.
+
+Data parallel (``ranks``, under ``torchrun``; ``dominic_newton.distributed``): every rank runs this loop on its share
+of the worlds with the same learner; the metrics are the run's (reduced over the ranks) and rank 0 alone writes the
+run directory and shows the progress. Checkpoints are collectives (every rank calls ``save``): the full form holds
+each rank's simulation, rollout in flight and initial-state buffer (``ranks``, one entry per rank: it resumes with
+the same number of ranks), the compact form the curriculum rows of all the run's worlds in the run's order (it
+resumes with any number of ranks, as it does on any number of worlds' machines).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import json
 import math
@@ -24,7 +32,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -45,6 +53,9 @@ from .checkpoint import (
 from .config import resolve_device
 from .train_cfg import TrainCfg, cfg_to_dict
 
+if TYPE_CHECKING:
+    from .distributed import Ranks
+
 __all__ = ["Runner", "ProgressDisplay", "make_env"]
 
 OnIteration = Callable[["Runner", int, dict], None]
@@ -56,11 +67,15 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def make_env(cfg: TrainCfg, device: str):
-    """Build the LocalNavEnv of a training config, ``cfg.env`` (imported here: the learner never needs Newton)."""
+def make_env(cfg: TrainCfg, device: str, ranks: Ranks | None = None):
+    """Build the LocalNavEnv of a training config, ``cfg.env`` (imported here: the learner never needs Newton); with
+    ``ranks``, this rank's share of its worlds (``cfg.env.num_envs / ranks.size`` of them)."""
     from .env import LocalNavEnv
 
-    return LocalNavEnv(cfg.env, device=device)
+    if ranks is None:
+        return LocalNavEnv(cfg.env, device=device)
+    share = dataclasses.replace(cfg.env, num_envs=cfg.env.num_envs // ranks.size)
+    return LocalNavEnv(share, device=device, shard=(ranks.rank, ranks.size))
 
 
 class Runner:
@@ -73,6 +88,8 @@ class Runner:
         on_iteration: optional callback ``on_iteration(runner, iteration, metrics)`` after each iteration (the viewer's
             hook); ``iteration`` is the index of the iteration just finished, ``metrics`` its metrics.jsonl record.
         display: show the rich progress display.
+        ranks: train data parallel as this rank (see the module docstring; ``Ranks.start``): the env is built as the
+            rank's share of ``cfg.env``'s worlds on ``ranks.device``; ``cfg.env.num_envs`` stays the run's.
     """
 
     def __init__(
@@ -83,16 +100,20 @@ class Runner:
         device: str | None = None,
         on_iteration: OnIteration | None = None,
         display: bool = True,
+        ranks: Ranks | None = None,
     ):
         cfg.validate()
         self.cfg = cfg
-        device = resolve_device(device or cfg.device)
+        self.ranks = ranks
+        self.is_main = ranks is None or ranks.is_main  # the process that writes the run directory
+        device = str(ranks.device) if ranks is not None else resolve_device(device or cfg.device)
         self.device = torch.device(device)
         if cfg.torch_threads is not None:
             torch.set_num_threads(cfg.torch_threads)
         seed_everything(cfg.seed)
-        self.env = env if env is not None else make_env(cfg, device)
+        self.env = env if env is not None else make_env(cfg, device, ranks)
         e = self.env
+        self.run_envs = e.num_envs * (1 if ranks is None else ranks.size)  # the run's worlds, every rank's
         self.group_names = tuple(e.reward_group_names)
         self.term_names = tuple(getattr(e, "reward_term_names", ()))
         self.alg = DominicPPO.for_env(
@@ -103,18 +124,20 @@ class Runner:
             num_steps=cfg.schedule.num_steps_per_env,
             seed=cfg.seed,
             device=self.device,
+            ranks=ranks,
         )
         stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
         self.run_dir = Path(cfg.run_dir) if cfg.run_dir else Path("runs") / stamp
         self.checkpoint_dir = self.run_dir / "checkpoints"
-        self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
-        remove_stale_tmp(self.checkpoint_dir)
-        atomic_write(self.run_dir / "config.yaml", yaml.safe_dump(cfg_to_dict(cfg), sort_keys=False).encode())
         self.metrics_path = self.run_dir / "metrics.jsonl"
-        _repair_jsonl(self.metrics_path)
+        if self.is_main:
+            self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
+            remove_stale_tmp(self.checkpoint_dir)
+            atomic_write(self.run_dir / "config.yaml", yaml.safe_dump(cfg_to_dict(cfg), sort_keys=False).encode())
+            _repair_jsonl(self.metrics_path)
         self.iteration = 0
         self.on_iteration = on_iteration
-        self.display = ProgressDisplay(self) if display else None
+        self.display = ProgressDisplay(self) if display and self.is_main else None
         self.last_metrics: dict | None = None
         self._ep_return: torch.Tensor | None = None  # running undiscounted return of each env's episode [N, m]
         self._resume_state: tuple[dict, dict | None] | None = None  # (env state, rollout state) to continue from
@@ -155,38 +178,56 @@ class Runner:
     # -- checkpoints ------------------------------------------------------------------------------------------------
     def state_dict(self, *, compact: bool = False) -> dict:
         """The checkpoint: full (learner, simulation and the rollout in flight) or ``compact`` (the learner without
-        its initial-state buffer, and each world's curriculum row; see ``dominic_newton.checkpoint``)."""
+        its initial-state buffer, and each world's curriculum row; see ``dominic_newton.checkpoint``).
+
+        Data parallel: a collective. The full form's simulation, rollout and initial-state buffer are each rank's,
+        in ``ranks`` (a list in rank order, on rank 0 only); the compact form's rows are the run's worlds'."""
+        ranks = self.ranks
         state = dict(
             version=CHECKPOINT_VERSION,
             iteration=self.iteration,
             phase=self.phase_at(self.iteration) if self.iteration < self.total_iterations else "done",
             cfg=cfg_to_dict(self.cfg),
-            alg=self.alg.state_dict(initial_states=not compact),
+            alg=self.alg.state_dict(initial_states=not compact and ranks is None),
             rng=get_rng_state(),
             group_names=list(self.group_names),
         )
         if compact:
-            state["curriculum_rows"] = self.env.terrain_row.detach().cpu().clone()
+            rows = self.env.terrain_row if ranks is None else ranks.all_gather(self.env.terrain_row)
+            state["curriculum_rows"] = rows.detach().cpu().clone()
         elif hasattr(self.env, "state_dict") and self._ep_return is not None:
             # The simulation and the rollout in flight, so that a resumed run continues where this one stood.
-            state["env"] = self.env.state_dict()
-            state["rollout"] = dict(
-                skills=self.alg.skills.clone(), initial=self.alg.initial.clone(), ep_return=self._ep_return.clone()
+            flight = dict(
+                env=self.env.state_dict(),
+                rollout=dict(
+                    skills=self.alg.skills.clone(), initial=self.alg.initial.clone(), ep_return=self._ep_return.clone()
+                ),
             )
+            if ranks is None:
+                state.update(flight)
+            else:
+                flight["initial_states"] = self.alg.initial_states.state_dict()
+                state["ranks"] = ranks.gather_objects(flight)
         return state
 
     def save(self, name: str | None = None) -> Path:
         """Write ``checkpoints/<name>`` (default ``model_<iteration>.pt``) and ``latest.pt`` in full form and
-        ``compact.pt`` in compact form, each atomically; returns the path of ``<name>``."""
+        ``compact.pt`` in compact form, each atomically; returns the path of ``<name>``. Data parallel: every rank
+        calls it, rank 0 writes."""
         path = self.checkpoint_dir / (name or f"model_{self.iteration:06d}.pt")
-        atomic_save(self.state_dict(), path, self.checkpoint_dir / "latest.pt")
+        state = self.state_dict()
+        if self.is_main:
+            atomic_save(state, path, self.checkpoint_dir / "latest.pt")
         self.save_compact("compact.pt")
         return path
 
     def save_compact(self, name: str) -> Path:
-        """Write ``checkpoints/<name>`` in compact form (atomically)."""
+        """Write ``checkpoints/<name>`` in compact form (atomically; data parallel: every rank calls it, rank 0
+        writes)."""
         path = self.checkpoint_dir / name
-        atomic_save(self.state_dict(compact=True), path)
+        state = self.state_dict(compact=True)
+        if self.is_main:
+            atomic_save(state, path)
         return path
 
     def load(self, path: str | os.PathLike) -> None:
@@ -196,16 +237,19 @@ class Runner:
         simulation starts afresh on the saved curriculum rows (``dominic_newton.checkpoint``).
 
         ValueError (one line, naming the file) for an unreadable checkpoint or one of another run shape (observation
-        size, skills, features, networks, num_envs); nothing is changed then."""
-        ckpt = load_checkpoint(path, map_location=self.device)
+        size, skills, features, networks, num_envs, data-parallel ranks of a full checkpoint); nothing is changed
+        then. Data parallel: every rank loads the same file and takes its share."""
         p = resolve_checkpoint(path)
+        ckpt = self._own_share(load_checkpoint(path, map_location=self.device), p)
         check_checkpoint_sizes(ckpt, p, self.alg, self.env.num_envs)
         rows = ckpt.get("curriculum_rows")
-        if rows is not None and tuple(rows.shape) != (self.env.num_envs,):
+        if rows is not None and tuple(rows.shape) != (self.run_envs,):
             raise ValueError(
                 f"{p}: checkpoint does not match this run: --env.num-envs {rows.shape[0]}, this run "
-                f"{self.env.num_envs} (the curriculum rows belong to that many worlds)"
+                f"{self.run_envs} (the curriculum rows belong to that many worlds)"
             )
+        if rows is not None and self.ranks is not None:
+            rows = rows[self.ranks.shard(self.env.num_envs)]
         self._resume_state = None
         env_state = ckpt.get("env")
         if env_state is not None and hasattr(self.env, "load_state_dict"):
@@ -217,6 +261,25 @@ class Runner:
         set_rng_state(ckpt["rng"])
         if self.iteration < self.total_iterations:
             self.alg.phase = self.phase_at(self.iteration)
+
+    def _own_share(self, ckpt: dict, path: Path) -> dict:
+        """The checkpoint as this rank resumes it: a full one of a data-parallel run with this rank's simulation,
+        rollout and initial-state buffer where a single run's has them. ValueError when a full checkpoint was
+        written by another number of ranks (its simulation is split into that many shares)."""
+        size = 1 if self.ranks is None else self.ranks.size
+        if "ranks" not in ckpt and "env" not in ckpt:
+            return ckpt  # compact: the learner and the run's curriculum rows, for any number of ranks
+        saved = len(ckpt["ranks"]) if "ranks" in ckpt else 1
+        if saved != size:
+            raise ValueError(
+                f"{path}: checkpoint of {saved} data-parallel rank(s), this run has {size} (resume it with torchrun "
+                f"--nproc-per-node {saved}, or from the compact form, compact.pt)"
+            )
+        if self.ranks is None:
+            return ckpt
+        share = ckpt["ranks"][self.ranks.rank]
+        alg = {**ckpt["alg"], "initial_states": share["initial_states"]}
+        return {**ckpt, "alg": alg, "env": share["env"], "rollout": share["rollout"]}
 
     def load_expert(self, path: str | os.PathLike) -> None:
         """Start from a saved expert: its networks, normaliser, moving averages and v*; phase 1 is skipped. Any num_envs
@@ -249,7 +312,9 @@ class Runner:
         ``psi`` [n][d], ``action_std`` and ``losses`` (surrogate, entropy, value_<group>, value_intrinsic, sf,
         lagrange; means over the minibatches). A resumed run appends after the records already there, starting at
         the checkpoint's iteration. A Ctrl-C checkpoint holds the completed iterations and the simulation as it
-        stood; the interrupted iteration's samples are dropped.
+        stood; the interrupted iteration's samples are dropped. Data parallel: the records are the run's (every
+        rank's episodes, the ranks' mean losses), written by rank 0; Ctrl-C saves nothing (the last periodic
+        checkpoint is the one to resume from).
         """
         env, alg = self.env, self.alg
         n, m = env.num_envs, alg.num_groups
@@ -286,8 +351,9 @@ class Runner:
                 stats = alg.update()
                 self.iteration = it + 1
                 metrics = self._metrics(it, phase, stats, episodes, t0, t1, start_time)
-                with open(self.metrics_path, "a") as f:
-                    f.write(json.dumps(metrics) + "\n")
+                if self.is_main:
+                    with open(self.metrics_path, "a") as f:
+                        f.write(json.dumps(metrics) + "\n")
                 self.last_metrics = metrics
                 if self.display is not None and (
                     it % self.cfg.log_interval == 0 or self.iteration == self.total_iterations
@@ -301,10 +367,11 @@ class Runner:
                 if self.iteration % self.cfg.schedule.save_interval == 0 or self.iteration == self.phase_end(phase):
                     self.save()
         except KeyboardInterrupt:
-            path = self.save()
             if self.display is not None:
                 self.display.stop()
-            print(f"interrupted: saved {path} (iteration {self.iteration})", file=sys.stderr)
+            if self.ranks is None:  # data parallel: the ranks stop at different points, where no collective can run
+                path = self.save()
+                print(f"interrupted: saved {path} (iteration {self.iteration})", file=sys.stderr)
             raise
         if self.display is not None:
             self.display.stop()
@@ -315,9 +382,13 @@ class Runner:
         """One host read of every statistic; returns the metrics.jsonl record."""
         alg = self.alg
         steps = self.cfg.schedule.num_steps_per_env
+        terrain_level = self.env.terrain_row.float().mean()
+        if self.ranks is not None:  # the run's: every rank's episodes, the mean row of all worlds
+            episodes.reduce(self.ranks)
+            self.ranks.mean_(terrain_level)
         flat = {
             **episodes.tensors(),
-            "terrain_level": self.env.terrain_row.float().mean(),
+            "terrain_level": terrain_level,
             "psi": alg.psi,
             "v_star": alg.v_star,
             "vbar_zs": alg.vbar,  # [m, n]
@@ -351,8 +422,8 @@ class Runner:
         return {
             "iteration": it,
             "phase": phase,
-            "env_steps": (it + 1) * steps * self.env.num_envs,
-            "env_steps_per_s": steps * self.env.num_envs / max(t2 - t0, 1e-9),
+            "env_steps": (it + 1) * steps * self.run_envs,
+            "env_steps_per_s": steps * self.run_envs / max(t2 - t0, 1e-9),
             "collection_s": t1 - t0,
             "learn_s": t2 - t1,
             "elapsed_s": t2 - start_time,
@@ -458,6 +529,13 @@ class EpisodeStats:
         if terms:
             self.term_sum += torch.stack(list(terms.values()), dim=1).mean(dim=0)
         ep_return *= 1.0 - dones.float()[:, None]
+
+    def reduce(self, ranks: Ranks) -> None:
+        """The run's statistics from every data-parallel rank's, in place: counts and sums over worlds add up, the
+        means over worlds per step (same number of worlds on each rank) average."""
+        ranks.sum_(*self.tensors().values())
+        self.reward_sum /= ranks.size
+        self.term_sum /= ranks.size
 
     def tensors(self) -> dict[str, torch.Tensor]:
         return dict(

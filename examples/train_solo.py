@@ -7,9 +7,12 @@ Examples:
   python examples/train_solo.py --env.sigma-torque 200 --env.push-interval-s 0   # any env / robot field: --env.*
   python examples/train_solo.py --resume runs/<stamp>            # continue a run from its latest checkpoint
   python examples/train_solo.py --expert runs/<stamp>/checkpoints/expert.pt   # skip phase 1
+  torchrun --nproc-per-node 4 examples/train_solo.py --env.num-envs 16384     # one run on 4 GPUs, 4096 worlds each
 
 The run directory holds config.yaml (the whole configuration, the environment's included), metrics.jsonl (one line
-per iteration) and checkpoints/; Ctrl-C saves a checkpoint first.
+per iteration) and checkpoints/; Ctrl-C saves a checkpoint first (under torchrun: not; resume from the last one).
+Under torchrun every rank simulates its share of --env.num-envs on its own GPU (cuda:LOCAL_RANK; the CPU with gloo
+for --device cpu) and they train one learner (dominic_newton.distributed); rank 0 writes the run directory.
 """
 
 from __future__ import annotations
@@ -24,13 +27,14 @@ import sys
 import torch
 import tyro
 
+from dominic_newton.distributed import Ranks, check_data_parallel, launched_ranks, print_main
 from dominic_newton.train_cfg import PRESETS, TrainCfg
 
 PROG = "train_solo.py"
 
 
 def _fail(message: str) -> int:
-    print(f"{PROG}: error: {message}", file=sys.stderr)
+    print_main(f"{PROG}: error: {message}", file=sys.stderr)  # every rank fails alike: one line, not one per rank
     return 2
 
 
@@ -123,21 +127,32 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = parse_cfg(argv)
         cfg.validate()
+        check_data_parallel(cfg, launched_ranks())
         _check_checkpoints(cfg)
     except ValueError as e:
         return _fail(str(e))
 
+    ranks = Ranks.start(cfg.device) if launched_ranks() > 1 else None
+    try:
+        return _train(cfg, ranks)
+    finally:
+        if ranks is not None:
+            ranks.stop()
+
+
+def _train(cfg: TrainCfg, ranks: Ranks | None) -> int:
     on_iteration = None
     if cfg.viz != "none":
         try:
             from dominic_newton.viz import training as viz_training
         except ImportError as e:
             return _fail(f"--viz {cfg.viz}: the training viewer (dominic_newton.viz.training) is not available ({e})")
-        on_iteration = viz_training.make_on_iteration(cfg.viz, cfg)
+        if ranks is None or ranks.is_main:  # the viewer shows rank 0's worlds
+            on_iteration = viz_training.make_on_iteration(cfg.viz, cfg)
 
     from dominic_newton.runner import Runner
 
-    runner = Runner(cfg, on_iteration=on_iteration)
+    runner = Runner(cfg, on_iteration=on_iteration, ranks=ranks)
     try:
         if cfg.resume is not None:
             runner.load(cfg.resume)
@@ -145,16 +160,17 @@ def main(argv: list[str] | None = None) -> int:
             runner.load_expert(cfg.expert)
     except ValueError as e:  # sizes only the built env knows (observation size, network shapes)
         return _fail(f"--{'resume' if cfg.resume is not None else 'expert'}: {e}")
-    print(
-        f"{PROG}: run dir {runner.run_dir} | device {runner.device} | preset {cfg.preset} | {cfg.env.num_envs} envs | "
-        f"iteration {runner.iteration} / {runner.total_iterations}",
+    shards = "" if ranks is None else f" on {ranks.size} ranks ({cfg.env.num_envs // ranks.size} each)"
+    print_main(
+        f"{PROG}: run dir {runner.run_dir} | device {runner.device} | preset {cfg.preset} | {cfg.env.num_envs} envs"
+        f"{shards} | iteration {runner.iteration} / {runner.total_iterations}",
         flush=True,
     )
     try:
         runner.learn()
     except KeyboardInterrupt:
         return 130
-    print(f"{PROG}: done, checkpoints in {runner.checkpoint_dir}", flush=True)
+    print_main(f"{PROG}: done, checkpoints in {runner.checkpoint_dir}", flush=True)
     return 0
 
 
