@@ -7,9 +7,12 @@ shared expert (its networks, normaliser and v*) and run on one shared simulation
 
   python examples/study.py --expert runs/paper/checkpoints/expert.pt --out runs/study
   python examples/study.py --expert EXPERT.pt --out runs/study --panel alpha_t --l0 10 40 --preset smoke --device cpu
+  torchrun --nproc-per-node 4 examples/study.py --expert EXPERT.pt --out runs/study   # the grid over 4 GPUs
 
 STUDY_DIR holds one run directory per member (config.yaml, metrics.jsonl, checkpoints/compact.pt) and study.json;
-running the same command again resumes every unfinished member from its compact checkpoint.
+running the same command again resumes every unfinished member from its compact checkpoint. Under torchrun, rank r
+runs the members k with k mod G = r on its own device (cuda:LOCAL_RANK, or the CPU for --device cpu), as populations
+of up to --population-size on its own simulation; rank 0 gathers the results and writes study.json.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from pathlib import Path
 import torch
 
 from dominic_newton.checkpoint import atomic_write, checkpoint_cfg
+from dominic_newton.distributed import Ranks, check_device, launched_ranks, print_main
 from dominic_newton.train_cfg import PRESETS, TrainCfg
 
 PROG = "study.py"
@@ -104,49 +108,77 @@ def main(argv: list[str] | None = None) -> int:
     if args.population_size is not None and args.population_size < 1:
         return _fail(f"--population-size: got {args.population_size}, allowed: an integer >= 1")
     try:
+        check_device(args.device, launched_ranks())
+    except ValueError as e:
+        return _fail(str(e))
+    try:
         expert = checkpoint_cfg(args.expert)
     except (FileNotFoundError, ValueError) as e:
         return _fail(f"--expert: {e}")
+    ranks = Ranks.start(args.device) if launched_ranks() > 1 else None
+    try:
+        return _run(args, preset, expert, ranks)
+    finally:
+        if ranks is not None:
+            ranks.stop()
+
+
+def _run(args: argparse.Namespace, preset: str, expert: TrainCfg, ranks: Ranks | None) -> int:
+    device = args.device if ranks is None else str(ranks.device)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     members = grid(args.panel, args.l0)
     try:
-        cfgs = [member_cfg(expert, preset, args.device, m["alpha"], m["l0"], out / m["name"]) for m in members]
+        cfgs = [member_cfg(expert, preset, device, m["alpha"], m["l0"], out / m["name"]) for m in members]
     except ValueError as e:
         return _fail(str(e))
     study = dict(expert=str(args.expert), preset=preset, panels=list(PANELS), members=members)
 
     from dominic_newton.population import Population
 
-    # Resume: members grouped by the iteration their compact checkpoint stands at (None: from the expert).
+    # This process's members (rank r of G: k mod G = r), grouped by the iteration their compact checkpoint stands at
+    # (None: from the expert), so that the unfinished ones resume.
+    mine = range(len(cfgs)) if ranks is None else range(ranks.rank, len(cfgs), ranks.size)
+    tag = "" if ranks is None else f"rank {ranks.rank}: "
     groups: dict[int | None, list[int]] = {}
     total = cfgs[0].schedule.total_iterations
-    for k, cfg in enumerate(cfgs):
-        ckpt = Path(cfg.run_dir) / "checkpoints" / "compact.pt"
+    for k in mine:
+        ckpt = Path(cfgs[k].run_dir) / "checkpoints" / "compact.pt"
         it = int(torch.load(ckpt, weights_only=True)["iteration"]) if ckpt.is_file() else None
         if it != total:
             groups.setdefault(it, []).append(k)
     size = args.population_size or len(cfgs)
+    env_steps_per_s = None
     for it, ks in groups.items():
         for start in range(0, len(ks), size):
             batch = ks[start : start + size]
-            pop = Population([cfgs[k] for k in batch], device=args.device)
+            pop = Population([cfgs[k] for k in batch], device=device)
             if it is None:
                 pop.load_expert(args.expert)
             else:
                 pop.load()
-            print(f"{PROG}: {len(batch)} members from iteration {pop.iteration} / {total}", flush=True)
+            print(f"{PROG}: {tag}{len(batch)} members from iteration {pop.iteration} / {total}", flush=True)
             pop.learn()
-            study["env_steps_per_s"] = pop.env_steps_per_s
+            env_steps_per_s = pop.env_steps_per_s
+    results = {members[k]["name"]: summary(out / members[k]["name"]) for k in mine}
+    if ranks is not None:  # every rank's results and last speed (its populations ran side by side) on rank 0
+        gathered = ranks.gather_objects((results, env_steps_per_s))
+        if not ranks.is_main:
+            return 0
+        results = {name: r for part, _ in gathered for name, r in part.items()}
+        speeds = [s for _, s in gathered if s is not None]
+        env_steps_per_s = sum(speeds) if speeds else None
+    if env_steps_per_s is not None:
+        study["env_steps_per_s"] = env_steps_per_s
     for m in members:
-        m["result"] = summary(out / m["name"])
+        m["result"] = results[m["name"]]
     atomic_write(out / "study.json", json.dumps(study, indent=1).encode())
     print(f"{PROG}: done, {len(members)} members in {out}", flush=True)
     return 0
 
 
 def _fail(message: str) -> int:
-    print(f"{PROG}: error: {message}", file=sys.stderr)
+    print_main(f"{PROG}: error: {message}", file=sys.stderr)  # every rank fails alike: one line, not one per rank
     return 2
 
 
