@@ -81,7 +81,8 @@ class DominicCfg:
     intrinsic_weight: Annotated[float, NONNEGATIVE] = 10.0
     """Fixed weight c of the intrinsic advantage in the aggregate (default: the authors' 10; the paper's eq.: 1)."""
     initial_state_buffer: Annotated[int, Check(ge=1, le=2**22)] = 8192
-    """Capacity of the ring buffer of initial-state observations used for psi^z = E[psi^z(s_0)]."""
+    """Capacity of the ring buffer of initial-state observations used for psi^z = E[psi^z(s_0)] (under torchrun the
+    run's: each of the G ranks keeps ceil(capacity / G) of its own worlds')."""
 
     def _check_relations(self, prefix: str) -> None:
         if not -self.mu_clamp <= self.mu_init <= self.mu_clamp:
@@ -164,7 +165,8 @@ class TrainCfg:
     start + 1200 diversity iterations), 'cpu' (about 10 min on 2 cores), 'smoke' (seconds, for tests). Default: 'paper'
     when CUDA is available, else 'cpu'."""
     device: str | None = None
-    """Torch / Warp device: 'cpu', 'cuda' or 'cuda:N'. Default: 'cuda:0' when available, else 'cpu'."""
+    """Torch / Warp device: 'cpu', 'cuda' or 'cuda:N'. Default: 'cuda:0' when available, else 'cpu'. Under torchrun
+    'cpu' (gloo) or 'cuda' (NCCL; the default where available): rank r takes cuda:LOCAL_RANK."""
     seed: Annotated[int, Check(ge=0, le=2**31 - 1)] = 0
     """Seed of torch, numpy, python and the learner (initial weights, skill draws, minibatches). On the command line it
     also sets --env.seed (resets, noise, pushes, domain randomisation) unless that flag is given."""
@@ -187,7 +189,8 @@ class TrainCfg:
     log_interval: Annotated[int, Check(ge=1)] = 1
     """Print progress every this many iterations (metrics.jsonl always gets every iteration)."""
     env: LocalNavEnvCfg = field(default_factory=lambda: LocalNavEnvCfg(terrain="mixed"))
-    """The environment: worlds, terrain, rewards, noise, domain randomisation, resets and the robot."""
+    """The environment: worlds, terrain, rewards, noise, domain randomisation, resets and the robot. Under torchrun
+    num_envs is the run's, split evenly over the ranks."""
     dominic: DominicCfg = field(default_factory=DominicCfg)
     """DOMiNiC settings."""
     ppo: PPOCfg = field(default_factory=PPOCfg)
