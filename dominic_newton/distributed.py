@@ -73,11 +73,11 @@ def check_device(device: str | None, size: int) -> None:
 
 
 class Ranks:
-    """This process among the ranks of the launch: ``rank``, ``size`` (G), ``local_rank``, its ``device``, and the
+    """This process among the ranks of the launch: ``rank``, ``size`` (G), its ``device``, and the
     collectives the learner and the runner use. Build it with ``Ranks.start``; ``stop`` ends the process group."""
 
-    def __init__(self, *, rank: int, size: int, local_rank: int, device: torch.device):
-        self.rank, self.size, self.local_rank, self.device = rank, size, local_rank, device
+    def __init__(self, *, rank: int, size: int, device: torch.device):
+        self.rank, self.size, self.device = rank, size, device
 
     @classmethod
     def start(cls, device: str | None = None) -> Ranks:
@@ -91,7 +91,7 @@ class Ranks:
             dev = torch.device(resolve_device(f"cuda:{local_rank}"))
             torch.cuda.set_device(dev)
             dist.init_process_group("nccl", device_id=dev)
-        return cls(rank=dist.get_rank(), size=dist.get_world_size(), local_rank=local_rank, device=dev)
+        return cls(rank=dist.get_rank(), size=dist.get_world_size(), device=dev)
 
     def stop(self) -> None:
         dist.destroy_process_group()

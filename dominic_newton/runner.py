@@ -17,7 +17,7 @@ of the worlds with the same learner; the metrics are the run's (reduced over the
 run directory and shows the progress. Checkpoints are collectives (every rank calls ``save``): the full form holds
 each rank's simulation, rollout in flight and initial-state buffer (``ranks``, one entry per rank: it resumes with
 the same number of ranks), the compact form the curriculum rows of all the run's worlds in the run's order (it
-resumes with any number of ranks, as it does on any number of worlds' machines).
+resumes with any number of ranks, or in one process).
 """
 
 from __future__ import annotations
