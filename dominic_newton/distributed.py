@@ -94,6 +94,10 @@ class Ranks:
         return cls(rank=dist.get_rank(), size=dist.get_world_size(), device=dev)
 
     def stop(self) -> None:
+        """End the process group once every rank is here (a rank that tore down its connections while another was
+        still at its last save has aborted gloo). Call it on a normal exit only: after an error torchrun ends the
+        ranks, and a rank that stops elsewhere would never reach the barrier."""
+        dist.barrier()
         dist.destroy_process_group()
 
     @property

@@ -116,11 +116,10 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, ValueError) as e:
         return _fail(f"--expert: {e}")
     ranks = Ranks.start(args.device) if launched_ranks() > 1 else None
-    try:
-        return _run(args, preset, expert, ranks)
-    finally:
-        if ranks is not None:
-            ranks.stop()
+    code = _run(args, preset, expert, ranks)
+    if ranks is not None:
+        ranks.stop()
+    return code
 
 
 def _run(args: argparse.Namespace, preset: str, expert: TrainCfg, ranks: Ranks | None) -> int:

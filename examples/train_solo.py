@@ -31,6 +31,7 @@ from dominic_newton.distributed import Ranks, check_data_parallel, launched_rank
 from dominic_newton.train_cfg import PRESETS, TrainCfg
 
 PROG = "train_solo.py"
+INTERRUPTED = 130  # the exit status after Ctrl-C
 
 
 def _fail(message: str) -> int:
@@ -133,11 +134,10 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(str(e))
 
     ranks = Ranks.start(cfg.device) if launched_ranks() > 1 else None
-    try:
-        return _train(cfg, ranks)
-    finally:
-        if ranks is not None:
-            ranks.stop()
+    code = _train(cfg, ranks)
+    if ranks is not None and code != INTERRUPTED:  # after Ctrl-C the ranks stand at different points: no barrier
+        ranks.stop()
+    return code
 
 
 def _train(cfg: TrainCfg, ranks: Ranks | None) -> int:
@@ -169,7 +169,7 @@ def _train(cfg: TrainCfg, ranks: Ranks | None) -> int:
     try:
         runner.learn()
     except KeyboardInterrupt:
-        return 130
+        return INTERRUPTED
     print_main(f"{PROG}: done, checkpoints in {runner.checkpoint_dir}", flush=True)
     return 0
 
