@@ -204,12 +204,12 @@ def _compare_sizes(ckpt: dict, path: Path, alg: DominicPPO, num_envs: int | None
         bad(f"feature_dim {psi[1]}, this run {alg.feature_dim} (--env.features)")
     if tuple(a["mu"].shape) != tuple(alg.mu.shape):
         bad(f"{a['mu'].shape[0]} reward groups, this env has {alg.num_groups}")
-    own = alg.nets.state_dict()
+    own = alg.network_shapes()
     for key, value in a["nets"].items():
         if key not in own:
             bad(f"network entry {key!r} unknown to this run's networks")
-        if tuple(value.shape) != tuple(own[key].shape):
-            bad(f"network {key} has shape {tuple(value.shape)}, this run {tuple(own[key].shape)} (--network.hidden?)")
+        if tuple(value.shape) != own[key]:
+            bad(f"network {key} has shape {tuple(value.shape)}, this run {own[key]} (--network.hidden?)")
     missing = [k for k in own if k not in a["nets"]]
     if missing:
         bad(f"network entries {missing[:3]} missing")

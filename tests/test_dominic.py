@@ -256,3 +256,49 @@ def test_skill_mean_matches_numpy():
         np.testing.assert_allclose(count[z].item(), sel.sum())
         ref = vals[sel].mean(axis=0) if sel.any() else np.zeros(3)
         np.testing.assert_allclose(mean[z].numpy(), ref, rtol=1e-5, atol=1e-6)
+
+
+# ---- the member axis ------------------------------------------------------------------------------------------------
+def test_every_function_with_a_member_axis_is_the_function_of_each_member():
+    """A leading member axis [P] (a population's stacked learner) computes, bit for bit, what each member's slice
+    gives alone: the functions never mix members (per-member reductions, per-member skill lookups, per-member l0)."""
+    g = torch.Generator().manual_seed(0)
+    P, B, n, m, d, T = 3, 40, 5, 3, 4, 6
+    r = lambda *shape: torch.randn(*shape, generator=g)  # noqa: E731
+    skill = torch.randint(n, (P, B), generator=g)
+    psi, phi, l0 = r(P, n, d), r(P, B, d), torch.tensor([0.5, 2.0, 9.0])
+    sig = torch.rand(P, B, m, generator=g)
+    mu, vbar, v_star, alpha = r(P, m, n), r(P, m, n), r(P, m), torch.rand(P, m, generator=g)
+    dones = torch.rand(P, B, generator=g) < 0.3
+    w = (torch.rand(P, B, generator=g) < 0.5).float()
+    adv_int, adv_ext = r(P, B), r(P, B, m)
+    pick = lambda x, k: x if k is None else x[k]  # noqa: E731
+
+    def skill_means(values, skills, weights):  # mean [..., n, d] and count [..., n] side by side
+        mean, count = skill_mean(values, skills, n, weights=weights)
+        return torch.cat([mean.flatten(-2), count], dim=-1)
+
+    cases = {
+        "aggregate_advantage": lambda k: aggregate_advantage(
+            pick(adv_int, k), pick(adv_ext, k), pick(sig, k), intrinsic_weight=3.0
+        ),
+        "lagrange_loss": lambda k: lagrange_loss(pick(mu, k), pick(vbar, k), pick(v_star, k), pick(alpha, k)),
+        "nearest_skill": lambda k: torch.stack([x.float() for x in nearest_skill(pick(psi, k))], dim=-2),
+        "repulsive_reward": lambda k: repulsive_reward(pick(phi, k), pick(psi, k), pick(skill, k)),
+        "vdw_reward": lambda k: vdw_reward(pick(phi, k), pick(psi, k), pick(skill, k), pick(l0, k)),
+        "diversity": lambda k: diversity(pick(psi, k)),
+        "sf_td_loss": lambda k: sf_td_loss(
+            pick(phi, k), pick(psi[:, :1].expand(P, B, d), k), pick(phi, k).flip(-2), pick(dones, k), gamma=0.9
+        ),
+        "skill_mean": lambda k: skill_means(pick(phi, k), pick(skill, k), pick(w, k)),
+    }
+    for name, f in cases.items():
+        stacked = f(None)
+        for k in range(P):
+            assert torch.equal(stacked[k], f(k)), f"{name}, member {k}"
+    # GAE: the member axis is one of the batch dims after time
+    R, V, D, L = r(T, P, B, 2), r(T, P, B, 2), torch.rand(T, P, B, generator=g) < 0.2, r(P, B, 2)
+    adv, ret = compute_gae(R, V, D, L, gamma=0.99, gae_lambda=0.95)
+    for k in range(P):
+        a, rt = compute_gae(R[:, k], V[:, k], D[:, k], L[k], gamma=0.99, gae_lambda=0.95)
+        assert torch.equal(adv[:, k], a) and torch.equal(ret[:, k], rt), f"gae, member {k}"

@@ -133,3 +133,37 @@ def test_normalizer_matches_numpy_running_statistics():
     small = EmpiricalNormalizer(1, clip=5.0)
     small.update(torch.zeros(4, 1))
     assert small(torch.tensor([[1e3]])).item() == 5.0
+
+
+def test_stacked_members_are_the_single_networks_of_their_seeds():
+    """P weight seeds give P members' networks on a leading axis: member k's parameters, masks and outputs (on its own
+    inputs, bit for bit) are those of the single networks of seed k."""
+    kw = dict(num_obs=9, num_actions=3, num_groups=3, feature_dim=4, num_skills=3, hidden=(16, 8), mask_seed=2)
+    stacked = DominicNetworks(weight_seed=(3, 4), **kw)
+    singles = [DominicNetworks(weight_seed=s, **kw) for s in (3, 4)]
+    g = torch.Generator().manual_seed(0)
+    x, z = torch.randn(2, 20, 9, generator=g), torch.randint(3, (2, 20), generator=g)
+    dist = stacked.policy.distribution(x, z)
+    assert dist.mean.shape == (2, 20, 3) and stacked.values(x, z).shape == (2, 20, 4)
+    for k, single in enumerate(singles):
+        for key, value in single.state_dict().items():
+            assert torch.equal(stacked.state_dict()[key][k], value), (k, key)
+        assert torch.equal(dist.mean[k], single.policy.distribution(x[k], z[k]).mean)
+        assert torch.equal(dist.stddev[k], single.policy.distribution(x[k], z[k]).stddev)
+        assert torch.equal(stacked.values(x, z)[k], single.values(x[k], z[k]))
+        assert torch.equal(stacked.successor_features(x, z)[k], single.successor_features(x[k], z[k]))
+    assert not torch.equal(dist.mean[0], singles[1].policy.distribution(x[0], z[0]).mean)  # the seeds differ
+
+
+def test_normalizer_members_keep_their_own_statistics():
+    stacked, singles = EmpiricalNormalizer(5, members=(2,)), [EmpiricalNormalizer(5) for _ in range(2)]
+    g = torch.Generator().manual_seed(1)
+    for scale in (1.0, 10.0, 0.1):
+        x = torch.randn(2, 7, 5, generator=g) * scale + torch.tensor([[0.0], [5.0]])[:, :, None]
+        stacked.update(x)
+        for k, single in enumerate(singles):
+            single.update(x[k])
+    for k, single in enumerate(singles):
+        for key, value in single.state_dict().items():
+            assert torch.equal(stacked.state_dict()[key][k], value), (k, key)
+        assert torch.equal(stacked(x)[k], single(x[k]))

@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from dominic_newton.algo.ppo import DominicPPO, clipped_surrogate_loss, clipped_value_loss, normalize_advantages
+from dominic_newton.algo.members import clip_grad_norm_
+from dominic_newton.algo.ppo import (
+    DominicPPO,
+    check_member_cfgs,
+    clipped_surrogate_loss,
+    clipped_value_loss,
+    normalize_advantages,
+)
 from dominic_newton.algo.storage import InitialStateBuffer
 from dominic_newton.train_cfg import DominicCfg, NetworkCfg, PPOCfg
 
@@ -279,3 +286,133 @@ def test_graphed_update_matches_eager_update_on_cuda():
     torch.testing.assert_close(graphed.mu, eager.mu, rtol=1e-4, atol=1e-5)
     torch.testing.assert_close(graphed.vbar, eager.vbar, rtol=1e-4, atol=1e-5)
     torch.testing.assert_close(graphed.psi, eager.psi, rtol=1e-4, atol=1e-5)
+
+
+# ---- a population's stacked learner --------------------------------------------------------------------------------
+@pytest.fixture
+def one_thread():
+    """Bit-for-bit comparisons of a member with its single learner run on one torch thread, as the cpu and smoke
+    presets do: with more, a reduction may be split differently over a member's slice than over a single tensor."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def make_population(specs, num_envs=4, num_steps=5, **dominic_kwargs):
+    """A stacked learner of ``specs`` (one dict of seed and DominicCfg fields per member) and its single learners."""
+    base = dict(num_skills=3, initial_state_buffer=16, skill_assignment="resample") | dominic_kwargs
+    cfgs = [DominicCfg(**(base | {k: v for k, v in s.items() if k != "seed"})) for s in specs]
+    kw = dict(
+        num_obs=6, num_actions=2, num_groups=3, feature_dim=3, num_envs=num_envs, num_steps=num_steps,
+        ppo=PPOCfg(num_epochs=2, num_minibatches=2), network=NetworkCfg(hidden=(32, 32)), device="cpu",
+    )  # fmt: skip
+    stacked = DominicPPO(dominic=cfgs, seed=[s["seed"] for s in specs], **kw)
+    return stacked, [DominicPPO(dominic=c, seed=s["seed"], **kw) for c, s in zip(cfgs, specs, strict=True)]
+
+
+class Chains:
+    """One Chain per member, their outputs stacked along the member axis."""
+
+    def __init__(self, chains):
+        self.chains = chains
+
+    def obs(self):
+        return torch.stack([c.obs() for c in self.chains])
+
+    def step(self):
+        outs = [c.step() for c in self.chains]
+        obs, rew, dones = (torch.stack(x) for x in list(zip(*outs, strict=True))[:3])
+        return obs, rew, dones, {"features": torch.stack([o[3]["features"] for o in outs])}
+
+
+def assert_member_is(stacked, k, single):
+    a, b = stacked.state_dict(member=k), single.state_dict()
+    assert a.keys() == b.keys()
+    for key in ("nets", "normalizer", "initial_states"):
+        for name, value in b[key].items():
+            assert torch.equal(a[key][name], value), (k, key, name)
+    for name in ("mu", "vbar", "vbar_seen", "v_star", "psi"):
+        assert torch.equal(a[name], b[name]), (k, name)
+    for opt in ("optimizer", "sf_optimizer", "mu_optimizer"):
+        assert a[opt]["state"].keys() == b[opt]["state"].keys()
+        for i, entry in b[opt]["state"].items():
+            for name, value in entry.items():
+                assert torch.equal(a[opt]["state"][i][name], value), (k, opt, i, name)
+    assert torch.equal(a["generator"], b["generator"])
+
+
+def test_population_learner_members_learn_as_their_single_learners(one_thread):
+    """Two members with other seeds, alpha and l0 in one stacked learner end every phase exactly where each one's
+    single learner does (networks, optimiser moments, normaliser, mu, vbar, psi, initial states, generator, every
+    logged statistic): nothing of one member reaches the other."""
+    specs = [dict(seed=3, alpha=(0.9, 0.8, 0.7), l0=1.0), dict(seed=4, alpha=(0.5, 0.7, 0.9), l0=0.3)]
+    stacked, singles = make_population(specs)
+    envs = [Chain(num_envs=4, reward_seed=k) for k in range(2)]
+    together = Chains([Chain(num_envs=4, reward_seed=k) for k in range(2)])
+    obs, obs_k = together.obs(), [env.obs() for env in envs]
+    for phase in ("expert", "warm_start", "diversity", "diversity"):
+        for alg in (stacked, *singles):
+            alg.phase = phase
+            if phase == "warm_start" and not alg.v_star_set:
+                alg.finish_expert()
+        obs, stats = run_iteration(stacked, together, obs)
+        for k, (single, env) in enumerate(zip(singles, envs, strict=True)):
+            obs_k[k], single_stats = run_iteration(single, env, obs_k[k])
+            for name, value in single_stats.items():
+                assert torch.equal(stats[name][k], value), (phase, k, name)
+            assert_member_is(stacked, k, single)
+    assert not torch.equal(stacked.mu[0], stacked.mu[1])  # the members did differ
+
+
+def test_member_state_is_a_single_learners_state():
+    """``state_dict(member=k)`` is a single learner's state: it loads into one, and back into any member, leaving the
+    other members alone; a member whose optimiser has taken another number of steps than the others' is refused."""
+    stacked, (single, _) = make_population([dict(seed=3), dict(seed=4)])
+    together = Chains([Chain(num_envs=4, reward_seed=k) for k in range(2)])
+    stacked.phase = "warm_start"
+    obs, _ = run_iteration(stacked, together, together.obs())
+    single.load_state_dict(stacked.state_dict(member=1))
+    assert_member_is(stacked, 1, single)
+    member0 = {k: v.clone() for k, v in stacked.state_dict(member=0)["nets"].items()}
+    stacked.load_state_dict(stacked.state_dict(member=0), member=1)
+    for name, value in member0.items():
+        assert torch.equal(stacked.state_dict(member=1)["nets"][name], value)
+        assert torch.equal(stacked.state_dict(member=0)["nets"][name], value)
+    stacked.load_state_dict(single.state_dict(), member=1)
+    assert_member_is(stacked, 1, single)
+
+    fresh, _ = make_population([dict(seed=3), dict(seed=4)])
+    fresh.load_state_dict(stacked.state_dict(member=0), member=0)
+    run_iteration(stacked, together, obs)  # four more optimiser steps
+    with pytest.raises(ValueError, match="member 1's optimiser state has step 8, the others 4"):
+        fresh.load_state_dict(stacked.state_dict(member=1), member=1)
+
+
+def test_clip_grad_norm_is_torch_s_per_member():
+    g = torch.Generator().manual_seed(0)
+    stacked = [torch.nn.Parameter(torch.zeros(2, *shape)) for shape in ((3, 4), (5,), (2, 2, 2))]
+    for p, scale in zip(stacked, (1.0, 3.0, 0.01), strict=True):
+        p.grad = torch.randn(p.shape, generator=g) * scale
+    stacked[0].grad[1] *= 1e-3  # member 1's norm below the limit: unchanged
+    singles = [[torch.nn.Parameter(p.detach()[k].clone()) for p in stacked] for k in range(2)]
+    for k, params in enumerate(singles):
+        for p, q in zip(params, stacked, strict=True):
+            p.grad = q.grad[k].clone()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+    clip_grad_norm_(stacked, 1.0, lead=1)
+    for k, params in enumerate(singles):
+        for p, q in zip(params, stacked, strict=True):
+            assert torch.equal(q.grad[k], p.grad), k
+    assert torch.linalg.vector_norm(torch.cat([p.grad[0].flatten() for p in stacked])) == pytest.approx(1.0, rel=1e-5)
+
+
+def test_members_may_differ_in_alpha_and_l0_only():
+    check_member_cfgs([DominicCfg(alpha=(0.5, 0.7, 0.9), l0=10.0), DominicCfg(alpha=(0.9, 0.7, 0.9), l0=40.0)])
+    with pytest.raises(ValueError, match="member 1 has another --dominic.intrinsic than member 0"):
+        check_member_cfgs([DominicCfg(), DominicCfg(intrinsic="repulsive")])
+    with pytest.raises(ValueError, match="configs for 1 seeds"):
+        DominicPPO(
+            num_obs=6, num_actions=2, num_groups=3, feature_dim=3, num_envs=4, num_steps=5,
+            dominic=[DominicCfg(), DominicCfg()], ppo=PPOCfg(), network=NetworkCfg(), device="cpu", seed=[0],
+        )  # fmt: skip

@@ -3,11 +3,15 @@
 Symbols follow the paper: ``n`` skills ``z``, ``m`` extrinsic reward groups ``j``, features ``phi(s)`` of dimension
 ``d``, feature expectations ``psi^z`` (``psi [n, d]``), Lagrange multipliers ``mu [m, n]`` bounded by a sigmoid.
 Every function is batched, has its shapes in its docstring, never syncs with the host and never loops over skills.
+A leading ``...`` in a shape is the member axis of a population (``dominic_newton.algo.members``; empty for one run):
+each member's values are computed from that member's tensors only.
 """
 
 from __future__ import annotations
 
 import torch
+
+from .members import gather_rows
 
 __all__ = [
     "aggregate_advantage",
@@ -44,20 +48,20 @@ def aggregate_advantage(
     (expert and warm start) it is the sum of the extrinsic advantages.
 
     Args:
-        adv_int: intrinsic advantage a_i [B].
-        adv_ext: extrinsic advantage of each reward group a_e^j [B, m].
-        sigma_mu: bounded multipliers of each sample's skill, sigma(mu^{j,z(b)}) [B, m], in [0, 1].
+        adv_int: intrinsic advantage a_i [..., B].
+        adv_ext: extrinsic advantage of each reward group a_e^j [..., B, m].
+        sigma_mu: bounded multipliers of each sample's skill, sigma(mu^{j,z(b)}) [..., B, m], in [0, 1].
         group_weights: optional fixed weights w_j [m] of the extrinsic groups, a = ... + sum_j w_j sigma_j a_e^j.
             ``None`` is the paper's equation (all 1); the authors' implementation used [3.0, 1.5, 1.0] (SPEC.md).
         intrinsic_weight: optional fixed weight c of the intrinsic term, a = c (1 - max_j sigma_j) a_i + ...
             1 is the paper's equation; the authors' implementation used 10 (SPEC.md).
 
     Returns:
-        The aggregate advantage a [B].
+        The aggregate advantage a [..., B].
     """
-    if adv_ext.ndim != 2 or sigma_mu.shape != adv_ext.shape or adv_int.shape != adv_ext.shape[:1]:
+    if adv_ext.ndim < 2 or sigma_mu.shape != adv_ext.shape or adv_int.shape != adv_ext.shape[:-1]:
         raise ValueError(
-            f"aggregate_advantage: expected adv_int [B], adv_ext [B, m], sigma_mu [B, m]; got "
+            f"aggregate_advantage: expected adv_int [..., B], adv_ext [..., B, m], sigma_mu [..., B, m]; got "
             f"{tuple(adv_int.shape)}, {tuple(adv_ext.shape)}, {tuple(sigma_mu.shape)}"
         )
     weighted_ext = sigma_mu * adv_ext
@@ -65,7 +69,7 @@ def aggregate_advantage(
         w = torch.as_tensor(group_weights, dtype=adv_ext.dtype, device=adv_ext.device)
         weighted_ext = weighted_ext * w
     # a = c (1 - max_j sigma_j) a_i + sum_j w_j sigma_j a_e^j
-    return intrinsic_weight * (1.0 - sigma_mu.amax(dim=1)) * adv_int + weighted_ext.sum(dim=1)
+    return intrinsic_weight * (1.0 - sigma_mu.amax(dim=-1)) * adv_int + weighted_ext.sum(dim=-1)
 
 
 def lagrange_loss(mu: torch.Tensor, v_avg: torch.Tensor, v_star: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
@@ -77,27 +81,27 @@ def lagrange_loss(mu: torch.Tensor, v_avg: torch.Tensor, v_star: torch.Tensor, a
     expression as printed would move mu the wrong way. ``v_avg`` and ``v_star`` are treated as constants.
 
     Args:
-        mu: unbounded multipliers [m, n] (groups x skills).
-        v_avg: moving averages of each skill's extrinsic values vbar [m, n].
-        v_star: the expert's values v* [m].
-        alpha: optimality ratios [m], in (0, 1].
+        mu: unbounded multipliers [..., m, n] (groups x skills).
+        v_avg: moving averages of each skill's extrinsic values vbar [..., m, n].
+        v_star: the expert's values v* [..., m].
+        alpha: optimality ratios [..., m], in (0, 1].
 
     Returns:
-        The scalar loss.
+        The loss [...] (a scalar for one run).
     """
-    if mu.ndim != 2 or v_avg.shape != mu.shape or v_star.shape != mu.shape[:1] or alpha.shape != mu.shape[:1]:
+    if mu.ndim < 2 or v_avg.shape != mu.shape or v_star.shape != mu.shape[:-1] or alpha.shape != mu.shape[:-1]:
         raise ValueError(
-            f"lagrange_loss: expected mu [m, n], v_avg [m, n], v_star [m], alpha [m]; got {tuple(mu.shape)}, "
-            f"{tuple(v_avg.shape)}, {tuple(v_star.shape)}, {tuple(alpha.shape)}"
+            f"lagrange_loss: expected mu [..., m, n], v_avg [..., m, n], v_star [..., m], alpha [..., m]; got "
+            f"{tuple(mu.shape)}, {tuple(v_avg.shape)}, {tuple(v_star.shape)}, {tuple(alpha.shape)}"
         )
-    gap = (alpha * v_star)[:, None] - v_avg  # alpha^j v*_j - vbar^{j,z}
-    return (mu * gap.detach()).sum()
+    gap = (alpha * v_star).unsqueeze(-1) - v_avg  # alpha^j v*_j - vbar^{j,z}
+    return (mu * gap.detach()).sum(dim=(-2, -1))
 
 
 def _check_psi(psi: torch.Tensor, name: str) -> None:
-    if psi.ndim != 2 or psi.shape[0] < 2:
+    if psi.ndim < 2 or psi.shape[-2] < 2:
         raise ValueError(
-            f"{name}: psi must be [n, d] with n >= 2 skills (a nearest *other* skill); got {tuple(psi.shape)}"
+            f"{name}: psi must be [..., n, d] with n >= 2 skills (a nearest *other* skill); got {tuple(psi.shape)}"
         )
 
 
@@ -107,71 +111,77 @@ def nearest_skill(psi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     Ties go to the lowest index k. A skill is never its own nearest (its distance to itself is excluded).
 
     Args:
-        psi: feature expectations [n, d], n >= 2.
+        psi: feature expectations [..., n, d], n >= 2.
 
     Returns:
-        (index [n] int64, distance [n]).
+        (index [..., n] int64, distance [..., n]).
     """
     _check_psi(psi, "nearest_skill")
-    n = psi.shape[0]
-    diff = psi[:, None, :] - psi[None, :, :]  # [n, n, d]
-    dist = diff.square().sum(dim=-1).sqrt()  # [n, n], exact zero on the diagonal
+    n = psi.shape[-2]
+    diff = psi.unsqueeze(-2) - psi.unsqueeze(-3)  # [..., n, n, d]
+    dist = diff.square().sum(dim=-1).sqrt()  # [..., n, n], exact zero on the diagonal
     eye = torch.eye(n, dtype=torch.bool, device=psi.device)
     dist = dist.masked_fill(eye, float("inf"))
     # torch.min returns the first minimal index, so ties go to the lowest index.
-    distance, index = dist.min(dim=1)
+    distance, index = dist.min(dim=-1)
     return index, distance
+
+
+def _nearest_direction(psi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """psi^z - psi^{z*} [..., n, d] and l_z [..., n] of each skill z and its nearest other z*."""
+    index, distance = nearest_skill(psi)
+    return psi - gather_rows(psi, index), distance
 
 
 def repulsive_reward(phi: torch.Tensor, psi: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
     """Repulsive intrinsic reward, eq. (rep_rew): r_i^z(s) = <phi(s), psi^z - psi^{z*}>.
 
     Args:
-        phi: features of each sample phi(s) [B, d].
-        psi: feature expectations [n, d].
-        skill: each sample's skill z [B] (int64, in [0, n)).
+        phi: features of each sample phi(s) [..., B, d].
+        psi: feature expectations [..., n, d].
+        skill: each sample's skill z [..., B] (int64, in [0, n)).
 
     Returns:
-        r_i [B].
+        r_i [..., B].
     """
-    index, _ = nearest_skill(psi)
-    direction = psi - psi[index]  # psi^z - psi^{z*}, [n, d]
-    return (phi * direction[skill]).sum(dim=-1)
+    direction, _ = _nearest_direction(psi)  # psi^z - psi^{z*}, [..., n, d]
+    return (phi * gather_rows(direction, skill)).sum(dim=-1)
 
 
-def vdw_reward(phi: torch.Tensor, psi: torch.Tensor, skill: torch.Tensor, l0: float) -> torch.Tensor:
+def vdw_reward(phi: torch.Tensor, psi: torch.Tensor, skill: torch.Tensor, l0: float | torch.Tensor) -> torch.Tensor:
     """Van der Waals intrinsic reward, eq. (vdw_rew): r_i^z(s) = (1 - (l_z / l0)^3) <phi(s), psi^z - psi^{z*}>.
 
     Repulsive while l_z < l0, attractive beyond: l0 sets the level of diversity.
 
     Args:
-        phi: features phi(s) [B, d].
-        psi: feature expectations [n, d].
-        skill: each sample's skill z [B] (int64).
-        l0: the equilibrium distance l0 > 0 (feature units).
+        phi: features phi(s) [..., B, d].
+        psi: feature expectations [..., n, d].
+        skill: each sample's skill z [..., B] (int64).
+        l0: the equilibrium distance l0 > 0 (feature units): a number, or one per member [...] (a tensor, whose
+            values are not checked here: that would read them on the host).
 
     Returns:
-        r_i [B].
+        r_i [..., B].
     """
-    if not l0 > 0:
+    if not torch.is_tensor(l0) and not l0 > 0:
         raise ValueError(f"vdw_reward: l0 must be > 0, got {l0}")
-    index, distance = nearest_skill(psi)
-    scale = 1.0 - (distance / l0) ** 3  # [n]
-    direction = (psi - psi[index]) * scale[:, None]
-    return (phi * direction[skill]).sum(dim=-1)
+    direction, distance = _nearest_direction(psi)
+    l0 = l0.unsqueeze(-1) if torch.is_tensor(l0) else l0
+    scale = 1.0 - (distance / l0) ** 3  # [..., n]
+    return (phi * gather_rows(direction * scale.unsqueeze(-1), skill)).sum(dim=-1)
 
 
 def diversity(psi: torch.Tensor) -> torch.Tensor:
     """Diversity metric of the figures: mean over skills of the distance from psi^z to its nearest other, mean_z l_z.
 
     Args:
-        psi: feature expectations [n, d], n >= 2.
+        psi: feature expectations [..., n, d], n >= 2.
 
     Returns:
-        A scalar tensor.
+        [...] (a scalar tensor for one run).
     """
     _, distance = nearest_skill(psi)
-    return distance.mean()
+    return distance.mean(dim=-1)
 
 
 def compute_gae(
@@ -192,7 +202,7 @@ def compute_gae(
     SPEC.md), so s_{t+1} (the next stored state) belongs to a new episode and neither term crosses it.
 
     Args:
-        rewards: r_t [T, N, ...] (any trailing stream dims, e.g. [T, N, 4]).
+        rewards: r_t [T, N, ...] (any trailing stream dims, e.g. [T, N, 4]; N may be several dims, e.g. [P, N]).
         values: V(s_t) [T, N, ...].
         dones: done_t [T, N] bool or float.
         last_values: V(s_T) [N, ...] of the observation after the last step.
@@ -202,13 +212,14 @@ def compute_gae(
     Returns:
         (advantages, returns), both shaped like ``rewards``.
     """
-    if values.shape != rewards.shape or last_values.shape != rewards.shape[1:] or dones.shape != rewards.shape[:2]:
+    n = dones.ndim
+    if values.shape != rewards.shape or last_values.shape != rewards.shape[1:] or dones.shape != rewards.shape[:n]:
         raise ValueError(
             f"compute_gae: expected rewards/values [T, N, ...], dones [T, N], last_values [N, ...]; got "
             f"{tuple(rewards.shape)}, {tuple(values.shape)}, {tuple(dones.shape)}, {tuple(last_values.shape)}"
         )
     not_done = 1.0 - dones.to(rewards.dtype)
-    not_done = not_done.reshape(not_done.shape + (1,) * (rewards.ndim - 2))
+    not_done = not_done.reshape(not_done.shape + (1,) * (rewards.ndim - n))
     advantages = torch.zeros_like(rewards)
     next_adv = torch.zeros_like(last_values)
     next_values = last_values
@@ -231,18 +242,18 @@ def sf_td_loss(
     (termination and time-out). The target is not differentiated (semi-gradient TD).
 
     Args:
-        psi_s: psi^z(s) [B, d] (with gradient).
-        phi_next: phi(s') [B, d].
-        psi_next: psi^z(s') [B, d] (target; detached here).
-        dones: [B] bool or float.
+        psi_s: psi^z(s) [..., B, d] (with gradient).
+        phi_next: phi(s') [..., B, d].
+        psi_next: psi^z(s') [..., B, d] (target; detached here).
+        dones: [..., B] bool or float.
         gamma: SF discount gamma_sf.
 
     Returns:
-        The scalar loss: the squared error summed over features, averaged over the batch.
+        The loss [...] (a scalar for one run): the squared error summed over features, averaged over the batch.
     """
     not_done = 1.0 - dones.to(psi_s.dtype)
-    target = phi_next + gamma * not_done[:, None] * psi_next.detach()
-    return (target - psi_s).square().sum(dim=-1).mean()
+    target = phi_next + gamma * not_done.unsqueeze(-1) * psi_next.detach()
+    return (target - psi_s).square().sum(dim=-1).mean(dim=-1)
 
 
 def skill_mean(
@@ -251,17 +262,18 @@ def skill_mean(
     """Per-skill mean of per-sample values by scatter (no loop over skills, no host sync).
 
     Args:
-        values: [B, k] per-sample values.
-        skill: [B] int64 skill of each sample.
+        values: [..., B, k] per-sample values.
+        skill: [..., B] int64 skill of each sample.
         num_skills: n.
-        weights: optional [B] sample weights (e.g. a 0/1 mask of initial states).
+        weights: optional [..., B] sample weights (e.g. a 0/1 mask of initial states).
 
     Returns:
-        (mean [n, k], count [n]); a skill without samples has mean 0 and count 0.
+        (mean [..., n, k], count [..., n]); a skill without samples has mean 0 and count 0.
     """
-    w = torch.ones_like(values[:, 0]) if weights is None else weights.to(values.dtype)
-    total = torch.zeros(num_skills, values.shape[1], dtype=values.dtype, device=values.device)
-    total.index_add_(0, skill, values * w[:, None])
-    count = torch.zeros(num_skills, dtype=values.dtype, device=values.device)
-    count.index_add_(0, skill, w)
-    return total / count.clamp_min(1e-12)[:, None], count
+    w = torch.ones_like(values[..., 0]) if weights is None else weights.to(values.dtype)
+    lead = values.shape[:-2]
+    total = torch.zeros(*lead, num_skills, values.shape[-1], dtype=values.dtype, device=values.device)
+    total.scatter_add_(-2, skill.unsqueeze(-1).expand_as(values), values * w.unsqueeze(-1))
+    count = torch.zeros(*lead, num_skills, dtype=values.dtype, device=values.device)
+    count.scatter_add_(-1, skill, w)
+    return total / count.clamp_min(1e-12).unsqueeze(-1), count

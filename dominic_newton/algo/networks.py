@@ -7,15 +7,20 @@ of mixed skills is one forward pass.
 
 ``MaskedMLP`` holds ``num_heads`` independent MLPs with weights stacked along a head axis ([K, in, out]) and evaluates
 them with batched matrix products: the four critics are one module producing [B, 4] values, each with its own hidden
-weights and its own masks (as four separate networks would have), at the cost of one pass.
+weights and its own masks (as four separate networks would have), at the cost of one pass. A population's members
+stack the same way, along a leading member axis (``...`` in the shapes, ``dominic_newton.algo.members``): built from
+one generator per member, every tensor gets a leading [P] and one pass evaluates all members on their own inputs.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 from torch import nn
+
+from .members import gather_rows, per_member
 
 __all__ = ["MaskedMLP", "GaussianPolicy", "DominicNetworks"]
 
@@ -33,8 +38,10 @@ class MaskedMLP(nn.Module):
         num_heads: K independent MLPs evaluated together.
         num_skills: n, one mask per skill, head and hidden layer.
         keep_prob: probability that a hidden unit is kept in a skill's mask, in (0, 1].
-        mask_generator: the torch.Generator that samples the masks (and nothing else).
-        weight_generator: the torch.Generator of the initial weights.
+        mask_generator: the torch.Generator that samples the masks (and nothing else); or one per member, a
+            sequence of P: then every weight, bias and mask gets a leading member axis [P], member k's drawn from
+            its own generators exactly as a single network's.
+        weight_generator: the torch.Generator of the initial weights (one per member, as ``mask_generator``).
         out_gain: scale of the output layer's initial weights (small for the policy mean).
     """
 
@@ -47,8 +54,8 @@ class MaskedMLP(nn.Module):
         num_heads: int,
         num_skills: int,
         keep_prob: float,
-        mask_generator: torch.Generator,
-        weight_generator: torch.Generator,
+        mask_generator: torch.Generator | Sequence[torch.Generator],
+        weight_generator: torch.Generator | Sequence[torch.Generator],
         out_gain: float = 1.0,
     ):
         super().__init__()
@@ -56,58 +63,72 @@ class MaskedMLP(nn.Module):
             raise ValueError(f"MaskedMLP: keep_prob must be in (0, 1], got {keep_prob}")
         self.num_heads = num_heads
         self.num_skills = num_skills
+        one = isinstance(weight_generator, torch.Generator)
+        weight_gens = [weight_generator] if one else list(weight_generator)
+        mask_gens = [mask_generator] if isinstance(mask_generator, torch.Generator) else list(mask_generator)
+        if len(mask_gens) != len(weight_gens):
+            raise ValueError(f"MaskedMLP: {len(mask_gens)} mask generators for {len(weight_gens)} weight generators")
+        members = () if one else (len(weight_gens),)
+
+        def uniform(gens, *shape):  # U[0, 1) of [..., *shape], member k's from gens[k]
+            return per_member(members, gens, lambda g: torch.rand(shape, generator=g))
+
         sizes = (in_dim, *hidden, out_dim)
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
-            # nn.Linear's default init: U(-1/sqrt(fan_in), 1/sqrt(fan_in)); the output layer optionally scaled.
+            # nn.Linear's default init: U(-1/sqrt(fan_in), 1/sqrt(fan_in)); the output layer optionally scaled. Per
+            # member the weights' draw, then the biases', layer by layer: the order of a single network's draws.
             bound = 1.0 / math.sqrt(fan_in)
             gain = out_gain if i == len(sizes) - 2 else 1.0
-            w = (torch.rand(num_heads, fan_in, fan_out, generator=weight_generator) * 2 - 1) * bound * gain
-            b = (torch.rand(num_heads, fan_out, generator=weight_generator) * 2 - 1) * bound * gain
+            w = (uniform(weight_gens, num_heads, fan_in, fan_out) * 2 - 1) * bound * gain
+            b = (uniform(weight_gens, num_heads, fan_out) * 2 - 1) * bound * gain
             self.weights.append(nn.Parameter(w))
             self.biases.append(nn.Parameter(b))
         # One fixed 0/1 mask per (skill, head, hidden unit) and hidden layer: buffers, saved in state_dict.
         for i, h in enumerate(hidden):
-            mask = (torch.rand(num_skills, num_heads, h, generator=mask_generator) < keep_prob).float()
+            mask = (uniform(mask_gens, num_skills, num_heads, h) < keep_prob).float()
             self.register_buffer(f"mask_{i}", mask)
         self.num_hidden = len(hidden)
 
     def masks(self) -> list[torch.Tensor]:
-        """The masks of each hidden layer, [n, K, h_l] each."""
+        """The masks of each hidden layer, [..., n, K, h_l] each."""
         return [getattr(self, f"mask_{i}") for i in range(self.num_hidden)]
 
     def forward(self, x: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
-        """Evaluate all heads for a batch of mixed skills.
+        """Evaluate all heads (and members) for a batch of mixed skills.
 
         Args:
-            x: input [B, in_dim].
-            skill: skill of each sample [B] (int64).
+            x: input [..., B, in_dim] (each member's own batch).
+            skill: skill of each sample [..., B] (int64).
 
         Returns:
-            [B, K, out_dim].
+            [..., B, K, out_dim].
         """
-        # First layer shares the input across heads: [B, in] x [K, in, h] -> [B, K, h].
-        h = torch.einsum("bi,kio->bko", x, self.weights[0]) + self.biases[0]
+        # First layer shares the input across heads: [B, in] x [K, in, h] -> [B, K, h] (per member).
+        h = torch.einsum("...bi,...kio->...bko", x, self.weights[0]) + self.biases[0].unsqueeze(-3)
         for i, mask in enumerate(self.masks()):
-            h = torch.nn.functional.elu(h) * mask[skill]  # masked units: zero activation, zero gradient
-            h = torch.einsum("bki,kio->bko", h, self.weights[i + 1]) + self.biases[i + 1]
+            h = torch.nn.functional.elu(h) * gather_rows(mask, skill)  # masked units: zero activation, zero gradient
+            h = torch.einsum("...bki,...kio->...bko", h, self.weights[i + 1]) + self.biases[i + 1].unsqueeze(-3)
         return h
 
 
 class GaussianPolicy(nn.Module):
-    """Gaussian policy with a masked MLP mean and a state-independent log std (initially ``init_log_std``)."""
+    """Gaussian policy with a masked MLP mean and a state-independent log std [..., A] (initially ``init_log_std``;
+    the member axis is the mean network's)."""
 
     def __init__(self, masked_mlp: MaskedMLP, num_actions: int, init_log_std: float = 0.0):
         super().__init__()
         self.mean_net = masked_mlp
-        self.log_std = nn.Parameter(torch.full((num_actions,), float(init_log_std)))
+        members = masked_mlp.biases[0].shape[:-2]
+        self.log_std = nn.Parameter(torch.full((*members, num_actions), float(init_log_std)))
 
     def distribution(self, obs: torch.Tensor, skill: torch.Tensor) -> torch.distributions.Normal:
-        """The action distribution pi^z(.|s) for normalised observations [B, D] and skills [B]."""
-        mean = self.mean_net(obs, skill)[:, 0]
+        """The action distribution pi^z(.|s) [..., B, A] for normalised observations [..., B, D] and skills
+        [..., B]."""
+        mean = self.mean_net(obs, skill)[..., 0, :]
         # validate_args=False: argument validation would sync with the host on every call.
-        return torch.distributions.Normal(mean, self.log_std.exp().expand_as(mean), validate_args=False)
+        return torch.distributions.Normal(mean, self.log_std.exp().unsqueeze(-2).expand_as(mean), validate_args=False)
 
 
 class DominicNetworks(nn.Module):
@@ -118,7 +139,9 @@ class DominicNetworks(nn.Module):
     - ``sf``: successor features psi^z(s) [B, feature_dim].
 
     Masks are sampled from ``mask_seed`` alone and the initial weights from ``weight_seed`` alone, so networks rebuilt
-    with another weight seed keep the same masks.
+    with another weight seed keep the same masks. A sequence of P weight seeds builds P members' networks stacked
+    along a leading member axis (every input and output gets a leading [P]), member k's weights those of the single
+    networks of ``weight_seed[k]`` and its masks those of ``mask_seed``.
     """
 
     def __init__(
@@ -133,15 +156,21 @@ class DominicNetworks(nn.Module):
         keep_prob: float = 0.9,
         init_log_std: float = 0.0,
         mask_seed: int = 0,
-        weight_seed: int = 0,
+        weight_seed: int | Sequence[int] = 0,
     ):
         super().__init__()
+        if isinstance(weight_seed, int):
+            mask_gen, weight_gen = torch.Generator().manual_seed(mask_seed), torch.Generator().manual_seed(weight_seed)
+        else:
+            mask_gen = [torch.Generator().manual_seed(mask_seed) for _ in weight_seed]
+            weight_gen = [torch.Generator().manual_seed(s) for s in weight_seed]
+        # One generator (per member) for all three networks, in this order: policy, critics, SFs.
         common = dict(
             hidden=tuple(hidden),
             num_skills=num_skills,
             keep_prob=keep_prob,
-            mask_generator=torch.Generator().manual_seed(mask_seed),
-            weight_generator=torch.Generator().manual_seed(weight_seed),
+            mask_generator=mask_gen,
+            weight_generator=weight_gen,
         )
         self.num_skills = num_skills
         self.num_groups = num_groups
@@ -152,9 +181,9 @@ class DominicNetworks(nn.Module):
         self.sf = MaskedMLP(num_obs, feature_dim, num_heads=1, **common)
 
     def values(self, obs: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
-        """Critic values [B, m + 1]: the m extrinsic groups, then the intrinsic value."""
+        """Critic values [..., B, m + 1]: the m extrinsic groups, then the intrinsic value."""
         return self.critics(obs, skill)[..., 0]
 
     def successor_features(self, obs: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
-        """psi^z(s) [B, feature_dim]."""
-        return self.sf(obs, skill)[:, 0]
+        """psi^z(s) [..., B, feature_dim]."""
+        return self.sf(obs, skill)[..., 0, :]

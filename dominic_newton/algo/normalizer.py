@@ -11,32 +11,35 @@ __all__ = ["EmpiricalNormalizer"]
 class EmpiricalNormalizer(nn.Module):
     """y = clip((x - mean) / (std + eps), -clip, clip) with running statistics over every sample seen in training.
 
-    State (buffers, saved in checkpoints): ``mean [D]``, ``var [D]``, ``count`` (scalar, float64 to stay exact).
+    State (buffers, saved in checkpoints): ``mean [..., D]``, ``var [..., D]``, ``count [...]`` (float64 to stay
+    exact); ``...`` is the member axis ``members`` (``dominic_newton.algo.members``), each member with its own
+    statistics of its own samples.
 
     Args:
         dim: feature size D.
         eps: added to the std (units of x).
         clip: symmetric clip of the normalised value.
+        members: the leading member shape: () for one run, (P,) for a population.
     """
 
-    def __init__(self, dim: int, *, eps: float = 1e-2, clip: float = 10.0):
+    def __init__(self, dim: int, *, eps: float = 1e-2, clip: float = 10.0, members: tuple[int, ...] = ()):
         super().__init__()
         self.eps = eps
         self.clip = clip
-        self.register_buffer("mean", torch.zeros(dim))
-        self.register_buffer("var", torch.ones(dim))
-        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("mean", torch.zeros(*members, dim))
+        self.register_buffer("var", torch.ones(*members, dim))
+        self.register_buffer("count", torch.zeros(members, dtype=torch.float64))
 
     @torch.no_grad()
     def update(self, x: torch.Tensor) -> None:
-        """Fold a batch x [B, D] into the running statistics (no host sync)."""
-        batch_count = float(x.shape[0])
-        batch_mean = x.mean(dim=0)
-        batch_var = x.var(dim=0, unbiased=False)
+        """Fold a batch x [..., B, D] into the running statistics (no host sync)."""
+        batch_count = float(x.shape[-2])
+        batch_mean = x.mean(dim=-2)
+        batch_var = x.var(dim=-2, unbiased=False)
         total = self.count + batch_count
         # Parallel combination of two (mean, M2) pairs: delta = mb - ma, mean = ma + delta nb / n,
         # M2 = M2a + M2b + delta^2 na nb / n.
-        frac_b = (batch_count / total).to(x.dtype)
+        frac_b = (batch_count / total).to(x.dtype).unsqueeze(-1)
         frac_a = 1.0 - frac_b
         delta = batch_mean - self.mean
         self.mean.add_(delta * frac_b)
@@ -44,6 +47,6 @@ class EmpiricalNormalizer(nn.Module):
         self.count.copy_(total)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Normalise x [B, D] with the current statistics (the statistics are constants for autograd)."""
-        y = (x - self.mean) / (self.var.sqrt() + self.eps)
+        """Normalise x [..., B, D] with the current statistics (the statistics are constants for autograd)."""
+        y = (x - self.mean.unsqueeze(-2)) / (self.var.sqrt().unsqueeze(-2) + self.eps)
         return y.clamp(-self.clip, self.clip)

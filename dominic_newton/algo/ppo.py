@@ -20,12 +20,20 @@ does the multiplier step; psi^z is recomputed once after the epochs (only its fi
 Skills: each env runs one skill, ``skills [N]``; ``dominic.skill_assignment`` is 'fixed' (env i -> i % n) or
 'resample' (uniform at each episode reset). Gradient norms are clipped separately for the policy, the critics and
 the SF network.
+
+Population: built with one ``DominicCfg`` and seed per member, the learner is P independent runs in one, every tensor
+with a leading member axis ([P, ...]; ``dominic_newton.algo.members``): one forward pass and one update step per
+minibatch for all members, each on its own N worlds, with its own advantage normalisation, minibatches, losses,
+gradient-norm clips, multipliers, moving averages, psi, alpha, l0, normaliser and generator. The members share the
+phase, the PPO and network settings and every ``DominicCfg`` field but ``MEMBER_FIELDS``. Built with one config and
+seed, nothing has the member axis: a single run, whose checkpoints are also a member's (``state_dict(member=k)``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import warnings
+from collections.abc import Sequence
 from typing import Literal
 
 import torch
@@ -42,14 +50,39 @@ from .dominic import (
     skill_mean,
     vdw_reward,
 )
+from .members import clip_grad_norm_, gather_rows, load_optimizer_state, optimizer_state, per_member
 from .networks import DominicNetworks
 from .normalizer import EmpiricalNormalizer
 from .storage import InitialStateBuffer, RolloutStorage
 
-__all__ = ["DominicPPO", "PHASES", "Phase", "clipped_surrogate_loss", "clipped_value_loss", "normalize_advantages"]
+__all__ = [
+    "DominicPPO",
+    "MEMBER_FIELDS",
+    "PHASES",
+    "Phase",
+    "check_member_cfgs",
+    "clipped_surrogate_loss",
+    "clipped_value_loss",
+    "normalize_advantages",
+]
 
 Phase = Literal["expert", "warm_start", "diversity"]
 PHASES: tuple[Phase, ...] = ("expert", "warm_start", "diversity")
+
+MEMBER_FIELDS: tuple[str, ...] = ("alpha", "l0")
+"""The ``DominicCfg`` fields in which the members of one learner may differ (per-member tensors); every other field is
+one value for the whole population (it shapes the stacked tensors, branches the update or sets an optimiser)."""
+
+
+def check_member_cfgs(cfgs: Sequence[DominicCfg]) -> None:
+    """ValueError (one line, naming the flag) unless the members' configs differ in ``MEMBER_FIELDS`` only."""
+    for k, cfg in enumerate(cfgs[1:], start=1):
+        for f in dataclasses.fields(DominicCfg):
+            if f.name not in MEMBER_FIELDS and getattr(cfg, f.name) != getattr(cfgs[0], f.name):
+                raise ValueError(
+                    f"population: member {k} has another --dominic.{f.name.replace('_', '-')} than member 0 (members "
+                    f"may differ in {', '.join(MEMBER_FIELDS)} only)"
+                )
 
 
 def clipped_surrogate_loss(
@@ -57,12 +90,12 @@ def clipped_surrogate_loss(
 ) -> torch.Tensor:
     """PPO's clipped surrogate, to minimise: -mean_b min(rho A, clip(rho, 1 - eps, 1 + eps) A), rho = pi/pi_old.
 
-    Args: log_prob, old_log_prob, advantages: [B]; clip_coef: eps. Returns a scalar.
+    Args: log_prob, old_log_prob, advantages: [..., B]; clip_coef: eps. Returns [...] (a scalar for one run).
     """
     ratio = torch.exp(log_prob - old_log_prob)
     unclipped = ratio * advantages
     clipped = ratio.clamp(1.0 - clip_coef, 1.0 + clip_coef) * advantages
-    return -torch.minimum(unclipped, clipped).mean()
+    return -torch.minimum(unclipped, clipped).mean(dim=-1)
 
 
 def clipped_value_loss(
@@ -70,19 +103,20 @@ def clipped_value_loss(
 ) -> torch.Tensor:
     """Value loss per stream: mean_b max((V - R)^2, (V_old + clip(V - V_old, -eps, eps) - R)^2).
 
-    Args: values, old_values, returns: [B, K]; clip_coef: eps, or None for the plain squared error.
-    Returns: [K], one loss per stream.
+    Args: values, old_values, returns: [..., B, K]; clip_coef: eps, or None for the plain squared error.
+    Returns: [..., K], one loss per stream.
     """
     err = (values - returns).square()
     if clip_coef is None:
-        return err.mean(dim=0)
+        return err.mean(dim=-2)
     clipped = old_values + (values - old_values).clamp(-clip_coef, clip_coef)
-    return torch.maximum(err, (clipped - returns).square()).mean(dim=0)
+    return torch.maximum(err, (clipped - returns).square()).mean(dim=-2)
 
 
 def normalize_advantages(adv: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
-    """Each stream normalised on its own over the batch: (A - mean) / (std + eps). adv [B, K] -> [B, K]."""
-    return (adv - adv.mean(dim=0)) / (adv.std(dim=0) + eps)
+    """Each stream (of each member) normalised on its own over the batch: (A - mean) / (std + eps).
+    adv [..., B, K] -> [..., B, K]."""
+    return (adv - adv.mean(dim=-2, keepdim=True)) / (adv.std(dim=-2, keepdim=True) + eps)
 
 
 class DominicPPO:
@@ -90,12 +124,14 @@ class DominicPPO:
 
     Args:
         num_obs, num_actions, num_groups (m), feature_dim (d): the env's sizes.
-        num_envs: N.
+        num_envs: N (per member).
         num_steps: rollout length T.
-        dominic, ppo, network: configuration.
+        dominic: configuration; or one per member, a sequence of P: then every tensor of the learner, its inputs and
+            its outputs get a leading member axis [P] (see the module docstring; ``check_member_cfgs``).
+        ppo, network: configuration (of every member).
         device: torch device.
         seed: seeds the initial weights and the algorithm's own device generator (action noise, skill resampling,
-            minibatches).
+            minibatches); one per member (a sequence of P) with a sequence of configs.
     """
 
     def __init__(
@@ -107,39 +143,50 @@ class DominicPPO:
         feature_dim: int,
         num_envs: int,
         num_steps: int,
-        dominic: DominicCfg,
+        dominic: DominicCfg | Sequence[DominicCfg],
         ppo: PPOCfg,
         network: NetworkCfg,
         device: torch.device | str,
-        seed: int = 0,
+        seed: int | Sequence[int] = 0,
     ):
+        one = isinstance(dominic, DominicCfg)
+        self.dcfgs = [dominic] if one else list(dominic)
+        seeds = [seed] if one else list(seed)
+        if one != isinstance(seed, int) or len(seeds) != len(self.dcfgs):
+            raise ValueError(f"DominicPPO: {len(self.dcfgs)} configs for {len(seeds)} seeds (one per member)")
+        check_member_cfgs(self.dcfgs)
+        self.members: tuple[int, ...] = () if one else (len(self.dcfgs),)  # the member axis, before every shape
+        self.lead = len(self.members)
         self.device = torch.device(device)
-        self.dcfg, self.pcfg, self.ncfg = dominic, ppo, network
+        self.dcfg, self.pcfg, self.ncfg = self.dcfgs[0], ppo, network  # dcfg: the fields the members share
         self.num_envs, self.num_steps = num_envs, num_steps
-        self.num_skills, self.num_groups, self.feature_dim = dominic.num_skills, num_groups, feature_dim
+        self.num_skills, self.num_groups, self.feature_dim = self.dcfg.num_skills, num_groups, feature_dim
         self.num_obs, self.num_actions = num_obs, num_actions
-        self.seed = seed
+        self.seeds = seeds
         self.phase: Phase = "expert"
-        n, m = self.num_skills, num_groups
+        n, m, lead = self.num_skills, num_groups, self.members
+        dev = self.device
 
-        self.nets = self._build_networks(weight_seed=seed)
-        self.normalizer = EmpiricalNormalizer(num_obs).to(self.device)
+        self.nets = self._build_networks(weight_offset=0)
+        self.normalizer = EmpiricalNormalizer(num_obs, members=lead).to(dev)
         self._build_optimizers()
 
-        # Lagrange multipliers mu [m, n]; sigma(mu) weighs the extrinsic advantage of group j for skill z.
-        self.mu = torch.full((m, n), float(dominic.mu_init), device=self.device, requires_grad=True)
+        # Lagrange multipliers mu [..., m, n]; sigma(mu) weighs the extrinsic advantage of group j for skill z.
+        self.mu = torch.full((*lead, m, n), float(self.dcfg.mu_init), device=dev, requires_grad=True)
         # maximize=True: see dominic.lagrange_loss for the sign.
         self.mu_optimizer = torch.optim.Adam(
-            [self.mu], lr=dominic.lagrange_lr, maximize=True, capturable=self.device.type == "cuda"
+            [self.mu], lr=self.dcfg.lagrange_lr, maximize=True, capturable=dev.type == "cuda"
         )
-        self.vbar = torch.zeros(m, n, device=self.device)  # moving averages vbar^{j,z}
-        self.vbar_seen = torch.zeros(n, dtype=torch.bool, device=self.device)
-        self.v_star = torch.zeros(m, device=self.device)  # expert values v*_j (set by finish_expert)
+        self.vbar = torch.zeros(*lead, m, n, device=dev)  # moving averages vbar^{j,z}
+        self.vbar_seen = torch.zeros(*lead, n, dtype=torch.bool, device=dev)
+        self.v_star = torch.zeros(*lead, m, device=dev)  # expert values v*_j (set by finish_expert)
         self.v_star_set = False
         self.reinit_done = False
-        self.psi = torch.zeros(n, feature_dim, device=self.device)  # feature expectations psi^z
-        self.alpha = torch.tensor(dominic.alpha, dtype=torch.float32, device=self.device)
-        self.group_weights = torch.tensor(dominic.group_weights, dtype=torch.float32, device=self.device)
+        self.psi = torch.zeros(*lead, n, feature_dim, device=dev)  # feature expectations psi^z
+        # The per-member settings (MEMBER_FIELDS): alpha [..., m], l0 [...].
+        self.alpha = torch.tensor([c.alpha for c in self.dcfgs], dtype=torch.float32, device=dev).reshape(*lead, m)
+        self.l0 = torch.tensor([c.l0 for c in self.dcfgs], dtype=torch.float32, device=dev).reshape(lead)
+        self.group_weights = torch.tensor(self.dcfg.group_weights, dtype=torch.float32, device=dev)
 
         self.storage = RolloutStorage(
             num_steps=num_steps,
@@ -148,20 +195,21 @@ class DominicPPO:
             num_actions=num_actions,
             num_groups=m,
             feature_dim=feature_dim,
-            device=self.device,
+            device=dev,
+            members=lead,
         )
-        self.initial_states = InitialStateBuffer(dominic.initial_state_buffer, num_obs, self.device)
-        self.generator = torch.Generator(device=self.device).manual_seed(seed + 1)
+        self.initial_states = InitialStateBuffer(self.dcfg.initial_state_buffer, num_obs, dev, members=lead)
+        self.generators = [torch.Generator(device=dev).manual_seed(s + 1) for s in seeds]  # one per member
         self.reset_skills()
         # Buffers the update's minibatch step reads and writes in place (so a recorded CUDA graph can replay it).
-        self._adv = torch.zeros(num_steps * num_envs, m + 1, device=self.device)
-        self._stream_weight = torch.ones(m + 1, device=self.device)
+        self._adv = torch.zeros(*lead, num_steps * num_envs, m + 1, device=dev)
+        self._stream_weight = torch.ones(m + 1, device=dev)
         self._stats = dict(
-            surrogate=torch.zeros((), device=self.device),
-            entropy=torch.zeros((), device=self.device),
-            value=torch.zeros(m + 1, device=self.device),
-            sf=torch.zeros((), device=self.device),
-            lagrange=torch.zeros((), device=self.device),
+            surrogate=torch.zeros(lead, device=dev),
+            entropy=torch.zeros(lead, device=dev),
+            value=torch.zeros(*lead, m + 1, device=dev),
+            sf=torch.zeros(lead, device=dev),
+            lagrange=torch.zeros(lead, device=dev),
         )
 
     @classmethod
@@ -193,7 +241,9 @@ class DominicPPO:
         )
 
     # -- construction --------------------------------------------------------------------------------------------
-    def _build_networks(self, weight_seed: int) -> DominicNetworks:
+    def _build_networks(self, weight_offset: int) -> DominicNetworks:
+        """Fresh networks, each member's initial weights from its seed + ``weight_offset``."""
+        weight_seeds = [s + weight_offset for s in self.seeds]
         return DominicNetworks(
             num_obs=self.num_obs,
             num_actions=self.num_actions,
@@ -204,7 +254,7 @@ class DominicPPO:
             keep_prob=self.dcfg.mask_keep_prob,
             init_log_std=self.ncfg.init_log_std,
             mask_seed=self.dcfg.mask_seed,
-            weight_seed=weight_seed,
+            weight_seed=weight_seeds if self.members else weight_seeds[0],
         ).to(self.device)
 
     def _build_optimizers(self) -> None:
@@ -219,7 +269,7 @@ class DominicPPO:
 
     def reinitialize_networks(self) -> None:
         """Fresh weights (same masks) and optimisers: phase 2 from scratch after a separate expert."""
-        self.nets = self._build_networks(weight_seed=self.seed + 1000)
+        self.nets = self._build_networks(weight_offset=1000)
         self._build_optimizers()
         self.reinit_done = True
 
@@ -227,28 +277,34 @@ class DominicPPO:
         """Assign every env a skill (env i -> i % n, or uniform draws) and mark its next observation initial."""
         envs = torch.arange(self.num_envs, device=self.device)
         if self.dcfg.skill_assignment == "fixed":
-            self.skills = envs % self.num_skills
+            self.skills = (envs % self.num_skills).repeat(*self.members, 1)
         else:
-            self.skills = torch.randint(self.num_skills, (self.num_envs,), generator=self.generator, device=self.device)
-        self.initial = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+            self.skills = self._draw_skills()
+        self.initial = torch.ones(*self.members, self.num_envs, dtype=torch.bool, device=self.device)
+
+    def _draw_skills(self) -> torch.Tensor:
+        """A uniform skill for every env [..., N], from each member's generator."""
+        n, shape, dev = self.num_skills, (self.num_envs,), self.device
+        return per_member(self.members, self.generators, lambda g: torch.randint(n, shape, generator=g, device=dev))
 
     # -- the interface the runner drives --------------------------------------------------------------------------
     def sigma_mu(self) -> torch.Tensor:
-        """sigma(mu) [m, n] as used by the policy step: forced to 1 outside the diversity phase."""
+        """sigma(mu) [..., m, n] as used by the policy step: forced to 1 outside the diversity phase."""
         if self.phase != "diversity":
             return torch.ones_like(self.mu)
         return bounded_multipliers(self.mu.detach())
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor) -> torch.Tensor:
-        """Sample actions [N, A] for raw observations obs [N, D] (updates the normaliser)."""
+        """Sample actions [..., N, A] for raw observations obs [..., N, D] (updates the normaliser)."""
         self.normalizer.update(obs)
         self.initial_states.add(obs, self.skills, self.initial)
         x = self.normalizer(obs)
         dist = self.nets.policy.distribution(x, self.skills)
         # a = mean + std * eps: torch.normal(mean, std) checks std >= 0 on the host (a sync per call on CUDA). eps from
-        # the learner's own generator, so learners in one process (a population) draw what each would draw alone.
-        eps = torch.randn(dist.loc.shape, generator=self.generator, device=self.device)
+        # each member's own generator, so a member draws what its single run would draw.
+        shape, dev = dist.loc.shape[self.lead :], self.device
+        eps = per_member(self.members, self.generators, lambda g: torch.randn(shape, generator=g, device=dev))
         actions = dist.loc + dist.scale * eps
         self._step = dict(
             obs=x,
@@ -273,51 +329,60 @@ class DominicPPO:
 
     @torch.no_grad()
     def process_env_step(self, rewards: torch.Tensor, dones: torch.Tensor, info: dict) -> None:
-        """Store the transition started by the last ``act``: rewards [N, m], dones [N], info["features"] [N, d]."""
+        """Store the transition started by the last ``act``: rewards [..., N, m], dones [..., N], info["features"]
+        [..., N, d]."""
         self.storage.add(**self._step, rewards=rewards, features=info["features"], dones=dones)
         # The observation after a done is the next episode's first: an initial state s_0, possibly of a new skill.
         self.initial = dones.clone()
         if self.dcfg.skill_assignment == "resample":
-            draw = torch.randint(self.num_skills, (self.num_envs,), generator=self.generator, device=self.device)
-            self.skills = torch.where(dones, draw, self.skills)
+            self.skills = torch.where(dones, self._draw_skills(), self.skills)
 
     def intrinsic_reward(self, features: torch.Tensor, skills: torch.Tensor) -> torch.Tensor:
-        """r_i [B] of features phi(s') [B, d] under the current psi^z (repulsive or VdW, ``dominic.intrinsic``)."""
+        """r_i [..., B] of features phi(s') [..., B, d] under the current psi^z (repulsive or VdW,
+        ``dominic.intrinsic``; each member with its own l0)."""
         if self.dcfg.intrinsic == "vdw":
-            return vdw_reward(features, self.psi, skills, self.dcfg.l0)
+            return vdw_reward(features, self.psi, skills, self.l0)
         return repulsive_reward(features, self.psi, skills)
 
     @torch.no_grad()
     def compute_returns(self, last_obs: torch.Tensor) -> None:
-        """Intrinsic rewards, GAE of the four streams and SF targets for the stored rollout; last_obs [N, D] raw."""
+        """Intrinsic rewards, GAE of the four streams and SF targets for the stored rollout; last_obs [..., N, D]
+        raw."""
         s = self.storage
-        t, n = self.num_steps, self.num_envs
+        t, d = self.num_steps, s.time_dim
         x_last = self.normalizer(last_obs)
         last_values = self.nets.values(x_last, self.skills)
         if self.phase == "expert" or self.num_skills < 2:
             s.intrinsic.zero_()
         else:
-            s.intrinsic.copy_(self.intrinsic_reward(s.flat("features"), s.flat("skills")).reshape(t, n))
-        rewards = torch.cat([s.rewards, s.intrinsic[..., None]], dim=-1)  # [T, N, m + 1]
+            s.intrinsic.copy_(self.intrinsic_reward(s.flat("features"), s.flat("skills")).reshape(s.intrinsic.shape))
+        rewards = torch.cat([s.rewards, s.intrinsic[..., None]], dim=-1)  # [..., T, N, m + 1]
+        # GAE runs along time: T first, the member axis (if any) becomes one of the batch dims.
         adv, ret = compute_gae(
-            rewards, s.values, s.dones, last_values, gamma=self.pcfg.gamma, gae_lambda=self.pcfg.gae_lambda
+            rewards.movedim(d, 0),
+            s.values.movedim(d, 0),
+            s.dones.movedim(d, 0),
+            last_values,
+            gamma=self.pcfg.gamma,
+            gae_lambda=self.pcfg.gae_lambda,
         )
-        s.advantages.copy_(adv)
-        s.returns.copy_(ret)
+        s.advantages.copy_(adv.movedim(0, d))
+        s.returns.copy_(ret.movedim(0, d))
         # SF bootstrap psi^z(s_{t+1}) with the skill of transition t (done cuts it where the skill may change).
-        s.next_obs[:-1].copy_(s.obs[1:])
-        s.next_obs[-1].copy_(x_last)
+        s.next_obs.narrow(d, 0, t - 1).copy_(s.obs.narrow(d, 1, t - 1))
+        s.at("next_obs", t - 1).copy_(x_last)
         if self.phase != "expert":
             psi_next = self.nets.successor_features(s.flat("next_obs"), s.flat("skills"))
-            s.sf_targets.copy_(psi_next.reshape(t, n, -1))
+            s.sf_targets.copy_(psi_next.reshape(s.sf_targets.shape))
 
     def update(self) -> dict[str, torch.Tensor]:
         """PPO epochs over the rollout, SF TD steps, moving averages, multipliers (per Algorithm 1); then psi^z.
 
         On CUDA (``ppo.cuda_graph``) the minibatch step is recorded once per phase as a CUDA graph and replayed for the
-        other minibatches: the same kernels on the same buffers, without Python's and the launches' overhead.
+        other minibatches: the same kernels on the same buffers, without Python's and the launches' overhead. A
+        population's members step together: one minibatch step updates every member on its own minibatch.
 
-        Returns device scalars / vectors for logging (read them once per iteration)."""
+        Returns device scalars / vectors for logging (with the member axis [P, ...]; read them once per iteration)."""
         p = self.pcfg
         m = self.num_groups
         s = self.storage
@@ -329,7 +394,7 @@ class DominicPPO:
         use_graph = p.cuda_graph and self.device.type == "cuda"
         num_updates = 0
         for _ in range(p.num_epochs):
-            for idx in s.minibatch_indices(p.num_minibatches, self.generator):
+            for idx in s.minibatch_indices(p.num_minibatches, self.generators):
                 if use_graph:
                     self._graphed_minibatch_step(idx)
                 else:
@@ -345,42 +410,44 @@ class DominicPPO:
 
     def _minibatch_step(self, idx: torch.Tensor) -> None:
         """One minibatch of Algorithm 1: the PPO step (policy + critics), the SF TD step, the moving averages and the
-        multiplier step; the losses are added to ``self._stats``. Reads the storage and ``self._adv`` at ``idx``."""
-        p, d, m, s = self.pcfg, self.dcfg, self.num_groups, self.storage
-        x, z = s.flat("obs")[idx], s.flat("skills")[idx]
-        adv = self._adv[idx]
-        sigma = self.sigma_mu()[:, z].T  # [B, m]: sigma(mu^{j, z(b)})
+        multiplier step; the losses are added to ``self._stats``. Reads the storage and ``self._adv`` at ``idx``
+        [..., B] (each member its own samples). Members' losses are summed, so each member's parameters get the
+        gradient of its own loss; the gradient norms are clipped per member."""
+        p, d, m, s, lead = self.pcfg, self.dcfg, self.num_groups, self.storage, self.lead
+        x, z = s.gather("obs", idx), s.gather("skills", idx)
+        adv = gather_rows(self._adv, idx)
+        sigma = gather_rows(self.sigma_mu().transpose(-1, -2), z)  # [..., B, m]: sigma(mu^{j, z(b)})
         agg = aggregate_advantage(
-            adv[:, m], adv[:, :m], sigma, group_weights=self.group_weights, intrinsic_weight=d.intrinsic_weight
+            adv[..., m], adv[..., :m], sigma, group_weights=self.group_weights, intrinsic_weight=d.intrinsic_weight
         )
         dist = self.nets.policy.distribution(x, z)
-        log_prob = dist.log_prob(s.flat("actions")[idx]).sum(dim=-1)
-        entropy = dist.entropy().sum(dim=-1).mean()
-        surrogate = clipped_surrogate_loss(log_prob, s.flat("log_probs")[idx], agg, p.clip_coef)
-        returns = s.flat("returns")[idx]
+        log_prob = dist.log_prob(s.gather("actions", idx)).sum(dim=-1)
+        entropy = dist.entropy().sum(dim=-1).mean(dim=-1)
+        surrogate = clipped_surrogate_loss(log_prob, s.gather("log_probs", idx), agg, p.clip_coef)
+        returns = s.gather("returns", idx)
         values = self.nets.values(x, z)
         value_losses = clipped_value_loss(
-            values, s.flat("values")[idx], returns, p.clip_coef if p.use_clipped_value_loss else None
+            values, s.gather("values", idx), returns, p.clip_coef if p.use_clipped_value_loss else None
         )
-        loss = surrogate + p.value_coef * (value_losses * self._stream_weight).sum() - p.entropy_coef * entropy
+        loss = surrogate + p.value_coef * (value_losses * self._stream_weight).sum(dim=-1) - p.entropy_coef * entropy
         self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(self.nets.policy.parameters(), p.max_grad_norm)
-        torch.nn.utils.clip_grad_norm_(self.nets.critics.parameters(), p.max_grad_norm)
+        loss.sum().backward()
+        clip_grad_norm_(self.nets.policy.parameters(), p.max_grad_norm, lead)
+        clip_grad_norm_(self.nets.critics.parameters(), p.max_grad_norm, lead)
         self.optimizer.step()
 
         if self.phase != "expert":  # SFs train in the warm start and the diversity phase
             psi_s = self.nets.successor_features(x, z)
             sf_loss = sf_td_loss(
-                psi_s, s.flat("features")[idx], s.flat("sf_targets")[idx], s.flat("dones")[idx], gamma=d.gamma_sf
+                psi_s, s.gather("features", idx), s.gather("sf_targets", idx), s.gather("dones", idx), gamma=d.gamma_sf
             )
             self.sf_optimizer.zero_grad(set_to_none=True)
-            sf_loss.backward()
-            torch.nn.utils.clip_grad_norm_(self.nets.sf.parameters(), p.max_grad_norm)
+            sf_loss.sum().backward()
+            clip_grad_norm_(self.nets.sf.parameters(), p.max_grad_norm, lead)
             self.sf_optimizer.step()
             self._stats["sf"].add_(sf_loss.detach())
 
-        self._update_value_averages(returns[:, :m], z)
+        self._update_value_averages(returns[..., :m], z)
         if self.phase == "diversity":
             self._stats["lagrange"].add_(self._update_multipliers())
         self._stats["surrogate"].add_(surrogate.detach())
@@ -440,20 +507,21 @@ class DominicPPO:
     # -- DOMiNiC state -----------------------------------------------------------------------------------------
     @torch.no_grad()
     def _update_value_averages(self, returns_ext: torch.Tensor, skills: torch.Tensor) -> None:
-        """vbar^{j,z} <- a vbar^{j,z} + (1 - a) v^{j,z}, v^{j,z} the mean value target of skill z's samples [B, m]."""
-        v, count = skill_mean(returns_ext, skills, self.num_skills)  # [n, m], [n]
-        v = v.T
+        """vbar^{j,z} <- a vbar^{j,z} + (1 - a) v^{j,z}, v^{j,z} the mean value target of skill z's samples
+        [..., B, m]."""
+        v, count = skill_mean(returns_ext, skills, self.num_skills)  # [..., n, m], [..., n]
+        v = v.transpose(-1, -2)
         has = count > 0
         a = self.dcfg.value_avg_decay
-        blended = torch.where(self.vbar_seen, a * self.vbar + (1.0 - a) * v, v)
-        self.vbar.copy_(torch.where(has, blended, self.vbar))
+        blended = torch.where(self.vbar_seen.unsqueeze(-2), a * self.vbar + (1.0 - a) * v, v)
+        self.vbar.copy_(torch.where(has.unsqueeze(-2), blended, self.vbar))
         self.vbar_seen |= has
 
     def _update_multipliers(self) -> torch.Tensor:
-        """One Adam step ascending L_mu = sum mu (alpha v* - vbar), then clamp mu to [-c, c]."""
+        """One Adam step ascending L_mu = sum mu (alpha v* - vbar) (per member), then clamp mu to [-c, c]."""
         loss = lagrange_loss(self.mu, self.vbar, self.v_star, self.alpha)
         self.mu_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        loss.sum().backward()
         self.mu_optimizer.step()
         with torch.no_grad():
             self.mu.clamp_(-self.dcfg.mu_clamp, self.dcfg.mu_clamp)
@@ -465,71 +533,96 @@ class DominicPPO:
         buf = self.initial_states
         psi_s0 = self.nets.successor_features(self.normalizer(buf.obs), buf.skills)
         mean, count = skill_mean(psi_s0, buf.skills, self.num_skills, weights=buf.valid)
-        self.psi.copy_(torch.where((count > 0)[:, None], mean, self.psi))
+        self.psi.copy_(torch.where((count > 0).unsqueeze(-1), mean, self.psi))
 
     @torch.no_grad()
     def finish_expert(self) -> None:
-        """End of the expert phase: v*_j = mean over skills of the moving averages vbar^{j,z}."""
-        self.v_star.copy_(self.vbar.mean(dim=1))
+        """End of the expert phase: v*_j = mean over skills of the moving averages vbar^{j,z} (every member)."""
+        self.v_star.copy_(self.vbar.mean(dim=-1))
         self.v_star_set = True
 
     @torch.no_grad()
     def statistics(self) -> dict[str, torch.Tensor]:
-        """Device tensors for logging: sigma(mu) mean per group [m], vbar mean per group [m], diversity, mean r_i.
-        (Constraint satisfaction vbar / (alpha v*) is the runner's: it needs the host to leave out alpha v* <= 0.)"""
-        div = diversity(self.psi) if self.num_skills >= 2 else torch.zeros((), device=self.device)
+        """Device tensors for logging: sigma(mu) mean per group [..., m], vbar mean per group [..., m], diversity
+        [...], mean r_i [...]. (Constraint satisfaction vbar / (alpha v*) is the runner's: it needs the host to leave
+        out alpha v* <= 0.)"""
+        div = diversity(self.psi) if self.num_skills >= 2 else torch.zeros(self.members, device=self.device)
         return dict(
-            sigma_mu=self.sigma_mu().mean(dim=1),
-            vbar=self.vbar.mean(dim=1),
+            sigma_mu=self.sigma_mu().mean(dim=-1),
+            vbar=self.vbar.mean(dim=-1),
             diversity=div,
-            intrinsic_reward=self.storage.intrinsic.mean(),
-            action_std=self.nets.policy.log_std.exp().mean(),
+            intrinsic_reward=self.storage.intrinsic.flatten(self.lead).mean(dim=-1),
+            action_std=self.nets.policy.log_std.exp().mean(dim=-1),
         )
 
+    def network_shapes(self) -> dict[str, tuple[int, ...]]:
+        """Each network entry's shape as a single run's checkpoint holds it (without the member axis)."""
+        return {key: tuple(v.shape[self.lead :]) for key, v in self.nets.state_dict().items()}
+
     # -- checkpoints ------------------------------------------------------------------------------------------------
-    def state_dict(self, *, initial_states: bool = True) -> dict:
+    def state_dict(self, *, member: int | None = None, initial_states: bool = True) -> dict:
         """Everything the learner keeps; without ``initial_states`` the ring buffer of s_0 (the largest entry, which
-        refills within a few iterations) is left out."""
+        refills within a few iterations) is left out. With ``member`` (a population): member k's state, in exactly
+        the form of a single run's (its slice of every tensor; the phase and the flags are the population's)."""
+
+        def own(x: torch.Tensor) -> torch.Tensor:
+            return (x if member is None else x[member]).detach().clone()
+
         state = dict(
-            nets=self.nets.state_dict(),
-            normalizer=self.normalizer.state_dict(),
-            optimizer=self.optimizer.state_dict(),
-            sf_optimizer=self.sf_optimizer.state_dict(),
-            mu=self.mu.detach().clone(),
-            mu_optimizer=self.mu_optimizer.state_dict(),
-            vbar=self.vbar.clone(),
-            vbar_seen=self.vbar_seen.clone(),
-            v_star=self.v_star.clone(),
+            nets={k: own(v) for k, v in self.nets.state_dict().items()},
+            normalizer={k: own(v) for k, v in self.normalizer.state_dict().items()},
+            optimizer=optimizer_state(self.optimizer, member),
+            sf_optimizer=optimizer_state(self.sf_optimizer, member),
+            mu=own(self.mu),
+            mu_optimizer=optimizer_state(self.mu_optimizer, member),
+            vbar=own(self.vbar),
+            vbar_seen=own(self.vbar_seen),
+            v_star=own(self.v_star),
             v_star_set=self.v_star_set,
             reinit_done=self.reinit_done,
-            psi=self.psi.clone(),
-            generator=self.generator.get_state(),
+            psi=own(self.psi),
+            generator=self.generators[member or 0].get_state(),
             phase=self.phase,
         )
         if initial_states:
-            state["initial_states"] = self.initial_states.state_dict()
+            state["initial_states"] = self.initial_states.state_dict(member)
         return state
 
-    def load_state_dict(self, state: dict, *, optimizers: bool = True) -> None:
+    def load_state_dict(self, state: dict, *, member: int | None = None, optimizers: bool = True) -> None:
         """Restore a ``state_dict``; ``optimizers=False`` takes the networks and DOMiNiC state but fresh optimisers.
-        Without an ``initial_states`` entry the buffer starts empty (psi^z is kept until it refills)."""
-        self.nets.load_state_dict(state["nets"])
-        self.normalizer.load_state_dict(state["normalizer"])
-        if optimizers:
-            self.optimizer.load_state_dict(state["optimizer"])
-            self.sf_optimizer.load_state_dict(state["sf_optimizer"])
-            self.mu_optimizer.load_state_dict(state["mu_optimizer"])
-        self._drop_update_graph()
+        Without an ``initial_states`` entry the buffer starts empty (psi^z is kept until it refills). With ``member``
+        (a population): a single run's state (``state_dict(member=k)``) into member k's slice; the phase and the
+        flags (v* set, networks reinitialised) become the population's, so every member is loaded from the same
+        point of one schedule. ValueError (one line) for networks of another structure; nothing is changed then."""
+        own_nets = self.nets.state_dict()
+        if set(own_nets) != set(state["nets"]):
+            raise ValueError(f"learner state: network entries {sorted(set(own_nets) ^ set(state['nets']))[:3]} differ")
+        for key, shape in self.network_shapes().items():
+            if (saved := tuple(state["nets"][key].shape)) != shape:
+                raise ValueError(f"learner state: network {key} has shape {saved}, this learner {shape}")
+
+        def into(x: torch.Tensor, value: torch.Tensor) -> None:
+            (x if member is None else x[member]).copy_(value)
+
         with torch.no_grad():
-            self.mu.copy_(state["mu"])
-        self.vbar.copy_(state["vbar"])
-        self.vbar_seen.copy_(state["vbar_seen"])
-        self.v_star.copy_(state["v_star"])
+            for key, v in own_nets.items():
+                into(v, state["nets"][key])
+            for key, v in self.normalizer.state_dict().items():
+                into(v, state["normalizer"][key])
+            into(self.mu, state["mu"])
+        if optimizers:
+            load_optimizer_state(self.optimizer, state["optimizer"], member)
+            load_optimizer_state(self.sf_optimizer, state["sf_optimizer"], member)
+            load_optimizer_state(self.mu_optimizer, state["mu_optimizer"], member)
+        self._drop_update_graph()
+        into(self.vbar, state["vbar"])
+        into(self.vbar_seen, state["vbar_seen"])
+        into(self.v_star, state["v_star"])
         self.v_star_set = bool(state["v_star_set"])
         self.reinit_done = bool(state["reinit_done"])
-        self.psi.copy_(state["psi"])
+        into(self.psi, state["psi"])
         if "initial_states" in state:
-            self.initial_states.load_state_dict(state["initial_states"])
+            self.initial_states.load_state_dict(state["initial_states"], member)
         if optimizers:
-            self.generator.set_state(state["generator"])
+            self.generators[member or 0].set_state(state["generator"])
         self.phase = state["phase"]

@@ -1,0 +1,104 @@
+"""The member axis: one learner for P independent DOMiNiC runs (a population), stacked along a leading axis.
+
+Every tensor of the learner has an optional leading member axis, written ``...`` in the shapes of the docstrings:
+empty for one run (``[n, d]``, today's shapes and checkpoints), ``[P]`` for a population of P members (``[P, n, d]``).
+The code is the same for both: reductions name their dimension from the end (``dim=-2``), per-sample lookups go
+through ``gather_rows``. What must stay per member where one tensor holds them all is here: random draws from each
+member's own generator, gradient-norm clipping by each member's own norm, and a member's slice of an optimiser's
+state in a single run's form (so that a member's checkpoint is a single run's checkpoint).
+
+Nothing couples two members: their parameters are disjoint slices, their losses are summed (so each gets the gradient
+of its own loss) and Adam is elementwise (one optimiser over the stacked parameters is P optimisers, stepping in
+lockstep).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+
+import torch
+
+__all__ = ["clip_grad_norm_", "gather_rows", "load_optimizer_state", "optimizer_state", "per_member"]
+
+
+def per_member(
+    members: tuple[int, ...], generators: Sequence[torch.Generator], draw: Callable[[torch.Generator], torch.Tensor]
+) -> torch.Tensor:
+    """``draw(generator)`` for each member's generator: [...] for one run (``members == ()``, one generator), stacked
+    [P, ...] for a population (P generators, member k's values exactly what its single run draws)."""
+    if not members:
+        return draw(generators[0])
+    return torch.stack([draw(g) for g in generators])
+
+
+def gather_rows(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """Each member's rows of its own table: table [..., n, *rest], index [..., B] (int64, in [0, n)) ->
+    [..., B, *rest] with out[k, b] = table[k, index[k, b]] (for one run, ``table[index]``)."""
+    if index.ndim == 1:
+        return table[index]
+    member = torch.arange(index.shape[0], device=index.device)[:, None]
+    return table[member, index]
+
+
+def clip_grad_norm_(params: Iterable[torch.Tensor], max_norm: float, lead: int) -> None:
+    """``torch.nn.utils.clip_grad_norm_`` for each member on its own: with ||g_k|| the norm of member k's gradients
+    (over every parameter's slice k), g_k <- g_k min(1, max_norm / (||g_k|| + 1e-6)). ``lead`` is the number of
+    member axes (0 for one run: the plain clip). No host sync."""
+    grads = [p.grad for p in params if p.grad is not None]
+    if not grads:
+        return
+    # [..., params]: each member's norms in one contiguous row, reduced as torch reduces a single run's
+    norms = torch.stack([torch.linalg.vector_norm(g, dim=tuple(range(lead, g.ndim))) for g in grads], dim=-1)
+    coef = (max_norm / (torch.linalg.vector_norm(norms, dim=-1) + 1e-6)).clamp(max=1.0)  # [...]
+    for g in grads:
+        g.mul_(coef.reshape(coef.shape + (1,) * (g.ndim - lead)))
+
+
+def _param_list(opt: torch.optim.Optimizer) -> list[torch.Tensor]:
+    """The optimiser's parameters in its state_dict's numbering."""
+    return [p for group in opt.param_groups for p in group["params"]]
+
+
+def optimizer_state(opt: torch.optim.Optimizer, member: int | None) -> dict:
+    """``opt.state_dict()``, or for ``member`` k a copy of its slice in the form a single run's optimiser has: every
+    parameter-shaped state tensor (Adam's moments) indexed at k, scalar ones (Adam's step, shared by the members)
+    whole."""
+    state = opt.state_dict()
+    if member is None:
+        return state
+    per_param = {
+        i: {key: (v[member] if v.ndim > 0 else v).clone() if torch.is_tensor(v) else v for key, v in entry.items()}
+        for i, entry in state["state"].items()
+    }
+    return {"state": per_param, "param_groups": state["param_groups"]}
+
+
+def load_optimizer_state(opt: torch.optim.Optimizer, saved: dict, member: int | None) -> None:
+    """Restore ``optimizer_state(opt, member)``: for ``member`` k, its slice of every parameter-shaped state tensor
+    (the other members' slices are kept; a state never created yet starts at zero) and the scalar entries, which
+    the members share (they step in lockstep: ValueError, one line, when the saved step count differs from the
+    other members'). The hyper-parameters stay this optimiser's."""
+    if member is None:
+        opt.load_state_dict(saved)
+        return
+    current = opt.state_dict()
+    merged = dict(current["state"])
+    for i, p in enumerate(_param_list(opt)):
+        entry = saved["state"].get(i)
+        if entry is None:
+            continue
+        mine, new = current["state"].get(i, {}), {}
+        for key, v in entry.items():
+            if torch.is_tensor(v) and v.ndim > 0:
+                full = mine[key].clone() if key in mine else torch.zeros(p.shape, dtype=v.dtype, device=p.device)
+                full[member].copy_(v)
+                new[key] = full
+            else:
+                if key in mine and torch.is_tensor(v) and float(mine[key]) != float(v):
+                    raise ValueError(
+                        f"population: member {member}'s optimiser state has {key} {float(v):g}, the others "
+                        f"{float(mine[key]):g} (members must start from one checkpoint and step together)"
+                    )
+                new[key] = v.clone() if torch.is_tensor(v) else v  # not the saved learner's live counter
+        merged[i] = new
+    opt.load_state_dict({"state": merged, "param_groups": current["param_groups"]})
