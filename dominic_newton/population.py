@@ -1,16 +1,19 @@
-"""A population of P independent DOMiNiC runs in one process, on one shared simulation.
+"""A population of P independent DOMiNiC runs in one process: one shared simulation, one stacked learner.
 
 The members share one Newton model of ``P x N`` worlds: member k owns the contiguous worlds ``[k N, (k + 1) N)``, and
 ``LocalNavEnvCfg.member_worlds = N`` gives world ``w`` the random stream of world ``w % N`` (resets, noise, pushes,
-domain randomisation, tile column). Each member is a ``Runner`` over its slice of the env with its own learner
-(networks, optimisers, mu, vbar, psi, alpha, l0, normaliser, generator) and run directory. Nothing couples two
-members: the learners keep no shared state (action noise, minibatches and skill draws come from each learner's own
-generator), and nearest skills are taken within a member's psi. So member k repeats exactly, on the CPU, the single
-run of its configuration on ``N`` worlds (``tests/test_population.py``).
+domain randomisation, tile column). They share one learner too: ``DominicPPO`` built with one config and seed per
+member, every network, optimiser state, multiplier, moving average, psi, alpha, l0, normaliser and generator stacked
+along a leading member axis, so that a rollout step is one forward pass and an update step one backward pass for all
+members (on the GPU the update is launch-bound: P runs cost about one run's launches). Nothing couples two members:
+each acts, samples its minibatches and normalises its advantages on its own worlds' data, its gradients and their
+clipped norms are its own, and nearest skills are taken within its own psi. So member k repeats, on the CPU and bit
+for bit, the single run of its configuration on ``N`` worlds (``tests/test_population.py``).
 
-The members are a Python list of learners, each running its own update after the shared rollout; stacking their
-networks along a population axis (one batched update for all) is the next step for the GPU, where the update is
-launch-bound.
+Each member keeps a run directory of a single run: ``config.yaml``, ``metrics.jsonl`` and ``checkpoints/compact.pt``
+(with ``expert.pt`` if the expert phase ends inside the population), written by a ``Runner`` that drives the member's
+``MemberView`` of the stacked learner. Member 0's ``checkpoints/population.pt`` holds what an exact resume needs on top
+(``Population.save``): the shared simulation, the rollout in flight and every member's full learner state.
 """
 
 from __future__ import annotations
@@ -20,21 +23,27 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from .algo.ppo import DominicPPO, check_member_cfgs
+from .checkpoint import CHECKPOINT_VERSION, atomic_save, get_rng_state, set_rng_state
 from .config import resolve_device
 from .runner import EpisodeStats, Runner, guard_step
 from .train_cfg import TrainCfg
 
-__all__ = ["EnvSlice", "Population", "population_env_cfg"]
+__all__ = ["EnvSlice", "MemberView", "Population", "population_env_cfg"]
+
+POPULATION_CHECKPOINT = "population.pt"
+"""Member 0's checkpoints/ file of the population's shared state (``Population.save``)."""
 
 
 class EnvSlice:
-    """Member ``index``'s view of the shared env: its ``num_envs`` worlds, what ``Runner`` and ``DominicPPO`` read
-    (sizes, reward names, the member's own env config, its curriculum rows as a view of the shared ones)."""
+    """Member ``index``'s view of the shared env: its ``num_envs`` worlds, what ``Runner`` reads (sizes, reward
+    names, the member's own env config, its curriculum rows as a view of the shared ones)."""
 
     def __init__(self, env: Any, index: int, cfg: TrainCfg):
         n = cfg.env.num_envs
@@ -48,43 +57,105 @@ class EnvSlice:
         self.terrain_row = env.terrain_row[self.worlds]
 
 
+class MemberView:
+    """Member ``member`` of a stacked learner as ``Runner`` sees a ``DominicPPO``: its slice of psi, vbar, v*, mu and
+    sigma(mu), and its checkpoint entries in a single run's form (``state_dict`` / ``load_state_dict``). The phase,
+    ``finish_expert`` and ``reinitialize_networks`` are the population's: the members share one schedule, so these
+    act on every member."""
+
+    def __init__(self, alg: DominicPPO, member: int):
+        self.alg, self.member = alg, member
+        self.num_obs, self.num_skills, self.feature_dim = alg.num_obs, alg.num_skills, alg.feature_dim
+        self.num_groups = alg.num_groups
+
+    psi = property(lambda self: self.alg.psi[self.member])
+    vbar = property(lambda self: self.alg.vbar[self.member])
+    v_star = property(lambda self: self.alg.v_star[self.member])
+    mu = property(lambda self: self.alg.mu.detach()[self.member])
+    v_star_set = property(lambda self: self.alg.v_star_set)
+    reinit_done = property(lambda self: self.alg.reinit_done)
+
+    @property
+    def phase(self):
+        return self.alg.phase
+
+    @phase.setter
+    def phase(self, phase) -> None:
+        self.alg.phase = phase
+
+    def sigma_mu(self) -> torch.Tensor:
+        return self.alg.sigma_mu()[self.member]
+
+    def network_shapes(self) -> dict[str, tuple[int, ...]]:
+        return self.alg.network_shapes()
+
+    def state_dict(self, *, initial_states: bool = True) -> dict:
+        return self.alg.state_dict(member=self.member, initial_states=initial_states)
+
+    def load_state_dict(self, state: dict, *, optimizers: bool = True) -> None:
+        self.alg.load_state_dict(state, member=self.member, optimizers=optimizers)
+
+    def finish_expert(self) -> None:
+        self.alg.finish_expert()
+
+    def reinitialize_networks(self) -> None:
+        self.alg.reinitialize_networks()
+
+
 def population_env_cfg(cfgs: list[TrainCfg]):
     """The shared env's configuration: the members' common env with ``P x N`` worlds, ``N`` per member.
 
-    ValueError (one line) unless every member has the same env, schedule and device (they run in lockstep)."""
+    ValueError (one line) unless every member has the same env, schedule, device, PPO and network settings and
+    DOMiNiC settings that differ only where the stacked learner allows (``algo.ppo.MEMBER_FIELDS``): they run in
+    lockstep in one learner."""
     first = cfgs[0]
     for k, cfg in enumerate(cfgs[1:], start=1):
-        for what in ("env", "schedule", "device"):
+        for what in ("env", "schedule", "device", "ppo", "network"):
             if getattr(cfg, what) != getattr(first, what):
                 raise ValueError(f"population: member {k} has another --{what} than member 0 (members share them)")
+    check_member_cfgs([c.dominic for c in cfgs])
     return dataclasses.replace(first.env, num_envs=len(cfgs) * first.env.num_envs, member_worlds=first.env.num_envs)
 
 
-def _slice_info(info: dict, worlds: slice) -> dict:
-    """The entries of ``env.step``'s info for a slice of worlds (per-world tensors sliced, dicts of them too)."""
+def _split_info(info: dict, members: int) -> dict:
+    """``env.step``'s info with the member axis: per-world tensors [P N, ...] viewed as [P, N, ...] (dicts of them
+    too)."""
     out = {}
     for key, value in info.items():
         if isinstance(value, dict):
-            out[key] = _slice_info(value, worlds)
+            out[key] = _split_info(value, members)
         elif isinstance(value, torch.Tensor) and value.ndim >= 1:
-            out[key] = value[worlds]
+            out[key] = value.view(members, -1, *value.shape[1:])
         else:
             out[key] = value
     return out
 
 
+OnPopulationIteration = Callable[["Population", int], None]
+
+
 class Population:
-    """P DOMiNiC runs on one shared env (see the module docstring).
+    """P DOMiNiC runs on one shared env and one stacked learner (see the module docstring).
 
     Args:
         cfgs: one resolved ``TrainCfg`` per member, each with its own ``run_dir``; the same env (``env.num_envs``
-            is the member's N), schedule and device.
+            is the member's N), schedule, device, PPO and network settings (``population_env_cfg``).
         env: an already built shared env of ``population_env_cfg(cfgs)``; built if None.
         device: overrides the members' device.
-        log: print one progress line per ``log_interval`` iterations of member 0.
+        log: print one progress line per ``log_interval`` iterations.
+        on_iteration: optional ``on_iteration(population, iteration)`` after each iteration (its records written,
+            its checkpoints saved); ``iteration`` is the index of the iteration just finished.
     """
 
-    def __init__(self, cfgs: list[TrainCfg], *, env: Any = None, device: str | None = None, log: bool = True):
+    def __init__(
+        self,
+        cfgs: list[TrainCfg],
+        *,
+        env: Any = None,
+        device: str | None = None,
+        log: bool = True,
+        on_iteration: OnPopulationIteration | None = None,
+    ):
         if not cfgs:
             raise ValueError("population: no members")
         env_cfg = population_env_cfg(cfgs)
@@ -94,15 +165,37 @@ class Population:
 
             env = LocalNavEnv(env_cfg, device=device)
         self.env = env
+        first = cfgs[0]
+        self.alg = DominicPPO(
+            num_obs=env.num_obs,
+            num_actions=env.num_actions,
+            num_groups=env.num_reward_groups,
+            feature_dim=env.feature_dim,
+            num_envs=first.env.num_envs,
+            num_steps=first.schedule.num_steps_per_env,
+            dominic=[c.dominic for c in cfgs],
+            ppo=first.ppo,
+            network=first.network,
+            device=device,
+            seed=[c.seed for c in cfgs],
+        )
         self.members = [
-            Runner(cfg, env=EnvSlice(env, k, cfg), device=device, display=False) for k, cfg in enumerate(cfgs)
+            Runner(cfg, env=EnvSlice(env, k, cfg), alg=MemberView(self.alg, k), device=device, display=False)
+            for k, cfg in enumerate(cfgs)
         ]
+        self.checkpoint_path = self.members[0].checkpoint_dir / POPULATION_CHECKPOINT
         self.log = log
-        self.env_steps_per_s: float | None = None  # of the whole population, last iteration
+        self.on_iteration = on_iteration
+        self.env_steps_per_s: float | None = None  # of the whole population, last iteration (rollout and update)
+        self._ep_return: torch.Tensor | None = None  # running return of each world's episode [P, N, m]
+        self._resume_state: tuple[dict, dict] | None = None  # (env state, rollout state) to continue from
 
     @property
     def iteration(self) -> int:
         return self.members[0].iteration
+
+    def _names(self) -> list[str]:
+        return [m.run_dir.name for m in self.members]
 
     def load_expert(self, path: str | os.PathLike) -> None:
         """Every member starts from the same expert (its networks, normaliser and v*; ``Runner.load_expert``)."""
@@ -110,68 +203,136 @@ class Population:
             member.load_expert(path)
 
     def load(self) -> None:
-        """Resume every member from ``<run_dir>/checkpoints/compact.pt`` (a fresh simulation on the saved curriculum
-        rows, as ``Runner.load`` from a compact checkpoint) and drop its metrics records past the checkpoint.
-        ValueError (one line) when the members stand at different iterations."""
+        """Resume every member from its ``checkpoints/compact.pt`` and drop its metrics records past the checkpoint.
+        Where member 0's ``population.pt`` holds these members at that iteration, the simulation, the rollout in
+        flight and the full learners come from it (the uninterrupted run's iterations repeat exactly on the CPU);
+        otherwise the simulation starts afresh on the saved curriculum rows (as ``Runner.load`` from a compact
+        checkpoint). ValueError (one line) when the members stand at different iterations."""
         for member in self.members:
             member.load(member.checkpoint_dir / "compact.pt")
             _truncate_metrics(member.metrics_path, member.iteration)
         its = {m.iteration for m in self.members}
         if len(its) > 1:
             raise ValueError(f"population: members' checkpoints stand at different iterations {sorted(its)}")
+        full = self._read_full_checkpoint()
+        if full is not None:
+            for k, state in enumerate(full["learners"]):
+                self.alg.load_state_dict(state, member=k)
+            set_rng_state(full["rng"])
+            self._resume_state = (full["env"], full["rollout"])
 
-    def learn(self) -> None:
-        """Run the remaining iterations of every member in lockstep: one shared rollout (each member acts on its own
-        worlds), then each member's returns, update, metrics.jsonl record and checkpoints, as ``Runner.learn``."""
-        env, members = self.env, self.members
-        first = members[0]
-        steps = first.cfg.schedule.num_steps_per_env
-        obs = env.reset()
-        ep_returns = []
-        for m in members:
-            m.alg.reset_skills()
-            ep_returns.append(torch.zeros(m.env.num_envs, m.alg.num_groups, device=m.device))
+    def _read_full_checkpoint(self) -> dict | None:
+        """``population.pt`` when it belongs to these members at their iteration, else None (with a note why)."""
+        path = self.checkpoint_path
+        if not path.is_file():
+            return None
+        try:
+            ckpt = torch.load(path, map_location=self.alg.device, weights_only=True)
+            found = (ckpt["version"], ckpt["members"], ckpt["iteration"])
+        except Exception as e:  # unreadable or foreign: the compact checkpoints still resume
+            found = f"unreadable ({type(e).__name__})"
+        if found == (CHECKPOINT_VERSION, self._names(), self.iteration):
+            return ckpt
+        print(f"{path}: not these members at iteration {self.iteration} ({found}); a fresh simulation", file=sys.stderr)
+        return None
+
+    def save(self) -> None:
+        """Every member's ``compact.pt``, then ``population.pt`` (each atomically): the shared simulation, the rollout
+        in flight (skills, initial flags, running returns), every member's full learner and the RNG states."""
+        for m in self.members:
+            m.save_compact("compact.pt")
+        if self._ep_return is None:  # nothing simulated yet
+            return
+        alg = self.alg
+        state = dict(
+            version=CHECKPOINT_VERSION,
+            iteration=self.iteration,
+            members=self._names(),
+            env=self.env.state_dict(),
+            rollout=dict(skills=alg.skills.clone(), initial=alg.initial.clone(), ep_return=self._ep_return.clone()),
+            learners=[alg.state_dict(member=k) for k in range(len(self.members))],
+            rng=get_rng_state(),
+        )
+        atomic_save(state, self.checkpoint_path)
+
+    def learn(self, *, until: int | None = None) -> None:
+        """Run the remaining iterations (up to ``until`` completed ones, if given) of every member in lockstep: the
+        shared rollout (each member acting on its own worlds), the stacked update, then each member's metrics.jsonl
+        record (``Runner.learn`` describes it) and checkpoints (``save`` every ``save_interval`` iterations, at each
+        phase end and at the stop). Ctrl-C saves (``save``) and re-raises KeyboardInterrupt; as for a single run, the
+        interrupted iteration's samples are dropped."""
+        env, alg, members = self.env, self.alg, self.members
+        first, dev = members[0], alg.device
+        p, m, steps = len(members), alg.num_groups, first.cfg.schedule.num_steps_per_env
+        stop = first.total_iterations if until is None else min(until, first.total_iterations)
+
+        def split(x: torch.Tensor) -> torch.Tensor:  # the shared env's [P N, ...] as [P, N, ...]
+            return x.view(p, -1, *x.shape[1:])
+
+        if self._resume_state is not None:
+            env_state, rollout = self._resume_state
+            self._resume_state = None
+            obs = env.load_state_dict(env_state)
+            alg.skills.copy_(rollout["skills"])
+            alg.initial.copy_(rollout["initial"])
+            ep_return = rollout["ep_return"].to(dev).clone()
+        else:
+            obs = env.reset()
+            alg.reset_skills()
+            ep_return = torch.zeros(p, alg.num_envs, m, device=dev)
+        self._ep_return = ep_return
         start_time = time.perf_counter()
-        while first.iteration < first.total_iterations:
-            it = first.iteration
-            phase = first.phase_at(it)
-            for m in members:
-                m._enter_phase(phase)
-            t0 = time.perf_counter()
-            episodes = [
-                EpisodeStats(m.alg.num_groups, len(m.term_names), reach_radius=m._reach_radius(), device=m.device)
-                for m in members
-            ]
-            for _ in range(steps):
-                actions = torch.cat([m.alg.act(obs[m.env.worlds]) for m in members])
-                obs, rewards, dones, leak, info = guard_step(*env.step(actions))
-                for m, stats, ep_return in zip(members, episodes, ep_returns, strict=True):
-                    w = m.env.worlds
-                    info_m = _slice_info(info, w)
-                    m.alg.process_env_step(rewards[w], dones[w], info_m)
-                    stats.add(ep_return, rewards[w], dones[w], leak[w], info_m)
-            t1 = time.perf_counter()
-            for m, stats in zip(members, episodes, strict=True):
-                m.alg.compute_returns(obs[m.env.worlds])
-                metrics = m._metrics(it, phase, m.alg.update(), stats, t0, t1, start_time)
-                m.iteration = it + 1
-                with open(m.metrics_path, "a") as f:
-                    f.write(json.dumps(metrics) + "\n")
-                m.last_metrics = metrics
-                if phase == "expert" and m.iteration == m.phase_end("expert"):
-                    m.alg.finish_expert()
-                    m.save_compact("expert.pt")
-                if m.iteration % m.cfg.schedule.save_interval == 0 or m.iteration == m.phase_end(phase):
-                    m.save_compact("compact.pt")
-            self.env_steps_per_s = steps * env.num_envs / max(time.perf_counter() - t0, 1e-9)
-            if self.log and (it % first.cfg.log_interval == 0 or first.iteration == first.total_iterations):
-                div = [m.last_metrics["diversity"] for m in members]
-                div_text = " ".join("-" if d is None else f"{d:.2f}" for d in div)
-                print(
-                    f"it {it:5d} {phase:<10} {len(members)} members {self.env_steps_per_s:9.0f} steps/s | "
-                    f"diversity {div_text}",
-                    flush=True,
+        try:
+            while first.iteration < stop:
+                it = first.iteration
+                phase = first.phase_at(it)
+                first._enter_phase(phase)  # the population's phase: every member's (MemberView)
+                t0 = time.perf_counter()
+                episodes = EpisodeStats(
+                    m, len(first.term_names), reach_radius=first._reach_radius(), device=dev, members=(p,)
                 )
+                for _ in range(steps):
+                    actions = alg.act(split(obs)).reshape(env.num_envs, -1)
+                    obs, rewards, dones, leak, info = guard_step(*env.step(actions))
+                    info_m = _split_info(info, p)
+                    alg.process_env_step(split(rewards), split(dones), info_m)
+                    episodes.add(ep_return, split(rewards), split(dones), split(leak), info_m)
+                t1 = time.perf_counter()
+                alg.compute_returns(split(obs))
+                stats = alg.update()
+                records = [
+                    r._metrics(it, phase, {k: v[i] for k, v in stats.items()}, episodes.member(i), t0, t1, start_time)
+                    for i, r in enumerate(members)
+                ]
+                self.env_steps_per_s = steps * env.num_envs / max(time.perf_counter() - t0, 1e-9)
+                for r in members:
+                    r.iteration = it + 1
+                for r, record in zip(members, records, strict=True):
+                    with open(r.metrics_path, "a") as f:
+                        f.write(json.dumps(record) + "\n")
+                    r.last_metrics = record
+                if phase == "expert" and first.iteration == first.phase_end("expert"):
+                    alg.finish_expert()
+                    for r in members:
+                        r.save_compact("expert.pt")
+                done = first.iteration
+                if done % first.cfg.schedule.save_interval == 0 or done in (first.phase_end(phase), stop):
+                    self.save()
+                if self.log and (it % first.cfg.log_interval == 0 or done == stop):
+                    div = " ".join("-" if r["diversity"] is None else f"{r['diversity']:.2f}" for r in records)
+                    print(
+                        f"it {it:5d} {phase:<10} {p} members {self.env_steps_per_s:9.0f} steps/s | diversity {div}",
+                        flush=True,
+                    )
+                if self.on_iteration is not None:
+                    self.on_iteration(self, it)
+        except KeyboardInterrupt:
+            self.save()
+            print(
+                f"interrupted: saved {p} members and {self.checkpoint_path} (iteration {self.iteration})",
+                file=sys.stderr,
+            )
+            raise
 
 
 def _truncate_metrics(path: Path, iteration: int) -> None:

@@ -15,6 +15,7 @@ Run directory:
 
 from __future__ import annotations
 
+import copy
 import datetime as _dt
 import json
 import math
@@ -69,6 +70,8 @@ class Runner:
     Args:
         cfg: the resolved training configuration (``cfg.validate()`` is called).
         env: an already built environment with the LocalNavEnv interface; built from ``cfg`` if None.
+        alg: the learner to drive (a population member's view of a stacked one, ``dominic_newton.population``);
+            built from ``cfg`` if None.
         device: overrides ``cfg.device``; default cuda:0 when available, else cpu.
         on_iteration: optional callback ``on_iteration(runner, iteration, metrics)`` after each iteration (the viewer's
             hook); ``iteration`` is the index of the iteration just finished, ``metrics`` its metrics.jsonl record.
@@ -80,6 +83,7 @@ class Runner:
         cfg: TrainCfg,
         *,
         env: Any = None,
+        alg: Any = None,
         device: str | None = None,
         on_iteration: OnIteration | None = None,
         display: bool = True,
@@ -95,7 +99,7 @@ class Runner:
         e = self.env
         self.group_names = tuple(e.reward_group_names)
         self.term_names = tuple(getattr(e, "reward_term_names", ()))
-        self.alg = DominicPPO.for_env(
+        self.alg = alg or DominicPPO.for_env(
             e,
             dominic=cfg.dominic,
             ppo=cfg.ppo,
@@ -427,11 +431,20 @@ class EpisodeStats:
     Returns of the episodes that ended (termination or time-out), their final distance to the target and success
     (final distance < ``reach_radius``), the mean reward per env step of each group and of each reward term, and the
     counts of worlds reset after a physics blow-up (``info["nonfinite"]``: such a reset ends no episode here) and of
-    non-finite values the env let through (``leak``).
+    non-finite values the env let through (``leak``). With ``members`` (a population) every input has the leading
+    member axis ([P, N, ...]) and every statistic is per member; ``member(k)`` is member k's.
     """
 
-    def __init__(self, num_groups: int, num_terms: int, *, reach_radius: float, device: torch.device):
-        z = lambda *shape: torch.zeros(shape, device=device)  # noqa: E731
+    def __init__(
+        self,
+        num_groups: int,
+        num_terms: int,
+        *,
+        reach_radius: float,
+        device: torch.device,
+        members: tuple[int, ...] = (),
+    ):
+        z = lambda *shape: torch.zeros((*members, *shape), device=device)  # noqa: E731
         self.reach_radius = reach_radius
         self.ep_sum, self.ep_count, self.final_dist, self.successes = z(num_groups), z(), z(), z()
         self.reward_sum, self.term_sum, self.nonfinite, self.leaked = z(num_groups), z(num_terms), z(), z()
@@ -439,37 +452,37 @@ class EpisodeStats:
     def add(
         self, ep_return: torch.Tensor, rewards: torch.Tensor, dones: torch.Tensor, leak: torch.Tensor, info: dict
     ) -> None:
-        """One env step: ``ep_return [N, m]`` (the running return of each world's episode) is advanced in place and
-        cleared where the episode ended."""
+        """One env step: ``ep_return [..., N, m]`` (the running return of each world's episode) is advanced in place
+        and cleared where the episode ended."""
         ep_return += rewards
         blown = leak
         if info.get("nonfinite") is not None:
-            self.nonfinite += info["nonfinite"].sum()
+            self.nonfinite += info["nonfinite"].sum(dim=-1)
             blown = info["nonfinite"] | leak
-        self.leaked += leak.sum()
+        self.leaked += leak.sum(dim=-1)
         done_f = (dones & ~blown).float()
-        self.ep_sum += (ep_return * done_f[:, None]).sum(dim=0)
-        self.ep_count += done_f.sum()
+        self.ep_sum += (ep_return * done_f[..., None]).sum(dim=-2)
+        self.ep_count += done_f.sum(dim=-1)
         dist = info["target_distance"]
-        self.final_dist += (dist * done_f).sum()
-        self.successes += ((dist < self.reach_radius).float() * done_f).sum()
-        self.reward_sum += rewards.mean(dim=0)
+        self.final_dist += (dist * done_f).sum(dim=-1)
+        self.successes += ((dist < self.reach_radius).float() * done_f).sum(dim=-1)
+        self.reward_sum += rewards.mean(dim=-2)
         terms = info.get("reward_terms")
         if terms:
-            self.term_sum += torch.stack(list(terms.values()), dim=1).mean(dim=0)
-        ep_return *= 1.0 - dones.float()[:, None]
+            self.term_sum += torch.stack(list(terms.values()), dim=-1).mean(dim=-2)
+        ep_return *= 1.0 - dones.float()[..., None]
+
+    _FIELDS = ("ep_sum", "ep_count", "final_dist", "successes", "reward_sum", "term_sum", "nonfinite", "leaked")
 
     def tensors(self) -> dict[str, torch.Tensor]:
-        return dict(
-            ep_sum=self.ep_sum,
-            ep_count=self.ep_count,
-            final_dist=self.final_dist,
-            successes=self.successes,
-            reward_sum=self.reward_sum,
-            term_sum=self.term_sum,
-            nonfinite=self.nonfinite,
-            leaked=self.leaked,
-        )
+        return {name: getattr(self, name) for name in self._FIELDS}
+
+    def member(self, k: int) -> EpisodeStats:
+        """Member k's statistics (views), as a single run's."""
+        out = copy.copy(self)
+        for name in self._FIELDS:
+            setattr(out, name, getattr(self, name)[k])
+        return out
 
 
 def _finite(x: float) -> float | None:

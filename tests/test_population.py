@@ -1,4 +1,8 @@
-"""A population of DOMiNiC runs on one shared env reproduces its members' single runs exactly (CPU, real sim)."""
+"""A population of DOMiNiC runs (one shared env, one stacked learner) reproduces its members' single runs exactly, and
+resumes exactly after a Ctrl-C (CPU, real sim).
+
+Exact means bit for bit on the CPU with one torch thread (the smoke preset's): a member's slice of the stacked
+learner does the same floating-point operations in the same order as its single run's learner."""
 
 from __future__ import annotations
 
@@ -7,12 +11,14 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 
 from dominic_newton.population import Population, population_env_cfg
 from dominic_newton.runner import Runner
 from dominic_newton.train_cfg import DominicCfg, ScheduleCfg, smoke_cfg
 
 TIMING = ("env_steps_per_s", "collection_s", "learn_s", "elapsed_s")
+SPECS = [dict(seed=3, alpha=(0.9, 0.8, 0.7), l0=1.0), dict(seed=4, alpha=(0.5, 0.7, 0.9), l0=0.5)]
 
 
 def records(run_dir: Path) -> list[dict]:
@@ -20,15 +26,21 @@ def records(run_dir: Path) -> list[dict]:
     return [{k: v for k, v in r.items() if k not in TIMING} for r in recs]
 
 
-def member_cfg(run_dir: Path, *, seed: int, alpha: tuple[float, float, float]):
+def member_cfg(run_dir: Path, *, seed: int, alpha: tuple[float, float, float], l0: float):
     cfg = smoke_cfg()
     cfg.run_dir = str(run_dir)
     cfg.seed = seed
     cfg.schedule = ScheduleCfg(
         num_steps_per_env=8, expert_iterations=1, warm_start_iterations=1, diversity_iterations=2, save_interval=2
     )
-    cfg.dominic = dataclasses.replace(cfg.dominic, alpha=alpha, intrinsic="vdw", l0=1.0)
+    cfg.dominic = dataclasses.replace(cfg.dominic, alpha=alpha, intrinsic="vdw", l0=l0)
     return cfg
+
+
+def population(tmp: Path, specs: list[dict], expert: Path, **kw) -> Population:
+    pop = Population([member_cfg(tmp / f"member{k}", **spec) for k, spec in enumerate(specs)], log=False, **kw)
+    pop.load_expert(expert)
+    return pop
 
 
 @pytest.fixture(scope="module")
@@ -45,20 +57,23 @@ def expert(tmp_path_factory):
     return runner.checkpoint_dir / "expert.pt"
 
 
-def test_population_of_two_repeats_the_two_single_runs(expert, tmp_path):
-    specs = [dict(seed=3, alpha=(0.9, 0.8, 0.7)), dict(seed=4, alpha=(0.5, 0.7, 0.9))]
-    singles = []
-    for k, spec in enumerate(specs):
-        runner = Runner(member_cfg(tmp_path / f"single{k}", **spec), display=False)
+@pytest.fixture(scope="module")
+def singles(expert, tmp_path_factory):
+    """The metrics records of SPECS' single runs from the expert."""
+    out = []
+    for k, spec in enumerate(SPECS):
+        runner = Runner(member_cfg(tmp_path_factory.mktemp(f"single{k}"), **spec), display=False)
         runner.load_expert(expert)
         runner.learn()
-        singles.append(records(runner.run_dir))
-    assert singles[0] != singles[1]  # the members differ, so a swap or a coupling would show
+        out.append(records(runner.run_dir))
+    assert out[0] != out[1]  # the members differ, so a swap or a coupling would show
+    return out
 
-    cfgs = [member_cfg(tmp_path / f"member{k}", **spec) for k, spec in enumerate(specs)]
-    pop = Population(cfgs, log=False)
-    assert pop.env.num_envs == 2 * cfgs[0].env.num_envs
-    pop.load_expert(expert)
+
+def test_population_of_two_repeats_the_two_single_runs(expert, singles, tmp_path):
+    pop = population(tmp_path, SPECS, expert)
+    assert pop.env.num_envs == 2 * pop.members[0].env.num_envs
+    assert pop.alg.members == (2,)  # one stacked learner, not one per member
     pop.learn()
     for k in range(2):
         assert records(tmp_path / f"member{k}") == singles[k], f"member {k}"
@@ -66,11 +81,62 @@ def test_population_of_two_repeats_the_two_single_runs(expert, tmp_path):
     assert pop.env_steps_per_s > 0
 
 
-def test_members_must_share_env_and_schedule(tmp_path):
-    a = member_cfg(tmp_path / "a", seed=0, alpha=(0.9, 0.8, 0.7))
-    b = member_cfg(tmp_path / "b", seed=0, alpha=(0.9, 0.8, 0.7))
+def test_a_member_is_its_single_run_whatever_the_others(expert, singles, tmp_path):
+    """Member 0 alone (P = 1), or beside a member of another seed, alpha and l0, is member 0's single run."""
+    alone = population(tmp_path / "alone", SPECS[:1], expert)
+    alone.learn()
+    assert records(tmp_path / "alone" / "member0") == singles[0]
+    other = dict(seed=9, alpha=(0.6, 0.6, 0.6), l0=3.0)
+    pair = population(tmp_path / "pair", [SPECS[0], other], expert)
+    pair.learn()
+    assert records(tmp_path / "pair" / "member0") == singles[0]
+    assert records(tmp_path / "pair" / "member1") != singles[1]
+
+
+def test_ctrl_c_saves_every_member_and_the_population_resumes_exactly(expert, singles, tmp_path):
+    """A KeyboardInterrupt after the first diversity iteration (not a save point) saves every member's compact.pt
+    and population.pt at that iteration; the population resumed from them repeats the uninterrupted runs exactly.
+    Without population.pt it resumes from the compact checkpoints on a fresh simulation (another trajectory)."""
+
+    def interrupt(pop, iteration):
+        if iteration == 2:
+            raise KeyboardInterrupt
+
+    for run in ("exact", "fresh"):
+        pop = population(tmp_path / run, SPECS, expert, on_iteration=interrupt)
+        with pytest.raises(KeyboardInterrupt):
+            pop.learn()
+        full = tmp_path / run / "member0" / "checkpoints" / "population.pt"
+        for k in range(2):
+            compact = torch.load(tmp_path / run / f"member{k}" / "checkpoints" / "compact.pt", weights_only=True)
+            assert compact["iteration"] == 3
+        assert torch.load(full, weights_only=True)["iteration"] == 3
+        if run == "fresh":
+            full.unlink()
+        resumed = Population(
+            [member_cfg(tmp_path / run / f"member{k}", **spec) for k, spec in enumerate(SPECS)], log=False
+        )
+        resumed.load()
+        assert resumed.iteration == 3
+        resumed.learn()
+        for k in range(2):
+            got = records(tmp_path / run / f"member{k}")
+            assert [r["iteration"] for r in got] == [1, 2, 3]
+            if run == "exact":
+                assert got == singles[k], f"member {k}"
+            else:
+                assert got[:2] == singles[k][:2] and got[2] != singles[k][2]
+
+
+def test_members_must_share_env_schedule_and_learner_settings(tmp_path):
+    a = member_cfg(tmp_path / "a", **SPECS[0])
+    b = member_cfg(tmp_path / "b", **SPECS[1])
+    env_cfg = population_env_cfg([a, b])
+    assert (env_cfg.num_envs, env_cfg.member_worlds) == (2 * a.env.num_envs, a.env.num_envs)
     b.schedule = dataclasses.replace(b.schedule, diversity_iterations=5)
     with pytest.raises(ValueError, match="member 1 has another --schedule"):
         population_env_cfg([a, b])
-    env_cfg = population_env_cfg([a, a])
-    assert (env_cfg.num_envs, env_cfg.member_worlds) == (2 * a.env.num_envs, a.env.num_envs)
+    c = member_cfg(tmp_path / "c", **SPECS[1])
+    c.dominic = dataclasses.replace(c.dominic, num_skills=3)
+    with pytest.raises(ValueError, match="member 1 has another --dominic.num-skills"):
+        population_env_cfg([a, c])
