@@ -9,7 +9,10 @@ shared expert (its networks, normaliser and v*) and run on one shared simulation
   python examples/study.py --expert EXPERT.pt --out runs/study --panel alpha_t --l0 10 40 --preset smoke --device cpu
 
 STUDY_DIR holds one run directory per member (config.yaml, metrics.jsonl, checkpoints/compact.pt) and study.json;
-running the same command again resumes every unfinished member from its compact checkpoint.
+running the same command again resumes every unfinished member: exactly where the population's first member holds
+checkpoints/population.pt of the same iteration (written at every save, at --until and on Ctrl-C), else from the
+compact checkpoints on a fresh simulation (e.g. on another machine). --until K stops every member after K completed
+iterations (the expert's included), to run the study in pieces.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--preset", choices=tuple(PRESETS), default=None, help="schedule (default: paper on CUDA, else cpu)")
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda:0 when available)")
     p.add_argument("--population-size", type=int, default=None, help="members per population (default: all)")
+    p.add_argument("--until", type=int, default=None, help="stop after this many completed iterations (resumable)")
     return p.parse_args(argv)
 
 
@@ -101,8 +105,9 @@ def main(argv: list[str] | None = None) -> int:
     preset = args.preset or ("paper" if torch.cuda.is_available() else "cpu")
     if any(not 0 < l0 <= 1e9 for l0 in args.l0):
         return _fail(f"--l0: got {args.l0}, allowed: numbers in (0, 1e9]")
-    if args.population_size is not None and args.population_size < 1:
-        return _fail(f"--population-size: got {args.population_size}, allowed: an integer >= 1")
+    for flag, value in (("--population-size", args.population_size), ("--until", args.until)):
+        if value is not None and value < 1:
+            return _fail(f"{flag}: got {value}, allowed: an integer >= 1")
     try:
         expert = checkpoint_cfg(args.expert)
     except (FileNotFoundError, ValueError) as e:
@@ -121,10 +126,11 @@ def main(argv: list[str] | None = None) -> int:
     # Resume: members grouped by the iteration their compact checkpoint stands at (None: from the expert).
     groups: dict[int | None, list[int]] = {}
     total = cfgs[0].schedule.total_iterations
+    stop = total if args.until is None else min(args.until, total)
     for k, cfg in enumerate(cfgs):
         ckpt = Path(cfg.run_dir) / "checkpoints" / "compact.pt"
         it = int(torch.load(ckpt, weights_only=True)["iteration"]) if ckpt.is_file() else None
-        if it != total:
+        if it is None or it < stop:
             groups.setdefault(it, []).append(k)
     size = args.population_size or len(cfgs)
     for it, ks in groups.items():
@@ -136,12 +142,16 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 pop.load()
             print(f"{PROG}: {len(batch)} members from iteration {pop.iteration} / {total}", flush=True)
-            pop.learn()
+            try:
+                pop.learn(until=stop)
+            except KeyboardInterrupt:  # the population saved every member; the same command resumes
+                return 130
             study["env_steps_per_s"] = pop.env_steps_per_s
     for m in members:
         m["result"] = summary(out / m["name"])
     atomic_write(out / "study.json", json.dumps(study, indent=1).encode())
-    print(f"{PROG}: done, {len(members)} members in {out}", flush=True)
+    state = "done" if stop == total else f"stopped at iteration {stop} / {total} (--until)"
+    print(f"{PROG}: {state}, {len(members)} members in {out}", flush=True)
     return 0
 
 

@@ -7,7 +7,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
+TIMING = ("env_steps_per_s", "collection_s", "learn_s", "elapsed_s")
 
 
 def run(script: str, *args: str) -> subprocess.CompletedProcess:
@@ -15,25 +18,58 @@ def run(script: str, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
 
 
-def test_study_runs_a_smoke_panel_resumes_and_plots(smoke_run, tmp_path):
-    out = tmp_path / "study"
+def study_args(smoke_run: Path, out: Path) -> list[str]:
+    """A smoke panel: 3 alphas x 2 l0, as populations of 4 and 2 members."""
     args = ["--expert", str(smoke_run / "checkpoints" / "expert.pt"), "--out", str(out)]
-    args += ["--panel", "alpha_t", "--l0", "1", "2", "--preset", "smoke", "--device", "cpu", "--population-size", "4"]
-    proc = run("study.py", *args)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return args + [
+        "--panel",
+        "alpha_t",
+        "--l0",
+        "1",
+        "2",
+        "--preset",
+        "smoke",
+        "--device",
+        "cpu",
+        "--population-size",
+        "4",
+    ]
+
+
+def member_records(out: Path) -> dict[str, list[dict]]:
+    """Each member's metrics.jsonl without the timings."""
     study = json.loads((out / "study.json").read_text())
-    assert len(study["members"]) == 6  # 3 alphas x 2 l0, run as populations of 4 and 2
+    recs = {}
+    for m in study["members"]:
+        lines = (out / m["name"] / "metrics.jsonl").read_text().splitlines()
+        recs[m["name"]] = [{k: v for k, v in json.loads(line).items() if k not in TIMING} for line in lines]
+    return recs
+
+
+@pytest.fixture(scope="module")
+def study(smoke_run, tmp_path_factory):
+    """An uninterrupted smoke study: (its directory, the command's output)."""
+    out = tmp_path_factory.mktemp("study") / "study"
+    proc = run("study.py", *study_args(smoke_run, out))
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return out, proc
+
+
+def test_study_runs_a_smoke_panel_resumes_and_plots(smoke_run, study):
+    out, proc = study
+    study_json = json.loads((out / "study.json").read_text())
+    assert len(study_json["members"]) == 6  # 3 alphas x 2 l0, run as populations of 4 and 2
     assert "6 members from" not in proc.stdout and "4 members from" in proc.stdout and "2 members from" in proc.stdout
     lines = {}
-    for m in study["members"]:
+    for m in study_json["members"]:
         run_dir = out / m["name"]
         assert (run_dir / "config.yaml").is_file() and (run_dir / "checkpoints" / "compact.pt").is_file()
         lines[m["name"]] = (run_dir / "metrics.jsonl").read_text()
         assert m["result"]["diversity"] is not None and m["result"]["return_percent"]["task"] is not None
         assert m["panels"] == {"alpha_t": 0}
-    assert len({m["result"]["diversity"] for m in study["members"]}) > 1  # members are distinct runs
+    assert len({m["result"]["diversity"] for m in study_json["members"]}) > 1  # members are distinct runs
 
-    again = run("study.py", *args)  # every member done: nothing reruns, nothing is appended
+    again = run("study.py", *study_args(smoke_run, out))  # every member done: nothing reruns, nothing is appended
     assert again.returncode == 0, again.stderr[-3000:]
     assert "members from" not in again.stdout
     assert {m: (out / m / "metrics.jsonl").read_text() for m in lines} == lines
@@ -42,6 +78,21 @@ def test_study_runs_a_smoke_panel_resumes_and_plots(smoke_run, tmp_path):
     assert plot.returncode == 0, plot.stderr[-3000:]
     assert (out / "study.png").stat().st_size > 10_000
     assert "alpha_0.9_0.7_0.9_l0_2" in plot.stdout and "diversity" in plot.stdout
+
+
+def test_study_stopped_with_until_resumes_to_the_uninterrupted_study(smoke_run, study, tmp_path):
+    """--until 3 stops both populations after their first iteration from the expert (the warm start); the same
+    command without it resumes them from population.pt and ends with exactly the uninterrupted study's records (CPU,
+    one torch thread)."""
+    out = tmp_path / "study"
+    first = run("study.py", *study_args(smoke_run, out), "--until", "3")
+    assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
+    assert "stopped at iteration 3 / 5" in first.stdout
+    assert all(len(r) == 1 for r in member_records(out).values())
+    second = run("study.py", *study_args(smoke_run, out))
+    assert second.returncode == 0, second.stdout[-3000:] + second.stderr[-3000:]
+    assert "4 members from iteration 3 / 5" in second.stdout and "a fresh simulation" not in second.stderr
+    assert member_records(out) == member_records(study[0])
 
 
 def test_study_rejects_a_bad_l0_in_one_line(smoke_run, tmp_path):
