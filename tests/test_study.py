@@ -78,6 +78,29 @@ def test_study_runs_a_smoke_panel_resumes_and_plots(smoke_run, study):
     assert plot.returncode == 0, plot.stderr[-3000:]
     assert (out / "study.png").stat().st_size > 10_000
     assert "alpha_0.9_0.7_0.9_l0_2" in plot.stdout and "diversity" in plot.stdout
+    check_recording(out / "study.rrd", study_json)
+
+
+def check_recording(path: Path, study_json: dict) -> None:
+    """study.rrd loads and holds the figure's data: a point per run (labelled with its values), its pie's three
+    sectors, the table, a blueprint."""
+    from rerun.chunk import RrdReader
+
+    entities: dict[str, list] = {}
+    for chunk in RrdReader(path).stream().to_chunks():
+        entities.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
+
+    def column(entity: str, name: str) -> list:
+        return [v for rb in entities[entity] if name in rb.schema.names for v in rb.column(name).to_pylist()]
+
+    labels = column("/study/alpha_t/runs", "Points2D:labels")[0]
+    assert len(labels) == 6 and len(column("/study/alpha_t/runs", "Points2D:positions")[0]) == 6
+    for m in study_json["members"]:
+        value = f"diversity {m['result']['diversity']:.3g}, task {m['result']['return_percent']['task']:.1f} %"
+        assert f"l0={m['l0']:g}: {value}" in labels
+        assert len(column(f"/study/alpha_t/pies/{m['name']}", "LineStrips2D:strips")[0]) == 3
+    assert "alpha_0.9_0.7_0.9_l0_2" in column("/study/table", "TextDocument:text")[0][0]
+    assert len(RrdReader(path).blueprints()) == 1
 
 
 def test_study_stopped_with_until_resumes_to_the_uninterrupted_study(smoke_run, study, tmp_path):
