@@ -8,8 +8,9 @@ For each world count it measures, as env-steps (policy steps x worlds) per secon
 and prints a table with each as a ratio to (a), plus peak GPU memory, and writes JSON with the device's name.
 
 With ``--population P ...`` it measures instead, for each total world count, DOMiNiC populations of P members
-(``dominic_newton.population``: one shared sim, total / P worlds and one learner per member) as env-steps/s over whole
-diversity-phase iterations, with the ratio to P = 1 (the issue's goal: 12 x 512 at >= 70 % of one run at 6144).
+(``dominic_newton.population``: one shared sim, total / P worlds per member, one learner with the members stacked along
+a leading axis) as env-steps/s over whole diversity-phase iterations, with the ratio to P = 1 (the issue's goal:
+12 x 512 at >= 70 % of one run at 6144).
 
     python benchmarks/bench_throughput.py                      # GPU: 1024 4096 8192 worlds; CPU: 16 64
     python benchmarks/bench_throughput.py --worlds 4096 --terrain boxes --out bench.json
