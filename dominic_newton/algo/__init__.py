@@ -5,5 +5,7 @@
 - ``networks``: skill-masked policy, critics and successor features.
 - ``normalizer``: empirical observation normalisation.
 - ``storage``: [T, N, ...] rollout buffers and the initial-state ring buffer.
-- ``ppo``: the learner ``DominicPPO`` (act / process_env_step / compute_returns / update).
+- ``ppo``: the learner ``DominicPPO`` (act / process_env_step / compute_returns / update), of one run or of a
+  population's members stacked along a leading axis.
+- ``members``: what stays per member where one tensor holds them all (draws, gradient clips, optimiser slices).
 """
