@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from dominic_newton.checkpoint import checkpoint_cfg
 from dominic_newton.population import Population, population_env_cfg
 from dominic_newton.runner import Runner
 from dominic_newton.train_cfg import DominicCfg, ScheduleCfg, smoke_cfg
@@ -77,8 +78,19 @@ def test_population_of_two_repeats_the_two_single_runs(expert, singles, tmp_path
     pop.learn()
     for k in range(2):
         assert records(tmp_path / f"member{k}") == singles[k], f"member {k}"
-        assert (tmp_path / f"member{k}" / "checkpoints" / "compact.pt").is_file()
     assert pop.env_steps_per_s > 0
+    # a member's compact checkpoint is a single run's (what play_skills.py and --resume load)
+    compact = tmp_path / "member1" / "checkpoints" / "compact.pt"
+    cfg = checkpoint_cfg(compact)
+    cfg.run_dir = str(tmp_path / "single_from_member1")
+    runner = Runner(cfg, display=False)
+    runner.load(compact)
+    assert runner.iteration == 4
+    own, member = runner.alg.state_dict(initial_states=False), pop.alg.state_dict(member=1, initial_states=False)
+    for name, value in member["nets"].items():
+        assert torch.equal(own["nets"][name], value), name
+    for name in ("mu", "vbar", "psi", "v_star", "generator"):
+        assert torch.equal(own[name], member[name]), name
 
 
 def test_a_member_is_its_single_run_whatever_the_others(expert, singles, tmp_path):

@@ -416,3 +416,31 @@ def test_members_may_differ_in_alpha_and_l0_only():
             num_obs=6, num_actions=2, num_groups=3, feature_dim=3, num_envs=4, num_steps=5,
             dominic=[DominicCfg(), DominicCfg()], ppo=PPOCfg(), network=NetworkCfg(), device="cpu", seed=[0],
         )  # fmt: skip
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_population_rollout_and_update_have_no_host_sync_on_cuda():
+    """The stacked learner of two members, as the single one: no device-to-host synchronisation in any phase."""
+    dev = torch.device("cuda:0")
+    specs = [dict(seed=3, alpha=(0.9, 0.8, 0.7), l0=1.0), dict(seed=4, alpha=(0.5, 0.7, 0.9), l0=0.3)]
+    base = dict(num_skills=4, initial_state_buffer=16, skill_assignment="resample")
+    alg = DominicPPO(
+        num_obs=6, num_actions=2, num_groups=3, feature_dim=3, num_envs=64, num_steps=8,
+        dominic=[DominicCfg(**(base | {k: v for k, v in s.items() if k != "seed"})) for s in specs],
+        ppo=PPOCfg(num_minibatches=4), network=NetworkCfg(hidden=(32, 32)), device=dev, seed=[3, 4],
+    )  # fmt: skip
+    env = Chains([Chain(num_envs=64, device=dev, reward_seed=k) for k in range(2)])
+    obs = env.obs()
+    for phase in ("expert", "warm_start", "diversity"):
+        alg.phase = phase
+        if phase == "warm_start":
+            alg.finish_expert()
+        obs, _ = run_iteration(alg, env, obs)  # records the phase's minibatch graph
+        assert alg._graph is not None
+        torch.cuda.synchronize()
+        torch.cuda.set_sync_debug_mode("error")
+        try:
+            obs, stats = run_iteration(alg, env, obs)
+        finally:
+            torch.cuda.set_sync_debug_mode(0)
+        assert all(torch.isfinite(v).all() for v in stats.values())
