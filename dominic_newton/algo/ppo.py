@@ -150,42 +150,42 @@ class DominicPPO:
         seed: int | Sequence[int] = 0,
     ):
         one = isinstance(dominic, DominicCfg)
-        self.dcfgs = [dominic] if one else list(dominic)
+        cfgs = [dominic] if one else list(dominic)
         seeds = [seed] if one else list(seed)
-        if one != isinstance(seed, int) or len(seeds) != len(self.dcfgs):
-            raise ValueError(f"DominicPPO: {len(self.dcfgs)} configs for {len(seeds)} seeds (one per member)")
-        check_member_cfgs(self.dcfgs)
-        self.members: tuple[int, ...] = () if one else (len(self.dcfgs),)  # the member axis, before every shape
+        if one != isinstance(seed, int) or len(seeds) != len(cfgs):
+            raise ValueError(f"DominicPPO: {len(cfgs)} configs for {len(seeds)} seeds (one per member)")
+        check_member_cfgs(cfgs)
+        self.members: tuple[int, ...] = () if one else (len(cfgs),)  # the member axis, before every shape
         self.lead = len(self.members)
         self.device = torch.device(device)
-        self.dcfg, self.pcfg, self.ncfg = self.dcfgs[0], ppo, network  # dcfg: the fields the members share
+        self.dcfg, self.pcfg, self.ncfg = cfgs[0], ppo, network  # dcfg: the fields the members share
         self.num_envs, self.num_steps = num_envs, num_steps
         self.num_skills, self.num_groups, self.feature_dim = self.dcfg.num_skills, num_groups, feature_dim
         self.num_obs, self.num_actions = num_obs, num_actions
         self.seeds = seeds
         self.phase: Phase = "expert"
-        n, m, lead = self.num_skills, num_groups, self.members
+        n, m, members = self.num_skills, num_groups, self.members
         dev = self.device
 
         self.nets = self._build_networks(weight_offset=0)
-        self.normalizer = EmpiricalNormalizer(num_obs, members=lead).to(dev)
+        self.normalizer = EmpiricalNormalizer(num_obs, members=members).to(dev)
         self._build_optimizers()
 
         # Lagrange multipliers mu [..., m, n]; sigma(mu) weighs the extrinsic advantage of group j for skill z.
-        self.mu = torch.full((*lead, m, n), float(self.dcfg.mu_init), device=dev, requires_grad=True)
+        self.mu = torch.full((*members, m, n), float(self.dcfg.mu_init), device=dev, requires_grad=True)
         # maximize=True: see dominic.lagrange_loss for the sign.
         self.mu_optimizer = torch.optim.Adam(
             [self.mu], lr=self.dcfg.lagrange_lr, maximize=True, capturable=dev.type == "cuda"
         )
-        self.vbar = torch.zeros(*lead, m, n, device=dev)  # moving averages vbar^{j,z}
-        self.vbar_seen = torch.zeros(*lead, n, dtype=torch.bool, device=dev)
-        self.v_star = torch.zeros(*lead, m, device=dev)  # expert values v*_j (set by finish_expert)
+        self.vbar = torch.zeros(*members, m, n, device=dev)  # moving averages vbar^{j,z}
+        self.vbar_seen = torch.zeros(*members, n, dtype=torch.bool, device=dev)
+        self.v_star = torch.zeros(*members, m, device=dev)  # expert values v*_j (set by finish_expert)
         self.v_star_set = False
         self.reinit_done = False
-        self.psi = torch.zeros(*lead, n, feature_dim, device=dev)  # feature expectations psi^z
+        self.psi = torch.zeros(*members, n, feature_dim, device=dev)  # feature expectations psi^z
         # The per-member settings (MEMBER_FIELDS): alpha [..., m], l0 [...].
-        self.alpha = torch.tensor([c.alpha for c in self.dcfgs], dtype=torch.float32, device=dev).reshape(*lead, m)
-        self.l0 = torch.tensor([c.l0 for c in self.dcfgs], dtype=torch.float32, device=dev).reshape(lead)
+        self.alpha = torch.tensor([c.alpha for c in cfgs], dtype=torch.float32, device=dev).reshape(*members, m)
+        self.l0 = torch.tensor([c.l0 for c in cfgs], dtype=torch.float32, device=dev).reshape(members)
         self.group_weights = torch.tensor(self.dcfg.group_weights, dtype=torch.float32, device=dev)
 
         self.storage = RolloutStorage(
@@ -196,20 +196,20 @@ class DominicPPO:
             num_groups=m,
             feature_dim=feature_dim,
             device=dev,
-            members=lead,
+            members=members,
         )
-        self.initial_states = InitialStateBuffer(self.dcfg.initial_state_buffer, num_obs, dev, members=lead)
+        self.initial_states = InitialStateBuffer(self.dcfg.initial_state_buffer, num_obs, dev, members=members)
         self.generators = [torch.Generator(device=dev).manual_seed(s + 1) for s in seeds]  # one per member
         self.reset_skills()
         # Buffers the update's minibatch step reads and writes in place (so a recorded CUDA graph can replay it).
-        self._adv = torch.zeros(*lead, num_steps * num_envs, m + 1, device=dev)
+        self._adv = torch.zeros(*members, num_steps * num_envs, m + 1, device=dev)
         self._stream_weight = torch.ones(m + 1, device=dev)
         self._stats = dict(
-            surrogate=torch.zeros(lead, device=dev),
-            entropy=torch.zeros(lead, device=dev),
-            value=torch.zeros(*lead, m + 1, device=dev),
-            sf=torch.zeros(lead, device=dev),
-            lagrange=torch.zeros(lead, device=dev),
+            surrogate=torch.zeros(members, device=dev),
+            entropy=torch.zeros(members, device=dev),
+            value=torch.zeros(*members, m + 1, device=dev),
+            sf=torch.zeros(members, device=dev),
+            lagrange=torch.zeros(members, device=dev),
         )
 
     @classmethod
