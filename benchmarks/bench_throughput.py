@@ -9,8 +9,8 @@ and prints a table with each as a ratio to (a), plus peak GPU memory, and writes
 
 With ``--population P ...`` it measures instead, for each total world count, DOMiNiC populations of P members
 (``dominic_newton.population``: one shared sim, total / P worlds per member, one learner with the members stacked along
-a leading axis) as env-steps/s over whole diversity-phase iterations, with the ratio to P = 1 (the issue's goal:
-12 x 512 at >= 70 % of one run at 6144).
+a leading axis) as env-steps/s over whole diversity-phase iterations (the median), with the ratio to P = 1 (the
+issue's goal: 12 x 512 at >= 70 % of one run at 6144).
 
     python benchmarks/bench_throughput.py                      # GPU: 1024 4096 8192 worlds; CPU: 16 64
     python benchmarks/bench_throughput.py --worlds 4096 --terrain boxes --out bench.json
@@ -25,6 +25,7 @@ import itertools
 import json
 import os
 import platform
+import statistics
 import sys
 import time
 
@@ -185,8 +186,9 @@ def update_variants(alg, device: str, repeats: int) -> dict:
 
 
 def bench_population(worlds: int, size: int, iterations: int, device: str, terrain: str, num_steps: int) -> float:
-    """env-steps/s of a population of ``size`` members sharing ``worlds`` worlds, over the last of ``iterations``
-    diversity iterations (after one expert iteration, whose v* they start from); run dirs in a temporary folder."""
+    """env-steps/s of a population of ``size`` members sharing ``worlds`` worlds: the median over the diversity
+    iterations after the first (which records the update's CUDA graph; the last one if ``iterations`` is 1), after one
+    expert iteration whose v* they start from; run dirs in a temporary folder."""
     import tempfile
 
     from dominic_newton.population import Population
@@ -205,9 +207,10 @@ def bench_population(worlds: int, size: int, iterations: int, device: str, terra
                 diversity_iterations=iterations, save_interval=10**6,
             )  # fmt: skip
             cfgs.append(cfg)
-        pop = Population(cfgs, device=device, log=False)
+        rates = []  # per iteration: the expert's, then the diversity iterations'
+        pop = Population(cfgs, device=device, log=False, on_iteration=lambda p, _: rates.append(p.env_steps_per_s))
         pop.learn()
-        return pop.env_steps_per_s
+        return statistics.median(rates[2:] or rates[-1:])
 
 
 def profile_iteration(alg, rollout, obs, device: str, path: str) -> str:
