@@ -624,5 +624,6 @@ class DominicPPO:
         if "initial_states" in state:
             self.initial_states.load_state_dict(state["initial_states"], member)
         if optimizers:
-            self.generators[member or 0].set_state(state["generator"])
+            # a CPU ByteTensor whatever map_location moved it to (a CUDA tensor is refused)
+            self.generators[member or 0].set_state(state["generator"].cpu())
         self.phase = state["phase"]
