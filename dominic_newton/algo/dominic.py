@@ -9,6 +9,8 @@ each member's values are computed from that member's tensors only.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 
 from .members import gather_rows
@@ -257,7 +259,12 @@ def sf_td_loss(
 
 
 def skill_mean(
-    values: torch.Tensor, skill: torch.Tensor, num_skills: int, weights: torch.Tensor | None = None
+    values: torch.Tensor,
+    skill: torch.Tensor,
+    num_skills: int,
+    weights: torch.Tensor | None = None,
+    *,
+    reduce: Callable[[torch.Tensor, torch.Tensor], None] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-skill mean of per-sample values by scatter (no loop over skills, no host sync).
 
@@ -266,6 +273,8 @@ def skill_mean(
         skill: [..., B] int64 skill of each sample.
         num_skills: n.
         weights: optional [..., B] sample weights (e.g. a 0/1 mask of initial states).
+        reduce: optional ``reduce(total [..., n, k], count [..., n])`` that sums both in place over other processes'
+            samples before the division (data parallel: ``Ranks.sum_``), so the mean is over all of them.
 
     Returns:
         (mean [..., n, k], count [..., n]); a skill without samples has mean 0 and count 0.
@@ -276,4 +285,6 @@ def skill_mean(
     total.scatter_add_(-2, skill.unsqueeze(-1).expand_as(values), values * w.unsqueeze(-1))
     count = torch.zeros(*lead, num_skills, dtype=values.dtype, device=values.device)
     count.scatter_add_(-1, skill, w)
+    if reduce is not None:
+        reduce(total, count)
     return total / count.clamp_min(1e-12).unsqueeze(-1), count

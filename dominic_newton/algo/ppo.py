@@ -34,7 +34,7 @@ from __future__ import annotations
 import dataclasses
 import warnings
 from collections.abc import Sequence
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import torch
 
@@ -52,8 +52,11 @@ from .dominic import (
 )
 from .members import clip_grad_norm_, gather_rows, load_optimizer_state, optimizer_state, per_member
 from .networks import DominicNetworks
-from .normalizer import EmpiricalNormalizer
+from .normalizer import EmpiricalNormalizer, MomentsFn
 from .storage import InitialStateBuffer, RolloutStorage
+
+if TYPE_CHECKING:
+    from ..distributed import Ranks
 
 __all__ = [
     "DominicPPO",
@@ -113,10 +116,19 @@ def clipped_value_loss(
     return torch.maximum(err, (clipped - returns).square()).mean(dim=-2)
 
 
-def normalize_advantages(adv: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+def normalize_advantages(
+    adv: torch.Tensor, eps: float = 1e-8, *, combine_moments: MomentsFn | None = None
+) -> torch.Tensor:
     """Each stream (of each member) normalised on its own over the batch: (A - mean) / (std + eps).
-    adv [..., B, K] -> [..., B, K]."""
-    return (adv - adv.mean(dim=-2, keepdim=True)) / (adv.std(dim=-2, keepdim=True) + eps)
+    adv [..., B, K] -> [..., B, K].
+
+    ``combine_moments`` (data parallel: ``Ranks.combine_moments``): mean and std over the union of this batch and
+    the other processes' batches; std unbiased in both cases."""
+    if combine_moments is None:
+        return (adv - adv.mean(dim=-2, keepdim=True)) / (adv.std(dim=-2, keepdim=True) + eps)
+    count, mean, var = combine_moments(float(adv.shape[-2]), adv.mean(dim=-2), adv.var(dim=-2, unbiased=False))
+    std = (var * (count / (count - 1.0))).sqrt()  # Bessel's correction, as Tensor.std
+    return (adv - mean.unsqueeze(-2)) / (std.unsqueeze(-2) + eps)
 
 
 class DominicPPO:
@@ -132,6 +144,12 @@ class DominicPPO:
         device: torch device.
         seed: seeds the initial weights and the algorithm's own device generator (action noise, skill resampling,
             minibatches); one per member (a sequence of P) with a sequence of configs.
+        ranks: data parallel (``dominic_newton.distributed``): this learner is one rank's, its ``num_envs`` worlds
+            that rank's share of the run's ``ranks.size * num_envs``; gradients, the normaliser's and the advantages'
+            moments and the sums behind vbar and psi are combined over the ranks, action noise and skill draws are
+            the rank's rows of draws for the whole run, and the initial-state buffer holds the rank's share
+            (ceil(capacity / G)) of ``dominic.initial_state_buffer``. Every rank then holds the same learner. A
+            single run only (ValueError with a member axis): a study over ranks gives each rank whole members.
     """
 
     def __init__(
@@ -148,6 +166,7 @@ class DominicPPO:
         network: NetworkCfg,
         device: torch.device | str,
         seed: int | Sequence[int] = 0,
+        ranks: Ranks | None = None,
     ):
         one = isinstance(dominic, DominicCfg)
         cfgs = [dominic] if one else list(dominic)
@@ -155,11 +174,19 @@ class DominicPPO:
         if one != isinstance(seed, int) or len(seeds) != len(cfgs):
             raise ValueError(f"DominicPPO: {len(cfgs)} configs for {len(seeds)} seeds (one per member)")
         check_member_cfgs(cfgs)
+        if ranks is not None and not one:
+            raise ValueError(f"DominicPPO: {len(cfgs)} members on {ranks.size} ranks (data parallel is for one run)")
         self.members: tuple[int, ...] = () if one else (len(cfgs),)  # the member axis, before every shape
         self.lead = len(self.members)
         self.device = torch.device(device)
         self.dcfg, self.pcfg, self.ncfg = cfgs[0], ppo, network  # dcfg: the fields the members share
         self.num_envs, self.num_steps = num_envs, num_steps
+        self.ranks = ranks
+        size = 1 if ranks is None else ranks.size
+        self.run_envs = size * num_envs  # the run's worlds; this learner's are rows self._rows of them
+        self._rows = slice(0, num_envs) if ranks is None else ranks.shard(num_envs)
+        self._combine_moments = None if ranks is None else ranks.combine_moments
+        self._sum_over_ranks = None if ranks is None else ranks.sum_
         self.num_skills, self.num_groups, self.feature_dim = self.dcfg.num_skills, num_groups, feature_dim
         self.num_obs, self.num_actions = num_obs, num_actions
         self.seeds = seeds
@@ -168,7 +195,7 @@ class DominicPPO:
         dev = self.device
 
         self.nets = self._build_networks(weight_offset=0)
-        self.normalizer = EmpiricalNormalizer(num_obs, members=members).to(dev)
+        self.normalizer = EmpiricalNormalizer(num_obs, members=members, combine_moments=self._combine_moments).to(dev)
         self._build_optimizers()
 
         # Lagrange multipliers mu [..., m, n]; sigma(mu) weighs the extrinsic advantage of group j for skill z.
@@ -198,7 +225,8 @@ class DominicPPO:
             device=dev,
             members=members,
         )
-        self.initial_states = InitialStateBuffer(self.dcfg.initial_state_buffer, num_obs, dev, members=members)
+        capacity = -(-self.dcfg.initial_state_buffer // size)  # this rank's share
+        self.initial_states = InitialStateBuffer(capacity, num_obs, dev, members=members)
         self.generators = [torch.Generator(device=dev).manual_seed(s + 1) for s in seeds]  # one per member
         self.reset_skills()
         # Buffers the update's minibatch step reads and writes in place (so a recorded CUDA graph can replay it).
@@ -223,9 +251,11 @@ class DominicPPO:
         num_steps: int,
         seed: int = 0,
         device: torch.device | str | None = None,
+        ranks: Ranks | None = None,
     ) -> DominicPPO:
         """A learner sized for ``env`` (anything with the LocalNavEnv sizes: num_obs, num_actions,
-        num_reward_groups, feature_dim, num_envs, device); ``device`` defaults to the env's."""
+        num_reward_groups, feature_dim, num_envs, device); ``device`` defaults to the env's; ``ranks``: ``env`` is
+        a data-parallel rank's share of the run."""
         return cls(
             num_obs=env.num_obs,
             num_actions=env.num_actions,
@@ -238,6 +268,7 @@ class DominicPPO:
             network=network,
             device=env.device if device is None else device,
             seed=seed,
+            ranks=ranks,
         )
 
     # -- construction --------------------------------------------------------------------------------------------
@@ -274,18 +305,22 @@ class DominicPPO:
         self.reinit_done = True
 
     def reset_skills(self) -> None:
-        """Assign every env a skill (env i -> i % n, or uniform draws) and mark its next observation initial."""
-        envs = torch.arange(self.num_envs, device=self.device)
+        """Assign every env a skill (the run's env i -> i % n, or uniform draws) and mark its next observation
+        initial."""
         if self.dcfg.skill_assignment == "fixed":
+            envs = torch.arange(self.run_envs, device=self.device)[self._rows]
             self.skills = (envs % self.num_skills).repeat(*self.members, 1)
         else:
             self.skills = self._draw_skills()
         self.initial = torch.ones(*self.members, self.num_envs, dtype=torch.bool, device=self.device)
 
     def _draw_skills(self) -> torch.Tensor:
-        """A uniform skill for every env [..., N], from each member's generator."""
-        n, shape, dev = self.num_skills, (self.num_envs,), self.device
-        return per_member(self.members, self.generators, lambda g: torch.randint(n, shape, generator=g, device=dev))
+        """A uniform skill for every env [..., N], from each member's generator (this learner's rows of a draw for
+        the run's worlds)."""
+        n, shape, dev, rows = self.num_skills, (self.run_envs,), self.device, self._rows
+        return per_member(
+            self.members, self.generators, lambda g: torch.randint(n, shape, generator=g, device=dev)[rows]
+        )
 
     # -- the interface the runner drives --------------------------------------------------------------------------
     def sigma_mu(self) -> torch.Tensor:
@@ -302,9 +337,11 @@ class DominicPPO:
         x = self.normalizer(obs)
         dist = self.nets.policy.distribution(x, self.skills)
         # a = mean + std * eps: torch.normal(mean, std) checks std >= 0 on the host (a sync per call on CUDA). eps from
-        # each member's own generator, so a member draws what its single run would draw.
-        shape, dev = dist.loc.shape[self.lead :], self.device
-        eps = per_member(self.members, self.generators, lambda g: torch.randn(shape, generator=g, device=dev))
+        # each member's own generator, so a member draws what its single run would draw; drawn for the whole run, of
+        # which this learner's worlds are rows (data parallel: the generator stays the same on every rank, and each
+        # world gets the noise it gets in a single run).
+        shape, dev, rows = (self.run_envs, self.num_actions), self.device, self._rows
+        eps = per_member(self.members, self.generators, lambda g: torch.randn(shape, generator=g, device=dev)[rows])
         actions = dist.loc + dist.scale * eps
         self._step = dict(
             obs=x,
@@ -388,7 +425,7 @@ class DominicPPO:
         s = self.storage
         self._stream_weight.fill_(1.0)
         self._stream_weight[m:].fill_(1.0 if self.phase == "diversity" else 0.0)  # intrinsic critic: diversity only
-        self._adv.copy_(normalize_advantages(s.flat("advantages")))
+        self._adv.copy_(normalize_advantages(s.flat("advantages"), combine_moments=self._combine_moments))
         for v in self._stats.values():
             v.zero_()
         use_graph = p.cuda_graph and self.device.type == "cuda"
@@ -406,6 +443,8 @@ class DominicPPO:
         s.clear()
         out = {k: v / num_updates for k, v in self._stats.items()}
         out.update(self.statistics())
+        if self.ranks is not None:  # the run's losses and r_i: means over the ranks (the rest is the same on each)
+            self.ranks.mean_(*(out[k] for k in (*self._stats, "intrinsic_reward")))
         return out
 
     def _minibatch_step(self, idx: torch.Tensor) -> None:
@@ -432,6 +471,8 @@ class DominicPPO:
         loss = surrogate + p.value_coef * (value_losses * self._stream_weight).sum(dim=-1) - p.entropy_coef * entropy
         self.optimizer.zero_grad(set_to_none=True)
         loss.sum().backward()
+        if self.ranks is not None:  # the run's gradient, before the clipping measures it
+            self.ranks.average_gradients(self.optimizer)
         clip_grad_norm_(self.nets.policy.parameters(), p.max_grad_norm, lead)
         clip_grad_norm_(self.nets.critics.parameters(), p.max_grad_norm, lead)
         self.optimizer.step()
@@ -443,6 +484,8 @@ class DominicPPO:
             )
             self.sf_optimizer.zero_grad(set_to_none=True)
             sf_loss.sum().backward()
+            if self.ranks is not None:
+                self.ranks.average_gradients(self.sf_optimizer)
             clip_grad_norm_(self.nets.sf.parameters(), p.max_grad_norm, lead)
             self.sf_optimizer.step()
             self._stats["sf"].add_(sf_loss.detach())
@@ -509,7 +552,7 @@ class DominicPPO:
     def _update_value_averages(self, returns_ext: torch.Tensor, skills: torch.Tensor) -> None:
         """vbar^{j,z} <- a vbar^{j,z} + (1 - a) v^{j,z}, v^{j,z} the mean value target of skill z's samples
         [..., B, m]."""
-        v, count = skill_mean(returns_ext, skills, self.num_skills)  # [..., n, m], [..., n]
+        v, count = skill_mean(returns_ext, skills, self.num_skills, reduce=self._sum_over_ranks)  # [..., n, m]
         v = v.transpose(-1, -2)
         has = count > 0
         a = self.dcfg.value_avg_decay
@@ -532,7 +575,7 @@ class DominicPPO:
         """psi^z = mean over the stored initial states of skill z of psi^z(s_0) (eq. FE_SFs), current SF network."""
         buf = self.initial_states
         psi_s0 = self.nets.successor_features(self.normalizer(buf.obs), buf.skills)
-        mean, count = skill_mean(psi_s0, buf.skills, self.num_skills, weights=buf.valid)
+        mean, count = skill_mean(psi_s0, buf.skills, self.num_skills, weights=buf.valid, reduce=self._sum_over_ranks)
         self.psi.copy_(torch.where((count > 0).unsqueeze(-1), mean, self.psi))
 
     @torch.no_grad()
