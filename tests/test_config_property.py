@@ -534,6 +534,7 @@ def env_fields() -> list:
         ("random_episode_start", st.booleans(), WIDE_BOOL, lambda v, c: isinstance(v, bool)),
         ("observation_noise", st.booleans(), WIDE_BOOL, lambda v, c: isinstance(v, bool)),
         ("curriculum", st.booleans(), WIDE_BOOL, lambda v, c: isinstance(v, bool)),
+        ("action_rate_of", st.sampled_from(["joint_targets", "actions"]), WIDE_STR, one_of("joint_targets", "actions")),
         *[(n, f(0.0, 1e3), WIDE_FLOAT, num_in(0, 1e3)) for n in nonneg],
         ("spawn_xy", f(0.0, 2.0), WIDE_FLOAT, spawn_ok),
         *[(n, f(1e-3, 1e6), WIDE_FLOAT, num_in(1e-3, 1e6)) for n in ("obs_clip", "action_clip", "max_base_speed")],

@@ -183,10 +183,9 @@ def test_nonfinite_values_the_env_misses_are_zeroed_counted_and_never_reach_the_
     assert all(math.isfinite(v) for r in recs for v in r["losses"].values())
 
 
-def test_constraint_is_none_where_the_target_is_not_positive(reference):
+def test_constraint_is_none_where_the_target_is_not_positive(reference, shared_env, tmp_path):
     """vbar / (alpha v*) has no meaning for alpha v* <= 0: None there (the old clamp_min(1e-8) printed -8.6e6)."""
     _, recs = reference
-    v_star = recs[-1]["v_star"]
     for r in recs:
         if r["v_star"] is None:
             assert r["constraint"] is None and r["constraint_min"] is None
@@ -198,7 +197,16 @@ def test_constraint_is_none_where_the_target_is_not_positive(reference):
                 alpha = dict(zip(r["v_star"], smoke_cfg().dominic.alpha, strict=True))[g]
                 assert r["constraint"][g] == pytest.approx(r["vbar"][g] / (alpha * v), rel=1e-4)
                 assert r["constraint_min"][g] <= r["constraint"][g] + 1e-6
-    assert any(v <= 0 for v in v_star.values())  # the smoke run has such a group (its task value v* is 0)
+    # The smoke run's v* have all been positive since the action rate measures the joint targets: a zero and a
+    # negative target directly.
+    cfg = smoke_cfg()
+    cfg.run_dir = str(tmp_path / "run")
+    runner = Runner(cfg, env=shared_env[0], display=False)
+    runner.alg.v_star_set = True
+    n = runner.alg.num_skills
+    for ratios in runner._constraint([1.0] * (3 * n), [0.0, -2.0, 4.0]):  # mean, worst over skills
+        assert ratios["task"] is None and ratios["regularizer"] is None
+        assert ratios["style"] == pytest.approx(1.0 / (cfg.dominic.alpha[2] * 4.0))
 
 
 # -- 3. checkpoints ---------------------------------------------------------------------------------------------------

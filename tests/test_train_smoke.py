@@ -229,7 +229,9 @@ def test_a_checkpoint_of_the_old_config_layout_resumes(smoke_training, tmp_path,
     old = legacy_layout(load_checkpoint(run_dir / "checkpoints" / "compact.pt")["cfg"])
     assert "env" not in old and "features" in old["dominic"]
     cfg = cfg_from_dict(old)
-    assert cfg.env == LocalNavEnvCfg(num_envs=4, terrain="flat", features="velocity_direction", seed=0)
+    assert cfg.env == LocalNavEnvCfg(
+        num_envs=4, terrain="flat", features="velocity_direction", seed=0, action_rate_of="actions"
+    )  # that version's action rate (of the raw actions), LEGACY_ENV
     monkeypatch.setitem(LocalNavEnvCfg.__init__.__kwdefaults__, "sigma_torque", 1.0)  # a default changes later:
     assert cfg_from_dict(old).env.sigma_torque == LEGACY_ENV["sigma_torque"] == 300.0  # the old run's env does not
     monkeypatch.undo()
