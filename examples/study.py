@@ -10,9 +10,13 @@ shared expert (its networks, normaliser and v*) and run on one shared simulation
   torchrun --nproc-per-node 4 examples/study.py --expert EXPERT.pt --out runs/study   # the grid over 4 GPUs
 
 STUDY_DIR holds one run directory per member (config.yaml, metrics.jsonl, checkpoints/compact.pt) and study.json;
-running the same command again resumes every unfinished member from its compact checkpoint. Under torchrun, rank r
-runs the members k with k mod G = r on its own device (cuda:LOCAL_RANK, or the CPU for --device cpu), as populations
-of up to --population-size on its own simulation; rank 0 gathers the results and writes study.json.
+running the same command again resumes every unfinished member: exactly where the population's first member holds
+checkpoints/population.pt of the same iteration (written at every save, at --until and on Ctrl-C), else from the
+compact checkpoints on a fresh simulation (e.g. on another machine). --until K stops every member after K completed
+iterations (the expert's included), to run the study in pieces. Under torchrun, rank r runs the members k with
+k mod G = r on its own device (cuda:LOCAL_RANK, or the CPU for --device cpu), as populations of up to
+--population-size on its own simulation, each with one stacked learner; rank 0 gathers the results and writes
+study.json.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from dominic_newton.distributed import Ranks, check_device, launched_ranks, prin
 from dominic_newton.train_cfg import PRESETS, TrainCfg
 
 PROG = "study.py"
+INTERRUPTED = 130  # the exit status after Ctrl-C
 RATIOS = (0.5, 0.7, 0.9)
 PANELS = {  # the varied group's index and the alphas of each panel
     "alpha_t": (0, [(a, 0.7, 0.9) for a in RATIOS]),
@@ -48,6 +53,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--preset", choices=tuple(PRESETS), default=None, help="schedule (default: paper on CUDA, else cpu)")
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda:0 when available)")
     p.add_argument("--population-size", type=int, default=None, help="members per population (default: all)")
+    p.add_argument("--until", type=int, default=None, help="stop after this many completed iterations (resumable)")
     return p.parse_args(argv)
 
 
@@ -105,8 +111,9 @@ def main(argv: list[str] | None = None) -> int:
     preset = args.preset or ("paper" if torch.cuda.is_available() else "cpu")
     if any(not 0 < l0 <= 1e9 for l0 in args.l0):
         return _fail(f"--l0: got {args.l0}, allowed: numbers in (0, 1e9]")
-    if args.population_size is not None and args.population_size < 1:
-        return _fail(f"--population-size: got {args.population_size}, allowed: an integer >= 1")
+    for flag, value in (("--population-size", args.population_size), ("--until", args.until)):
+        if value is not None and value < 1:
+            return _fail(f"{flag}: got {value}, allowed: an integer >= 1")
     try:
         check_device(args.device, launched_ranks())
     except ValueError as e:
@@ -117,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(f"--expert: {e}")
     ranks = Ranks.start(args.device) if launched_ranks() > 1 else None
     code = _run(args, preset, expert, ranks)
-    if ranks is not None:
+    if ranks is not None and code != INTERRUPTED:  # after Ctrl-C the ranks stand at different points: no barrier
         ranks.stop()
     return code
 
@@ -141,10 +148,11 @@ def _run(args: argparse.Namespace, preset: str, expert: TrainCfg, ranks: Ranks |
     tag = "" if ranks is None else f"rank {ranks.rank}: "
     groups: dict[int | None, list[int]] = {}
     total = cfgs[0].schedule.total_iterations
+    stop = total if args.until is None else min(args.until, total)
     for k in mine:
         ckpt = Path(cfgs[k].run_dir) / "checkpoints" / "compact.pt"
         it = int(torch.load(ckpt, weights_only=True)["iteration"]) if ckpt.is_file() else None
-        if it != total:
+        if it is None or it < stop:
             groups.setdefault(it, []).append(k)
     size = args.population_size or len(cfgs)
     env_steps_per_s = None
@@ -157,7 +165,10 @@ def _run(args: argparse.Namespace, preset: str, expert: TrainCfg, ranks: Ranks |
             else:
                 pop.load()
             print(f"{PROG}: {tag}{len(batch)} members from iteration {pop.iteration} / {total}", flush=True)
-            pop.learn()
+            try:
+                pop.learn(until=stop)
+            except KeyboardInterrupt:  # the population saved every member; the same command resumes
+                return INTERRUPTED
             env_steps_per_s = pop.env_steps_per_s
     results = {members[k]["name"]: summary(out / members[k]["name"]) for k in mine}
     if ranks is not None:  # every rank's results and last speed (its populations ran side by side) on rank 0
@@ -172,7 +183,8 @@ def _run(args: argparse.Namespace, preset: str, expert: TrainCfg, ranks: Ranks |
     for m in members:
         m["result"] = results[m["name"]]
     atomic_write(out / "study.json", json.dumps(study, indent=1).encode())
-    print(f"{PROG}: done, {len(members)} members in {out}", flush=True)
+    state = "done" if stop == total else f"stopped at iteration {stop} / {total} (--until)"
+    print(f"{PROG}: {state}, {len(members)} members in {out}", flush=True)
     return 0
 
 

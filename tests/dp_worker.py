@@ -45,7 +45,7 @@ def drive_learner(alg: DominicPPO, rows: slice) -> None:
         if phase != "expert" and not alg.v_star_set:
             alg.finish_expert()
         alg.phase = phase
-        alg.generator.manual_seed(100 + it)
+        alg.generators[0].manual_seed(100 + it)
         obs = torch.randn(t + 1, n, alg.num_obs, generator=gen)
         rewards = torch.rand(t, n, alg.num_groups, generator=gen)
         dones = torch.rand(t, n, generator=gen) < 0.25

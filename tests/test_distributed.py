@@ -16,9 +16,11 @@ import pytest
 import torch
 from dp_worker import LEARNER_WORLDS, drive_learner, make_learner
 
+from dominic_newton.algo.ppo import DominicPPO
 from dominic_newton.checkpoint import load_checkpoint
+from dominic_newton.distributed import Ranks
 from dominic_newton.runner import Runner
-from dominic_newton.train_cfg import ScheduleCfg, cfg_to_dict, smoke_cfg
+from dominic_newton.train_cfg import DominicCfg, NetworkCfg, PPOCfg, ScheduleCfg, cfg_to_dict, smoke_cfg
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMINGS = ("env_steps_per_s", "collection_s", "learn_s", "elapsed_s")
@@ -176,6 +178,17 @@ def test_a_two_rank_checkpoint_resumes(dp_training, one_rank, tmp_path):
     assert_same(runner.alg.normalizer.state_dict(), states[0, 3]["normalizer"])
 
 
+def test_a_stacked_population_is_not_data_parallel():
+    """Ranks own whole members (the study): a learner with a member axis refuses ranks, in one line."""
+    ranks = Ranks(rank=0, size=2, device=torch.device("cpu"))
+    with pytest.raises(ValueError, match=r"^DominicPPO: 2 members on 2 ranks \(data parallel is for one run\)$"):
+        DominicPPO(
+            num_obs=10, num_actions=3, num_groups=3, feature_dim=3, num_envs=4, num_steps=6,
+            dominic=[DominicCfg(num_skills=2)] * 2, seed=[0, 1], ppo=PPOCfg(), network=NetworkCfg(hidden=(32, 32)),
+            device="cpu", ranks=ranks,
+        )  # fmt: skip
+
+
 def test_num_envs_that_the_ranks_cannot_split_is_one_line():
     proc = torchrun("examples/train_solo.py", "--preset", "smoke", "--env.num-envs", "5", timeout=120)
     assert proc.returncode != 0
@@ -199,6 +212,9 @@ def test_study_spreads_its_members_over_the_ranks(smoke_run, tmp_path):
     for m in study["members"]:
         assert m["result"]["iteration"] == smoke_cfg().schedule.total_iterations - 1, m["name"]
         assert (out / m["name"] / "checkpoints" / "compact.pt").is_file()
+    names = [m["name"] for m in study["members"]]  # each rank's population, one stacked learner: its population.pt
+    pops = {k: torch.load(out / names[k] / "checkpoints" / "population.pt", weights_only=True) for k in (0, 1)}
+    assert {k: p["members"] for k, p in pops.items()} == {0: [names[0], names[2]], 1: [names[1]]}
     again = torchrun(*args)  # all done: nothing reruns
     assert again.returncode == 0 and "members from" not in again.stdout
     assert json.loads((out / "study.json").read_text())["members"] == study["members"]
