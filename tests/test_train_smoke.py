@@ -175,6 +175,11 @@ def test_paper_preset_is_spec_and_configs_round_trip():
         assert cfg_from_dict(cfg_to_dict(cfg)) == cfg
     with pytest.raises(ValueError, match="unknown field env.sigma_torq "):
         cfg_from_dict({**cfg_to_dict(c), "env": {"sigma_torq": 1.0}})
+    # the action rate is of the joint targets; a config saved before the field existed trained on the raw actions
+    assert c.env.action_rate_of == "joint_targets"
+    saved_before = cfg_to_dict(c)
+    del saved_before["env"]["action_rate_of"]
+    assert cfg_from_dict(saved_before).env == dataclasses.replace(c.env, action_rate_of="actions")
 
 
 def test_compact_checkpoint_is_small_and_resumes_on_a_fresh_simulation(smoke_training, tmp_path):
