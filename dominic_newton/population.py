@@ -32,7 +32,7 @@ import torch
 from .algo.ppo import DominicPPO, check_member_cfgs
 from .checkpoint import CHECKPOINT_VERSION, atomic_save, get_rng_state, set_rng_state
 from .config import resolve_device
-from .runner import EpisodeStats, Runner, guard_step
+from .runner import EpisodeStats, Runner, guard_step, rollout_state, start_rollout
 from .train_cfg import TrainCfg
 
 __all__ = ["EnvSlice", "MemberView", "Population", "population_env_cfg"]
@@ -249,7 +249,7 @@ class Population:
             iteration=self.iteration,
             members=self._names(),
             env=self.env.state_dict(),
-            rollout=dict(skills=alg.skills.clone(), initial=alg.initial.clone(), ep_return=self._ep_return.clone()),
+            rollout=rollout_state(alg, self._ep_return),
             learners=[alg.state_dict(member=k) for k in range(len(self.members))],
             rng=get_rng_state(),
         )
@@ -269,17 +269,8 @@ class Population:
         def split(x: torch.Tensor) -> torch.Tensor:  # the shared env's [P N, ...] as [P, N, ...]
             return x.view(p, -1, *x.shape[1:])
 
-        if self._resume_state is not None:
-            env_state, rollout = self._resume_state
-            self._resume_state = None
-            obs = env.load_state_dict(env_state)
-            alg.skills.copy_(rollout["skills"])
-            alg.initial.copy_(rollout["initial"])
-            ep_return = rollout["ep_return"].to(dev).clone()
-        else:
-            obs = env.reset()
-            alg.reset_skills()
-            ep_return = torch.zeros(p, alg.num_envs, m, device=dev)
+        obs, ep_return = start_rollout(env, alg, self._resume_state, (p, alg.num_envs, m), dev)
+        self._resume_state = None
         self._ep_return = ep_return
         start_time = time.perf_counter()
         try:

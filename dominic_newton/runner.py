@@ -203,9 +203,7 @@ class Runner:
             # The simulation and the rollout in flight, so that a resumed run continues where this one stood.
             flight = dict(
                 env=self.env.state_dict(),
-                rollout=dict(
-                    skills=self.alg.skills.clone(), initial=self.alg.initial.clone(), ep_return=self._ep_return.clone()
-                ),
+                rollout=rollout_state(self.alg, self._ep_return),
             )
             if ranks is None:
                 state.update(flight)
@@ -323,17 +321,8 @@ class Runner:
         env, alg = self.env, self.alg
         n, m = env.num_envs, alg.num_groups
         dev = self.device
-        if self._resume_state is not None:
-            env_state, rollout = self._resume_state
-            self._resume_state = None
-            obs = env.load_state_dict(env_state)
-            alg.skills.copy_(rollout["skills"])
-            alg.initial.copy_(rollout["initial"])
-            ep_return = rollout["ep_return"].to(dev).clone()
-        else:
-            obs = env.reset()
-            alg.reset_skills()
-            ep_return = torch.zeros(n, m, device=dev)
+        obs, ep_return = start_rollout(env, alg, self._resume_state, (n, m), dev)
+        self._resume_state = None
         self._ep_return = ep_return
         start_time = time.perf_counter()
         if self.display is not None:
@@ -480,6 +469,26 @@ class Runner:
             mean[name] = sum(ratios) / n if ok else None
             worst[name] = min(ratios) if ok else None
         return mean, worst
+
+
+def rollout_state(alg, ep_return: torch.Tensor) -> dict:
+    """The rollout in flight, as a full checkpoint keeps it: each world's skill, initial-state flag and running
+    episode return."""
+    return dict(skills=alg.skills.clone(), initial=alg.initial.clone(), ep_return=ep_return.clone())
+
+
+def start_rollout(env, alg, resume: tuple[dict, dict] | None, ep_return_shape: tuple[int, ...], device):
+    """(obs, running episode returns) to start ``learn`` from: the simulation and rollout a full checkpoint saved
+    (``resume`` = (env state, ``rollout_state``)), or a reset env, fresh skills and zero returns."""
+    if resume is None:
+        obs = env.reset()
+        alg.reset_skills()
+        return obs, torch.zeros(ep_return_shape, device=device)
+    env_state, rollout = resume
+    obs = env.load_state_dict(env_state)
+    alg.skills.copy_(rollout["skills"])
+    alg.initial.copy_(rollout["initial"])
+    return obs, rollout["ep_return"].to(device).clone()
 
 
 def guard_step(obs: torch.Tensor, rewards: torch.Tensor, dones: torch.Tensor, info: dict):
