@@ -46,20 +46,21 @@ def main(args: Sim2SimArgs) -> dict:
     from rich.table import Table
 
     from dominic_newton import evaluation as ev
+    from dominic_newton.config import bad
     from dominic_newton.env import LocalNavEnv
     from dominic_newton.export import load_learner, run_env_cfg
     from dominic_newton.sim2sim import MujocoSolo12, sim2sim_env_cfg
 
     if args.seeds < 1:
-        raise ValueError(f"--seeds: got {args.seeds}, allowed: an integer >= 1")
+        bad("seeds", args.seeds, "an integer >= 1")
     if not args.distance > 1.4:
-        raise ValueError(f"--distance: got {args.distance}, allowed: a number > 1.4 (m, the box's side)")
+        bad("distance", args.distance, "a number > 1.4 (m, the box's side)")
     console = Console()
     ckpt_path, cfg, algo = load_learner(args.run)
     num_skills = algo.num_skills
     env_cfg = sim2sim_env_cfg(run_env_cfg(cfg), num_skills * args.seeds)
     if args.steps is not None and not 1 <= args.steps <= env_cfg.max_episode_length:
-        raise ValueError(f"--steps: got {args.steps}, allowed: an integer in [1, {env_cfg.max_episode_length}]")
+        bad("steps", args.steps, f"an integer in [1, {env_cfg.max_episode_length}]")
     newton = LocalNavEnv(env_cfg, device="cpu")
     mujoco_env = MujocoSolo12(env_cfg, newton.robot, newton.terrain, num_worlds=num_skills * args.seeds)
     scenario = ev.eval_box_scenario(
