@@ -113,6 +113,26 @@ def run_iteration(alg, env, obs):
     return obs, alg.update()
 
 
+def assert_every_phase_runs_without_host_sync(alg, env):
+    """In each phase, after a first iteration that records the phase's minibatch graph (capture syncs), a whole
+    iteration (act / process_env_step / compute_returns / update) runs without one device-to-host synchronisation
+    and gives finite statistics."""
+    obs = env.obs()
+    for phase in ("expert", "warm_start", "diversity"):
+        alg.phase = phase
+        if phase == "warm_start":
+            alg.finish_expert()
+        obs, _ = run_iteration(alg, env, obs)
+        assert alg._graph is not None
+        torch.cuda.synchronize()
+        torch.cuda.set_sync_debug_mode("error")
+        try:
+            obs, stats = run_iteration(alg, env, obs)
+        finally:
+            torch.cuda.set_sync_debug_mode(0)
+        assert all(torch.isfinite(v).all() for v in stats.values())
+
+
 def test_sf_td_loss_falls_on_fixed_chain_and_psi_converges():
     env = Chain(num_envs=4)
     alg = make_alg(num_envs=4, num_steps=5)  # SPEC's gamma_sf 0.95, lr 1e-3
@@ -239,20 +259,7 @@ def test_rollout_and_update_have_no_host_sync_on_cuda(skill_assignment):
         num_envs=64, num_steps=8, ppo=PPOCfg(num_minibatches=4), device=dev, num_skills=4,
         skill_assignment=skill_assignment,
     )  # fmt: skip
-    obs = env.obs()
-    for phase in ("expert", "warm_start", "diversity"):
-        alg.phase = phase
-        if phase == "warm_start":
-            alg.finish_expert()
-        obs, _ = run_iteration(alg, env, obs)  # the phase's first update records its minibatch graph (capture syncs)
-        assert alg._graph is not None
-        torch.cuda.synchronize()
-        torch.cuda.set_sync_debug_mode("error")
-        try:
-            obs, stats = run_iteration(alg, env, obs)
-        finally:
-            torch.cuda.set_sync_debug_mode(0)
-        assert all(torch.isfinite(v).all() for v in stats.values())
+    assert_every_phase_runs_without_host_sync(alg, env)
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
@@ -430,17 +437,4 @@ def test_population_rollout_and_update_have_no_host_sync_on_cuda():
         ppo=PPOCfg(num_minibatches=4), network=NetworkCfg(hidden=(32, 32)), device=dev, seed=[3, 4],
     )  # fmt: skip
     env = Chains([Chain(num_envs=64, device=dev, reward_seed=k) for k in range(2)])
-    obs = env.obs()
-    for phase in ("expert", "warm_start", "diversity"):
-        alg.phase = phase
-        if phase == "warm_start":
-            alg.finish_expert()
-        obs, _ = run_iteration(alg, env, obs)  # records the phase's minibatch graph
-        assert alg._graph is not None
-        torch.cuda.synchronize()
-        torch.cuda.set_sync_debug_mode("error")
-        try:
-            obs, stats = run_iteration(alg, env, obs)
-        finally:
-            torch.cuda.set_sync_debug_mode(0)
-        assert all(torch.isfinite(v).all() for v in stats.values())
+    assert_every_phase_runs_without_host_sync(alg, env)
