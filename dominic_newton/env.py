@@ -121,8 +121,7 @@ class LocalNavEnv:
         with wp.ScopedDevice(self.wp_device):
             self.sim = Solo12Sim(
                 self.robot,
-                self.terrain.vertices,
-                self.terrain.faces,
+                self.terrain,
                 world_count=N,
                 device=device,
                 sim_dt=cfg.sim_dt,

@@ -21,7 +21,7 @@ __all__ = ["SOLO12_URDF_RELPATH", "TERRAIN_COLLISIONS", "Collider", "Solo12", "S
 SOLO12_URDF_RELPATH = "cmeel.prefix/share/example-robot-data/robots/solo_description/robots/solo12.urdf"
 LEGS = ("FL", "FR", "HL", "HR")
 JOINT_KINDS = ("HAA", "HFE", "KFE")
-TERRAIN_COLLISIONS = ("mesh", "heightfield")
+TERRAIN_COLLISIONS = ("mesh", "heightfield", "boxes")
 """Allowed values of :attr:`Solo12Cfg.terrain_collision`."""
 
 
@@ -85,9 +85,11 @@ class Solo12Cfg:
     48-step rollout, docs/performance.md); 2 cm still covers 4 m/s of approach within one 5 ms substep."""
     terrain_collision: Annotated[Literal[TERRAIN_COLLISIONS], FIXED] = "mesh"
     """What Newton's collision pipeline collides the colliders with: ``"mesh"``, the terrain's trimesh (a BVH query
-    over all of its triangles per collider), or ``"heightfield"``, a ``newton.Heightfield`` ray-cast from that trimesh
-    every ``heightfield_resolution`` metres (a grid-cell lookup; a box edge becomes a slope one cell wide). The height
-    scan, the viewer and the evaluation always use the trimesh."""
+    over all of its triangles per collider), ``"heightfield"``, a ``newton.Heightfield`` ray-cast from that trimesh
+    every ``heightfield_resolution`` metres (a grid-cell lookup; a box edge becomes a slope one cell wide), or
+    ``"boxes"``, the boxes the trimesh is built from as static box primitives on a ground plane (analytic or GJK
+    contacts, no triangles; every collider is paired with every box in the broad phase). The height scan, the viewer
+    and the evaluation always use the trimesh."""
     heightfield_resolution: Annotated[float, Check(ge=0.005, le=0.5), FIXED] = 0.05
     """Grid spacing of the ``"heightfield"`` terrain [m]: box edges are this sharp, and a finer grid
     gives each foot more contacts (box terrain: 27, 49, 93 per world at 0.1, 0.05, 0.02 m against 7.5 on the mesh)."""

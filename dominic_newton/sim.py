@@ -2,10 +2,10 @@
 
 ``Solo12Sim`` builds ``world_count`` Solo12 worlds from one robot builder (``ModelBuilder.replicate`` with zero
 spacing: worlds never collide with each other, so robots may overlap in space), one global static terrain (the
-trimesh, or a height field sampled from it: ``Solo12Cfg.terrain_collision``), Newton's ``CollisionPipeline`` (MuJoCo
-would treat a concave mesh as its convex hull) and ``SolverMuJoCo`` (MuJoCo Warp). The env drives it one physics
-substep at a time and writes joint torques itself (PD in a Warp kernel, which makes the actuator delay and the torque
-penalty explicit); MuJoCo's own actuators are off.
+trimesh, a height field sampled from it, or the boxes it is built from: ``Solo12Cfg.terrain_collision``), Newton's
+``CollisionPipeline`` (MuJoCo would treat a concave mesh as its convex hull) and ``SolverMuJoCo`` (MuJoCo Warp). The
+env drives it one physics substep at a time and writes joint torques itself (PD in a Warp kernel, which makes the
+actuator delay and the torque penalty explicit); MuJoCo's own actuators are off.
 """
 
 from __future__ import annotations
@@ -13,6 +13,8 @@ from __future__ import annotations
 import newton
 import numpy as np
 import warp as wp
+
+from dominic_newton.terrains import Terrain
 
 from .robot import Solo12
 
@@ -23,7 +25,9 @@ __all__ = ["Solo12Sim"]
 # reduction keeps 6-14 (eval box, standing, 0.1-0.02 m cells: 24-74 contacts per world against 9 on the mesh; box
 # terrain, random actions: 27-93 against 7.5, benchmarks/contact_counts.py), which overflowed 32 / 64 and let the
 # solver drop contacts.
-_SOLVER_CAPACITY = {"mesh": (32, 64), "heightfield": (128, 512)}
+# The boxes give about the mesh's contacts (box terrain, hardest row, random actions, 256 worlds: 8.1 per world against
+# 7.8, at most 23 in one world and 28 of its 64 constraint rows; benchmarks/contact_counts.py): the mesh's capacity.
+_SOLVER_CAPACITY = {"mesh": (32, 64), "heightfield": (128, 512), "boxes": (32, 64)}
 
 
 @wp.kernel
@@ -50,12 +54,13 @@ def _contact_force_per_shape_kernel(
 
 
 class Solo12Sim:
-    """Batched Solo12 worlds on a static triangle-mesh terrain.
+    """Batched Solo12 worlds on one static terrain.
 
     Args:
         robot: the robot description.
-        terrain_vertices: float32 [V, 3] terrain mesh vertices, world frame [m].
-        terrain_faces: int32 [F, 3] triangle indices.
+        terrain: the built terrain (world frame [m]): its trimesh (``vertices``, ``faces``) and the boxes it is made of
+            on the ground (``boxes``, ``bounds``); ``robot.cfg.terrain_collision`` says which the collision pipeline
+            gets.
         world_count: number of worlds (one robot each).
         device: Warp device string ("cpu", "cuda:0").
         sim_dt: physics step [s].
@@ -67,15 +72,15 @@ class Solo12Sim:
         ``bodies_per_world``, ``base_body`` (local index of base_link), ``robot_shape_labels`` and
         ``robot_shape_is_foot`` (the colliders whose contact forces are sensed), ``joint_coord_index`` (local
         coordinate index of each of the robot's 12 joints in ``Solo12.joint_names`` order) and ``joint_dof_index``.
-        ``terrain_shape`` is the terrain's shape index; ``heightfield`` the ``newton.Heightfield`` it collides as, or
-        None for the mesh.
+        ``terrain_shapes`` are the terrain's static shape indices (one for the mesh or the height field; the ground
+        plane, then one box per row of ``terrain.boxes``, for the boxes); ``heightfield`` the ``newton.Heightfield``
+        it collides as, or None.
     """
 
     def __init__(
         self,
         robot: Solo12,
-        terrain_vertices: np.ndarray,
-        terrain_faces: np.ndarray,
+        terrain: Terrain,
         *,
         world_count: int,
         device: str,
@@ -88,7 +93,7 @@ class Solo12Sim:
         self.device = wp.get_device(device)
         self.sim_dt = sim_dt
         with wp.ScopedDevice(self.device):
-            self._build(terrain_vertices, terrain_faces, friction, added_base_mass)
+            self._build(terrain, friction, added_base_mass)
 
     # ------------------------------------------------------------------ construction
     def _robot_builder(self) -> newton.ModelBuilder:
@@ -159,14 +164,21 @@ class Solo12Sim:
         self.robot_mass = float(sum(b.body_mass))
         return b
 
-    def _add_terrain(self, main: newton.ModelBuilder, vertices: np.ndarray, faces: np.ndarray) -> int:
-        """The static terrain shape of ``Solo12Cfg.terrain_collision``, derived from the trimesh: the mesh itself, or a
-        height field whose node (row, col) is a downward ray cast onto it at x = x_min + col * res, y = y_min + row *
-        res (Newton's rasteriser; heights are linear inside a cell, so a box edge is a one-cell slope)."""
+    def _add_terrain(self, main: newton.ModelBuilder, terrain: Terrain) -> list[int]:
+        """The static terrain shapes of ``Solo12Cfg.terrain_collision`` on body -1; returns their shape indices.
+
+        ``"mesh"``: the trimesh. ``"heightfield"``: a height field whose node (row, col) is a downward ray cast onto the
+        trimesh at x = x_min + col * res, y = y_min + row * res (Newton's rasteriser; heights are linear inside a cell,
+        so a box edge is a one-cell slope). ``"boxes"``: the rows of ``terrain.boxes`` that the trimesh is built from,
+        one box primitive each, on a ground plane at z = 0 over ``terrain.bounds`` (the slab's top face)."""
         cfg = self.robot.cfg
         self.heightfield = None
+        vertices = np.asarray(terrain.vertices, np.float32)
+        faces = np.asarray(terrain.faces, np.int32)
         if cfg.terrain_collision == "mesh":
-            return main.add_shape_mesh(-1, mesh=newton.Mesh(vertices, faces.flatten()), label="terrain")
+            return [main.add_shape_mesh(-1, mesh=newton.Mesh(vertices, faces.flatten()), label="terrain")]
+        if cfg.terrain_collision == "boxes":
+            return self._add_terrain_boxes(main, terrain)
         mesh = wp.Mesh(points=wp.array(vertices, dtype=wp.vec3), indices=wp.array(faces.flatten(), dtype=wp.int32))
         span = float((vertices[:, :2].max(axis=0) - vertices[:, :2].min(axis=0)).max())
         cells = int(np.ceil(span / cfg.heightfield_resolution)) + 2  # no cap: the resolution is what was asked
@@ -174,15 +186,42 @@ class Solo12Sim:
             mesh, cfg.heightfield_resolution, max_cells_per_axis=cells
         )
         self.heightfield = heightfield
-        return main.add_shape_heightfield(xform=xform, heightfield=heightfield, label="terrain")
+        return [main.add_shape_heightfield(xform=xform, heightfield=heightfield, label="terrain")]
 
-    def _build(self, vertices, faces, friction, added_base_mass):
+    @staticmethod
+    def _add_terrain_boxes(main: newton.ModelBuilder, terrain: Terrain) -> list[int]:
+        """The ground as a plane of the terrain's extent and every obstacle as a box primitive.
+
+        The ground slab's top (z = 0 over ``bounds``) is a plane of that width and length: its contacts with spheres,
+        capsules and boxes are analytic (a box slab's with capsules and boxes would go through GJK/MPR), and its
+        finite extent bounds its AABB to the terrain, so that a collider off the terrain or above the ground is culled
+        by the broad phase as with the slab. Box k is row k of ``terrain.boxes``: centre, half the side lengths, yaw
+        about z. The boxes stand on the plane and overlap each other; static-static pairs never collide."""
+        (xmin, ymin), (xmax, ymax) = terrain.bounds
+        centre = wp.vec3(0.5 * (xmin + xmax), 0.5 * (ymin + ymax), 0.0)
+        shapes = [
+            main.add_shape_plane(
+                xform=wp.transform(centre, wp.quat_identity()),
+                width=xmax - xmin,
+                length=ymax - ymin,
+                label="terrain_ground",
+            )
+        ]
+        z = wp.vec3(0.0, 0.0, 1.0)
+        for k, (cx, cy, cz, sx, sy, sz, yaw) in enumerate(np.asarray(terrain.boxes, np.float64)):
+            xform = wp.transform(wp.vec3(cx, cy, cz), wp.quat_from_axis_angle(z, float(yaw)))
+            shapes.append(
+                main.add_shape_box(-1, xform=xform, hx=0.5 * sx, hy=0.5 * sy, hz=0.5 * sz, label=f"terrain_box_{k}")
+            )
+        return shapes
+
+    def _build(self, terrain, friction, added_base_mass):
         robot_builder = self._robot_builder()
         main = newton.ModelBuilder()
         main.rigid_gap = self.robot.cfg.contact_gap  # the terrain's
         newton.solvers.SolverMuJoCo.register_custom_attributes(main)
         main.replicate(robot_builder, self.world_count, spacing=(0.0, 0.0, 0.0))
-        self.terrain_shape = self._add_terrain(main, np.asarray(vertices, np.float32), np.asarray(faces, np.int32))
+        self.terrain_shapes = self._add_terrain(main, terrain)
         self.model = main.finalize()
         m = self.model
 
@@ -214,9 +253,20 @@ class Solo12Sim:
         newton.eval_fk(m, self.state_0.joint_q, self.state_0.joint_qd, self.state_0)
         kind = self.robot.cfg.terrain_collision
         nconmax, njmax = _SOLVER_CAPACITY[kind]
-        # the height field's contacts overflow the pipeline's own estimate (65 per world here): give it the solver's
+        # The explicit broad phase (Newton's default, named here because the boxes depend on it) tests a fixed list of
+        # pairs, every robot collider with every static terrain shape: 13 (K + 1) per world for K boxes (mixed
+        # terrain, 4096 worlds: 68.5 M AABB tests per substep in one launch with no sort; the pair lists and, on CUDA,
+        # the GJK/MPR buffers of the capsule- and base-box pairs take about 4 GB). SAP and NxN pay for the static
+        # shapes in every world instead: Newton appends the global shapes to each world's segment, so SAP sorts
+        # 13 + K + 1 keys per world per substep and its sweep visits every overlap of two static AABBs along its fixed
+        # axis before discarding it (27 k visits per world on the mixed terrain against 16.7 k explicit tests; Warp
+        # CPU, 64 worlds: 58.5 ms per collide against 12.6 ms), and NxN tests (13 + K + 1)^2 / 2 pairs per world.
+        # The capacity: the height field's contacts overflow the pipeline's own estimate (65 per world here), and the
+        # boxes' estimate is thousands per world (5 per candidate pair): give both the solver's.
         self.collision = newton.CollisionPipeline(
-            m, rigid_contact_max=None if kind == "mesh" else nconmax * self.world_count
+            m,
+            broad_phase="explicit",
+            rigid_contact_max=None if kind == "mesh" else nconmax * self.world_count,
         )
         self.contacts = self.collision.contacts()
         self.solver = newton.solvers.SolverMuJoCo(

@@ -1,12 +1,15 @@
-"""Solo12Cfg.terrain_collision: the height field sampled from the trimesh against the trimesh itself, on Warp's CPU
-device with the real simulation (the evaluation box: one 1.4 m x 1.4 m x 0.2 m box on flat ground)."""
+"""Solo12Cfg.terrain_collision: the height field sampled from the trimesh and the box primitives the trimesh is built
+from, against the trimesh itself, on Warp's CPU device with the real simulation (the evaluation box: one 1.4 m x 1.4 m
+x 0.2 m box on flat ground; the box and barrier tiles at their hardest)."""
 
+import newton
 import numpy as np
 import pytest
 import torch
 
 from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
 from dominic_newton.robot import Solo12Cfg
+from dominic_newton.terrains import box_geometry
 
 # worlds 0 and 1 on the box top, 2 and 3 on the ground beside it
 SPAWN_XY = [(0.0, 0.0), (0.3, -0.25), (2.5, 0.0), (-2.0, 1.5)]
@@ -40,7 +43,7 @@ def stand(terrain_collision: str):
 
 @pytest.fixture(scope="module")
 def standing():
-    return {kind: stand(kind) for kind in ("mesh", "heightfield")}
+    return {kind: stand(kind) for kind in ("mesh", "heightfield", "boxes")}
 
 
 def node_heights(env):
@@ -79,7 +82,7 @@ def test_height_field_of_random_boxes_on_an_oblong_grid():
     assert clear.mean() > 0.8 and len(np.unique(expected[clear].round(4))) > 5  # several box tops, not one level
 
 
-@pytest.mark.parametrize("kind", ["mesh", "heightfield"])
+@pytest.mark.parametrize("kind", ["mesh", "heightfield", "boxes"])
 def test_robot_stands_on_the_box_top_as_on_the_ground(standing, kind):
     _, z = standing[kind]
     # on the box the base stands as high above the box top as it stands above the ground beside it (the standing pose
@@ -88,20 +91,93 @@ def test_robot_stands_on_the_box_top_as_on_the_ground(standing, kind):
     assert np.all((z[~ON_BOX] > 0.15) & (z[~ON_BOX] < 0.3)), z
 
 
-def test_both_representations_stand_at_the_same_height(standing):
-    np.testing.assert_allclose(standing["heightfield"][1], standing["mesh"][1], atol=0.01)
+@pytest.mark.parametrize("kind", ["heightfield", "boxes"])
+def test_every_representation_stands_at_the_mesh_height(standing, kind):
+    np.testing.assert_allclose(standing[kind][1], standing["mesh"][1], atol=0.01)
+
+
+def test_box_primitives_are_the_trimesh_boxes():
+    """On the mixed grid (random boxes, and barrier walls yawed to 16 bearings) the static shapes are a plane over the
+    terrain's extent at z = 0 and one box per row of ``terrain.boxes``, in order, whose corners are the trimesh's box
+    vertices: the collision boxes and the mesh come from the same list."""
+    robot = Solo12Cfg(terrain_collision="boxes")
+    cfg = LocalNavEnvCfg(num_envs=2, terrain="mixed", terrain_rows=2, terrain_cols=2, robot=robot)
+    env = LocalNavEnv(cfg, device="cpu")
+    m, t, shapes = env.sim.model, env.terrain, np.array(env.sim.terrain_shapes)
+    assert len(t.boxes) > 20 and np.any(t.boxes[:, 6] != 0.0)  # yawed walls are among them
+    kinds = m.shape_type.numpy()[shapes]
+    assert len(shapes) == len(t.boxes) + 1
+    assert kinds[0] == newton.GeoType.PLANE and np.all(kinds[1:] == newton.GeoType.BOX)
+    assert np.all(m.shape_body.numpy()[shapes] == -1) and np.all(m.shape_world.numpy()[shapes] == -1)
+    # every other shape is a robot's: the terrain is nothing else
+    assert m.shape_count - len(shapes) == cfg.num_envs * env.sim.shapes_per_world
+    xform, scale = m.shape_transform.numpy()[shapes], m.shape_scale.numpy()[shapes]
+    (xmin, ymin), (xmax, ymax) = t.bounds
+    np.testing.assert_allclose(xform[0], [(xmin + xmax) / 2, (ymin + ymax) / 2, 0, 0, 0, 0, 1], atol=1e-6)
+    np.testing.assert_allclose(scale[0, :2], [xmax - xmin, ymax - ymin])
+    # box corners p = x + R(q) (+-hx, +-hy, +-hz) against the trimesh's (its vertices after the slab's, 8 per box)
+    signs = np.array([[(i & 1), (i >> 1) & 1, (i >> 2) & 1] for i in range(8)], dtype=np.float64) * 2.0 - 1.0
+    local = signs[None] * scale[1:, None, :]
+    u, w = xform[1:, None, 3:6], xform[1:, None, 6:7]
+    corners = xform[1:, None, :3] + local + 2.0 * np.cross(u, np.cross(u, local) + w * local)
+    mesh_corners = t.vertices[len(t.vertices) - 8 * len(t.boxes) :].reshape(-1, 8, 3)
+    np.testing.assert_allclose(corners, mesh_corners, atol=2e-5)
+    np.testing.assert_allclose(mesh_corners, box_geometry(t.boxes)[0].reshape(-1, 8, 3), atol=2e-5)
+
+
+@pytest.fixture(scope="module")
+def rollouts():
+    """Each representation's contact count and reward-group sums over the same 40 steps of the same random actions
+    (0.5 standard deviations) in 8 worlds of one row of the hardest box tiles (3 of the robots end up on a box)."""
+    out = {}
+    for kind in ("mesh", "boxes"):
+        cfg = LocalNavEnvCfg(
+            num_envs=8,
+            terrain="boxes",
+            terrain_rows=1,
+            terrain_cols=2,
+            robot=Solo12Cfg(terrain_collision=kind),
+            observation_noise=False,
+            push_interval_s=0.0,
+            seed=1,
+        )
+        env = LocalNavEnv(cfg, device="cpu")
+        env.reset()
+        gen = torch.Generator().manual_seed(0)
+        contacts, groups = 0, torch.zeros(3)
+        for _ in range(40):
+            _, rewards, dones, _ = env.step(0.5 * torch.randn(8, 12, generator=gen))
+            contacts += int(env.sim.contacts.rigid_contact_count.numpy()[0])
+            groups += rewards.sum(dim=0)
+        on_box = env.terrain.height_at(env.base_pos_w[:, :2].numpy()) > 0.0
+        out[kind] = contacts, groups.numpy(), on_box
+    return out
+
+
+def test_boxes_earn_the_mesh_rewards(rollouts):
+    _, mesh, on_box = rollouts["mesh"]
+    _, boxes, _ = rollouts["boxes"]
+    assert on_box.sum() >= 2  # the boxes are in play, not only the ground
+    np.testing.assert_allclose(boxes, mesh, rtol=0.01)  # the issue's 1 % on each group
+
+
+def test_boxes_give_about_the_mesh_contacts(rollouts):
+    # the primitives' manifolds differ from the mesh's reduced triangle contacts (a capsule lying on the ground plane
+    # keeps both end points, a foot on a box edge one contact where the mesh gives one per face: +8 % here, +4 % over
+    # 256 worlds, benchmarks/contact_counts.py), but not by the height field's multiples
+    assert rollouts["boxes"][0] == pytest.approx(rollouts["mesh"][0], rel=0.15)
 
 
 @pytest.mark.parametrize(
     ("value", "message"),
     [
         (
-            dict(terrain_collision="boxes"),
-            "--env.robot.terrain-collision: got 'boxes', allowed: one of 'mesh', 'heightfield'",
+            dict(terrain_collision="plane"),
+            "--env.robot.terrain-collision: got 'plane', allowed: one of 'mesh', 'heightfield', 'boxes'",
         ),
         (
             dict(terrain_collision=None),
-            "--env.robot.terrain-collision: got None, allowed: one of 'mesh', 'heightfield'",
+            "--env.robot.terrain-collision: got None, allowed: one of 'mesh', 'heightfield', 'boxes'",
         ),
         (
             dict(heightfield_resolution=0.0),
