@@ -14,7 +14,7 @@ issue's goal: 12 x 512 at >= 70 % of one run at 6144).
 
     python benchmarks/bench_throughput.py                      # GPU: 1024 4096 8192 worlds; CPU: 16 64
     python benchmarks/bench_throughput.py --worlds 4096 --terrain boxes --out bench.json
-    python benchmarks/bench_throughput.py --worlds 4096 --terrain-collision mesh heightfield   # both, same call
+    python benchmarks/bench_throughput.py --worlds 4096 --terrain-collision mesh boxes heightfield   # all, same call
     python benchmarks/bench_throughput.py --population 1 4 12 36 --worlds 6144 --out population.json
 """
 

@@ -52,12 +52,14 @@ def exercise(runs: list[str]):
                 torch.zeros(4),
             )
             env.step(torch.zeros(4, 12))
-    # the height-field terrain's collision kernels (bench_throughput.py --terrain-collision heightfield)
-    robot = Solo12Cfg(terrain_collision="heightfield")
-    cfg = LocalNavEnvCfg(num_envs=4, terrain="boxes", terrain_rows=2, terrain_cols=2, robot=robot)
-    env = LocalNavEnv(cfg, device="cpu")
-    bt.bench_env_step(env, 2, "cpu")
-    bt.bench_ceiling(env, 1)
+    # the height-field and box-primitive terrains' collision kernels (bench_throughput.py --terrain-collision
+    # heightfield boxes); mixed tiles, so that yawed walls and random boxes are both in the box path
+    for collision in ("heightfield", "boxes"):
+        robot = Solo12Cfg(terrain_collision=collision)
+        cfg = LocalNavEnvCfg(num_envs=4, terrain="mixed", terrain_rows=2, terrain_cols=2, robot=robot)
+        env = LocalNavEnv(cfg, device="cpu")
+        bt.bench_env_step(env, 2, "cpu")
+        bt.bench_ceiling(env, 1)
     for cmd in runs:
         argv = shlex.split(cmd)
         saved = sys.argv
