@@ -12,17 +12,22 @@ sank a foot, over the worlds where none did. Reading the contacts back every ste
 throughput benchmark (use bench_throughput.py --contact-gap / --terrain-collision for speed).
 
 Every world starts on the terrain's row 0, which is flat ground on the boxes and barrier terrains; --terrain-rows 1
-makes one row of the hardest tiles, so that the obstacles take part.
+makes one row of the hardest tiles, so that the obstacles take part. With --checkpoint the actions are a trained
+policy's instead (its deterministic actions, skill = world index mod the skill count, in the run's own env config with
+only the collision settings, the terrain and the world count replaced): how a learnt gait meets the ground.
 
     python benchmarks/contact_counts.py                         # 32 CPU worlds, 100 steps, gaps 0.1 and 0.02
     python benchmarks/contact_counts.py --gaps 0.02 --terrain-collision mesh heightfield --resolutions 0.05 0.02
     python benchmarks/contact_counts.py --gaps 0.02 --terrain-collision mesh boxes --terrain-rows 1 --worlds 256
     python benchmarks/contact_counts.py --device cuda:0 --worlds 4096 --gaps 0.1 0.05 0.02
+    python benchmarks/contact_counts.py --checkpoint runs/<run>/checkpoints/expert.pt --terrain flat --worlds 64 \
+        --steps 300 --gaps 0.02 --terrain-collision mesh boxes
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import numpy as np
@@ -30,6 +35,7 @@ import torch
 
 from dominic_newton.config import resolve_device
 from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
+from dominic_newton.evaluation import load_learner, load_run
 from dominic_newton.robot import TERRAIN_COLLISIONS, Solo12Cfg
 
 
@@ -48,8 +54,14 @@ def main():
     p.add_argument("--gaps", type=float, nargs="+", default=[0.1, 0.02], help="Solo12Cfg.contact_gap values [m]")
     p.add_argument("--terrain-collision", nargs="+", default=["mesh"], choices=TERRAIN_COLLISIONS)
     p.add_argument("--resolutions", type=float, nargs="+", default=[0.02], help="heightfield_resolution values [m]")
+    p.add_argument(
+        "--checkpoint",
+        default=None,
+        help="a run directory or checkpoint whose policy acts (default: random actions)",
+    )
     a = p.parse_args()
     device = resolve_device(a.device)
+    run = load_run(a.checkpoint, device=device)[1:] if a.checkpoint else None
     settings = [
         Solo12Cfg(contact_gap=gap, terrain_collision=kind, heightfield_resolution=res)
         for gap in a.gaps
@@ -61,9 +73,17 @@ def main():
     print(" ".join(f"{h:>{w}}" for h, w in head), "blow-ups")
     rows, sunk_worlds = [], np.zeros(a.worlds, dtype=bool)
     for robot in settings:
-        cfg = LocalNavEnvCfg(num_envs=a.worlds, terrain=a.terrain, terrain_rows=a.terrain_rows, robot=robot, seed=1)
-        env = LocalNavEnv(cfg, device=device)
-        env.reset()
+        world = dict(num_envs=a.worlds, terrain=a.terrain, terrain_rows=a.terrain_rows, seed=1)
+        if run is None:
+            env = LocalNavEnv(LocalNavEnvCfg(robot=robot, **world), device=device)
+        else:
+            ckpt, train_cfg = run
+            collision = {f: getattr(robot, f) for f in ("contact_gap", "terrain_collision", "heightfield_resolution")}
+            robot = dataclasses.replace(train_cfg.env.robot, **collision)
+            env = LocalNavEnv(dataclasses.replace(train_cfg.env, robot=robot, **world), device=device)
+            algo = load_learner(ckpt, train_cfg, env)
+            skills = torch.arange(a.worlds, device=device) % train_cfg.dominic.num_skills
+        obs = env.reset()
         gen = torch.Generator(device=device).manual_seed(0)
         counts, obstacle, blown, sunk = [], [], 0, 0
         world_contacts, world_reward = np.zeros(a.worlds), np.zeros((a.worlds, 3))
@@ -72,7 +92,12 @@ def main():
         contacts, mjw_data = env.sim.contacts, env.sim.solver.mjw_data
         t0 = time.perf_counter()
         for _ in range(a.steps):
-            _, rewards, _, info = env.step(torch.randn(a.worlds, 12, device=device, generator=gen))
+            if run is None:
+                actions = torch.randn(a.worlds, 12, device=device, generator=gen)
+            else:
+                with torch.no_grad():
+                    actions = algo.act_inference(obs, skills)
+            obs, rewards, _, info = env.step(actions)
             n = int(contacts.rigid_contact_count.numpy()[0])
             counts.append(n)
             # a contact's world: that of its robot shape (the terrain's shapes are global, world -1)

@@ -57,6 +57,20 @@ def evaluation_env_cfg(run_env_cfg, num_worlds: int, *, terrain: str = "eval_box
     return dataclasses.replace(run_env_cfg, **overrides)
 
 
+def load_run(path, *, device: str):
+    """(checkpoint file, checkpoint dict, TrainCfg) of a run directory (its checkpoints/latest.pt, else compact.pt) or
+    a checkpoint file; a missing one is a one-line ValueError."""
+    from .checkpoint import load_checkpoint, resolve_checkpoint
+    from .train_cfg import cfg_from_dict
+
+    try:
+        ckpt_path = resolve_checkpoint(path)
+    except FileNotFoundError as err:
+        raise ValueError(f"checkpoint: {err} (pass a run directory or a .pt file)") from None
+    ckpt = load_checkpoint(ckpt_path, map_location=device)
+    return ckpt_path, ckpt, cfg_from_dict(ckpt["cfg"])
+
+
 def load_learner(ckpt: dict, cfg, env):
     """The ``DominicPPO`` of a checkpoint (its networks, normaliser, multipliers, psi and v*) sized for ``env``;
     ``cfg`` is the run's ``TrainCfg``."""

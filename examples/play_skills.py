@@ -59,19 +59,6 @@ class PlayArgs:
     """Serve the Rerun web viewer on localhost (keeps running until Ctrl-C)."""
 
 
-def load_run(path: str | Path, *, device: str):
-    """(checkpoint file, checkpoint dict, TrainCfg) of a run directory (its checkpoints/latest.pt) or a file."""
-    from dominic_newton.checkpoint import load_checkpoint, resolve_checkpoint
-    from dominic_newton.train_cfg import cfg_from_dict
-
-    try:
-        ckpt_path = resolve_checkpoint(path)
-    except FileNotFoundError as err:
-        raise ValueError(f"checkpoint: {err} (pass a run directory or a .pt file)") from None
-    ckpt = load_checkpoint(ckpt_path, map_location=device)
-    return ckpt_path, ckpt, cfg_from_dict(ckpt["cfg"])
-
-
 def main(args: PlayArgs) -> dict:
     from rich.console import Console
 
@@ -88,7 +75,7 @@ def main(args: PlayArgs) -> dict:
         raise ValueError("--spawn and --web: pick one viewer")
     device = resolve_device(args.device)
     console = Console(highlight=False)
-    ckpt_path, ckpt, cfg = load_run(args.checkpoint, device=device)
+    ckpt_path, ckpt, cfg = ev.load_run(args.checkpoint, device=device)
     num_skills = cfg.dominic.num_skills
     num_worlds = num_skills * args.seeds
     env_cfg = ev.evaluation_env_cfg(cfg.env, num_worlds, terrain=args.terrain, pushes=args.pushes, seed=args.seed)
