@@ -62,11 +62,12 @@ def main():
     a = p.parse_args()
     device = resolve_device(a.device)
     run = load_run(a.checkpoint, device=device)[1:] if a.checkpoint else None
+    base = run[1].env if run else LocalNavEnvCfg()  # the env every setting changes only the collision of
     settings = [
-        Solo12Cfg(contact_gap=gap, terrain_collision=kind, heightfield_resolution=res)
+        dataclasses.replace(base.robot, contact_gap=gap, terrain_collision=kind, heightfield_resolution=res)
         for gap in a.gaps
         for kind in a.terrain_collision
-        for res in (a.resolutions if kind == "heightfield" else [Solo12Cfg.heightfield_resolution])
+        for res in (a.resolutions if kind == "heightfield" else [base.robot.heightfield_resolution])
     ]
     head = [("gap m", 6), ("terrain", 16), ("contacts/world", 15), ("max", 6), ("obstacles", 10), ("1 world", 8)]
     head += [("rows/njmax", 11), ("task", 10), ("regulariser", 12), ("style", 10), ("sunk", 6), ("s", 6)]
@@ -74,13 +75,9 @@ def main():
     rows, sunk_worlds = [], np.zeros(a.worlds, dtype=bool)
     for robot in settings:
         world = dict(num_envs=a.worlds, terrain=a.terrain, terrain_rows=a.terrain_rows, seed=1)
-        if run is None:
-            env = LocalNavEnv(LocalNavEnvCfg(robot=robot, **world), device=device)
-        else:
+        env = LocalNavEnv(dataclasses.replace(base, robot=robot, **world), device=device)
+        if run is not None:
             ckpt, train_cfg = run
-            collision = {f: getattr(robot, f) for f in ("contact_gap", "terrain_collision", "heightfield_resolution")}
-            robot = dataclasses.replace(train_cfg.env.robot, **collision)
-            env = LocalNavEnv(dataclasses.replace(train_cfg.env, robot=robot, **world), device=device)
             algo = load_learner(ckpt, train_cfg, env)
             skills = torch.arange(a.worlds, device=device) % train_cfg.dominic.num_skills
         obs = env.reset()
