@@ -6,7 +6,8 @@ with the same random actions and prints: the mean and the largest number of cont
 pipeline hands the solver (averaged over the worlds at each step) and the mean on obstacles (box tops and sides: the
 terrain's contact point above the ground); the most contacts and the most MuJoCo Warp constraint rows of any one
 world at any step (against njmax, the solver's capacity per world); the summed reward of each group; how many
-foot-steps had a foot sunk into the terrain (its sphere's centre under the surface); the wall time and whether any
+foot-steps had a foot sunk into the terrain (its sphere's centre under the surface) and how deep [cm] the deepest foot
+centre went under it (negative: no foot centre ever reached the surface); the wall time and whether any
 world blew up. Then each setting's difference from the first, in percent, over all worlds and, where some setting
 sank a foot, over the worlds where none did. Reading the contacts back every step makes this a diagnostic, not a
 throughput benchmark (use bench_throughput.py --contact-gap / --terrain-collision for speed).
@@ -70,7 +71,8 @@ def main():
         for res in (a.resolutions if kind == "heightfield" else [base.robot.heightfield_resolution])
     ]
     head = [("gap m", 6), ("terrain", 16), ("contacts/world", 15), ("max", 6), ("obstacles", 10), ("1 world", 8)]
-    head += [("rows/njmax", 11), ("task", 10), ("regulariser", 12), ("style", 10), ("sunk", 6), ("s", 6)]
+    head += [("rows/njmax", 11), ("task", 10), ("regulariser", 12), ("style", 10), ("sunk", 6), ("deepest", 8)]
+    head += [("s", 6)]
     print(" ".join(f"{h:>{w}}" for h, w in head), "blow-ups")
     rows, sunk_worlds = [], np.zeros(a.worlds, dtype=bool)
     for robot in settings:
@@ -82,7 +84,7 @@ def main():
             skills = torch.arange(a.worlds, device=device) % train_cfg.dominic.num_skills
         obs = env.reset()
         gen = torch.Generator(device=device).manual_seed(0)
-        counts, obstacle, blown, sunk = [], [], 0, 0
+        counts, obstacle, blown, sunk, deepest = [], [], 0, 0, -np.inf
         world_contacts, world_reward = np.zeros(a.worlds), np.zeros((a.worlds, 3))
         world_max = rows_max = 0
         shape_world, shape_body = env.sim.model.shape_world.numpy(), env.sim.model.shape_body.numpy()
@@ -109,7 +111,9 @@ def main():
             world_reward += rewards.cpu().numpy()
             blown += int(info["nonfinite"].sum())
             feet = foot_centres(env.sim)  # [worlds, 4, 3]
-            under = feet[..., 2] < env.terrain.height_at(feet[..., :2]) - SUNK_DEPTH
+            depth = env.terrain.height_at(feet[..., :2]) - feet[..., 2]  # of the centre under the surface
+            under = depth > SUNK_DEPTH
+            deepest = max(deepest, float(depth.max()))
             sunk += int(under.sum())
             sunk_worlds |= under.any(axis=1)
         seconds = time.perf_counter() - t0
@@ -121,7 +125,7 @@ def main():
         on_obstacles = np.mean(obstacle) / a.worlds
         row = f"{robot.contact_gap:6.3f} {kind:>16} {c.mean():15.2f} {c.max():6.2f} {on_obstacles:10.2f} {world_max:8d}"
         row += f" {rows_cap:>11}"
-        row += f" {r[0]:10.3f} {r[1]:12.5f} {r[2]:10.3f} {sunk:6d}"
+        row += f" {r[0]:10.3f} {r[1]:12.5f} {r[2]:10.3f} {sunk:6d} {100 * deepest:8.1f}"
         print(row, f"{seconds:6.1f}", blown, flush=True)
         del env
     print_differences(rows, np.ones(a.worlds, dtype=bool), "")
