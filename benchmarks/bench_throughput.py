@@ -285,13 +285,13 @@ def main():
                 r["training"] = bench_population(n, size, iterations, device, a.terrain, a.num_steps_per_env)
                 rows.append(r)
                 print(json.dumps(r), flush=True)
+                write_json(a.out, device, name, rows)
         print(f"\n{name} ({device}), terrain {a.terrain}: DOMiNiC populations, env-steps/s (ratio to P = 1)")
         print(f"{'worlds':>7} {'P':>4} {'worlds/P':>9} {'training':>18}")
         for r in rows:
             base = next((b["training"] for b in rows if b["worlds"] == r["worlds"] and b["population"] == 1), None)
             ratio = f"({r['training'] / base:4.0%})" if base else ""
             print(f"{r['worlds']:>7} {r['population']:>4} {r['member_worlds']:>9} {r['training']:>10.0f} {ratio}")
-        write_json(a.out, device, name, rows)
         return
     for n, collision in itertools.product(worlds, a.terrain_collision):
         t0 = time.perf_counter()
@@ -315,6 +315,7 @@ def main():
             r["device_mem_used_gb"] = (total - free) / 1e9
         rows.append(r)
         print(json.dumps(r), flush=True)
+        write_json(a.out, device, name, rows)  # after every row: a setting that fails later keeps those before it
         del env
     gap = rows[0]["contact_gap"] if rows else None
     print(f"\n{name} ({device}), terrain {a.terrain}, contact gap {gap} m, env-steps/s (ratio to the raw ceiling)")
@@ -336,7 +337,6 @@ def main():
         kind = r["terrain_collision"] + (f" {r['heightfield_resolution']:g}" if "heightfield_resolution" in r else "")
         step = f"{r['env_step']:>10.0f} ({r['env_step'] / c:4.0%})"
         print(f"{r['worlds']:>7} {kind:>17} {c:>12.0f} {step} {tr} {mem} {split}")
-    write_json(a.out, device, name, rows)
 
 
 def write_json(path: str | None, device: str, name: str, rows: list[dict]) -> None:
