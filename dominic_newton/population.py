@@ -24,7 +24,6 @@ import os
 import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -210,7 +209,6 @@ class Population:
         checkpoint). ValueError (one line) when the members stand at different iterations."""
         for member in self.members:
             member.load(member.checkpoint_dir / "compact.pt")
-            _truncate_metrics(member.metrics_path, member.iteration)
         its = {m.iteration for m in self.members}
         if len(its) > 1:
             raise ValueError(f"population: members' checkpoints stand at different iterations {sorted(its)}")
@@ -324,14 +322,3 @@ class Population:
                 file=sys.stderr,
             )
             raise
-
-
-def _truncate_metrics(path: Path, iteration: int) -> None:
-    """Keep the metrics.jsonl records of the iterations before ``iteration`` (those after the checkpoint rerun)."""
-    if not path.is_file():
-        return
-    lines = path.read_text().splitlines(keepends=True)
-    keep = [line for line in lines if line.strip() and json.loads(line)["iteration"] < iteration]
-    if len(keep) != len(lines):
-        path.write_text("".join(keep))
-        print(f"{path}: dropped {len(lines) - len(keep)} records past iteration {iteration}", file=sys.stderr)

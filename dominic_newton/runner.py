@@ -263,6 +263,8 @@ class Runner:
         set_rng_state(ckpt["rng"])
         if self.iteration < self.total_iterations:
             self.alg.phase = self.phase_at(self.iteration)
+        if self.is_main:
+            truncate_metrics(self.metrics_path, self.iteration)
 
     def _own_share(self, ckpt: dict, path: Path) -> dict:
         """The checkpoint as this rank resumes it: a full one of a data-parallel run with this rank's simulation,
@@ -312,8 +314,8 @@ class Runner:
         ``sigma_mu`` (mean over skills), ``vbar``, ``sigma_mu_per_skill`` and ``vbar_per_skill`` ({group: [n]}),
         ``v_star``, ``diversity`` (mean nearest-other distance of psi), ``intrinsic_reward`` (mean r_i per step),
         ``psi`` [n][d], ``action_std`` and ``losses`` (surrogate, entropy, value_<group>, value_intrinsic, sf,
-        lagrange; means over the minibatches). A resumed run appends after the records already there, starting at
-        the checkpoint's iteration. A Ctrl-C checkpoint holds the completed iterations and the simulation as it
+        lagrange; means over the minibatches). A resumed run drops the records from the checkpoint's iteration on
+        and appends from there. A Ctrl-C checkpoint holds the completed iterations and the simulation as it
         stood; the interrupted iteration's samples are dropped. Data parallel: the records are the run's (every
         rank's episodes, the ranks' mean losses), written by rank 0; Ctrl-C saves nothing (the last periodic
         checkpoint is the one to resume from).
@@ -574,6 +576,19 @@ class EpisodeStats:
 
 def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
+
+
+def truncate_metrics(path: Path, iteration: int) -> None:
+    """Keep the metrics.jsonl records of the iterations before ``iteration``: a run resumed from a checkpoint of that
+    iteration writes the later ones again (a compact checkpoint is saved every save_interval iterations, the
+    records every iteration)."""
+    if not path.is_file():
+        return
+    lines = path.read_text().splitlines(keepends=True)
+    keep = [line for line in lines if line.strip() and json.loads(line)["iteration"] < iteration]
+    if len(keep) != len(lines):
+        atomic_write(path, "".join(keep).encode())
+        print(f"{path}: dropped {len(lines) - len(keep)} records from iteration {iteration} on", file=sys.stderr)
 
 
 def _repair_jsonl(path: Path) -> None:

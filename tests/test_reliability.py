@@ -276,10 +276,9 @@ def test_a_kill_during_a_save_leaves_the_previous_checkpoint_and_resume_repeats_
     assert "latest.pt.tmp" in proc.stderr and "partial last record" in proc.stderr
     assert not list(ckpts.glob("*.tmp"))
     after = records(run_dir)  # every line parses: the partial one was dropped
-    resumed = after[len(before) :]
-    assert [r["iteration"] for r in resumed] == [3, 4]
+    assert [r["iteration"] for r in after] == [0, 1, 2, 3, 4]  # iteration 3, past the checkpoint, written again
     ref = {r["iteration"]: without_timings(r) for r in reference[1]}
-    for r in before + resumed:
+    for r in after:
         assert without_timings(r) == ref[r["iteration"]], r["iteration"]
     assert load_checkpoint(ckpts / "latest.pt")["iteration"] == 5
 

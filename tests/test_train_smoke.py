@@ -81,18 +81,20 @@ def test_checkpoint_loads_with_everything(smoke_training):
 
 def test_resume_continues_from_the_checkpoint_iteration(smoke_training):
     run_dir, _ = smoke_training
-    before = len(records(run_dir))
+    first = records(run_dir)
     ckpt = run_dir / "checkpoints" / "model_000003.pt"
     assert load_checkpoint(ckpt)["iteration"] == 3
     proc = train("--resume", str(ckpt))
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    new = records(run_dir)[before:]
     total = smoke_cfg().schedule.total_iterations
-    assert [r["iteration"] for r in new] == list(range(3, total))
+    # the records from iteration 3 on are written again in their place: still one record per iteration
+    after = records(run_dir)
+    assert [r["iteration"] for r in after] == list(range(total))
+    assert after[:3] == first[:3]
+    new = after[3:]
     assert all(r["phase"] == "diversity" for r in new)
     assert load_checkpoint(run_dir / "checkpoints" / "latest.pt")["iteration"] == total
     # Simulation, rollout, learner and RNG states all come back: the resumed iterations repeat the first run's.
-    first = {r["iteration"]: r for r in records(run_dir)[:before]}
     for r in new:
         for key in ("losses", "mean_reward", "vbar", "sigma_mu", "psi", "diversity", "episodes"):
             assert r[key] == first[r["iteration"]][key], (r["iteration"], key)
@@ -205,13 +207,17 @@ def test_compact_checkpoint_is_small_and_resumes_on_a_fresh_simulation(smoke_tra
     copy.mkdir()
     shutil.copytree(ckpts, copy / "checkpoints")
     shutil.copy(run_dir / "config.yaml", copy / "config.yaml")
+    shutil.copy(run_dir / "metrics.jsonl", copy / "metrics.jsonl")  # every iteration's record, past the expert's too
     expert = load_checkpoint(copy / "checkpoints" / "expert.pt")
     assert "env" not in expert and expert["alg"]["v_star_set"]
     proc = train("--resume", str(copy / "checkpoints" / "expert.pt"))
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     s = smoke_cfg().schedule
     recs = records(copy)
-    assert [r["iteration"] for r in recs] == list(range(s.expert_iterations, total))
+    # the records from the checkpoint's iteration on are written again, once: one record per iteration
+    assert [r["iteration"] for r in recs] == list(range(total))
+    assert recs[: s.expert_iterations] == records(run_dir)[: s.expert_iterations]
+    recs = recs[s.expert_iterations :]
     assert recs[0]["phase"] == "warm_start"
     assert recs[0]["v_star"] == pytest.approx(
         dict(zip(("task", "regularizer", "style"), expert["alg"]["v_star"].tolist(), strict=True))
