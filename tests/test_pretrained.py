@@ -1,0 +1,49 @@
+"""The skills that ship in ``pretrained/paper``: the paper run's compact checkpoint loads on a laptop's CPU and
+``python examples/play_skills.py pretrained/paper`` plays its skills in front of the evaluation box."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+from dominic_newton import evaluation as ev
+from dominic_newton.train_cfg import paper_cfg
+
+ROOT = Path(__file__).resolve().parents[1]
+PRETRAINED = ROOT / "pretrained" / "paper"
+
+
+def test_pretrained_run_is_the_paper_preset_in_compact_form():
+    ckpt_path, ckpt, cfg = ev.load_run(PRETRAINED, device="cpu")
+    assert ckpt_path == PRETRAINED / "checkpoints" / "compact.pt"
+    assert ckpt_path.stat().st_size < 10e6  # the issue's bound for a checkpoint in the repository
+    assert "env" not in ckpt and "rollout" not in ckpt  # the learner alone
+    alg = ckpt["alg"]
+    assert alg["v_star_set"] and all(v > 0 for v in alg["v_star"].tolist())  # the expert's v*, every group
+    paper = paper_cfg()
+    assert cfg.dominic == paper.dominic and cfg.network == paper.network and cfg.ppo == paper.ppo
+    # the schedule's, but for how often it was saved on the borrowed GPU
+    assert dataclasses.replace(cfg.schedule, save_interval=paper.schedule.save_interval) == paper.schedule
+    assert (cfg.env.num_envs, cfg.env.terrain) == (paper.env.num_envs, paper.env.terrain)
+    expert = ev.load_run(PRETRAINED / "checkpoints" / "expert.pt", device="cpu")[1]
+    assert expert["iteration"] == paper.schedule.expert_iterations
+    assert expert["alg"]["v_star"].tolist() == alg["v_star"].tolist()  # v* is the expert's, carried on
+
+
+def test_pretrained_skills_play_on_the_cpu_and_head_for_the_target(tmp_path):
+    """One on-axis episode per skill, the whole 6 s: the command a user runs straight after the install."""
+    cmd = [sys.executable, str(ROOT / "examples" / "play_skills.py"), str(PRETRAINED), "--seeds", "1"]
+    res = subprocess.run([*cmd, "--out-dir", str(tmp_path), "--no-robot"], capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    report = json.loads((tmp_path / "eval.json").read_text())
+    skills = report["skills"]
+    assert [s["skill"] for s in skills] == list(range(paper_cfg().dominic.num_skills))
+    assert all(math.isfinite(v) for s in skills for v in s["value"])
+    # every skill starts 3.5 m from the target with the box in between; trained skills end far closer, an untrained
+    # policy where it started (play_skills' default distance)
+    mean_final = sum(s["final_distance"] for s in skills) / len(skills)
+    assert mean_final < 1.75, [round(s["final_distance"], 2) for s in skills]
