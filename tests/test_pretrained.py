@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import torch
+
 from dominic_newton import evaluation as ev
 from dominic_newton.train_cfg import paper_cfg
 
@@ -32,6 +34,30 @@ def test_pretrained_run_is_the_paper_preset_in_compact_form():
     expert = ev.load_run(PRETRAINED / "checkpoints" / "expert.pt", device="cpu")[1]
     assert expert["iteration"] == paper.schedule.expert_iterations
     assert expert["alg"]["v_star"].tolist() == alg["v_star"].tolist()  # v* is the expert's, carried on
+
+
+def test_the_gpu_runs_learner_resumes_whole_on_the_cpu():
+    """compact.pt was written on a GPU. Its learner, optimisers included, loads into a CPU learner; only the sampling
+    generator, whose CUDA state a CPU generator cannot take, goes on from this learner's own seed."""
+    from dominic_newton.algo.ppo import DominicPPO
+
+    _, ckpt, cfg = ev.load_run(PRETRAINED, device="cpu")
+    saved = ckpt["alg"]
+    assert saved["generator"].numel() == 16  # a CUDA generator's state (a CPU one's is 5056 bytes)
+    sizes = dict(num_obs=171, num_actions=12, num_groups=3, feature_dim=3)  # SPEC.md's observation and groups
+    algo = DominicPPO(
+        **sizes, num_envs=8, num_steps=1, device="cpu", dominic=cfg.dominic, ppo=cfg.ppo, network=cfg.network
+    )
+    fresh = algo.generators[0].get_state()
+    algo.load_state_dict(saved)
+    assert algo.phase == "diversity" and algo.v_star_set
+    for key in ("mu", "vbar", "psi", "v_star"):
+        assert torch.equal(getattr(algo, key), saved[key]), key
+    adam = algo.optimizer.state_dict()["state"]
+    assert adam and all(
+        torch.equal(entry["exp_avg"], saved["optimizer"]["state"][i]["exp_avg"]) for i, entry in adam.items()
+    )
+    assert torch.equal(algo.generators[0].get_state(), fresh)
 
 
 def test_pretrained_skills_play_on_the_cpu_and_head_for_the_target(tmp_path):

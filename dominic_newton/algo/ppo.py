@@ -636,7 +636,9 @@ class DominicPPO:
         Without an ``initial_states`` entry the buffer starts empty (psi^z is kept until it refills). With ``member``
         (a population): a single run's state (``state_dict(member=k)``) into member k's slice; the phase and the
         flags (v* set, networks reinitialised) become the population's, so every member is loaded from the same
-        point of one schedule. ValueError (one line) for networks of another structure; nothing is changed then."""
+        point of one schedule. A state saved on another kind of device (a GPU run resumed on the CPU) loads whole but
+        for its sampling generator's position. ValueError (one line) for networks of another structure; nothing is
+        changed then."""
         own_nets = self.nets.state_dict()
         if set(own_nets) != set(state["nets"]):
             raise ValueError(f"learner state: network entries {sorted(set(own_nets) ^ set(state['nets']))[:3]} differ")
@@ -666,7 +668,9 @@ class DominicPPO:
         into(self.psi, state["psi"])
         if "initial_states" in state:
             self.initial_states.load_state_dict(state["initial_states"], member)
-        if optimizers:
-            # a CPU ByteTensor whatever map_location moved it to (a CUDA tensor is refused)
-            self.generators[member or 0].set_state(state["generator"].cpu())
+        generator, saved = self.generators[member or 0], state["generator"].cpu()  # set_state refuses a CUDA tensor
+        if optimizers and saved.numel() == generator.get_state().numel():
+            generator.set_state(saved)
+        # else a learner saved on another kind of device (a CUDA generator's state is 16 bytes, a CPU one's 5056):
+        # that stream cannot continue here, and the minibatch and noise draws go on from this learner's own seed
         self.phase = state["phase"]
