@@ -22,6 +22,7 @@ import numpy as np
 
 __all__ = [
     "BOX_SIDES",
+    "EpisodeOutcomes",
     "EvalScenario",
     "SkillRollouts",
     "SkillSummary",
@@ -30,8 +31,10 @@ __all__ = [
     "box_sides",
     "classify_box_side",
     "discounted_return_to_go",
+    "episode_outcomes",
     "eval_box_scenario",
     "evaluation_env_cfg",
+    "format_outcomes",
     "format_summary",
     "load_learner",
     "monte_carlo_psi",
@@ -251,6 +254,8 @@ class SkillRollouts:
     """[S, E] distance at the end of the episode (or at the termination)."""
     terminated: np.ndarray
     """[S, E] bool: the episode ended before its last step (fell)."""
+    episode_steps: np.ndarray
+    """[S, E] policy steps the episode lasted (up to and including the one that ended it)."""
     start_xy: np.ndarray
     """[S, E, 2] spawn positions (m)."""
     target_xy: np.ndarray
@@ -374,6 +379,7 @@ def assemble_rollouts(
         features=se(feat).astype(np.float64),
         final_distance=final.reshape(s, e).astype(np.float64),
         terminated=terminated.reshape(s, e),
+        episode_steps=(first + 1).reshape(s, e),
         start_xy=scenario.start_pos_w[:, :2].reshape(s, e, 2).astype(np.float64),
         target_xy=scenario.target_pos_w[:, :2].reshape(s, e, 2).astype(np.float64),
         body_q=body_se,
@@ -549,6 +555,67 @@ def success(final_distance, *, radius: float) -> np.ndarray:
     if radius <= 0.0:
         raise ValueError(f"radius must be > 0, got {radius}")
     return np.asarray(final_distance, dtype=np.float64) < radius
+
+
+@dataclass
+class EpisodeOutcomes:
+    """How each episode ended, [S, E]: every episode is exactly one of reached (final distance below the reach
+    radius), fell (terminated away from the target) and short (timed out away from it)."""
+
+    reached: np.ndarray
+    fell: np.ndarray
+    short: np.ndarray
+    fell_on_box: np.ndarray
+    """Fell with its base over a box (the terrain under it higher than the ground)."""
+    arrival_s: np.ndarray
+    """Time [s] of the first step that ended within the reach radius; NaN where none did."""
+    end_s: np.ndarray
+    """Time [s] at which the episode ended (the fall, or the time-out)."""
+    final_distance: np.ndarray
+
+
+def episode_outcomes(rollouts: SkillRollouts, terrain, *, radius: float) -> EpisodeOutcomes:
+    """:class:`EpisodeOutcomes` of ``rollouts`` on ``terrain`` (its ``height_at``), success radius ``radius`` [m]."""
+    reached = success(rollouts.final_distance, radius=radius)
+    fell = rollouts.terminated & ~reached
+    within = rollouts.target_distance < radius  # [S, E, T], after each step
+    first = within.argmax(axis=-1)
+    arrival = np.where(within.any(axis=-1), (first + 1) * rollouts.dt, np.nan)
+    last = rollouts.episode_steps - 1
+    end_xy = np.take_along_axis(rollouts.xy, last[..., None, None], axis=2)[..., 0, :]
+    over_box = np.asarray(terrain.height_at(end_xy)).reshape(last.shape) > 0.0
+    return EpisodeOutcomes(
+        reached=reached,
+        fell=fell,
+        short=~reached & ~fell,
+        fell_on_box=fell & over_box,
+        arrival_s=arrival,
+        end_s=rollouts.episode_steps * rollouts.dt,
+        final_distance=rollouts.final_distance,
+    )
+
+
+def format_outcomes(o: EpisodeOutcomes, *, radius: float) -> str:
+    """One sentence over every episode: how many reached the target and when they first came within ``radius``,
+    how many fell (over a box or elsewhere) and when, how many were short at the time-out and by how much."""
+
+    def span(x: np.ndarray, unit: str, digits: int = 2) -> str:
+        return f"{x.min():.{digits}f}-{x.max():.{digits}f} {unit}" if x.size else "-"
+
+    n = o.reached.size
+    parts = [f"{int(o.reached.sum())} of {n} reached the target"]
+    if o.reached.any():
+        arrived = o.arrival_s[o.reached & np.isfinite(o.arrival_s)]
+        parts[0] += f" (first within {radius:g} m at {span(arrived, 's')}, median {np.median(arrived):.2f} s)"
+    parts.append(
+        f"{int(o.fell.sum())} fell ({int(o.fell_on_box.sum())} over a box) at {span(o.end_s[o.fell], 's')}"
+        if o.fell.any()
+        else "0 fell"
+    )
+    short = o.final_distance[o.short]
+    verb = "was" if short.size == 1 else "were"
+    parts.append(f"{short.size} {verb} short at the time-out" + (f", {span(short, 'm')} away" if short.size else ""))
+    return "episodes: " + "; ".join(parts)
 
 
 def discounted_return_to_go(rewards, gamma: float) -> np.ndarray:

@@ -13,11 +13,14 @@ Writes ``eval.rrd`` (Rerun: top-down paths with yaw arrows, the robots in 3D, ti
 paper's top-down figure) and ``eval.json`` into ``--out-dir`` (default: ``<run-dir>/eval``) and prints, per skill:
 success rate (final distance within the run's reach radius), final distance, the value per reward group as a
 percentage of the expert's v*, the side it passed the box on (over / left / right / none) and its psi's distance to
-the nearest other skill, then the diversity of psi. The table is plain text of about 80 columns.
+the nearest other skill, then how the episodes ended (reached the target and when; fell, over a box or elsewhere;
+short at the time-out, by how much; every episode's in eval.json) and the diversity of psi. The table is plain text of
+about 80 columns. ``--min-base-height 0`` evaluates without the fall termination.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from dataclasses import dataclass
@@ -47,6 +50,9 @@ class PlayArgs:
     """Seed of the start offsets, the observation noise and the domain randomisation."""
     pushes: bool = False
     """Keep the training pushes during the evaluation."""
+    min_base_height: float | None = None
+    """Termination: base lower than the terrain under it + this [m], in [0, 1] (default: the run's; 0 never ends an
+    episode for a low base, to see where a fall would have gone)."""
     device: str = "cpu"
     """Torch / Warp device ('cpu', 'cuda' or 'cuda:N'); a few dozen worlds run well on the CPU."""
     out_dir: str | None = None
@@ -79,6 +85,10 @@ def main(args: PlayArgs) -> dict:
     num_skills = cfg.dominic.num_skills
     num_worlds = num_skills * args.seeds
     env_cfg = ev.evaluation_env_cfg(cfg.env, num_worlds, terrain=args.terrain, pushes=args.pushes, seed=args.seed)
+    if args.min_base_height is not None:
+        if not 0.0 <= args.min_base_height <= 1.0:
+            bad("min-base-height", args.min_base_height, "a number in [0, 1] [m]")
+        env_cfg = dataclasses.replace(env_cfg, min_base_height=args.min_base_height)
     if args.steps is not None and not 1 <= args.steps <= env_cfg.max_episode_length:
         bad("steps", args.steps, f"an integer in [1, {env_cfg.max_episode_length}] (the episode) or None")
     env = LocalNavEnv(env_cfg, device=device)
@@ -99,6 +109,7 @@ def main(args: PlayArgs) -> dict:
     )
     r = ev.rollout_skills(env, algo.act_inference, scenario, num_steps=args.steps, record_bodies=args.robot)
     sides = ev.box_sides(r, scenario)
+    outcomes = ev.episode_outcomes(r, env.terrain, radius=env_cfg.reach_radius)
 
     # psi: the learner's (training initial states), the SF network's at the evaluation starts, and measured here.
     psi_train = algo.psi.cpu().numpy() if algo.phase != "expert" else None
@@ -167,6 +178,7 @@ def main(args: PlayArgs) -> dict:
         "over / left / right / none = episodes per side of the box, psi nn = distance to the nearest other psi\n"
     )
     print(ev.format_summary(rows, group_names), flush=True)
+    console.print(ev.format_outcomes(outcomes, radius=env_cfg.reach_radius))
     if r.xy.shape[2] < env.max_episode_length:
         console.print(
             f"[yellow]--steps {r.xy.shape[2]} < the episode's {env.max_episode_length}: returns are truncated (and the "
@@ -188,6 +200,16 @@ def main(args: PlayArgs) -> dict:
                 "value_pct": None if row.value_pct is None else _finite_or_none(row.value_pct),
                 "sides": row.sides,
                 "terminated": int(r.terminated[row.skill].sum()),
+                "episodes": [
+                    {
+                        "final_distance": float(outcomes.final_distance[row.skill, e]),
+                        "outcome": _outcome(outcomes, row.skill, e),
+                        "fell_on_box": bool(outcomes.fell_on_box[row.skill, e]),
+                        "arrival_s": _finite_or_none(outcomes.arrival_s[row.skill, e])[0],
+                        "end_s": float(outcomes.end_s[row.skill, e]),
+                    }
+                    for e in range(args.seeds)
+                ],
             }
             for row in rows
         ],
@@ -244,6 +266,11 @@ def _has(module: str) -> bool:
     import importlib.util
 
     return importlib.util.find_spec(module) is not None
+
+
+def _outcome(outcomes, skill: int, seed: int) -> str:
+    """'reached', 'fell' or 'short' (timed out away from the target): ``evaluation.EpisodeOutcomes``."""
+    return next(name for name in ("reached", "fell", "short") if getattr(outcomes, name)[skill, seed])
 
 
 def _finite_or_none(values) -> list:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import json
 import os
 import subprocess
 import sys
@@ -184,9 +185,21 @@ def test_play_skills_on_a_smoke_checkpoint(smoke_run_with_env_flags):
     assert [line.split()[0] for line in table] == ["skill", "0", "1", "-" * len(header), "all"]
     assert max(len(line) for line in table) <= 80
     assert "Could not find or load the NVIDIA CUDA driver" not in res.stderr
+    assert any(line.startswith("episodes: ") and " of 4 reached the target" in line for line in out)
     eval_dir = run_dir / "eval"
     for name in ("eval.rrd", "eval.png", "eval.json"):
         assert (eval_dir / name).stat().st_size > 0
+    report = json.loads((eval_dir / "eval.json").read_text())
+    for skill in report["skills"]:  # every episode's ending, two per skill
+        assert [e["outcome"] in ("reached", "fell", "short") for e in skill["episodes"]] == [True, True]
+        assert sum(e["outcome"] == "fell" for e in skill["episodes"]) == skill["terminated"]
+    bad = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "play_skills.py"), str(run_dir), "--min-base-height", "2"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "--min-base-height" in bad.stderr
     verify = subprocess.run(
         [Path(sys.executable).with_name("rerun"), "rrd", "verify", eval_dir / "eval.rrd"], capture_output=True
     )

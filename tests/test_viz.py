@@ -367,6 +367,41 @@ def test_assemble_rollouts_freezes_after_termination():
     np.testing.assert_allclose(ev.monte_carlo_psi(r, 0.5)[1], [1 + 0.5 + 0.25] * 3)
 
 
+def test_episode_outcomes_partition_the_episodes_and_place_the_falls():
+    """Four episodes of 6 steps: one reaches the target at step 3, one falls on the box, one falls before it and one
+    times out 1 m short; each is exactly one outcome, and the sentence counts them."""
+    terrain = build_terrain(make_terrain_cfg("eval_box"))
+    sc = ev.eval_box_scenario(terrain, num_skills=4, num_seeds=1, spawn_height=0.4, target_height=0.25)
+    t, n = 6, 4
+    pos = np.zeros((t, n, 3))
+    pos[:, :, 0] = -1.0
+    pos[:, 1, 0] = np.linspace(-1.0, 0.2, t)  # world 1 walks onto the box (|x| < 0.7) and falls there at step 4
+    quat = np.zeros((t, n, 4))
+    quat[..., 3] = 1.0
+    dist = np.full((t, n), 2.0)
+    dist[:, 0] = [2.0, 1.0, 0.2, 0.1, 0.1, 0.1]  # within 0.25 m after step 2: at 3 x 0.02 s
+    dist[:, 3] = 1.0
+    done = np.zeros((t, n), dtype=bool)
+    done[4, 1] = done[1, 2] = True
+    done[-1, :] = True
+    host = dict(pos=pos, quat=quat, dist=dist, rew=np.zeros((t, n, 3)), feat=np.zeros((t, n, 3)), done=done)
+    r = ev.assemble_rollouts(dict(host, obs0=np.zeros((n, 171))), None, sc, t, 0.02)
+    o = ev.episode_outcomes(r, terrain, radius=0.25)
+    assert o.reached[:, 0].tolist() == [True, False, False, False]
+    assert o.fell[:, 0].tolist() == [False, True, True, False]
+    assert o.fell_on_box[:, 0].tolist() == [False, True, False, False]
+    assert o.short[:, 0].tolist() == [False, False, False, True]
+    assert (o.reached.astype(int) + o.fell + o.short == 1).all()
+    np.testing.assert_allclose(o.arrival_s[0, 0], 0.06)
+    assert np.isnan(o.arrival_s[1:, 0]).all()
+    np.testing.assert_allclose(o.end_s[:, 0], [0.12, 0.10, 0.04, 0.12])
+    text = ev.format_outcomes(o, radius=0.25)
+    assert text == (
+        "episodes: 1 of 4 reached the target (first within 0.25 m at 0.06-0.06 s, median 0.06 s); "
+        "2 fell (1 over a box) at 0.04-0.10 s; 1 was short at the time-out, 1.00-1.00 m away"
+    )
+
+
 def test_yaw_from_quaternion():
     from dominic_newton.evaluation import yaw_from_quat_xyzw
 
