@@ -15,7 +15,8 @@ success rate (final distance within the run's reach radius), final distance, the
 percentage of the expert's v*, the side it passed the box on (over / left / right / none) and its psi's distance to
 the nearest other skill, then how the episodes ended (reached the target and when; fell, over a box or elsewhere;
 short at the time-out, by how much; every episode's in eval.json) and the diversity of psi. The table is plain text of
-about 80 columns. ``--min-base-height 0`` evaluates without the fall termination.
+about 80 columns. ``--min-base-height 0`` evaluates without the fall termination, ``--terrain-collision boxes`` on
+the terrain's box primitives instead of the trimesh it trained on.
 """
 
 from __future__ import annotations
@@ -50,6 +51,9 @@ class PlayArgs:
     """Seed of the start offsets, the observation noise and the domain randomisation."""
     pushes: bool = False
     """Keep the training pushes during the evaluation."""
+    terrain_collision: str | None = None
+    """How the terrain collides in the evaluation: 'mesh', 'heightfield' or 'boxes' (``Solo12Cfg.terrain_collision``;
+    default: the run's), to play a policy on other contact geometry than it trained on."""
     min_base_height: float | None = None
     """Termination: base lower than the terrain under it + this [m], in [0, 1] (default: the run's; 0 never ends an
     episode for a low base, to see where a fall would have gone)."""
@@ -71,6 +75,7 @@ def main(args: PlayArgs) -> dict:
     from dominic_newton import evaluation as ev
     from dominic_newton.config import bad, resolve_device
     from dominic_newton.env import LocalNavEnv
+    from dominic_newton.robot import TERRAIN_COLLISIONS
     from dominic_newton.viz import plot, recording
 
     if not (isinstance(args.seeds, int) and args.seeds >= 1):
@@ -85,6 +90,11 @@ def main(args: PlayArgs) -> dict:
     num_skills = cfg.dominic.num_skills
     num_worlds = num_skills * args.seeds
     env_cfg = ev.evaluation_env_cfg(cfg.env, num_worlds, terrain=args.terrain, pushes=args.pushes, seed=args.seed)
+    if args.terrain_collision is not None:
+        if args.terrain_collision not in TERRAIN_COLLISIONS:
+            bad("terrain-collision", args.terrain_collision, f"one of {', '.join(TERRAIN_COLLISIONS)}")
+        robot = dataclasses.replace(env_cfg.robot, terrain_collision=args.terrain_collision)
+        env_cfg = dataclasses.replace(env_cfg, robot=robot)
     if args.min_base_height is not None:
         if not 0.0 <= args.min_base_height <= 1.0:
             bad("min-base-height", args.min_base_height, "a number in [0, 1] [m]")

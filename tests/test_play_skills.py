@@ -193,13 +193,14 @@ def test_play_skills_on_a_smoke_checkpoint(smoke_run_with_env_flags):
     for skill in report["skills"]:  # every episode's ending, two per skill
         assert [e["outcome"] in ("reached", "fell", "short") for e in skill["episodes"]] == [True, True]
         assert sum(e["outcome"] == "fell" for e in skill["episodes"]) == skill["terminated"]
-    bad = subprocess.run(
-        [sys.executable, str(ROOT / "examples" / "play_skills.py"), str(run_dir), "--min-base-height", "2"],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "--min-base-height" in bad.stderr
+    for flag, value in (("--min-base-height", "2"), ("--terrain-collision", "spheres")):  # one line, naming the flag
+        bad = subprocess.run(
+            [sys.executable, str(ROOT / "examples" / "play_skills.py"), str(run_dir), flag, value],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and flag in bad.stderr, bad.stderr
     verify = subprocess.run(
         [Path(sys.executable).with_name("rerun"), "rrd", "verify", eval_dir / "eval.rrd"], capture_output=True
     )
