@@ -37,8 +37,8 @@ def test_pretrained_run_is_the_paper_preset_in_compact_form():
 
 
 def test_the_gpu_runs_learner_resumes_whole_on_the_cpu():
-    """compact.pt was written on a GPU. Its learner, optimisers included, loads into a CPU learner; only the sampling
-    generator, whose CUDA state a CPU generator cannot take, goes on from this learner's own seed."""
+    """compact.pt was written on a GPU. Its learner, optimisers included, loads into a CPU learner and steps there;
+    only the sampling generator, whose CUDA state a CPU generator cannot take, goes on from this learner's own seed."""
     from dominic_newton.algo.ppo import DominicPPO
 
     _, ckpt, cfg = ev.load_run(PRETRAINED, device="cpu")
@@ -58,6 +58,13 @@ def test_the_gpu_runs_learner_resumes_whole_on_the_cpu():
         torch.equal(entry["exp_avg"], saved["optimizer"]["state"][i]["exp_avg"]) for i, entry in adam.items()
     )
     assert torch.equal(algo.generators[0].get_state(), fresh)
+    # the GPU's fused, capturable Adam state steps here as a CPU optimiser's
+    for opt in (algo.optimizer, algo.sf_optimizer, algo.mu_optimizer):
+        assert not any(group.get("capturable") or group.get("fused") for group in opt.param_groups)
+        for group in opt.param_groups:
+            for p in group["params"]:
+                p.grad = torch.ones_like(p)
+        opt.step()
 
 
 def test_pretrained_skills_play_on_the_cpu_and_head_for_the_target(tmp_path):

@@ -77,11 +77,12 @@ def load_optimizer_state(opt: torch.optim.Optimizer, saved: dict, member: int | 
     """Restore ``optimizer_state(opt, member)``: for ``member`` k, its slice of every parameter-shaped state tensor
     (the other members' slices are kept; a state never created yet starts at zero) and the scalar entries, which
     the members share (they step in lockstep: ValueError, one line, when the saved step count differs from the
-    other members'). The hyper-parameters stay this optimiser's."""
-    if member is None:
-        opt.load_state_dict(saved)
-        return
+    other members'). The hyper-parameters stay this optimiser's, and so do its device flags: a GPU optimiser's
+    state (fused, capturable Adam) loads into a CPU one, and the other way round."""
     current = opt.state_dict()
+    if member is None:
+        opt.load_state_dict({"state": saved["state"], "param_groups": current["param_groups"]})
+        return
     merged = dict(current["state"])
     for i, p in enumerate(_param_list(opt)):
         entry = saved["state"].get(i)
