@@ -36,7 +36,7 @@ import torch
 
 from dominic_newton.config import resolve_device
 from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
-from dominic_newton.evaluation import load_learner, load_run
+from dominic_newton.evaluation import load_learner, load_run, rotate_by_quat_xyzw
 from dominic_newton.robot import TERRAIN_COLLISIONS, Solo12Cfg
 
 
@@ -165,9 +165,7 @@ def foot_centres(sim) -> np.ndarray:
     shapes = shapes[np.asarray(sim.robot_shape_is_foot)[slot[shapes] % len(sim.robot_shape_is_foot)]]
     body_q = sim.state_0.body_q.numpy()[sim.model.shape_body.numpy()[shapes]]
     offset = sim.model.shape_transform.numpy()[shapes, :3]
-    # p = x_b + R(q_b) offset with q = (x, y, z, w): R v = v + 2 u x (u x v + w v)
-    u, w = body_q[:, 3:6], body_q[:, 6:7]
-    p = body_q[:, :3] + offset + 2.0 * np.cross(u, np.cross(u, offset) + w * offset)
+    p = body_q[:, :3] + rotate_by_quat_xyzw(body_q[:, 3:], offset)  # q = (x, y, z, w)
     return p.reshape(sim.world_count, -1, 3)
 
 

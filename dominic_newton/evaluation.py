@@ -41,6 +41,7 @@ __all__ = [
     "psi_diversity",
     "random_tile_scenario",
     "rollout_skills",
+    "rotate_by_quat_xyzw",
     "success",
     "summarize_skills",
 ]
@@ -270,6 +271,14 @@ def yaw_from_quat_xyzw(q: np.ndarray) -> np.ndarray:
     """Yaw (rad) of quaternions [..., 4] (x, y, z, w): atan2(2 (w z + x y), 1 - 2 (y^2 + z^2))."""
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def rotate_by_quat_xyzw(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``R(q) v`` for quaternions [..., 4] (x, y, z, w) and vectors [..., 3] (broadcast):
+    v + w t + u x t with u = (x, y, z), t = 2 u x v."""
+    u, w = q[..., :3], q[..., 3:4]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
 
 
 def rollout_skills(

@@ -173,12 +173,12 @@ class Solo12Sim:
         one box primitive each, on a ground plane at z = 0 over ``terrain.bounds`` (the slab's top face)."""
         cfg = self.robot.cfg
         self.heightfield = None
+        if cfg.terrain_collision == "boxes":
+            return self._add_terrain_boxes(main, terrain)
         vertices = np.asarray(terrain.vertices, np.float32)
         faces = np.asarray(terrain.faces, np.int32)
         if cfg.terrain_collision == "mesh":
             return [main.add_shape_mesh(-1, mesh=newton.Mesh(vertices, faces.flatten()), label="terrain")]
-        if cfg.terrain_collision == "boxes":
-            return self._add_terrain_boxes(main, terrain)
         mesh = wp.Mesh(points=wp.array(vertices, dtype=wp.vec3), indices=wp.array(faces.flatten(), dtype=wp.int32))
         span = float((vertices[:, :2].max(axis=0) - vertices[:, :2].min(axis=0)).max())
         cells = int(np.ceil(span / cfg.heightfield_resolution)) + 2  # no cap: the resolution is what was asked

@@ -85,14 +85,10 @@ def test_rollout_on_eval_box_matches_the_env_state(eval_env):
     # the feet touch z = 0, nothing sinks below it.
     from dominic_newton.viz.recording import load_robot_visuals
 
-    def rotate(q, v):  # v' = v + 2 w (q_v x v) + 2 q_v x (q_v x v)
-        t = 2.0 * np.cross(q[:3], v)
-        return v + q[3] * t + np.cross(q[:3], t)
-
     lowest = {}
     for lv in load_robot_visuals(env.robot.urdf_path, env.body_names):
         pose = r.body_q[0, 0, -1, lv.body_index].astype(np.float64)
-        lowest[lv.name] = (rotate(pose[3:], lv.vertices.astype(np.float64)) + pose[:3])[:, 2].min()
+        lowest[lv.name] = (ev.rotate_by_quat_xyzw(pose[3:], lv.vertices.astype(np.float64)) + pose[:3])[:, 2].min()
     feet = [lowest[f"{leg}_FOOT"] for leg in ("FL", "FR", "HL", "HR")]
     np.testing.assert_allclose(feet, 0.0, atol=0.015)
     assert min(lowest.values()) > -0.015

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
+from dominic_newton.evaluation import rotate_by_quat_xyzw
 from dominic_newton.robot import Solo12Cfg
 from dominic_newton.terrains import box_geometry
 
@@ -118,8 +119,7 @@ def test_box_primitives_are_the_trimesh_boxes():
     # box corners p = x + R(q) (+-hx, +-hy, +-hz) against the trimesh's (its vertices after the slab's, 8 per box)
     signs = np.array([[(i & 1), (i >> 1) & 1, (i >> 2) & 1] for i in range(8)], dtype=np.float64) * 2.0 - 1.0
     local = signs[None] * scale[1:, None, :]
-    u, w = xform[1:, None, 3:6], xform[1:, None, 6:7]
-    corners = xform[1:, None, :3] + local + 2.0 * np.cross(u, np.cross(u, local) + w * local)
+    corners = xform[1:, None, :3] + rotate_by_quat_xyzw(xform[1:, None, 3:], local)
     mesh_corners = t.vertices[len(t.vertices) - 8 * len(t.boxes) :].reshape(-1, 8, 3)
     np.testing.assert_allclose(corners, mesh_corners, atol=2e-5)
     np.testing.assert_allclose(mesh_corners, box_geometry(t.boxes)[0].reshape(-1, 8, 3), atol=2e-5)

@@ -414,6 +414,25 @@ def test_yaw_from_quaternion():
     np.testing.assert_allclose(yaw_from_quat_xyzw(q), yaw, atol=1e-12)
 
 
+def test_rotation_by_quaternion_is_the_rotation_matrix():
+    """rotate_by_quat_xyzw against R(q) of a unit quaternion (x, y, z, w) written out, and a yaw of 90 degrees."""
+    rng = np.random.default_rng(1)
+    q = rng.normal(size=(20, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    v = rng.normal(size=(20, 5, 3))
+    x, y, z, w = q.T
+    r = np.stack(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    ).transpose(2, 0, 1)  # [20, 3, 3]
+    np.testing.assert_allclose(ev.rotate_by_quat_xyzw(q[:, None], v), np.einsum("nij,nkj->nki", r, v), atol=1e-12)
+    quarter = np.array([0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)])
+    np.testing.assert_allclose(ev.rotate_by_quat_xyzw(quarter, np.array([1.0, 0.0, 0.0])), [0, 1, 0], atol=1e-12)
+
+
 def test_flatten_metrics():
     import torch
 
