@@ -3,11 +3,14 @@
 #   bash benchmarks/device_train.sh RUN_DIR WAIT_S [train_solo args...]          # a new run in RUN_DIR
 #   bash benchmarks/device_train.sh RUN_DIR WAIT_S --from DIR [train_solo args]  # continue DIR's compact.pt
 # docs/results.md ("Running the schedule on a borrowed GPU") gives the whole procedure.
-# Starts train_solo.py in the background unless it is already running (its PID in /tmp/train.pid), waits up to WAIT_S
-# seconds (or until it exits), then copies the run's metrics, compact checkpoints and log tail to $OUT.
+# Starts train_solo.py in the background unless it is already running (its PID in /tmp/NAME.pid, NAME the run
+# directory's basename), waits up to WAIT_S seconds (or until it exits), then copies the run's metrics, compact
+# checkpoints and log tail to $OUT/NAME/ and $OUT/NAME.log. Runs in differently named directories train side by side
+# (e.g. `bash device_train.sh /tmp/l0_small 280 ... & bash device_train.sh /tmp/run 280; wait`).
 set -u
 export PYTHONPATH=/tmp/site WARP_CACHE_PATH=/tmp/wcache PYTHONUNBUFFERED=1
 run=$1; wait_s=$2; shift 2
+name=$(basename "$run"); pid=/tmp/$name.pid; log=/tmp/$name.log
 if [ "${1:-}" = "--from" ]; then
   # continue a run carried in the repo (its compact checkpoint): train in a copy outside the synced working tree
   [ -d "$run" ] || cp -r "$2" "$run"
@@ -16,34 +19,35 @@ if [ "${1:-}" = "--from" ]; then
 else
   set -- --run-dir "$run" "$@"
 fi
-if [ -f /tmp/train.pid ] && kill -0 "$(cat /tmp/train.pid)" 2>/dev/null; then
-  echo "device_train.sh: training already running (pid $(cat /tmp/train.pid))"
+if [ -f "$pid" ] && kill -0 "$(cat "$pid")" 2>/dev/null; then
+  echo "device_train.sh: $name already training (pid $(cat "$pid"))"
 else
-  setsid nohup .gpu/wpy examples/train_solo.py "$@" > /tmp/train.log 2>&1 < /dev/null &
-  echo $! > /tmp/train.pid
-  echo "device_train.sh: started pid $(cat /tmp/train.pid): train_solo.py $*"
+  setsid nohup .gpu/wpy examples/train_solo.py "$@" > "$log" 2>&1 < /dev/null &
+  echo $! > "$pid"
+  echo "device_train.sh: $name started (pid $(cat "$pid")): train_solo.py $*"
 fi
 copy_out() {  # what comes back even when the call is stopped at its limit
-  mkdir -p "$OUT/run"
+  mkdir -p "$OUT/$name"
   for f in metrics.jsonl config.yaml checkpoints/compact.pt checkpoints/expert.pt; do
-    [ -f "$run/$f" ] && cp "$run/$f" "$OUT/run/.tmp" && mv "$OUT/run/.tmp" "$OUT/run/$(basename $f)"
+    [ -f "$run/$f" ] && cp "$run/$f" "$OUT/$name/.tmp" && mv "$OUT/$name/.tmp" "$OUT/$name/$(basename $f)"
   done
-  tail -c 30000 /tmp/train.log > "$OUT/train.log"
+  tail -c 30000 "$log" > "$OUT/$name.log"
 }
 end=$((SECONDS + wait_s)); next=$((SECONDS + 60))
-while [ $SECONDS -lt $end ] && kill -0 "$(cat /tmp/train.pid)" 2>/dev/null; do
+while [ $SECONDS -lt $end ] && kill -0 "$(cat "$pid")" 2>/dev/null; do
   sleep 5
   [ $SECONDS -ge $next ] && { copy_out; next=$((SECONDS + 60)); }
 done
-kill -0 "$(cat /tmp/train.pid)" 2>/dev/null && echo "device_train.sh: still running" || echo "device_train.sh: training exited"
+kill -0 "$(cat "$pid")" 2>/dev/null && echo "device_train.sh: $name still training" || echo "device_train.sh: $name exited"
 copy_out
-nvidia-smi --query-gpu=name,memory.used --format=csv,noheader >> "$OUT/train.log"
-python3 - "$run/metrics.jsonl" <<'PY'
+command -v nvidia-smi > /dev/null && nvidia-smi --query-gpu=name,memory.used --format=csv,noheader >> "$OUT/$name.log"
+python3 - "$run/metrics.jsonl" "$name" <<'PY'
 import json, sys
 try:
     recs = [json.loads(l) for l in open(sys.argv[1])]
 except FileNotFoundError:
-    sys.exit("no metrics yet")
+    sys.exit(f"{sys.argv[2]}: no metrics yet")
+print(sys.argv[2])
 for r in recs[:: max(1, len(recs) // 25)] + recs[-1:]:
     t = r.get("reward_terms") or {}
     print(r["iteration"], r["phase"], f"{r['env_steps_per_s']:.0f}/s", "succ", r["success_rate"], "dist",
