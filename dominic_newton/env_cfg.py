@@ -41,6 +41,12 @@ class LocalNavEnvCfg:
     """Columns (tile types) of the grid; None takes the kind's preset (5, or 1 for flat / eval_box)."""
     terrain_seed: Annotated[int, SEED, FIXED] = 0
     """Seed of the terrain generator."""
+    terrain_box_height_max: Annotated[float | None, Check(ge=0.0, le=1.0), FIXED] = None
+    """Height of the highest random box of the box tiles [m], in the hardest row (a tile of difficulty d draws heights
+    U[0, d * max]); None takes the terrain's (0.2, the paper's; the original implementation's was 0.245)."""
+    terrain_eval_box_height: Annotated[float | None, Check(gt=0.0, le=1.0), FIXED] = None
+    """Height of the evaluation box [m] (terrain eval_box); None takes the terrain's (0.2, the paper's simulation; its
+    hardware box was 0.18)."""
     features: Annotated[Literal[FEATURE_KINDS], FIXED] = "velocity_direction"
     """Diversity features phi(s): velocity_direction (3) or velocity_joints (15, the controllability study)."""
     seed: Annotated[int, SEED, FIXED] = 0
@@ -173,12 +179,17 @@ class LocalNavEnvCfg:
             )
 
     def terrain_cfg(self) -> TerrainCfg:
-        """The terrain this config builds: the kind's preset with these rows, columns, seed and spawn square."""
+        """The terrain this config builds: the kind's preset with these rows, columns, seed, spawn square and box
+        heights."""
         kw = dict(seed=self.terrain_seed, spawn_half_extent=self.spawn_xy)
         if self.terrain_rows is not None:
             kw["rows"] = self.terrain_rows
         if self.terrain_cols is not None:
             kw["cols"] = self.terrain_cols
+        if self.terrain_box_height_max is not None:
+            kw["box_height_range"] = (TerrainCfg.box_height_range[0], self.terrain_box_height_max)
+        if self.terrain_eval_box_height is not None:
+            kw["eval_box_height"] = self.terrain_eval_box_height
         return make_terrain_cfg(self.terrain, **kw)
 
     @property

@@ -42,9 +42,12 @@ class PlayArgs:
     seeds: int = 4
     """Episodes per skill (>= 1): seed 0 starts on the axis, the others with small lateral / yaw offsets."""
     terrain: Literal["eval_box", "boxes"] = "eval_box"
-    """'eval_box': the 1.4 m x 1.4 m x 0.2 m box between spawn and target; 'boxes': random tiles of the box terrain."""
+    """'eval_box': the 1.4 m x 1.4 m evaluation box (0.2 m high) between spawn and target; 'boxes': random tiles of the
+    box terrain."""
     distance: float = 3.5
     """Spawn-to-target distance (m)."""
+    box_height: float | None = None
+    """Height of the evaluation box [m], in (0, 1] (default: the run's, 0.2; the paper's hardware box was 0.18)."""
     steps: int | None = None
     """Policy steps per episode (default: the whole 6 s episode)."""
     seed: int = 0
@@ -99,6 +102,12 @@ def main(args: PlayArgs) -> dict:
         if not 0.0 <= args.min_base_height <= 1.0:
             bad("min-base-height", args.min_base_height, "a number in [0, 1] [m]")
         env_cfg = dataclasses.replace(env_cfg, min_base_height=args.min_base_height)
+    if args.box_height is not None:
+        if args.terrain != "eval_box":
+            raise ValueError(f"--box-height: only with --terrain eval_box (got --terrain {args.terrain})")
+        if not 0.0 < args.box_height <= 1.0:
+            bad("box-height", args.box_height, "a number in (0, 1] [m]")
+        env_cfg = dataclasses.replace(env_cfg, terrain_eval_box_height=args.box_height)
     if args.steps is not None and not 1 <= args.steps <= env_cfg.max_episode_length:
         bad("steps", args.steps, f"an integer in [1, {env_cfg.max_episode_length}] (the episode) or None")
     env = LocalNavEnv(env_cfg, device=device)

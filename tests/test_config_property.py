@@ -514,6 +514,11 @@ def env_fields() -> list:
     ]  # fmt: skip
     optional_count = lambda v, c: v is None or int_in(1, 1000)(v)  # noqa: E731
 
+    def optional(pred):  # None, or what pred allows
+        return edged(lambda v, c=None: v is None or pred(v), [None, *pred.edges])
+
+    box_max, eval_box = optional(num_in(0, 1)), optional(num_in(0, 1, lo_open=True))
+
     @edged.with_edges([None, 0, 1, 2, 3, 7, 2**20, 2**20 + 1, 2.0, True])
     def member_worlds_ok(v, c):
         return v is None or (int_in(1, 2**20)(v) and is_num(c.num_envs) and c.num_envs % v == 0)
@@ -525,6 +530,8 @@ def env_fields() -> list:
         ("terrain_rows", st.one_of(st.none(), st.integers(1, 1000)), WIDE_INT, optional_count),
         ("terrain_cols", st.one_of(st.none(), st.integers(1, 1000)), WIDE_INT, optional_count),
         ("terrain_seed", st.integers(0, 2**31 - 1), WIDE_INT, int_in(0, 2**31 - 1)),
+        ("terrain_box_height_max", st.one_of(st.none(), f(0.0, 1.0)), WIDE_FLOAT, box_max),
+        ("terrain_eval_box_height", st.one_of(st.none(), f(1e-3, 1.0)), WIDE_FLOAT, eval_box),
         ("features", st.sampled_from(FEATURE_KINDS), WIDE_STR, one_of(*FEATURE_KINDS)),
         ("seed", st.integers(0, 2**31 - 1), WIDE_INT, int_in(0, 2**31 - 1)),
         ("sim_dt", f(1e-4, 0.02), WIDE_FLOAT, num_in(1e-4, 0.02)),
@@ -618,7 +625,8 @@ def test_robot_cfg_refuses_exactly_the_invalid_configs_naming_a_bad_flag(data):
 
 
 ENV_ROW_IDS = [
-    "num_envs", "member_worlds", "terrain", "terrain_rows", "terrain_seed", "features", "seed", "sim_dt", "decimation",
+    "num_envs", "member_worlds", "terrain", "terrain_rows", "terrain_seed", "terrain_box_height_max",
+    "terrain_eval_box_height", "features", "seed", "sim_dt", "decimation",
     "episode_length_s", "task_window_s", "observation_noise", "noise_joint_vel", "push_interval_s", "spawn_xy",
     "obs_clip", "max_base_speed", "min_base_height", "friction_range", "added_mass_range", "target_radius",
     "sigma_torque", "joint_default_cap", "reach_radius", "contact_threshold",

@@ -189,7 +189,8 @@ def test_play_skills_on_a_smoke_checkpoint(smoke_run_with_env_flags):
     for skill in report["skills"]:  # every episode's ending, two per skill
         assert [e["outcome"] in ("reached", "fell", "short") for e in skill["episodes"]] == [True, True]
         assert sum(e["outcome"] == "fell" for e in skill["episodes"]) == skill["terminated"]
-    for flag, value in (("--min-base-height", "2"), ("--terrain-collision", "spheres")):  # one line, naming the flag
+    bad_flags = (("--min-base-height", "2"), ("--terrain-collision", "spheres"), ("--box-height", "0"))
+    for flag, value in bad_flags:  # one line, naming the flag
         bad = subprocess.run(
             [sys.executable, str(ROOT / "examples" / "play_skills.py"), str(run_dir), flag, value],
             capture_output=True,

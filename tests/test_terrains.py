@@ -260,3 +260,21 @@ def test_random_boxes_rejects_bad_difficulty():
     with pytest.raises(ValueError, match="difficulty"):
         random_boxes(TerrainCfg(), 1.5, np.random.default_rng(0))
     assert math.isclose(TerrainCfg().barrier_outer_corner, 3.3 / math.cos(math.pi / 16))
+
+
+def test_env_cfg_sets_the_box_heights_of_the_terrain_it_builds():
+    """The run's config carries the terrain's box heights: the evaluation box (0.18 m, the paper's hardware) and the
+    random boxes' maximum (0.245 m, the original implementation's); None keeps the terrain's 0.2 m."""
+    from dominic_newton.env_cfg import LocalNavEnvCfg
+
+    eval_box = build_terrain(LocalNavEnvCfg(terrain="eval_box", terrain_eval_box_height=0.18).terrain_cfg())
+    np.testing.assert_allclose(eval_box.boxes[:, 5], [0.18], atol=1e-7)
+    assert build_terrain(LocalNavEnvCfg(terrain="eval_box").terrain_cfg()).boxes[0, 5] == pytest.approx(0.2)
+    hardest = dict(terrain="boxes", terrain_rows=1, terrain_cols=3)  # a single row has difficulty 1
+    paper = build_terrain(LocalNavEnvCfg(**hardest).terrain_cfg()).boxes[:, 5]
+    original = build_terrain(LocalNavEnvCfg(**hardest, terrain_box_height_max=0.245).terrain_cfg()).boxes[:, 5]
+    assert paper.max() <= 0.2 and original.max() <= 0.245 and original.max() > 0.2
+    # one seed draws one layout: every box keeps its place and scales its height by 0.245 / 0.2 (boxes under 1 mm
+    # are dropped, so one scaled down below that is missing from the paper's)
+    scaled = original * 0.2 / 0.245
+    np.testing.assert_allclose(scaled[scaled >= MIN_BOX_HEIGHT], paper, rtol=1e-6)
