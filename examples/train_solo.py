@@ -23,6 +23,7 @@ import dataclasses
 import io
 import re
 import sys
+from pathlib import Path
 
 import torch
 import tyro
@@ -123,6 +124,17 @@ def _check_checkpoints(cfg: TrainCfg) -> None:
             raise ValueError(f"--{flag}: {e}") from None
 
 
+def _check_new_run_dir(cfg: TrainCfg) -> None:
+    """A new run (not --resume) would overwrite the checkpoints and metrics of a run already in --run-dir."""
+    if cfg.resume is None and cfg.run_dir is not None:
+        run = Path(cfg.run_dir)
+        if any((run / f).exists() for f in ("metrics.jsonl", "checkpoints/compact.pt", "checkpoints/latest.pt")):
+            raise ValueError(
+                f"--run-dir: got {cfg.run_dir!r}, allowed: a directory that holds no run "
+                f"(this one does: continue it with --resume {cfg.run_dir}, or choose another --run-dir)"
+            )
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
@@ -130,6 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg.validate()
         check_data_parallel(cfg, launched_ranks())
         _check_checkpoints(cfg)
+        _check_new_run_dir(cfg)
     except ValueError as e:
         return _fail(str(e))
 

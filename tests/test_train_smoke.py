@@ -111,6 +111,17 @@ def test_start_from_saved_expert_skips_phase_one(smoke_training, tmp_path):
     assert torch.allclose(load_checkpoint(out / "checkpoints" / "latest.pt")["alg"]["v_star"], expert_v)
 
 
+def test_a_new_run_into_a_finished_runs_dir_is_refused_and_leaves_it_as_it_was(smoke_training):
+    run_dir, _ = smoke_training
+    files = {p: p.read_bytes() for p in [run_dir / "metrics.jsonl", *sorted((run_dir / "checkpoints").iterdir())]}
+    for extra in ([], ["--expert", str(run_dir / "checkpoints" / "expert.pt")]):
+        proc = train("--preset", "smoke", "--run-dir", str(run_dir), *extra, timeout=120)
+        assert proc.returncode == 2, proc.stdout[-2000:]
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and "--run-dir" in lines[0] and f"--resume {run_dir}" in lines[0], proc.stderr
+    assert {p: p.read_bytes() for p in files} == files
+
+
 @pytest.mark.parametrize(
     "args,flag",
     [
