@@ -330,3 +330,45 @@ def test_plot_run_draws_every_training_figure_of_a_run(smoke_training, tmp_path)
         assert img.shape[0] > 200 and img.std() > 0.01, name  # a drawn figure, not a blank canvas
     bad = subprocess.run([sys.executable, str(script), str(tmp_path)], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "metrics.jsonl" in bad.stderr
+
+
+def test_plot_run_compares_runs_and_their_worst_constraint(smoke_training, tmp_path):
+    import shutil
+
+    import matplotlib.image as mpimg
+    import numpy as np
+    import yaml
+
+    from dominic_newton.viz.curves import constraint_ratios
+
+    run_dir, _ = smoke_training
+    recs = records(run_dir)
+    alpha = yaml.safe_load((run_dir / "config.yaml").read_text())["dominic"]["alpha"]
+    ratios = constraint_ratios(recs, alpha)
+    for t, r in enumerate(recs):  # vbar^{j,z} / (alpha^j v*_j), NaN before v* is set
+        for j, g in enumerate(["task", "regularizer", "style"]):
+            if r.get("vbar_per_skill") and r.get("v_star"):
+                want = np.asarray(r["vbar_per_skill"][g]) / (alpha[j] * r["v_star"][g])
+                np.testing.assert_allclose(ratios[t, j], want, rtol=1e-12)
+            else:
+                assert np.isnan(ratios[t, j]).all()
+    assert np.isfinite(ratios[-1]).all()  # the diversity phase's records have them
+
+    other = tmp_path / "b" / run_dir.name  # the same name in another folder: labelled by its path
+    other.parent.mkdir()
+    shutil.copytree(run_dir, other, ignore=shutil.ignore_patterns("checkpoints"))
+    out = tmp_path / "compare"
+    script = ROOT / "examples" / "plot_run.py"
+    cmd = [sys.executable, str(script), str(run_dir), str(other), "--out", str(out), "--smooth", "2"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    assert f"2 runs ({run_dir}, {other})" in proc.stdout
+    names = {"compare_navigation.png", "compare_returns.png", "compare_constraints.png"}
+    assert {p.name for p in out.iterdir()} == names
+    for name in names:
+        img = mpimg.imread(out / name)
+        assert img.shape[0] > 200 and img.std() > 0.01, name
+    bad = subprocess.run(
+        [sys.executable, str(script), str(run_dir), str(tmp_path)], capture_output=True, text=True, timeout=60
+    )
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "metrics.jsonl" in bad.stderr

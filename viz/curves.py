@@ -6,6 +6,7 @@ runs that lack a field simply leave that figure out.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +66,29 @@ def _smooth(y: np.ndarray, window: int) -> np.ndarray:
         return np.where(den > 0, num / den, np.nan)
 
 
+def _groups(records: list[dict]) -> list[str]:
+    return next((list(r["sigma_mu"]) for r in records if r.get("sigma_mu")), ["task", "regularizer", "style"])
+
+
+def constraint_ratios(records: list[dict], alpha) -> np.ndarray | None:
+    """vbar^{j,z} / (alpha^j v*_j) of every record, group j and skill z [records, groups, skills] (>= 1: the
+    constraint is met; NaN where a record has no per-skill values or no v* yet), or None when no record has them."""
+    per_skill = next((r for r in records if r.get("vbar_per_skill") and r.get("v_star")), None)
+    if per_skill is None:
+        return None
+    groups = _groups(records)
+    n = len(per_skill["vbar_per_skill"][groups[0]])
+    out = np.full((len(records), len(groups), n), np.nan)
+    for t, r in enumerate(records):
+        if not (r.get("vbar_per_skill") and r.get("v_star")):
+            continue
+        for j, g in enumerate(groups):
+            target = alpha[j] * r["v_star"][g]
+            if target > 0:
+                out[t, j] = np.asarray(r["vbar_per_skill"][g], dtype=np.float64) / target
+    return out
+
+
 def plot_training_curves(records: list[dict], alpha, out_dir: str | Path, *, smooth: int = 10) -> list[Path]:
     """Write the run's training figures into ``out_dir``; returns the PNG paths written.
 
@@ -86,7 +110,7 @@ def plot_training_curves(records: list[dict], alpha, out_dir: str | Path, *, smo
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     it = np.asarray([r["iteration"] for r in records])
-    groups = next((list(r["sigma_mu"]) for r in records if r.get("sigma_mu")), ["task", "regularizer", "style"])
+    groups = _groups(records)
     written = []
 
     def save(fig, name):
@@ -111,18 +135,12 @@ def plot_training_curves(records: list[dict], alpha, out_dir: str | Path, *, smo
         ax[j].set_ylabel(g)
     save(fig, "returns.png")
 
-    per_skill = [r for r in records if r.get("vbar_per_skill") and r.get("v_star")]
-    if per_skill:
-        n = len(per_skill[0]["vbar_per_skill"][groups[0]])
+    ratios = constraint_ratios(records, alpha)
+    if ratios is not None:
         fig, ax = _figure(records, len(groups), "Constraint satisfaction vbar / (alpha v*) per skill (>= 1: met)")
         for j, g in enumerate(groups):
-            for z in range(n):
-
-                def ratio(r, g=g, z=z, j=j):
-                    target = alpha[j] * r["v_star"][g]
-                    return r["vbar_per_skill"][g][z] / target if r.get("v_star") and target > 0 else None
-
-                ax[j].plot(it, _series(records, ratio), color=skill_color_hex(z), lw=1.0, label=f"skill {z}")
+            for z in range(ratios.shape[2]):
+                ax[j].plot(it, ratios[:, j, z], color=skill_color_hex(z), lw=1.0, label=f"skill {z}")
             ax[j].axhline(1.0, color="black", lw=1.0, ls="--")
             ax[j].set_ylabel(f"{g} (alpha {alpha[j]:g})")
         ax[0].legend(fontsize="x-small", ncol=4, loc="lower right")
@@ -155,4 +173,87 @@ def plot_training_curves(records: list[dict], alpha, out_dir: str | Path, *, smo
         ax[0].set_yscale("log")
         ax[0].legend(fontsize="x-small", ncol=3, loc="lower right")
         save(fig, "reward_terms.png")
+    return written
+
+
+def plot_run_comparison(runs: dict[str, tuple[list[dict], list[float]]], out_dir: str | Path, *, smooth: int = 10):
+    """Set several runs side by side, one colour per run; returns the PNG paths written.
+
+    Args:
+        runs: label -> (metrics.jsonl records, the run's alpha), in the order of the legend.
+        out_dir: folder for the PNGs.
+        smooth: moving-average window (iterations) of the noisy episode statistics.
+
+    Figures: ``compare_navigation.png`` (success rate, final distance, diversity of psi), ``compare_returns.png``
+    (episode return per group) and, where a run has per-skill values, ``compare_constraints.png`` (the worst skill's
+    vbar / (alpha v*) per group, each run against its own alpha: >= 1 is met).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    empty = [label for label, (records, _) in runs.items() if not records]
+    if empty:
+        raise ValueError(f"plot_run_comparison: no records for {', '.join(empty)} (an empty metrics.jsonl)")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    groups = _groups(next(iter(runs.values()))[0])
+    written = []
+
+    def figure(name: str, title: str, ylabels: list[str], draw) -> None:
+        """One row per ylabel; ``draw(ax, row, records, alpha, color, label)`` plots one run into one row."""
+        fig, axes = plt.subplots(len(ylabels), 1, figsize=(8.0, 2.6 * len(ylabels)), sharex=True, squeeze=False)
+        axes = axes[:, 0]
+        drawn = False
+        for k, (label, (records, alpha)) in enumerate(runs.items()):
+            for row, ax in enumerate(axes):
+                drawn |= bool(draw(ax, row, records, alpha, f"C{k % 10}", label if row == 0 else None))
+        if not drawn:
+            plt.close(fig)
+            return
+        for ax, ylabel in zip(axes, ylabels, strict=True):
+            ax.grid(alpha=0.3)
+            ax.set_ylabel(ylabel)
+        axes[0].set_title(title)
+        axes[0].legend(fontsize="x-small", loc="best")
+        axes[-1].set_xlabel("iteration")
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=100)
+        plt.close(fig)
+        written.append(out / name)
+
+    navigation = [
+        lambda r: _smooth(_series(r, lambda x: x["success_rate"]), smooth),
+        lambda r: _smooth(_series(r, lambda x: x["final_distance"]), smooth),
+        lambda r: _series(r, lambda x: x["diversity"]),
+    ]
+
+    def draw_navigation(ax, row, records, alpha, color, label):
+        ax.plot([r["iteration"] for r in records], navigation[row](records), color=color, label=label)
+        return True
+
+    rows = ["success rate", "final distance [m]", "diversity"]
+    figure("compare_navigation.png", "Navigation and diversity", rows, draw_navigation)
+
+    def draw_returns(ax, row, records, alpha, color, label):
+        y = _smooth(_series(records, lambda r: r["mean_return"][groups[row]]), smooth)
+        ax.plot([r["iteration"] for r in records], y, color=color, label=label)
+        return True
+
+    figure("compare_returns.png", "Episode return per group (undiscounted)", groups, draw_returns)
+
+    def draw_constraints(ax, row, records, alpha, color, label):
+        ratios = constraint_ratios(records, alpha)
+        ax.axhline(1.0, color="black", lw=1.0, ls="--")
+        if ratios is None:
+            return False
+        with warnings.catch_warnings():  # records without per-skill values are all NaN: their minimum stays NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            worst = np.nanmin(ratios[:, row], axis=1)
+        ax.plot([r["iteration"] for r in records], worst, color=color, label=label)
+        return True
+
+    title = "The worst skill's vbar / (alpha v*) per group (>= 1: met)"
+    figure("compare_constraints.png", title, groups, draw_constraints)
     return written
