@@ -6,8 +6,8 @@
 # Starts train_solo.py in the background unless it is already running (its PID in /tmp/NAME.pid, NAME the run
 # directory's basename), waits up to WAIT_S seconds (or until it exits), then copies the run's metrics, compact
 # checkpoints and log tail to $OUT/NAME/ and $OUT/NAME.log; once the run has finished, a call copies its files again
-# (train_solo.py refuses to start a new run in a directory that holds one). Runs in differently named directories train side by side
-# (e.g. `bash device_train.sh /tmp/l0_small 280 ... & bash device_train.sh /tmp/run 280; wait`).
+# (train_solo.py refuses to start a new run in a directory that holds one). Runs in differently named directories
+# train side by side (e.g. `bash device_train.sh /tmp/l0_small 280 ... & bash device_train.sh /tmp/run 280; wait`).
 set -u
 export PYTHONPATH=/tmp/site WARP_CACHE_PATH=/tmp/wcache PYTHONUNBUFFERED=1
 run=$1; wait_s=$2; shift 2

@@ -126,13 +126,23 @@ def _check_checkpoints(cfg: TrainCfg) -> None:
 
 def _check_new_run_dir(cfg: TrainCfg) -> None:
     """A new run (not --resume) would overwrite the checkpoints and metrics of a run already in --run-dir."""
-    if cfg.resume is None and cfg.run_dir is not None:
-        run = Path(cfg.run_dir)
-        if any((run / f).exists() for f in ("metrics.jsonl", "checkpoints/compact.pt", "checkpoints/latest.pt")):
+    from dominic_newton.checkpoint import resolve_checkpoint
+
+    if cfg.resume is not None or cfg.run_dir is None or not Path(cfg.run_dir).is_dir():
+        return
+    try:
+        resolve_checkpoint(cfg.run_dir)  # what --resume would continue
+    except FileNotFoundError:
+        if (Path(cfg.run_dir) / "metrics.jsonl").exists():
             raise ValueError(
                 f"--run-dir: got {cfg.run_dir!r}, allowed: a directory that holds no run "
-                f"(this one does: continue it with --resume {cfg.run_dir}, or choose another --run-dir)"
-            )
+                "(this one has a run's metrics.jsonl: choose another --run-dir)"
+            ) from None
+        return
+    raise ValueError(
+        f"--run-dir: got {cfg.run_dir!r}, allowed: a directory that holds no run "
+        f"(this one does: continue it with --resume {cfg.run_dir}, or choose another --run-dir)"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

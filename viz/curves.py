@@ -188,9 +188,6 @@ def plot_run_comparison(runs: dict[str, tuple[list[dict], list[float]]], out_dir
     (episode return per group) and, where a run has per-skill values, ``compare_constraints.png`` (the worst skill's
     vbar / (alpha v*) per group, each run against its own alpha: >= 1 is met).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     empty = [label for label, (records, _) in runs.items() if not records]
@@ -199,61 +196,51 @@ def plot_run_comparison(runs: dict[str, tuple[list[dict], list[float]]], out_dir
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     groups = _groups(next(iter(runs.values()))[0])
-    written = []
 
-    def figure(name: str, title: str, ylabels: list[str], draw) -> None:
-        """One row per ylabel; ``draw(ax, row, records, alpha, color, label)`` plots one run into one row."""
-        fig, axes = plt.subplots(len(ylabels), 1, figsize=(8.0, 2.6 * len(ylabels)), sharex=True, squeeze=False)
-        axes = axes[:, 0]
-        drawn = False
-        for k, (label, (records, alpha)) in enumerate(runs.items()):
-            for row, ax in enumerate(axes):
-                drawn |= bool(draw(ax, row, records, alpha, f"C{k % 10}", label if row == 0 else None))
+    def rows_of(records: list[dict], alpha) -> dict[str, list[np.ndarray] | None]:
+        """One run's curves, a list of rows per figure (None: the run has no such values)."""
+        ratios = constraint_ratios(records, alpha)
+        if ratios is not None:
+            with warnings.catch_warnings():  # records without per-skill values are all NaN: their minimum stays NaN
+                warnings.simplefilter("ignore", RuntimeWarning)
+                worst = np.nanmin(ratios, axis=2)
+        return {
+            "compare_navigation.png": [
+                _smooth(_series(records, lambda r: r["success_rate"]), smooth),
+                _smooth(_series(records, lambda r: r["final_distance"]), smooth),
+                _series(records, lambda r: r["diversity"]),
+            ],
+            "compare_returns.png": [
+                _smooth(_series(records, lambda r, g=g: r["mean_return"][g]), smooth) for g in groups
+            ],
+            "compare_constraints.png": None if ratios is None else list(worst.T),
+        }
+
+    curves = {
+        label: ([r["iteration"] for r in records], rows_of(records, alpha)) for label, (records, alpha) in runs.items()
+    }
+    figures = [
+        ("compare_navigation.png", "Navigation and diversity", ["success rate", "final distance [m]", "diversity"]),
+        ("compare_returns.png", "Episode return per group (undiscounted)", groups),
+        ("compare_constraints.png", "The worst skill's vbar / (alpha v*) per group (>= 1: met)", groups),
+    ]
+    written = []
+    for name, title, ylabels in figures:
+        # a run keeps its colour in every figure, also where another run is missing
+        drawn = [(k, label, it, rows[name]) for k, (label, (it, rows)) in enumerate(curves.items()) if rows[name]]
         if not drawn:
-            plt.close(fig)
-            return
-        for ax, ylabel in zip(axes, ylabels, strict=True):
-            ax.grid(alpha=0.3)
-            ax.set_ylabel(ylabel)
-        axes[0].set_title(title)
-        axes[0].legend(fontsize="x-small", loc="best")
-        axes[-1].set_xlabel("iteration")
+            continue
+        fig, ax = _figure([], len(ylabels), title)  # no phase shading: the runs' phases may differ
+        for k, label, it, rows in drawn:
+            for j, y in enumerate(rows):
+                ax[j].plot(it, y, color=f"C{k % 10}", label=label if j == 0 else None)
+        for j, ylabel in enumerate(ylabels):
+            ax[j].set_ylabel(ylabel)
+            if name == "compare_constraints.png":
+                ax[j].axhline(1.0, color="black", lw=1.0, ls="--")
+        ax[0].legend(fontsize="x-small", loc="best")
         fig.tight_layout()
         fig.savefig(out / name, dpi=100)
         plt.close(fig)
         written.append(out / name)
-
-    navigation = [
-        lambda r: _smooth(_series(r, lambda x: x["success_rate"]), smooth),
-        lambda r: _smooth(_series(r, lambda x: x["final_distance"]), smooth),
-        lambda r: _series(r, lambda x: x["diversity"]),
-    ]
-
-    def draw_navigation(ax, row, records, alpha, color, label):
-        ax.plot([r["iteration"] for r in records], navigation[row](records), color=color, label=label)
-        return True
-
-    rows = ["success rate", "final distance [m]", "diversity"]
-    figure("compare_navigation.png", "Navigation and diversity", rows, draw_navigation)
-
-    def draw_returns(ax, row, records, alpha, color, label):
-        y = _smooth(_series(records, lambda r: r["mean_return"][groups[row]]), smooth)
-        ax.plot([r["iteration"] for r in records], y, color=color, label=label)
-        return True
-
-    figure("compare_returns.png", "Episode return per group (undiscounted)", groups, draw_returns)
-
-    def draw_constraints(ax, row, records, alpha, color, label):
-        ratios = constraint_ratios(records, alpha)
-        ax.axhline(1.0, color="black", lw=1.0, ls="--")
-        if ratios is None:
-            return False
-        with warnings.catch_warnings():  # records without per-skill values are all NaN: their minimum stays NaN
-            warnings.simplefilter("ignore", RuntimeWarning)
-            worst = np.nanmin(ratios[:, row], axis=1)
-        ax.plot([r["iteration"] for r in records], worst, color=color, label=label)
-        return True
-
-    title = "The worst skill's vbar / (alpha v*) per group (>= 1: met)"
-    figure("compare_constraints.png", title, groups, draw_constraints)
     return written
