@@ -15,9 +15,11 @@ name=$(basename "$run"); pid=/tmp/$name.pid; log=/tmp/$name.log
 if [ "${1:-}" = "--from" ]; then
   # continue a run carried in the repo (its compact checkpoint): train in a copy outside the synced working tree
   [ -d "$run" ] || cp -r "$2" "$run"
+  echo "$2" > /tmp/$name.from
   shift 2
   set -- --resume "$run/checkpoints/compact.pt" "$@"
 else
+  [ $# -gt 0 ] && rm -f /tmp/$name.from  # a new run (a call without arguments checks on a running one)
   set -- --run-dir "$run" "$@"
 fi
 if [ -f "$pid" ] && kill -0 "$(cat "$pid")" 2>/dev/null; then
@@ -27,10 +29,14 @@ else
   echo $! > "$pid"
   echo "device_train.sh: $name started (pid $(cat "$pid")): train_solo.py $*"
 fi
-copy_out() {  # what comes back even when the call is stopped at its limit
+src=$(cat /tmp/$name.from 2>/dev/null)
+copy_out() {  # what comes back even when the call is stopped at its limit ($OUT returns at most 8 files: a file the
+  # carried run it continues already holds, unchanged, stays behind)
   mkdir -p "$OUT/$name"
   for f in metrics.jsonl config.yaml checkpoints/compact.pt checkpoints/expert.pt; do
-    [ -f "$run/$f" ] && cp "$run/$f" "$OUT/$name/.tmp" && mv "$OUT/$name/.tmp" "$OUT/$name/$(basename $f)"
+    [ -f "$run/$f" ] || continue
+    [ -n "$src" ] && cmp -s "$run/$f" "$src/$f" && continue
+    cp "$run/$f" "$OUT/$name/.tmp" && mv "$OUT/$name/.tmp" "$OUT/$name/$(basename $f)"
   done
   tail -c 30000 "$log" > "$OUT/$name.log"
 }
