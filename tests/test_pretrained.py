@@ -31,17 +31,20 @@ def test_pretrained_run_is_the_paper_preset_in_compact_form():
     # the schedule's, but for how often it was saved on the borrowed GPU
     assert dataclasses.replace(cfg.schedule, save_interval=paper.schedule.save_interval) == paper.schedule
     assert (cfg.env.num_envs, cfg.env.terrain) == (paper.env.num_envs, paper.env.terrain)
+    assert (ckpt["iteration"], ckpt["phase"]) == (paper.schedule.total_iterations, "done")  # the whole schedule
     expert = ev.load_run(PRETRAINED / "checkpoints" / "expert.pt", device="cpu")[1]
     assert expert["iteration"] == paper.schedule.expert_iterations
     assert expert["alg"]["v_star"].tolist() == alg["v_star"].tolist()  # v* is the expert's, carried on
 
 
 def test_the_gpu_runs_learner_resumes_whole_on_the_cpu():
-    """compact.pt was written on a GPU. Its learner, optimisers included, loads into a CPU learner and steps there;
-    only the sampling generator, whose CUDA state a CPU generator cannot take, goes on from this learner's own seed."""
+    """expert.pt was written on a GPU (the run's last 25 iterations, and so compact.pt, ran on a CPU). Its learner,
+    optimisers included, loads into a CPU learner and steps there; only the sampling generator, whose CUDA state a
+    CPU generator cannot take, goes on from this learner's own seed."""
     from dominic_newton.algo.ppo import DominicPPO
 
-    _, ckpt, cfg = ev.load_run(PRETRAINED, device="cpu")
+    _, ckpt, _ = ev.load_run(PRETRAINED / "checkpoints" / "expert.pt", device="cpu")
+    cfg = ev.load_run(PRETRAINED, device="cpu")[2]
     saved = ckpt["alg"]
     assert saved["generator"].numel() == 16  # a CUDA generator's state (a CPU one's is 5056 bytes)
     sizes = dict(num_obs=171, num_actions=12, num_groups=3, feature_dim=3)  # SPEC.md's observation and groups
@@ -50,7 +53,7 @@ def test_the_gpu_runs_learner_resumes_whole_on_the_cpu():
     )
     fresh = algo.generators[0].get_state()
     algo.load_state_dict(saved)
-    assert algo.phase == "diversity" and algo.v_star_set
+    assert algo.phase == "expert" and algo.v_star_set
     for key in ("mu", "vbar", "psi", "v_star"):
         assert torch.equal(getattr(algo, key), saved[key]), key
     adam = algo.optimizer.state_dict()["state"]
