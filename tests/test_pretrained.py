@@ -43,8 +43,7 @@ def test_the_gpu_runs_learner_resumes_whole_on_the_cpu():
     CPU generator cannot take, goes on from this learner's own seed."""
     from dominic_newton.algo.ppo import DominicPPO
 
-    _, ckpt, _ = ev.load_run(PRETRAINED / "checkpoints" / "expert.pt", device="cpu")
-    cfg = ev.load_run(PRETRAINED, device="cpu")[2]
+    _, ckpt, cfg = ev.load_run(PRETRAINED / "checkpoints" / "expert.pt", device="cpu")
     saved = ckpt["alg"]
     assert saved["generator"].numel() == 16  # a CUDA generator's state (a CPU one's is 5056 bytes)
     sizes = dict(num_obs=171, num_actions=12, num_groups=3, feature_dim=3)  # SPEC.md's observation and groups
