@@ -15,6 +15,7 @@ issue's goal: 12 x 512 at >= 70 % of one run at 6144).
     python benchmarks/bench_throughput.py                      # GPU: 1024 4096 8192 worlds; CPU: 16 64
     python benchmarks/bench_throughput.py --worlds 4096 --terrain boxes --out bench.json
     python benchmarks/bench_throughput.py --worlds 4096 --terrain-collision mesh boxes heightfield   # all, same call
+    python benchmarks/bench_throughput.py --worlds 4096 --terrain-collision boxes --box-pair-columns all  # every box
     python benchmarks/bench_throughput.py --population 1 4 12 36 --worlds 6144 --out population.json
 """
 
@@ -267,6 +268,11 @@ def main():
         help="Solo12Cfg.terrain_collision values, each timed at every world count",
     )
     p.add_argument("--heightfield-resolution", type=float, default=None, help="Solo12Cfg.heightfield_resolution [m]")
+    p.add_argument(
+        "--box-pair-columns",
+        default=None,
+        help="Solo12Cfg.box_pair_columns (default: its default): an integer, or 'all' (every collider with every box)",
+    )
     p.add_argument("--skip-training", action="store_true")
     p.add_argument("--population", type=int, nargs="+", default=None, help="population sizes P over --worlds")
     p.add_argument("--out", default=None, help="write the results as JSON here")
@@ -285,6 +291,8 @@ def main():
         for k, v in (("contact_gap", a.contact_gap), ("heightfield_resolution", a.heightfield_resolution))
         if v is not None
     }
+    if a.box_pair_columns is not None:
+        robot_overrides["box_pair_columns"] = None if a.box_pair_columns == "all" else int(a.box_pair_columns)
     rows = []
     if a.population:
         for n in worlds:
@@ -312,6 +320,9 @@ def main():
         r["terrain_collision"] = collision
         if collision == "heightfield":
             r["heightfield_resolution"] = robot.heightfield_resolution
+        if collision == "boxes":
+            r["box_pair_columns"] = robot.box_pair_columns
+            r["shape_pairs"] = env.sim.collision.shape_pairs_max
         r["env_step"] = bench_env_step(env, steps, device)
         r["ceiling"] = bench_ceiling(env, steps)
         if not a.skip_training:
@@ -343,6 +354,8 @@ def main():
         mem = f"{r.get('device_mem_used_gb', float('nan')):8.2f}"
         split = f"{r['rollout_s']:10.3f} {r['update_s']:9.3f}" if "training" in r else ""
         kind = r["terrain_collision"] + (f" {r['heightfield_resolution']:g}" if "heightfield_resolution" in r else "")
+        if "shape_pairs" in r:  # the boxes: how many columns either side the pairs reach
+            kind += f" {'all' if r['box_pair_columns'] is None else r['box_pair_columns']}"
         step = f"{r['env_step']:>10.0f} ({r['env_step'] / c:4.0%})"
         print(f"{r['worlds']:>7} {kind:>17} {c:>12.0f} {step} {tr} {mem} {split}")
 

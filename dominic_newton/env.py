@@ -127,6 +127,7 @@ class LocalNavEnv:
                 sim_dt=cfg.sim_dt,
                 friction=friction[rng_world],
                 added_base_mass=added_mass[rng_world],
+                world_columns=rng_world % self.terrain.cols,
             )
             self._allocate(rng_world)
         self.body_names = self.sim.body_names

@@ -88,8 +88,15 @@ class Solo12Cfg:
     over all of its triangles per collider), ``"heightfield"``, a ``newton.Heightfield`` ray-cast from that trimesh
     every ``heightfield_resolution`` metres (a grid-cell lookup; a box edge becomes a slope one cell wide), or
     ``"boxes"``, the boxes the trimesh is built from as static box primitives on a ground plane (analytic or GJK
-    contacts, no triangles; every collider is paired with every box in the broad phase). The height scan, the viewer
-    and the evaluation always use the trimesh."""
+    contacts, no triangles; the broad phase tests each collider against the boxes of ``box_pair_columns``). The height
+    scan, the viewer and the evaluation always use the trimesh."""
+    box_pair_columns: Annotated[int | None, Check(ge=0, le=1000), FIXED] = 1
+    """With ``terrain_collision="boxes"``: the broad phase pairs a world's colliders with the ground plane and with the
+    boxes of the tile columns at most this many columns from its own, not with every box (None). A world keeps its
+    column for the whole run (the curriculum moves it along the rows), so one column either side leaves out only
+    boxes more than 1.5 tiles (12 m) sideways from its column's centre: a robot spawned within 2 m of a tile centre
+    does not reach them in a 6 s episode. Same contacts while no robot travels that far; half the pair tests on the
+    box terrain of 5 columns."""
     heightfield_resolution: Annotated[float, Check(ge=0.005, le=0.5), FIXED] = 0.05
     """Grid spacing of the ``"heightfield"`` terrain [m]: box edges are this sharp, and a finer grid
     gives each foot more contacts (box terrain: 27, 49, 93 per world at 0.1, 0.05, 0.02 m against 7.5 on the mesh)."""

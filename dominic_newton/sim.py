@@ -66,6 +66,8 @@ class Solo12Sim:
         sim_dt: physics step [s].
         friction: float [world_count] friction coefficient of each world's robot shapes.
         added_base_mass: float [world_count] mass added to each world's base [kg].
+        world_columns: int [world_count] the terrain's tile column of each world (``robot.cfg.box_pair_columns``
+            pairs its colliders with the boxes near that column).
 
     Layout facts for the env (all per world, identical across worlds):
         ``coords_per_world`` (7 free-joint coordinates + 12 joints), ``dofs_per_world`` (6 + 12),
@@ -87,13 +89,14 @@ class Solo12Sim:
         sim_dt: float,
         friction: np.ndarray,
         added_base_mass: np.ndarray,
+        world_columns: np.ndarray,
     ):
         self.robot = robot
         self.world_count = world_count
         self.device = wp.get_device(device)
         self.sim_dt = sim_dt
         with wp.ScopedDevice(self.device):
-            self._build(terrain, friction, added_base_mass)
+            self._build(terrain, friction, added_base_mass, world_columns)
 
     # ------------------------------------------------------------------ construction
     def _robot_builder(self) -> newton.ModelBuilder:
@@ -215,7 +218,20 @@ class Solo12Sim:
             )
         return shapes
 
-    def _build(self, terrain, friction, added_base_mass):
+    def _nearby_box_pairs(self, terrain: Terrain, world_columns: np.ndarray, reach: int) -> wp.array:
+        """The model's contact pairs less those of a world's collider with a box more than ``reach`` tile columns
+        from the world's column (``Solo12Cfg.box_pair_columns``); the ground plane's pairs all stay, in order."""
+        m = self.model
+        pairs = m.shape_contact_pairs.numpy().reshape(-1, 2)
+        column = np.full(m.shape_count, -1)  # the tile column of each terrain box, -1 for every other shape
+        column[self.terrain_shapes[1:]] = terrain.box_tile[:, 1]
+        world = m.shape_world.numpy()  # -1 for the terrain's shapes
+        box_column = column[pairs].max(axis=1)  # a pair holds one static shape: a box, or the plane (-1)
+        pair_world = world[pairs].max(axis=1)
+        keep = (box_column < 0) | (np.abs(box_column - np.asarray(world_columns)[pair_world]) <= reach)
+        return wp.array(pairs[keep].astype(np.int32), dtype=wp.vec2i)
+
+    def _build(self, terrain, friction, added_base_mass, world_columns):
         robot_builder = self._robot_builder()
         main = newton.ModelBuilder()
         main.rigid_gap = self.robot.cfg.contact_gap  # the terrain's
@@ -256,16 +272,21 @@ class Solo12Sim:
         # The explicit broad phase (Newton's default, named here because the boxes depend on it) tests a fixed list of
         # pairs, every robot collider with every static terrain shape: 13 (K + 1) per world for K boxes (mixed
         # terrain, 4096 worlds: 68.5 M AABB tests per substep in one launch with no sort; the pair lists and, on CUDA,
-        # the GJK/MPR buffers of the capsule- and base-box pairs take about 4 GB). SAP and NxN pay for the static
+        # the GJK/MPR buffers of the capsule- and base-box pairs take about 4 GB), or with the boxes near the world's
+        # tile column (box_pair_columns: about half of them on 5 columns). SAP and NxN pay for the static
         # shapes in every world instead: Newton appends the global shapes to each world's segment, so SAP sorts
         # 13 + K + 1 keys per world per substep and its sweep visits every overlap of two static AABBs along its fixed
         # axis before discarding it (27 k visits per world on the mixed terrain against 16.7 k explicit tests; Warp
         # CPU, 64 worlds: 58.5 ms per collide against 12.6 ms), and NxN tests (13 + K + 1)^2 / 2 pairs per world.
         # The capacity: the height field's contacts overflow the pipeline's own estimate (65 per world here), and the
         # boxes' estimate is thousands per world (5 per candidate pair): give both the solver's.
+        reach = self.robot.cfg.box_pair_columns
         self.collision = newton.CollisionPipeline(
             m,
             broad_phase="explicit",
+            shape_pairs_filtered=self._nearby_box_pairs(terrain, world_columns, reach)
+            if kind == "boxes" and reach is not None
+            else None,
             rigid_contact_max=None if kind == "mesh" else nconmax * self.world_count,
         )
         self.contacts = self.collision.contacts()

@@ -60,6 +60,11 @@ def num_in(lo, hi=None, lo_open=False, hi_open=False):
     return edged(ok, edges)
 
 
+def optional(pred):
+    """None, or what ``pred`` allows."""
+    return edged(lambda v, c=None: v is None or pred(v), [None, *pred.edges])
+
+
 def one_of(*choices):
     edges = [choices[0].upper(), choices[0] + " ", "", None, 0]
     return edged(lambda v, c=None: isinstance(v, str) and v in choices, edges)
@@ -514,9 +519,6 @@ def env_fields() -> list:
     ]  # fmt: skip
     optional_count = lambda v, c: v is None or int_in(1, 1000)(v)  # noqa: E731
 
-    def optional(pred):  # None, or what pred allows
-        return edged(lambda v, c=None: v is None or pred(v), [None, *pred.edges])
-
     box_max, eval_box = optional(num_in(0, 1)), optional(num_in(0, 1, lo_open=True))
 
     @edged.with_edges([None, 0, 1, 2, 3, 7, 2**20, 2**20 + 1, 2.0, True])
@@ -587,6 +589,7 @@ def robot_fields() -> list:
         ("contact_gap", f(1e-4, 0.2), WIDE_FLOAT, num_in(0, 0.2, lo_open=True)),
         ("terrain_collision", st.sampled_from(TERRAIN_COLLISIONS), WIDE_STR, one_of(*TERRAIN_COLLISIONS)),
         ("heightfield_resolution", f(0.005, 0.5), WIDE_FLOAT, num_in(0.005, 0.5)),
+        ("box_pair_columns", st.one_of(st.none(), st.integers(0, 1000)), WIDE_INT, optional(int_in(0, 1000))),
     ]
 
 

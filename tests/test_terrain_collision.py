@@ -168,9 +168,68 @@ def test_boxes_give_about_the_mesh_contacts(rollouts):
     assert rollouts["boxes"][0] == pytest.approx(rollouts["mesh"][0], rel=0.15)
 
 
+def box_rollout(box_pair_columns):
+    """40 steps of the same random actions (0.5 standard deviations) in 8 worlds on one row of the hardest box tiles,
+    4 columns (world w on column w % 4): the env and each step's contact count, rewards and base positions."""
+    robot = Solo12Cfg(terrain_collision="boxes", box_pair_columns=box_pair_columns)
+    cfg = LocalNavEnvCfg(
+        num_envs=8,
+        terrain="boxes",
+        terrain_rows=1,
+        terrain_cols=4,
+        robot=robot,
+        observation_noise=False,
+        push_interval_s=0.0,
+        seed=1,
+    )
+    env = LocalNavEnv(cfg, device="cpu")
+    env.reset()
+    gen = torch.Generator().manual_seed(0)
+    steps = []
+    for _ in range(40):
+        _, rewards, _, _ = env.step(0.5 * torch.randn(8, 12, generator=gen))
+        contacts = int(env.sim.contacts.rigid_contact_count.numpy()[0])
+        steps.append((contacts, rewards.numpy().copy(), env.base_pos_w.numpy().copy()))
+    return env, steps
+
+
+def test_box_pairs_near_the_world_column_give_every_box_pairs_contacts():
+    """box_pair_columns = 1 pairs each world's 13 colliders with the ground plane and the boxes of its own column and
+    the next one either side, and nothing else; over the same rollout the contacts, rewards and base positions are
+    those of the pairs with every box, to the bit (robots on boxes, in the columns at the edge and in the middle)."""
+    near, near_steps = box_rollout(1)
+    every, every_steps = box_rollout(None)
+    t, sim = near.terrain, near.sim
+    box_col = t.box_tile[:, 1]
+    world_col = np.arange(8) % 4
+    shape_world = sim.model.shape_world.numpy()
+    shape_box = np.full(sim.model.shape_count, -1)
+    shape_box[sim.terrain_shapes[1:]] = np.arange(len(t.boxes))
+    pairs = sim.collision.shape_pairs_filtered.numpy().reshape(-1, 2)
+    world = shape_world[pairs].max(axis=1)
+    box = shape_box[pairs].max(axis=1)
+    plane = (pairs == sim.terrain_shapes[0]).any(axis=1)
+    assert np.all(plane | (box >= 0))  # a collider with the plane or a box, nothing else
+    for w in range(8):
+        near_boxes = np.flatnonzero(np.abs(box_col - world_col[w]) <= 1)
+        assert np.sum(plane & (world == w)) == 13
+        assert sorted(box[~plane & (world == w)]) == sorted(np.repeat(near_boxes, 13))
+    assert len(near_boxes) < len(t.boxes) and len(pairs) < len(every.sim.collision.shape_pairs_filtered)
+    on_box = t.height_at(near.base_pos_w[:, :2].numpy()) > 0.0
+    assert on_box.sum() >= 2
+    for (c_near, r_near, x_near), (c_every, r_every, x_every) in zip(near_steps, every_steps, strict=True):
+        assert c_near == c_every
+        np.testing.assert_array_equal(r_near, r_every)
+        np.testing.assert_array_equal(x_near, x_every)
+
+
 @pytest.mark.parametrize(
     ("value", "message"),
     [
+        (
+            dict(box_pair_columns=-1),
+            "--env.robot.box-pair-columns: got -1, allowed: an integer in [0, 1000] (or None)",
+        ),
         (
             dict(terrain_collision="plane"),
             "--env.robot.terrain-collision: got 'plane', allowed: one of 'mesh', 'heightfield', 'boxes'",
