@@ -125,32 +125,39 @@ def test_box_primitives_are_the_trimesh_boxes():
     np.testing.assert_allclose(mesh_corners, box_geometry(t.boxes)[0].reshape(-1, 8, 3), atol=2e-5)
 
 
+def random_steps(robot: Solo12Cfg, terrain_cols: int):
+    """40 steps of the same random actions (0.5 standard deviations) in 8 worlds on one row of the hardest box tiles
+    (world w on column w % terrain_cols): the env and each step's contact count, rewards [8, 3] and base positions."""
+    cfg = LocalNavEnvCfg(
+        num_envs=8,
+        terrain="boxes",
+        terrain_rows=1,
+        terrain_cols=terrain_cols,
+        robot=robot,
+        observation_noise=False,
+        push_interval_s=0.0,
+        seed=1,
+    )
+    env = LocalNavEnv(cfg, device="cpu")
+    env.reset()
+    gen = torch.Generator().manual_seed(0)
+    steps = []
+    for _ in range(40):
+        _, rewards, _, _ = env.step(0.5 * torch.randn(8, 12, generator=gen))
+        contacts = int(env.sim.contacts.rigid_contact_count.numpy()[0])
+        steps.append((contacts, rewards.numpy().copy(), env.base_pos_w.numpy().copy()))
+    return env, steps
+
+
 @pytest.fixture(scope="module")
 def rollouts():
-    """Each representation's contact count and reward-group sums over the same 40 steps of the same random actions
-    (0.5 standard deviations) in 8 worlds of one row of the hardest box tiles (3 of the robots end up on a box)."""
+    """Each representation's contact count and reward-group sums over ``random_steps`` on 2 columns (3 of the robots
+    end up on a box)."""
     out = {}
     for kind in ("mesh", "boxes"):
-        cfg = LocalNavEnvCfg(
-            num_envs=8,
-            terrain="boxes",
-            terrain_rows=1,
-            terrain_cols=2,
-            robot=Solo12Cfg(terrain_collision=kind),
-            observation_noise=False,
-            push_interval_s=0.0,
-            seed=1,
-        )
-        env = LocalNavEnv(cfg, device="cpu")
-        env.reset()
-        gen = torch.Generator().manual_seed(0)
-        contacts, groups = 0, torch.zeros(3)
-        for _ in range(40):
-            _, rewards, dones, _ = env.step(0.5 * torch.randn(8, 12, generator=gen))
-            contacts += int(env.sim.contacts.rigid_contact_count.numpy()[0])
-            groups += rewards.sum(dim=0)
+        env, steps = random_steps(Solo12Cfg(terrain_collision=kind), terrain_cols=2)
         on_box = env.terrain.height_at(env.base_pos_w[:, :2].numpy()) > 0.0
-        out[kind] = contacts, groups.numpy(), on_box
+        out[kind] = sum(c for c, _, _ in steps), sum(r.sum(axis=0) for _, r, _ in steps), on_box
     return out
 
 
@@ -168,37 +175,12 @@ def test_boxes_give_about_the_mesh_contacts(rollouts):
     assert rollouts["boxes"][0] == pytest.approx(rollouts["mesh"][0], rel=0.15)
 
 
-def box_rollout(box_pair_columns):
-    """40 steps of the same random actions (0.5 standard deviations) in 8 worlds on one row of the hardest box tiles,
-    4 columns (world w on column w % 4): the env and each step's contact count, rewards and base positions."""
-    robot = Solo12Cfg(terrain_collision="boxes", box_pair_columns=box_pair_columns)
-    cfg = LocalNavEnvCfg(
-        num_envs=8,
-        terrain="boxes",
-        terrain_rows=1,
-        terrain_cols=4,
-        robot=robot,
-        observation_noise=False,
-        push_interval_s=0.0,
-        seed=1,
-    )
-    env = LocalNavEnv(cfg, device="cpu")
-    env.reset()
-    gen = torch.Generator().manual_seed(0)
-    steps = []
-    for _ in range(40):
-        _, rewards, _, _ = env.step(0.5 * torch.randn(8, 12, generator=gen))
-        contacts = int(env.sim.contacts.rigid_contact_count.numpy()[0])
-        steps.append((contacts, rewards.numpy().copy(), env.base_pos_w.numpy().copy()))
-    return env, steps
-
-
 def test_box_pairs_near_the_world_column_give_every_box_pairs_contacts():
     """box_pair_columns = 1 pairs each world's 13 colliders with the ground plane and the boxes of its own column and
     the next one either side, and nothing else; over the same rollout the contacts, rewards and base positions are
     those of the pairs with every box, to the bit (robots on boxes, in the columns at the edge and in the middle)."""
-    near, near_steps = box_rollout(1)
-    every, every_steps = box_rollout(None)
+    near, near_steps = random_steps(Solo12Cfg(terrain_collision="boxes", box_pair_columns=1), terrain_cols=4)
+    every, every_steps = random_steps(Solo12Cfg(terrain_collision="boxes", box_pair_columns=None), terrain_cols=4)
     t, sim = near.terrain, near.sim
     box_col = t.box_tile[:, 1]
     world_col = np.arange(8) % 4
