@@ -354,7 +354,7 @@ def main():
         mem = f"{r.get('device_mem_used_gb', float('nan')):8.2f}"
         split = f"{r['rollout_s']:10.3f} {r['update_s']:9.3f}" if "training" in r else ""
         kind = r["terrain_collision"] + (f" {r['heightfield_resolution']:g}" if "heightfield_resolution" in r else "")
-        if "shape_pairs" in r:  # the boxes: how many columns either side the pairs reach
+        if "box_pair_columns" in r:  # the boxes: how many columns either side the pairs reach
             kind += f" {'all' if r['box_pair_columns'] is None else r['box_pair_columns']}"
         step = f"{r['env_step']:>10.0f} ({r['env_step'] / c:4.0%})"
         print(f"{r['worlds']:>7} {kind:>17} {c:>12.0f} {step} {tr} {mem} {split}")

@@ -118,6 +118,7 @@ class LocalNavEnv:
         rng_world = (rank * N + np.arange(N)) % period
         rng = np.random.default_rng(cfg.seed)
         friction, added_mass = rng.uniform(*cfg.friction_range, period), rng.uniform(*cfg.added_mass_range, period)
+        columns = rng_world % self.terrain.cols  # each world's tile column, for the whole run
         with wp.ScopedDevice(self.wp_device):
             self.sim = Solo12Sim(
                 self.robot,
@@ -127,15 +128,15 @@ class LocalNavEnv:
                 sim_dt=cfg.sim_dt,
                 friction=friction[rng_world],
                 added_base_mass=added_mass[rng_world],
-                world_columns=rng_world % self.terrain.cols,
+                world_columns=columns,
             )
-            self._allocate(rng_world)
+            self._allocate(rng_world, columns)
         self.body_names = self.sim.body_names
         self._graph = None
         self._first_reset = True
 
     # ------------------------------------------------------------------ buffers
-    def _allocate(self, rng_world: np.ndarray):
+    def _allocate(self, rng_world: np.ndarray, columns: np.ndarray):
         cfg, N, t = self.cfg, self.num_envs, self.terrain
         f32 = wp.float32
         self._mesh = wp.Mesh(
@@ -182,7 +183,7 @@ class LocalNavEnv:
         self._dones = wp.zeros(N, dtype=wp.bool)
         self._reset_mask = wp.zeros(N, dtype=wp.bool)
         self._rng_world = wp.array(rng_world.astype(np.int32), dtype=wp.int32)
-        self._env_col = wp.array((rng_world % t.cols).astype(np.int32), dtype=wp.int32)
+        self._env_col = wp.array(columns.astype(np.int32), dtype=wp.int32)
         self._env_row = wp.zeros(N, dtype=wp.int32)
         self._place_pos = wp.zeros(N, dtype=wp.vec3)
         self._place_yaw = wp.zeros(N, dtype=f32)

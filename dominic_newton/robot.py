@@ -95,8 +95,8 @@ class Solo12Cfg:
     boxes of the tile columns at most this many columns from its own, not with every box (None). A world keeps its
     column for the whole run (the curriculum moves it along the rows), so one column either side leaves out only
     boxes more than 1.5 tiles (12 m) sideways from its column's centre: a robot spawned within 2 m of a tile centre
-    does not reach them in a 6 s episode. Same contacts while no robot travels that far; half the pair tests on the
-    box terrain of 5 columns."""
+    would need more than 1.6 m/s sideways for all of a 6 s episode to reach them. Same contacts while no robot travels
+    that far; 52 % of the pair tests on the box terrain of 5 columns."""
     heightfield_resolution: Annotated[float, Check(ge=0.005, le=0.5), FIXED] = 0.05
     """Grid spacing of the ``"heightfield"`` terrain [m]: box edges are this sharp, and a finer grid
     gives each foot more contacts (box terrain: 27, 49, 93 per world at 0.1, 0.05, 0.02 m against 7.5 on the mesh)."""

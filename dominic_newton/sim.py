@@ -228,7 +228,7 @@ class Solo12Sim:
         world = m.shape_world.numpy()  # -1 for the terrain's shapes
         box_column = column[pairs].max(axis=1)  # a pair holds one static shape: a box, or the plane (-1)
         pair_world = world[pairs].max(axis=1)
-        keep = (box_column < 0) | (np.abs(box_column - np.asarray(world_columns)[pair_world]) <= reach)
+        keep = (box_column < 0) | (np.abs(box_column - world_columns[pair_world]) <= reach)
         return wp.array(pairs[keep].astype(np.int32), dtype=wp.vec2i)
 
     def _build(self, terrain, friction, added_base_mass, world_columns):

@@ -194,9 +194,10 @@ def test_box_pairs_near_the_world_column_give_every_box_pairs_contacts():
     assert np.all(plane | (box >= 0))  # a collider with the plane or a box, nothing else
     for w in range(8):
         near_boxes = np.flatnonzero(np.abs(box_col - world_col[w]) <= 1)
+        assert len(near_boxes) < len(t.boxes)  # every world, at the edge or in the middle, leaves boxes out
         assert np.sum(plane & (world == w)) == 13
         assert sorted(box[~plane & (world == w)]) == sorted(np.repeat(near_boxes, 13))
-    assert len(near_boxes) < len(t.boxes) and len(pairs) < len(every.sim.collision.shape_pairs_filtered)
+    assert len(pairs) < len(every.sim.collision.shape_pairs_filtered)
     on_box = t.height_at(near.base_pos_w[:, :2].numpy()) > 0.0
     assert on_box.sum() >= 2
     for (c_near, r_near, x_near), (c_every, r_every, x_every) in zip(near_steps, every_steps, strict=True):
