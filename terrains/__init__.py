@@ -2,12 +2,22 @@
 
 from .config import TERRAIN_KINDS, TILE_KINDS, TerrainCfg, make_terrain_cfg
 from .curriculum import CURRICULUM_DOWN_DISTANCE, curriculum_update
-from .grid import OFF_TERRAIN_HEIGHT, Terrain, build_terrain, column_kinds, row_difficulty, tile_rng
+from .grid import (
+    OFF_TERRAIN_HEIGHT,
+    Terrain,
+    build_terrain,
+    column_kinds,
+    row_difficulty,
+    start_columns,
+    tile_difficulty,
+    tile_rng,
+)
 from .tiles import (
     MIN_BOX_HEIGHT,
     TILE_BOXES,
     barrier_boxes,
     barrier_tile,
+    box_field_boxes,
     box_geometry,
     boxes_tile,
     eval_box_boxes,
@@ -15,6 +25,7 @@ from .tiles import (
     flat_boxes,
     flat_tile,
     random_boxes,
+    ring_boxes,
     slab_geometry,
     tile_mesh,
 )
@@ -30,6 +41,7 @@ __all__ = [
     "TerrainCfg",
     "barrier_boxes",
     "barrier_tile",
+    "box_field_boxes",
     "box_geometry",
     "boxes_tile",
     "build_terrain",
@@ -41,8 +53,11 @@ __all__ = [
     "flat_tile",
     "make_terrain_cfg",
     "random_boxes",
+    "ring_boxes",
     "row_difficulty",
     "slab_geometry",
+    "start_columns",
+    "tile_difficulty",
     "tile_mesh",
     "tile_rng",
 ]

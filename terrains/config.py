@@ -10,11 +10,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-TERRAIN_KINDS = ("flat", "barrier", "boxes", "mixed", "eval_box")
+TERRAIN_KINDS = ("dominic", "flat", "barrier", "boxes", "mixed", "eval_box")
 """Allowed values of :attr:`TerrainCfg.kind`."""
 
-TILE_KINDS = ("flat", "barrier", "boxes", "eval_box")
-"""Kinds of a single tile (``"mixed"`` is a grid of ``"barrier"`` and ``"boxes"`` columns)."""
+TILE_KINDS = ("flat", "barrier", "boxes", "ring", "box_field", "eval_box")
+"""Kinds of a single tile (``"mixed"`` is a grid of ``"barrier"`` and ``"boxes"`` columns, ``"dominic"`` one of
+``"ring"`` and ``"box_field"`` columns)."""
 
 
 def _fail(name: str, value: object, allowed: str) -> None:
@@ -34,7 +35,10 @@ class TerrainCfg:
     """Procedural terrain of ``rows x cols`` square tiles plus a flat border (SPEC.md, "Terrains")."""
 
     kind: str = "boxes"
-    """Terrain type, one of :data:`TERRAIN_KINDS`. ``"flat"``: flat tiles; ``"barrier"``: every tile has a ring of walls
+    """Terrain type, one of :data:`TERRAIN_KINDS`. ``"dominic"``: the authors' training terrain (docs/method.md,
+    "Terrain"): the first half of the columns are ring tiles (a square ring of 1 m-wide platforms around the tile
+    centre, ``ring_*``), the second half box-field tiles (``box_field_count`` square boxes of one height per tile,
+    ``box_field_height_max``); ``"flat"``: flat tiles; ``"barrier"``: every tile has a ring of walls
     around its centre; ``"boxes"``: random boxes; ``"mixed"``: columns alternate barrier (even column index) and boxes
     (odd); ``"eval_box"``: the paper's evaluation obstacle, one ``eval_box_size`` square box at each tile centre (with
     ``rows = cols = 1``, see :func:`make_terrain_cfg`, exactly one box centred at the world origin)."""
@@ -89,6 +93,26 @@ class TerrainCfg:
     0 (default, as in the paper) lets boxes lie under spawns: the environment ray-casts the spawn height. A box whose
     footprint would overlap the square is redrawn (up to 64 tries, then dropped)."""
 
+    ring_inner: float = 1.5
+    """``"ring"`` tiles: distance from the tile centre to the ring's inner edge on all four sides [m] (> 0)."""
+
+    ring_width: float = 1.0
+    """``"ring"`` tiles: width of the ring's platforms [m] (> 0); the outer edge, ring_inner + ring_width, must stay
+    inside the tile."""
+
+    ring_height_max: float = 0.2
+    """``"ring"`` tiles: platform height in the hardest row [m] (>= 0); row difficulty d gives d * max (0, 0.05, ...,
+    0.2 m over 5 rows)."""
+
+    box_field_count: int = 5
+    """``"box_field"`` tiles: number of square boxes (>= 0), each of side U[box_size_range], its corner uniform so that
+    it lies inside the tile; boxes may overlap (the surface is their union)."""
+
+    box_field_height_max: float = 0.245
+    """``"box_field"`` tiles: every box of a tile has one height, d * max, where the tile's difficulty d interleaves
+    rows and columns (:func:`terrains.grid.tile_difficulty`: row r, box column k of K gives d = (r K + k) /
+    (rows K - 1)), so the 50 box tiles of the 5 x 20 grid step from 0 to 0.245 m by 5 mm."""
+
     eval_box_size: float = 1.4
     """Side of the square evaluation box [m] (0 < value <= tile_size)."""
 
@@ -114,6 +138,10 @@ class TerrainCfg:
             ("barrier_thickness", True),
             ("spawn_half_extent", False),
             ("spawn_clearance", False),
+            ("ring_inner", True),
+            ("ring_width", True),
+            ("ring_height_max", False),
+            ("box_field_height_max", False),
             ("eval_box_size", True),
             ("eval_box_height", True),
         ):
@@ -122,8 +150,9 @@ class TerrainCfg:
                 _fail(name, value, "a finite number " + ("> 0" if low_open else ">= 0"))
         if not _is_int(self.barrier_segments) or self.barrier_segments < 4:
             _fail("barrier_segments", self.barrier_segments, "an integer >= 4")
-        if not _is_int(self.boxes_per_tile) or self.boxes_per_tile < 0:
-            _fail("boxes_per_tile", self.boxes_per_tile, "an integer >= 0")
+        for name in ("boxes_per_tile", "box_field_count"):
+            if not _is_int(getattr(self, name)) or getattr(self, name) < 0:
+                _fail(name, getattr(self, name), "an integer >= 0")
         if not _is_int(self.seed) or self.seed < 0:
             _fail("seed", self.seed, "an integer >= 0")
         half = 0.5 * self.tile_size
@@ -139,6 +168,11 @@ class TerrainCfg:
             _fail("spawn_clearance", self.spawn_clearance, f"0 <= value < tile_size / 2 = {half}")
         if self.eval_box_size > self.tile_size:
             _fail("eval_box_size", self.eval_box_size, f"0 < value <= tile_size = {self.tile_size}")
+        if self.kind == "dominic":
+            if self.cols < 2:
+                _fail("cols", self.cols, "an integer >= 2 for kind 'dominic' (ring columns, then box-field columns)")
+            if self.ring_inner + self.ring_width > half:
+                _fail("ring_width", self.ring_width, f"a value with ring_inner + ring_width <= tile_size / 2 = {half}")
         if self.kind in ("barrier", "mixed"):
             spawn_diag = math.sqrt(2.0) * self.spawn_half_extent
             if self.barrier_radius <= spawn_diag:
@@ -169,9 +203,12 @@ def _pair(value: object, name: str) -> tuple[float, float]:
 
 
 def make_terrain_cfg(kind: str, **overrides: object) -> TerrainCfg:
-    """The preset terrain of a kind: ``"flat"`` and ``"eval_box"`` as one tile (``rows = cols = 1``), ``"barrier"``,
-    ``"boxes"`` and ``"mixed"`` as SPEC's 20 x 5 grid; keyword ``overrides`` replace any field afterwards."""
+    """The preset terrain of a kind: ``"flat"`` and ``"eval_box"`` as one tile (``rows = cols = 1``), ``"dominic"`` as
+    the authors' 5 difficulty rows x 20 columns (10 ring, 10 box-field), ``"barrier"``, ``"boxes"`` and ``"mixed"`` as
+    20 rows x 5 columns; keyword ``overrides`` replace any field afterwards."""
     base = TerrainCfg(kind=kind)
     if kind in ("flat", "eval_box"):
         base = replace(base, rows=1, cols=1)
+    elif kind == "dominic":
+        base = replace(base, rows=5, cols=20)
     return replace(base, **overrides) if overrides else base

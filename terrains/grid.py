@@ -52,7 +52,11 @@ class Terrain:
     """Tile kind of each column (length cols), from :data:`terrains.config.TILE_KINDS`."""
 
     tile_difficulty: np.ndarray
-    """float32 [rows] difficulty in [0, 1] of each row (r / (rows - 1); 1 for a single row)."""
+    """float32 [rows, cols] difficulty in [0, 1] of each tile (:func:`tile_difficulty`: the row's, r / (rows - 1),
+    1 for a single row; interleaved over the box fields of ``"dominic"``)."""
+
+    start_columns: int
+    """The columns 0 .. start_columns - 1 robots start on (:func:`start_columns`)."""
 
     rows: int
     """Number of tile rows (difficulty levels)."""
@@ -92,10 +96,33 @@ class Terrain:
 
 
 def column_kinds(cfg: TerrainCfg) -> list[str]:
-    """Tile kind of each column: ``"mixed"`` alternates barrier (even columns) and boxes (odd); others repeat."""
+    """Tile kind of each column: ``"mixed"`` alternates barrier (even columns) and boxes (odd); ``"dominic"`` has
+    ring columns first, then box-field columns (:func:`start_columns` of each); others repeat."""
     if cfg.kind == "mixed":
         return ["barrier" if c % 2 == 0 else "boxes" for c in range(cfg.cols)]
+    if cfg.kind == "dominic":
+        rings = start_columns(cfg)
+        return ["ring"] * rings + ["box_field"] * (cfg.cols - rings)
     return [cfg.kind] * cfg.cols
+
+
+def start_columns(cfg: TerrainCfg) -> int:
+    """The columns 0 .. k - 1 that a robot starts on before the curriculum has finished with it: the ring columns of
+    ``"dominic"`` (the authors start every robot on a barrier tile), every column otherwise."""
+    return cfg.cols // 2 if cfg.kind == "dominic" else cfg.cols
+
+
+def tile_difficulty(cfg: TerrainCfg) -> np.ndarray:
+    """Difficulty of each tile, float64 [rows, cols] in [0, 1]: the row's, :func:`row_difficulty`, except on the box
+    fields of ``"dominic"``, where rows and columns interleave: row r, box column k of K has d = (r K + k) /
+    (rows K - 1), so that each of the rows x K box tiles has its own height."""
+    d = np.repeat(row_difficulty(cfg.rows)[:, None], cfg.cols, axis=1)
+    if cfg.kind == "dominic":
+        first = start_columns(cfg)
+        k = cfg.cols - first
+        steps = np.arange(cfg.rows)[:, None] * k + np.arange(k)[None, :]
+        d[:, first:] = steps / max(cfg.rows * k - 1, 1)
+    return d
 
 
 def row_difficulty(rows: int) -> np.ndarray:
@@ -113,7 +140,7 @@ def tile_rng(cfg: TerrainCfg, row: int, col: int) -> np.random.Generator:
 def build_terrain(cfg: TerrainCfg) -> Terrain:
     """Build the terrain of ``cfg``: deterministic in ``cfg`` (tile (r, c) draws from :func:`tile_rng`)."""
     kinds = column_kinds(cfg)
-    difficulty = row_difficulty(cfg.rows)
+    difficulty = tile_difficulty(cfg)
     size = cfg.tile_size
     centre_x = (np.arange(cfg.rows) - 0.5 * (cfg.rows - 1)) * size
     centre_y = (np.arange(cfg.cols) - 0.5 * (cfg.cols - 1)) * size
@@ -124,7 +151,7 @@ def build_terrain(cfg: TerrainCfg) -> Terrain:
     all_boxes, all_tiles = [np.zeros((0, BOX_COLUMNS))], [np.zeros((0, 2), dtype=np.int64)]
     for r in range(cfg.rows):
         for c in range(cfg.cols):
-            boxes = TILE_BOXES[kinds[c]](cfg, float(difficulty[r]), tile_rng(cfg, r, c)).copy()
+            boxes = TILE_BOXES[kinds[c]](cfg, float(difficulty[r, c]), tile_rng(cfg, r, c)).copy()
             boxes[:, 0:2] += origins[r, c, 0:2]
             all_boxes.append(boxes)
             all_tiles.append(np.tile([r, c], (len(boxes), 1)))
@@ -153,6 +180,7 @@ def build_terrain(cfg: TerrainCfg) -> Terrain:
         tile_origins=origins.astype(np.float32),
         tile_kind=kinds,
         tile_difficulty=difficulty.astype(np.float32),
+        start_columns=start_columns(cfg),
         rows=cfg.rows,
         cols=cfg.cols,
         tile_size=float(size),

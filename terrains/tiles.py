@@ -150,6 +150,47 @@ def random_boxes(cfg: TerrainCfg, difficulty: float, rng: np.random.Generator) -
     return boxes[keep]
 
 
+def ring_boxes(cfg: TerrainCfg, difficulty: float, rng: np.random.Generator) -> np.ndarray:
+    """A square ring of platforms around the tile centre, d * ring_height_max high: its inner edge ``ring_inner`` and
+    its outer edge ``ring_inner + ring_width`` from the centre on all four sides (1.5 and 2.5 m: the authors' ring).
+    Four boxes that tile the ring without overlap: two strips along x of the outer side's full length, two along y
+    between them. ``rng`` is unused. Returns [4, 7], or [0, 7] below :data:`MIN_BOX_HEIGHT`."""
+    height = _check_difficulty(difficulty) * cfg.ring_height_max
+    if height < MIN_BOX_HEIGHT:
+        return np.zeros((0, BOX_COLUMNS))
+    inner, width = cfg.ring_inner, cfg.ring_width
+    mid, outer = inner + 0.5 * width, inner + width
+    return np.array(
+        [
+            [0.0, mid, 0.5 * height, 2.0 * outer, width, height, 0.0],
+            [0.0, -mid, 0.5 * height, 2.0 * outer, width, height, 0.0],
+            [mid, 0.0, 0.5 * height, width, 2.0 * inner, height, 0.0],
+            [-mid, 0.0, 0.5 * height, width, 2.0 * inner, height, 0.0],
+        ]
+    )
+
+
+def box_field_boxes(cfg: TerrainCfg, difficulty: float, rng: np.random.Generator) -> np.ndarray:
+    """``cfg.box_field_count`` square axis-aligned boxes, all d * box_field_height_max high (the authors' box tile).
+
+    Side s ~ U[box_size_range]; the box's lower corner (tile-local, from the tile's corner) ~ U[0, tile_size - max
+    side] on each axis, so every box lies inside the tile. As for :func:`random_boxes` the draws do not depend on d.
+    Returns [K, 7], K = box_field_count, or [0, 7] below :data:`MIN_BOX_HEIGHT`."""
+    n = cfg.box_field_count
+    height = _check_difficulty(difficulty) * cfg.box_field_height_max
+    size_lo, size_hi = cfg.box_size_range
+    sides = rng.uniform(size_lo, size_hi, size=n)
+    corners = rng.uniform(0.0, cfg.tile_size - size_hi, size=(n, 2))
+    if height < MIN_BOX_HEIGHT:
+        return np.zeros((0, BOX_COLUMNS))
+    boxes = np.zeros((n, BOX_COLUMNS))
+    boxes[:, 0:2] = corners + 0.5 * sides[:, None] - 0.5 * cfg.tile_size
+    boxes[:, 2] = 0.5 * height
+    boxes[:, 3] = boxes[:, 4] = sides
+    boxes[:, 5] = height
+    return boxes
+
+
 def eval_box_boxes(cfg: TerrainCfg, difficulty: float, rng: np.random.Generator) -> np.ndarray:
     """The paper's evaluation obstacle: one eval_box_size square box, eval_box_height high, centred on the tile.
     ``difficulty`` and ``rng`` are unused. Returns [1, 7]."""
@@ -163,6 +204,8 @@ TILE_BOXES: dict[str, TileBoxes] = {
     "flat": flat_boxes,
     "barrier": barrier_boxes,
     "boxes": random_boxes,
+    "ring": ring_boxes,
+    "box_field": box_field_boxes,
     "eval_box": eval_box_boxes,
 }
 """Obstacle generator of each tile kind."""

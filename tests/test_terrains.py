@@ -179,7 +179,7 @@ def test_build_is_deterministic_by_seed():
     c = build_terrain(replace(cfg, seed=1))
     assert a.vertices.shape != c.vertices.shape or not np.array_equal(a.vertices, c.vertices)
     # the tile generator with the tile's generator reproduces the tile inside the grid
-    tile = boxes_tile(cfg, float(a.tile_difficulty[2]), tile_rng(cfg, 2, 1))
+    tile = boxes_tile(cfg, float(a.tile_difficulty[2, 1]), tile_rng(cfg, 2, 1))
     in_tile = np.all(a.box_tile == [2, 1], axis=1)
     boxes = a.boxes[in_tile].astype(np.float64)
     boxes[:, 0:2] -= a.tile_origins[2, 1, 0:2]
@@ -197,7 +197,7 @@ def test_grid_layout(kind):
     np.testing.assert_array_equal(terrain.tile_origins[..., 0], np.repeat(expected_x[:, None], 2, 1))
     np.testing.assert_array_equal(terrain.tile_origins[..., 1], np.repeat(expected_y[None, :], 3, 0))
     np.testing.assert_array_equal(terrain.tile_origins[..., 2], 0.0)
-    np.testing.assert_allclose(terrain.tile_difficulty, [0.0, 0.5, 1.0])
+    np.testing.assert_allclose(terrain.tile_difficulty, [[0.0, 0.0], [0.5, 0.5], [1.0, 1.0]])
     assert terrain.bounds == ((-14.0, -10.0), (14.0, 10.0))
     np.testing.assert_allclose(terrain.mesh.bounds[:, :2], [[-14.0, -10.0], [14.0, 10.0]])
     expected_kinds = {"mixed": ["barrier", "boxes"]}.get(kind, [kind, kind])
@@ -210,7 +210,7 @@ def test_grid_layout(kind):
     corners = box_corners_xy(terrain.boxes.astype(np.float64))
     origin = terrain.tile_origins[terrain.box_tile[:, 0], terrain.box_tile[:, 1], None, 0:2]
     assert np.all(np.abs(corners - origin) <= 4.0 + 1e-5)
-    row_d = terrain.tile_difficulty[terrain.box_tile[:, 0]]
+    row_d = terrain.tile_difficulty[terrain.box_tile[:, 0], terrain.box_tile[:, 1]]
     assert np.all(terrain.boxes[:, 5] <= row_d * 0.2 + 1e-6)
     if kind == "flat":
         assert len(terrain.boxes) == 0 and terrain.max_height == 0.0
@@ -221,7 +221,7 @@ def test_grid_layout(kind):
 
 def test_barrier_heights_per_row():
     terrain = build_terrain(TerrainCfg(kind="barrier", rows=5, cols=1))
-    for r, d in enumerate(terrain.tile_difficulty):
+    for r, d in enumerate(terrain.tile_difficulty[:, 0]):
         walls = terrain.boxes[terrain.box_tile[:, 0] == r]
         assert len(walls) == (0 if r == 0 else 16)
         np.testing.assert_allclose(walls[:, 5], d * 0.2, rtol=1e-6)
