@@ -118,7 +118,7 @@ class LocalNavEnv:
         rng_world = (rank * N + np.arange(N)) % period
         rng = np.random.default_rng(cfg.seed)
         friction, added_mass = rng.uniform(*cfg.friction_range, period), rng.uniform(*cfg.added_mass_range, period)
-        columns = rng_world % self.terrain.cols  # each world's tile column, for the whole run
+        columns = rng_world % self.terrain.start_columns  # each world's first tile column
         with wp.ScopedDevice(self.wp_device):
             self.sim = Solo12Sim(
                 self.robot,
@@ -185,6 +185,7 @@ class LocalNavEnv:
         self._rng_world = wp.array(rng_world.astype(np.int32), dtype=wp.int32)
         self._env_col = wp.array(columns.astype(np.int32), dtype=wp.int32)
         self._env_row = wp.zeros(N, dtype=wp.int32)
+        self._env_finished = wp.zeros(N, dtype=wp.bool)
         self._place_pos = wp.zeros(N, dtype=wp.vec3)
         self._place_yaw = wp.zeros(N, dtype=f32)
         self._place_target = wp.zeros(N, dtype=wp.vec3)
@@ -211,7 +212,9 @@ class LocalNavEnv:
         self.target_pos_w = tt(self._target_pos).view(N, 3)
         self.target_yaw = tt(self._target_yaw)
         self.episode_step = tt(self._episode_step)
-        self.terrain_row = self._env_row_t
+        self.terrain_row = self._env_row_t  # each world's curriculum row, column and finished flag
+        self.terrain_col = tt(self._env_col)
+        self.terrain_finished = tt(self._env_finished)
 
     def set_cfg(self, cfg: LocalNavEnvCfg) -> None:
         """Take a new configuration on this built env (e.g. ``dataclasses.replace(env.cfg, sigma_torque=200.0)``).
@@ -254,11 +257,15 @@ class LocalNavEnv:
         sp.spawn_height = rc.spawn_height
         sp.joint_pos_noise = cfg.joint_pos_noise
         sp.joint_vel_noise = cfg.joint_vel_noise
+        sp.base_vel_noise = cfg.base_vel_noise
+        sp.target_area_uniform = int(cfg.target_sampling == "area")
+        sp.terrain_probe_3x3 = int(cfg.terrain_probe == "3x3")
         sp.target_radius_min, sp.target_radius_max = cfg.target_radius
         sp.target_height = cfg.target_height
         sp.min_base_height = cfg.min_base_height
         sp.max_base_speed = cfg.max_base_speed
         sp.curriculum = int(cfg.curriculum)
+        sp.curriculum_spread = int(cfg.curriculum_finish == "spread")
         sp.curriculum_up_distance = cfg.reach_radius
         sp.curriculum_down_distance = CURRICULUM_DOWN_DISTANCE
         sp.push_interval = int(round(cfg.push_interval_s / self.step_dt)) if cfg.push_interval_s > 0 else 0
@@ -452,9 +459,12 @@ class LocalNavEnv:
                 self._valid,
                 self._target_distance,
                 self.terrain.rows,
+                self.terrain.cols,
+                self._seed,
+                self._rng_world,
                 self._reset_params,
             ],
-            outputs=[self._env_row],
+            outputs=[self._env_row, self._env_col, self._env_finished],
         )
         self._launch_reset(self._dones, salt=1, random_start=False)
         self._launch_observations()
@@ -538,6 +548,8 @@ class LocalNavEnv:
             "target_yaw": self._target_yaw,
             "episode_step": self._episode_step,
             "env_row": self._env_row,
+            "env_col": self._env_col,
+            "env_finished": self._env_finished,
             "obs": self._obs,
         }
         # MuJoCo Warp's data carries its solver warm start between steps; saved too, so nothing the solver keeps is lost

@@ -34,11 +34,14 @@ class LocalNavEnvCfg:
     num_envs: Annotated[int, Check(ge=1, le=2**20), FIXED] = 4096
     """Number of simulated worlds (one robot each)."""
     terrain: Annotated[Literal[TERRAIN_KINDS], FIXED] = "boxes"
-    """Terrain kind: flat, barrier, boxes, mixed (barrier and box columns) or eval_box (the 1.4 m evaluation box)."""
+    """Terrain kind: dominic (the authors' training terrain: ring-platform and box-field columns), flat, barrier,
+    boxes, mixed (thin barrier rings and random box columns) or eval_box (the 1.4 m evaluation box)."""
     terrain_rows: Annotated[int | None, Check(ge=1, le=1000), FIXED] = None
-    """Difficulty rows of the tile grid; None takes the kind's preset (20, or 1 for flat / eval_box)."""
+    """Difficulty rows of the tile grid; None takes the kind's preset (5 for dominic, 1 for flat / eval_box, else
+    20)."""
     terrain_cols: Annotated[int | None, Check(ge=1, le=1000), FIXED] = None
-    """Columns (tile types) of the grid; None takes the kind's preset (5, or 1 for flat / eval_box)."""
+    """Columns (tile types) of the grid; None takes the kind's preset (20 for dominic, 1 for flat / eval_box, else
+    5)."""
     terrain_seed: Annotated[int, SEED, FIXED] = 0
     """Seed of the terrain generator."""
     terrain_box_height_max: Annotated[float | None, Check(ge=0.0, le=1.0), FIXED] = None
@@ -105,10 +108,19 @@ class LocalNavEnvCfg:
     """Spawn square half-width around the tile centre [m] (also what the barrier ring must clear)."""
     joint_pos_noise: Annotated[float, NOISE] = 0.5
     """Joint angles at reset: default +- this [rad]."""
-    joint_vel_noise: Annotated[float, NOISE] = 0.5
-    """Joint velocities at reset: +- this [rad/s]."""
+    joint_vel_noise: Annotated[float, NOISE] = 0.0
+    """Joint velocities at reset: +- this [rad/s] (the authors': 0)."""
+    base_vel_noise: Annotated[float, NOISE] = 0.5
+    """Base linear and angular velocities at reset: U[-this, this] on each axis [m/s, rad/s] (the authors': 0.5)."""
     target_radius: Annotated[tuple[float, float], Check(ge=0.0, le=100.0, ordered=True)] = (1.0, 4.0)
     """The target lies on a ring of these radii around the spawn [m]."""
+    target_sampling: Literal["area", "radius"] = "area"
+    """How the target's distance on that ring is drawn: 'area', uniform in the ring's area (r = sqrt(U[r0^2, r1^2]),
+    the authors'), or 'radius', uniform in r (half the targets within 2.5 m)."""
+    terrain_probe: Literal["3x3", "centre"] = "3x3"
+    """The terrain height under the base for the spawn and the fall test: '3x3', the authors' (spawn above the
+    highest, fall below the lowest of 3 x 3 points 0.1 m apart around the base, so a base over a box edge does not
+    count as fallen), or 'centre', the point under the base centre."""
     target_height: Annotated[float, NOISE] = 0.25
     """Target height above the terrain [m]: Solo12's nominal base height, so |x*_b| measures a reachable pose."""
     min_base_height: Annotated[float, Check(ge=0.0, le=1.0)] = 0.1
@@ -117,6 +129,11 @@ class LocalNavEnvCfg:
     """A base faster than this [m/s] counts as a physics blow-up and is reset."""
     curriculum: bool = True
     """Move a robot one difficulty row up (final distance < reach_radius) or down (> 2 m) at each episode end."""
+    curriculum_finish: Annotated[Literal["spread", "clamp"], FIXED] = "spread"
+    """What happens past the last difficulty row: 'spread', the authors' (the robot is finished and from then on
+    every reset puts it on a random row and column, so it sees every tile type and never stays at one level), or
+    'clamp' (it stays on the last row; each world keeps its column for the whole run). Robots start on row 0 of the
+    terrain's start columns (the ring columns of 'dominic', every column otherwise)."""
 
     action_rate_of: Literal["joint_targets", "actions"] = "joint_targets"
     """Regulariser: what the action rate measures. 'joint_targets': x = |q*_t - q*_(t-1)| = robot.action_scale
@@ -169,6 +186,13 @@ class LocalNavEnvCfg:
         if self.task_window_s > self.episode_length_s:
             bad(
                 f"{prefix}task-window-s", self.task_window_s, f"<= --{prefix}episode-length-s ({self.episode_length_s})"
+            )
+        culled = self.robot.terrain_collision == "boxes" and self.robot.box_pair_columns is not None
+        if culled and self.curriculum and self.curriculum_finish == "spread":
+            bad(
+                f"{prefix}robot.box-pair-columns",
+                self.robot.box_pair_columns,
+                f"None with --{prefix}curriculum-finish spread (finished robots move to any column)",
             )
         limit = TerrainCfg.barrier_radius / math.sqrt(2.0)  # the ring's inner radius over the spawn square's corner
         if self.terrain in ("barrier", "mixed") and self.spawn_xy >= limit:

@@ -90,10 +90,10 @@ class Solo12Cfg:
     ``"boxes"``, the boxes the trimesh is built from as static box primitives on a ground plane (analytic or GJK
     contacts, no triangles; the broad phase tests each collider against the boxes of ``box_pair_columns``). The height
     scan, the viewer and the evaluation always use the trimesh."""
-    box_pair_columns: Annotated[int | None, Check(ge=0, le=1000), FIXED] = 1
+    box_pair_columns: Annotated[int | None, Check(ge=0, le=1000), FIXED] = None
     """With ``terrain_collision="boxes"``: the broad phase pairs a world's colliders with the ground plane and with the
-    boxes of the tile columns at most this many columns from its own, not with every box (None). A world keeps its
-    column for the whole run (the curriculum moves it along the rows), so one column either side leaves out only
+    boxes of the tile columns at most this many columns from its own, not with every box (None). Only where a world
+    keeps its column for the whole run (``curriculum_finish="clamp"``), so that one column either side leaves out only
     boxes more than 1.5 tiles (12 m) sideways from its column's centre: a robot spawned within 2 m of a tile centre
     would need more than 1.6 m/s sideways for all of a 6 s episode to reach them. Same contacts while no robot travels
     that far; 52 % of the pair tests on the box terrain of 5 columns."""

@@ -19,17 +19,41 @@ class ResetParams:
     spawn_height: float  # base height above the terrain at spawn [m]
     joint_pos_noise: float  # +- joint angle noise [rad]
     joint_vel_noise: float  # +- joint velocity noise [rad/s]
+    base_vel_noise: float  # +- base linear [m/s] and angular [rad/s] velocity noise, each axis
+    target_area_uniform: int  # 1: target radius uniform in the ring's area, 0: uniform in radius
+    terrain_probe_3x3: int  # 1: spawn above the highest, fall below the lowest of 3 x 3 points; 0: the centre point
     target_radius_min: float  # target ring inner radius [m]
     target_radius_max: float  # target ring outer radius [m]
     target_height: float  # target height above the terrain [m] (the nominal base height)
     min_base_height: float  # termination: base lower than terrain + this [m]
     max_base_speed: float  # blow-up: base speed above this [m/s] counts as a non-finite state
     curriculum: int  # 1: move rows at episode ends, 0: keep them
+    curriculum_spread: int  # 1: past the last row a robot is finished: a random tile at every reset; 0: clamp
     curriculum_up_distance: float  # final distance below this moves a row up [m] (the reach radius)
     curriculum_down_distance: float  # final distance above this moves a row down [m]
     push_interval: int  # policy steps between pushes; 0: no pushes
     push_lin_vel: float  # +- push on the planar base velocity [m/s]
     push_ang_vel: float  # +- push on the base angular velocity [rad/s]
+
+
+PROBE_SPACING = 0.1
+"""Spacing of the 3 x 3 terrain probe points under the base [m] (the authors' height-field cells)."""
+
+
+@wp.func
+def terrain_under_base(mesh_id: wp.uint64, x: float, y: float, z_top: float, probe_3x3: int, highest: int) -> float:
+    """Terrain height under a base at (x, y) [m]: with ``probe_3x3`` the highest (``highest`` = 1) or lowest of the
+    3 x 3 points PROBE_SPACING apart around it, else the point under the centre."""
+    h = terrain_height(mesh_id, x, y, z_top)
+    if probe_3x3 != 0:
+        for i in range(-1, 2):
+            for j in range(-1, 2):
+                hk = terrain_height(mesh_id, x + float(i) * PROBE_SPACING, y + float(j) * PROBE_SPACING, z_top)
+                if highest != 0:
+                    h = wp.max(h, hk)
+                else:
+                    h = wp.min(h, hk)
+    return h
 
 
 @wp.kernel
@@ -50,7 +74,8 @@ def termination_kernel(
     nonfinite: wp.array[wp.bool],
     dones: wp.array[wp.bool],
 ):
-    """Advance the episode clock and decide who ends: a fall (base below terrain + 0.1 m), a time-out (300 steps)
+    """Advance the episode clock and decide who ends: a fall (base below terrain + 0.1 m, the terrain being the lowest
+    of the 3 x 3 probe points, ``terrain_under_base``), a time-out (300 steps)
     or a physics blow-up (non-finite state, a base faster than ``max_base_speed`` or outside the terrain's bounds)."""
     w = wp.tid()
     episode_step[w] = episode_step[w] + 1
@@ -71,7 +96,7 @@ def termination_kernel(
         if pos[0] < bounds_lo[0] or pos[1] < bounds_lo[1] or pos[0] > bounds_hi[0] or pos[1] > bounds_hi[1]:
             ok = False
         if ok:
-            ground = terrain_height(mesh_id, pos[0], pos[1], z_top)
+            ground = terrain_under_base(mesh_id, pos[0], pos[1], z_top, p.terrain_probe_3x3, 0)
             fell = pos[2] < ground + p.min_base_height
     out = episode_step[w] >= max_episode_length
     valid[w] = ok
@@ -86,12 +111,19 @@ def curriculum_kernel(
     valid: wp.array[wp.bool],
     target_distance: wp.array[float],
     rows: int,
+    cols: int,
+    seed: wp.array[wp.int32],
+    rng_world: wp.array[wp.int32],
     params: wp.array[ResetParams],
     # in/out
     env_row: wp.array[wp.int32],
+    env_col: wp.array[wp.int32],
+    env_finished: wp.array[wp.bool],
 ):
-    """Up one difficulty row when the episode ends within the reach radius of the target, down when farther than
-    ``curriculum_down_distance``."""
+    """At an episode's end: up one difficulty row when it ended within the reach radius of the target, down when
+    farther than ``curriculum_down_distance`` (``terrains.curriculum``). Below row 0 a robot stays on row 0; past the
+    last row it is clamped there, or with ``curriculum_spread`` it is finished: from then on every reset puts it on
+    a uniformly drawn row and column (the authors' curriculum)."""
     w = wp.tid()
     p = params[0]
     if p.curriculum == 0 or not dones[w] or not valid[w]:
@@ -102,7 +134,14 @@ def curriculum_kernel(
         r = r + 1
     elif d > p.curriculum_down_distance:
         r = r - 1
-    env_row[w] = wp.clamp(r, 0, rows - 1)
+    if p.curriculum_spread != 0 and r >= rows:
+        env_finished[w] = True
+    if env_finished[w]:
+        state = wp.rand_init(seed[0] * 7919 + 3, rng_world[w])
+        env_row[w] = wp.min(int(wp.randf(state) * float(rows)), rows - 1)
+        env_col[w] = wp.min(int(wp.randf(state) * float(cols)), cols - 1)
+    else:
+        env_row[w] = wp.clamp(r, 0, rows - 1)
 
 
 @wp.func
@@ -157,9 +196,10 @@ def reset_kernel(
     target_prev: wp.array2d[float],
     target_curr: wp.array2d[float],
 ):
-    """Spawn world ``w`` afresh on its tile: xy +-2 m around the tile centre, random yaw, 0.4 m above the terrain,
-    joints default +-0.5 rad at +-0.5 rad/s, the target on a 1-4 m ring at a uniform direction and yaw (SPEC.md's
-    values, the defaults of ``ResetParams``' config fields)."""
+    """Spawn world ``w`` afresh on its tile: xy +-2 m around the tile centre, random yaw, 0.4 m above the terrain (its
+    highest 3 x 3 probe point, ``terrain_under_base``), joints default +-0.5 rad, base velocities +-0.5 m/s and
+    rad/s on each axis, the target on a 1-4 m ring (uniform in its area) at a uniform direction and yaw (the defaults
+    of ``ResetParams``' config fields, docs/method.md)."""
     w = wp.tid()
     if not mask[w]:
         return
@@ -170,13 +210,21 @@ def reset_kernel(
     x = origin[0] + xy * (2.0 * wp.randf(state) - 1.0)
     y = origin[1] + xy * (2.0 * wp.randf(state) - 1.0)
     yaw = wp.pi * (2.0 * wp.randf(state) - 1.0)
-    z = terrain_height(mesh_id, x, y, z_top) + p.spawn_height
+    z = terrain_under_base(mesh_id, x, y, z_top, p.terrain_probe_3x3, 1) + p.spawn_height
     place_base(joint_q, joint_qd, w, wp.vec3(x, y, z), yaw)
+    if p.base_vel_noise > 0.0:  # (no draws without it: the joint and target draws keep their streams)
+        for k in range(BASE_DOFS):
+            joint_qd[w, k] = p.base_vel_noise * (2.0 * wp.randf(state) - 1.0)
     for j in range(NUM_JOINTS):
         joint_q[w, BASE_COORDS + j] = default_q[j] + p.joint_pos_noise * (2.0 * wp.randf(state) - 1.0)
         joint_qd[w, BASE_DOFS + j] = p.joint_vel_noise * (2.0 * wp.randf(state) - 1.0)
         clear_action_history(default_q, w, j, last_actions, target_prev, target_curr)
-    r = p.target_radius_min + (p.target_radius_max - p.target_radius_min) * wp.randf(state)
+    u = wp.randf(state)
+    r0 = p.target_radius_min
+    r1 = p.target_radius_max
+    r = r0 + (r1 - r0) * u
+    if p.target_area_uniform != 0:
+        r = wp.sqrt(r0 * r0 + (r1 * r1 - r0 * r0) * u)  # P(radius < r) proportional to the ring's area inside r
     heading = wp.pi * (2.0 * wp.randf(state) - 1.0)
     tx = x + r * wp.cos(heading)
     ty = y + r * wp.sin(heading)

@@ -209,7 +209,7 @@ def test_nonfinite_worlds_are_reset_and_reported(boxes_env):
     [
         ({"num_envs": 0}, "--env.num-envs: got 0,"),
         ({"num_envs": -3}, "--env.num-envs: got -3,"),
-        ({"terrain": "lava"}, "--env.terrain: got 'lava', allowed: one of 'flat'"),
+        ({"terrain": "lava"}, "--env.terrain: got 'lava', allowed: one of 'dominic', 'flat'"),
         ({"features": "colour"}, "--env.features: got 'colour'"),
         ({"decimation": 3}, "--env.decimation: got 3, allowed: an even integer"),
         ({"sim_dt": -0.01}, "--env.sim-dt: got -0.01, allowed: a number in [0.0001, 0.02]"),

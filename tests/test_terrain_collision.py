@@ -127,12 +127,14 @@ def test_box_primitives_are_the_trimesh_boxes():
 
 def random_steps(robot: Solo12Cfg, terrain_cols: int):
     """40 steps of the same random actions (0.5 standard deviations) in 8 worlds on one row of the hardest box tiles
-    (world w on column w % terrain_cols): the env and each step's contact count, rewards [8, 3] and base positions."""
+    (world w on column w % terrain_cols, for the whole run): the env and each step's contact count, rewards [8, 3] and
+    base positions."""
     cfg = LocalNavEnvCfg(
         num_envs=8,
         terrain="boxes",
         terrain_rows=1,
         terrain_cols=terrain_cols,
+        curriculum_finish="clamp",
         robot=robot,
         observation_noise=False,
         push_interval_s=0.0,
