@@ -54,6 +54,8 @@ class EnvSlice:
         self.num_reward_groups, self.feature_dim = env.num_reward_groups, env.feature_dim
         self.reward_group_names, self.reward_term_names = env.reward_group_names, env.reward_term_names
         self.terrain_row = env.terrain_row[self.worlds]
+        self.terrain_col = env.terrain_col[self.worlds]
+        self.terrain_finished = env.terrain_finished[self.worlds]
 
 
 class MemberView:
@@ -196,10 +198,10 @@ class Population:
     def _names(self) -> list[str]:
         return [m.run_dir.name for m in self.members]
 
-    def load_expert(self, path: str | os.PathLike) -> None:
-        """Every member starts from the same expert (its networks, normaliser and v*; ``Runner.load_expert``)."""
+    def start_from(self, path: str | os.PathLike) -> None:
+        """Every member starts from the same saved learner: an expert or a shared warm start (``Runner.start_from``)."""
         for member in self.members:
-            member.load_expert(path)
+            member.start_from(path)
 
     def load(self) -> None:
         """Resume every member from its ``checkpoints/compact.pt`` and drop its metrics records past the checkpoint.
@@ -301,8 +303,10 @@ class Population:
                         f.write(json.dumps(record) + "\n")
                     r.last_metrics = record
                 if phase == "expert" and first.iteration == first.phase_end("expert"):
+                    # the members share one schedule: a population's expert runs expert_iterations (no plateau stop)
                     alg.finish_expert()
                     for r in members:
+                        r.expert_end = first.iteration
                         r.save_compact("expert.pt")
                 done = first.iteration
                 if done % first.cfg.schedule.save_interval == 0 or done in (first.phase_end(phase), stop):

@@ -143,32 +143,54 @@ class Runner:
         self.on_iteration = on_iteration
         self.display = ProgressDisplay(self) if display and self.is_main else None
         self.last_metrics: dict | None = None
+        # The iteration the expert phase ended at (None while it runs; ScheduleCfg.expert_stop) and, for the plateau
+        # rule, the last two windows' (success rate, finished share) of the expert's iterations.
+        self.expert_end: int | None = None
+        self.expert_history: list[tuple[float, float]] = []
         self._ep_return: torch.Tensor | None = None  # running undiscounted return of each env's episode [N, m]
         self._resume_state: tuple[dict, dict | None] | None = None  # (env state, rollout state) to continue from
 
     # -- schedule ------------------------------------------------------------------------------------------------
     @property
     def total_iterations(self) -> int:
-        return self.cfg.schedule.total_iterations
+        """The run's iterations: the expert's (its most until it has ended), the warm start's and the diversity's."""
+        return self.phase_end("diversity")
 
     def phase_at(self, iteration: int) -> Phase:
         """The phase of iteration ``iteration`` (0-based): expert, then warm start, then diversity."""
-        s = self.cfg.schedule
-        if iteration < s.expert_iterations:
+        if iteration < self.phase_end("expert"):
             return "expert"
-        if iteration < s.expert_iterations + s.warm_start_iterations:
+        if iteration < self.phase_end("warm_start"):
             return "warm_start"
         return "diversity"
 
     def phase_end(self, phase: Phase) -> int:
-        """Number of completed iterations at the end of ``phase``."""
+        """Number of completed iterations at the end of ``phase`` (the expert's most while it runs)."""
         s = self.cfg.schedule
+        expert = s.expert_iterations if self.expert_end is None else self.expert_end
         ends = dict(
-            expert=s.expert_iterations,
-            warm_start=s.expert_iterations + s.warm_start_iterations,
-            diversity=s.total_iterations,
+            expert=expert,
+            warm_start=expert + s.warm_start_iterations,
+            diversity=expert + s.warm_start_iterations + s.diversity_iterations,
         )
         return ends[phase]
+
+    def expert_done(self, metrics: dict) -> bool:
+        """Whether the expert phase ends with the iteration of ``metrics`` (its metrics.jsonl record), by
+        ``ScheduleCfg.expert_stop``: at ``expert_iterations``, or once the success rate and the finished share have
+        plateaued (the mean over the last ``expert_plateau_window`` iterations gained less than
+        ``expert_plateau_gain`` over the window before it). Host values only: the record was read once already."""
+        s = self.cfg.schedule
+        done = self.iteration >= s.expert_iterations
+        if s.expert_stop == "fixed":
+            return done
+        w = s.expert_plateau_window
+        self.expert_history = [*self.expert_history, (metrics["success_rate"] or 0.0, metrics["terrain_finished"])]
+        self.expert_history = self.expert_history[-2 * w :]
+        if done or self.iteration < s.expert_min_iterations or len(self.expert_history) < 2 * w:
+            return done
+        before, last = np.mean(self.expert_history[:w], axis=0), np.mean(self.expert_history[w:], axis=0)
+        return bool(np.all(last - before < s.expert_plateau_gain))
 
     def _enter_phase(self, phase: Phase) -> None:
         alg = self.alg
@@ -195,10 +217,14 @@ class Runner:
             alg=self.alg.state_dict(initial_states=not compact and ranks is None),
             rng=get_rng_state(),
             group_names=list(self.group_names),
+            expert_end=self.expert_end,
+            expert_history=[list(h) for h in self.expert_history],
         )
         if compact:
-            rows = self.env.terrain_row if ranks is None else ranks.all_gather(self.env.terrain_row)
-            state["curriculum_rows"] = rows.detach().cpu().clone()
+            for key, name in CURRICULUM_STATE.items():
+                x = getattr(self.env, name)
+                x = x if ranks is None else ranks.all_gather(x.to(torch.int32)).to(x.dtype)
+                state[key] = x.detach().cpu().clone()
         elif hasattr(self.env, "state_dict") and self._ep_return is not None:
             # The simulation and the rollout in flight, so that a resumed run continues where this one stood.
             flight = dict(
@@ -244,22 +270,22 @@ class Runner:
         p = resolve_checkpoint(path)
         ckpt = self._own_share(load_checkpoint(path, map_location=self.device), p)
         check_checkpoint_sizes(ckpt, p, self.alg, self.env.num_envs)
-        rows = ckpt.get("curriculum_rows")
+        curriculum = {name: ckpt[key] for key, name in CURRICULUM_STATE.items() if key in ckpt}
+        rows = curriculum.get("terrain_row")
         if rows is not None and tuple(rows.shape) != (self.run_envs,):
             raise ValueError(
                 f"{p}: checkpoint does not match this run: --env.num-envs {rows.shape[0]}, this run "
                 f"{self.run_envs} (the curriculum rows belong to that many worlds)"
             )
-        if rows is not None and self.ranks is not None:
-            rows = rows[self.ranks.shard(self.env.num_envs)]
         self._resume_state = None
         env_state = ckpt.get("env")
         if env_state is not None and hasattr(self.env, "load_state_dict"):
             self._resume_state = (env_state, ckpt.get("rollout"))
-        elif rows is not None:
-            self.env.terrain_row.copy_(rows.to(self.env.terrain_row.device))
+        else:  # compact: each world's curriculum row (and column and finished flag, where saved)
+            self._take_curriculum(curriculum)
         self.alg.load_state_dict(ckpt["alg"])
         self.iteration = int(ckpt["iteration"])
+        self.expert_end, self.expert_history = _expert_end(ckpt), [tuple(h) for h in ckpt.get("expert_history", [])]
         set_rng_state(ckpt["rng"])
         if self.iteration < self.total_iterations:
             self.alg.phase = self.phase_at(self.iteration)
@@ -285,15 +311,31 @@ class Runner:
         alg = {**ckpt["alg"], "initial_states": share["initial_states"]}
         return {**ckpt, "alg": alg, "env": share["env"], "rollout": share["rollout"]}
 
-    def load_expert(self, path: str | os.PathLike) -> None:
-        """Start from a saved expert: its networks, normaliser, moving averages and v*; phase 1 is skipped. Any num_envs
-        (the simulation starts from a reset); ValueError as in ``load`` for other sizes."""
+    def _take_curriculum(self, curriculum: dict[str, torch.Tensor]) -> None:
+        """Each world's curriculum state from a checkpoint's, ``{env tensor name: [saved worlds]}`` in the saved run's
+        world order: the run's world w takes saved world w mod the saved count's (the same world where the counts
+        agree; this rank's share of the run's worlds, data parallel)."""
+        worlds = torch.arange(self.run_envs)
+        if self.ranks is not None:
+            worlds = worlds[self.ranks.shard(self.env.num_envs)]
+        for name, x in curriculum.items():
+            dst = getattr(self.env, name)
+            dst.copy_(x[worlds % x.shape[0]].to(dst.device))
+
+    def start_from(self, path: str | os.PathLike) -> None:
+        """Start from a saved learner: an expert (``expert.pt``, so that phase 1 is skipped) or any compact checkpoint
+        (a warm start that a sweep's members share, say). It takes the learner whole (networks, optimisers, mu,
+        vbar, psi, v*, normaliser; v* from its moving averages if its expert phase had not ended), its iteration and
+        where its expert ended, and each world's curriculum state (world w that of saved world w mod the saved
+        count); the simulation starts afresh. Any num_envs; ValueError as in ``load`` for other sizes."""
         ckpt = load_checkpoint(path, map_location=self.device)
         check_checkpoint_sizes(ckpt, resolve_checkpoint(path), self.alg, None)
         self.alg.load_state_dict(ckpt["alg"])
         if not self.alg.v_star_set:
             self.alg.finish_expert()
-        self.iteration = self.cfg.schedule.expert_iterations
+        self.iteration = int(ckpt["iteration"])
+        self.expert_end = _expert_end(ckpt) or self.iteration
+        self._take_curriculum({name: ckpt[key] for key, name in CURRICULUM_STATE.items() if key in ckpt})
 
     # -- the loop -----------------------------------------------------------------------------------------------
     def learn(self) -> None:
@@ -304,8 +346,9 @@ class Runner:
         ``iteration`` (0-based), ``phase``, ``env_steps``, ``env_steps_per_s`` (whole iteration), ``collection_s``,
         ``learn_s``, ``elapsed_s``, ``episodes`` (ended this iteration), ``mean_return`` (undiscounted, per ended
         episode), ``mean_reward`` (per env step), ``reward_terms`` (mean of each reward term per env step, keyed by
-        ``env.reward_term_names``), ``terrain_level`` (mean curriculum row of the worlds), ``success_rate`` (final
-        distance below the env's reach radius) and ``final_distance`` [m] of ended episodes,
+        ``env.reward_term_names``), ``terrain_level`` (mean curriculum row of the worlds), ``terrain_finished``
+        (share of the worlds the curriculum has finished with), ``success_rate`` (final distance below the env's reach
+        radius) and ``final_distance`` [m] of ended episodes,
         ``nonfinite_resets`` (worlds reset after a physics blow-up this iteration, ``info["nonfinite"]``; such a reset
         ends no episode in these statistics), ``nonfinite_inputs`` (worlds whose observation, rewards or features
         were still non-finite after ``env.step``: zeroed before the learner and treated as a termination; 0 unless
@@ -356,7 +399,8 @@ class Runner:
                     self.display.update(metrics)
                 if self.on_iteration is not None:
                     self.on_iteration(self, it, metrics)
-                if phase == "expert" and self.iteration == self.phase_end("expert"):
+                if phase == "expert" and self.expert_done(metrics):
+                    self.expert_end = self.iteration
                     alg.finish_expert()  # v*_j from the expert's moving averages
                     self.save_compact("expert.pt")
                 if self.iteration % self.cfg.schedule.save_interval == 0 or self.iteration == self.phase_end(phase):
@@ -378,12 +422,14 @@ class Runner:
         alg = self.alg
         steps = self.cfg.schedule.num_steps_per_env
         terrain_level = self.env.terrain_row.float().mean()
+        terrain_finished = self.env.terrain_finished.float().mean()
         if self.ranks is not None:  # the run's: every rank's episodes, the mean row of all worlds
             episodes.reduce(self.ranks)
-            self.ranks.mean_(terrain_level)
+            self.ranks.mean_(terrain_level, terrain_finished)
         flat = {
             **episodes.tensors(),
             "terrain_level": terrain_level,
+            "terrain_finished": terrain_finished,
             "psi": alg.psi,
             "v_star": alg.v_star,
             "vbar_zs": alg.vbar,  # [m, n]
@@ -427,6 +473,7 @@ class Runner:
             "mean_reward": per_group([s / steps for s in host["reward_sum"]]),
             "reward_terms": {name: host["term_sum"][k] / steps for k, name in enumerate(self.term_names)},
             "terrain_level": host["terrain_level"][0],
+            "terrain_finished": host["terrain_finished"][0],
             "success_rate": host["successes"][0] / count if count > 0 else None,
             "final_distance": host["final_dist"][0] / count if count > 0 else None,
             "nonfinite_resets": int(host["nonfinite"][0]),
@@ -471,6 +518,24 @@ class Runner:
             mean[name] = sum(ratios) / n if ok else None
             worst[name] = min(ratios) if ok else None
         return mean, worst
+
+
+CURRICULUM_STATE = {
+    "curriculum_rows": "terrain_row",
+    "curriculum_cols": "terrain_col",
+    "curriculum_finished": "terrain_finished",
+}
+"""What a compact checkpoint keeps of the simulation: each world's curriculum row, column and finished flag (checkpoint
+key -> the env's tensor [N]), in the run's world order. A checkpoint written before columns moved has rows only."""
+
+
+def _expert_end(ckpt: dict) -> int | None:
+    """The iteration a checkpoint's expert phase ended at: saved, or for a checkpoint of a fixed-length expert that
+    did not save it, its config's expert_iterations once the checkpoint is past it; None while the expert runs."""
+    if "expert_end" in ckpt:
+        return ckpt["expert_end"]
+    fixed = int(ckpt["cfg"]["schedule"]["expert_iterations"])
+    return fixed if int(ckpt["iteration"]) >= fixed else None
 
 
 def rollout_state(alg, ep_return: torch.Tensor) -> dict:

@@ -51,9 +51,11 @@ class DominicCfg:
     """Optimality ratios alpha^j of the (task, regulariser, style) groups, each in (0, 1]: skill z must keep
     vbar^{j,z} >= alpha^j v*_j."""
     l0: Annotated[float, POSITIVE] = 2.0
-    """Van der Waals equilibrium distance l0 > 0 (feature units; 2.0 for the 3-d features, 10-40 in the 15-d study)."""
-    intrinsic: Literal["repulsive", "vdw"] = "vdw"
-    """Intrinsic reward: 'repulsive' <phi, psi^z - psi^z*> or 'vdw' (1 - (l_z/l0)^3) <phi, psi^z - psi^z*>."""
+    """Van der Waals equilibrium distance l0 > 0 (feature units; the authors searched 1-4 for the 3-d features, the
+    paper's study 10-40 for the 15-d ones). Only with intrinsic 'vdw'."""
+    intrinsic: Literal["repulsive", "vdw"] = "repulsive"
+    """Intrinsic reward: 'repulsive' <phi, psi^z - psi^z*> (the authors' released configuration for the 3-d features,
+    and their hardware skills') or 'vdw' (1 - (l_z/l0)^3) <phi, psi^z - psi^z*> (the paper's study)."""
     mask_keep_prob: Annotated[float, Check(gt=0.0, le=1.0)] = 0.9
     """Probability that a hidden unit is kept in a skill's fixed mask, in (0, 1]."""
     mask_seed: Annotated[int, SEED] = 0
@@ -61,8 +63,20 @@ class DominicCfg:
     skill_assignment: Literal["fixed", "resample"] = "fixed"
     """How envs get skills: 'fixed' env i runs skill i % n for the whole run (every skill gets the same number of
     samples each iteration); 'resample' draws a uniform skill at every episode reset (z ~ p_z of Algorithm 1)."""
+    lagrange_update: Literal["adam", "pid"] = "adam"
+    """How the multipliers mu follow their constraints, one step per minibatch (``algo.dominic.multiplier_step``):
+    'adam', the paper's gradient step on its loss L_mu (Adam, lagrange_lr), or 'pid', the PID Lagrangian of Stooke
+    et al. 2020 on the relative violation e = (alpha v* - vbar) / (alpha v*): mu = pid_kp e + I + pid_kd (e -
+    e_prev), I accumulating pid_ki e."""
     lagrange_lr: Annotated[float, POSITIVE] = 5e-3
-    """Adam learning rate of the multipliers mu."""
+    """Adam learning rate of the multipliers mu (lagrange_update 'adam')."""
+    pid_kp: Annotated[float, NONNEGATIVE] = 10.0
+    """lagrange_update 'pid': proportional gain (mu per unit relative violation: 10 puts mu at 1, sigma(mu) at 0.73,
+    for a skill 10 % under its bound)."""
+    pid_ki: Annotated[float, NONNEGATIVE] = 0.005
+    """lagrange_update 'pid': integral gain, per multiplier step (20 a PPO iteration)."""
+    pid_kd: Annotated[float, NONNEGATIVE] = 0.0
+    """lagrange_update 'pid': derivative gain, on the change of e over one multiplier step."""
     mu_clamp: Annotated[float, POSITIVE] = 3.0
     """mu is clamped to [-mu_clamp, mu_clamp] after each step, so sigma(mu) stays in [0.047, 0.953] at 3."""
     mu_init: float = 0.0
@@ -139,8 +153,21 @@ class ScheduleCfg:
 
     num_steps_per_env: Annotated[int, Check(ge=1, le=10_000)] = 48
     """Rollout length T per iteration."""
-    expert_iterations: Annotated[int, ITERATIONS] = 1000
-    """Phase 1: expert (sigma(mu) = 1, extrinsic advantages only); its per-group values become v*."""
+    expert_iterations: Annotated[int, ITERATIONS] = 3000
+    """Phase 1: expert (sigma(mu) = 1, extrinsic advantages only), at most this many iterations (exactly this many
+    with ``expert_stop="fixed"``); its per-group values become v*."""
+    expert_stop: Literal["plateau", "fixed"] = "plateau"
+    """When the expert phase ends: 'plateau', once the training success rate and the share of robots the curriculum
+    has finished each gained less than ``expert_plateau_gain`` from one window of ``expert_plateau_window``
+    iterations to the next (after at least ``expert_min_iterations``, at most ``expert_iterations``), or 'fixed', after
+    ``expert_iterations``. The paper does not say how long its expert trained."""
+    expert_min_iterations: Annotated[int, ITERATIONS] = 500
+    """``expert_stop="plateau"``: the expert trains at least this many iterations."""
+    expert_plateau_window: Annotated[int, Check(ge=1, le=10**6)] = 100
+    """``expert_stop="plateau"``: the window [iterations] over which the success rate and finished share are
+    averaged; the last window is compared with the one before it."""
+    expert_plateau_gain: Annotated[float, Check(ge=0.0, le=1.0)] = 0.01
+    """``expert_stop="plateau"``: the gain (a fraction: 0.01 is 1 point) under which the expert has plateaued."""
     warm_start_iterations: Annotated[int, ITERATIONS] = 800
     """Phase 2: warm start (sigma(mu) forced to 1, mu frozen, intrinsic critic untrained; SFs and vbar train)."""
     diversity_iterations: Annotated[int, ITERATIONS] = 1200
@@ -153,6 +180,7 @@ class ScheduleCfg:
 
     @property
     def total_iterations(self) -> int:
+        """All three phases' iterations with the expert's most (``expert_iterations``)."""
         return self.expert_iterations + self.warm_start_iterations + self.diversity_iterations
 
 
@@ -188,7 +216,7 @@ class TrainCfg:
     region stalls whenever another process holds one of the two cores (measured 2-4x slower updates)."""
     log_interval: Annotated[int, Check(ge=1)] = 1
     """Print progress every this many iterations (metrics.jsonl always gets every iteration)."""
-    env: LocalNavEnvCfg = field(default_factory=lambda: LocalNavEnvCfg(terrain="mixed"))
+    env: LocalNavEnvCfg = field(default_factory=lambda: LocalNavEnvCfg(terrain="dominic"))
     """The environment: worlds, terrain, rewards, noise, domain randomisation, resets and the robot. Under torchrun
     num_envs is the run's, split evenly over the ranks."""
     dominic: DominicCfg = field(default_factory=DominicCfg)
@@ -259,7 +287,7 @@ def paper_cfg() -> TrainCfg:
     """SPEC.md's run: 4096 envs on the mixed terrain, 48 steps per iteration, 2000 DOMiNiC iterations of which 800
     warm start, after a 1000-iteration expert (our default: the paper trains its expert separately and does not say
     for how long)."""
-    return TrainCfg(preset="paper", env=LocalNavEnvCfg(num_envs=4096, terrain="mixed"))
+    return TrainCfg(preset="paper", env=LocalNavEnvCfg(num_envs=4096, terrain="dominic"))
 
 
 def cpu_cfg() -> TrainCfg:
@@ -307,19 +335,35 @@ def cfg_to_dict(cfg: TrainCfg) -> dict:
     return to_dict(cfg)
 
 
+ADDED_FIELDS = {
+    "env": {
+        "action_rate_of": "actions",
+        "base_vel_noise": 0.0,
+        "target_sampling": "radius",
+        "terrain_probe": "centre",
+        "curriculum_finish": "clamp",
+    },
+    "schedule": {"expert_stop": "fixed"},
+}
+"""Fields added after runs had been saved, each with the value that reproduces how such a run trained (the behaviour
+before the field existed): a saved config without one of them takes it from here, not from today's default."""
+
+
 def cfg_from_dict(data: dict) -> TrainCfg:
     """Inverse of ``cfg_to_dict``; unknown keys are an error (a config from another version), a missing key takes
-    the field's default. A config saved before the environment joined the tree (no ``env`` entry: top-level
-    ``num_envs``, ``terrain``, ``seed`` and ``dominic.features``) is read as the environment it trained in: the
-    environment defaults of that version (``LEGACY_ENV``, pinned here, so later default changes do not move it) with
-    its worlds, terrain, features and seed."""
+    the field's default, or for a field added since (``ADDED_FIELDS``) the value the run trained with. A config saved
+    before the environment joined the tree (no ``env`` entry: top-level ``num_envs``, ``terrain``, ``seed`` and
+    ``dominic.features``) is read as the environment it trained in: the environment defaults of that version
+    (``LEGACY_ENV``, pinned here, so later default changes do not move it) with its worlds, terrain, features and
+    seed."""
     if not isinstance(data, dict):
         raise ValueError(f"config: expected a mapping, got {type(data).__name__}")
     if "env" not in data:
         data = _from_legacy_layout(data)
-    elif isinstance(data["env"], dict) and "action_rate_of" not in data["env"]:
-        # saved before the field existed: those runs' action rate was of the raw actions
-        data = {**data, "env": {**data["env"], "action_rate_of": "actions"}}
+    data = dict(data)
+    for section, added in ADDED_FIELDS.items():
+        if isinstance(data.get(section), dict):
+            data[section] = {**added, **data[section]}
     return from_dict(TrainCfg, data)
 
 
@@ -352,6 +396,7 @@ LEGACY_ENV = {
     "action_clip": 100.0, "friction_range": [0.5, 1.5], "added_mass_range": [-0.5, 0.5], "push_interval_s": 2.0,
     "push_lin_vel": 0.5, "push_ang_vel": 0.5, "spawn_xy": 2.0, "joint_pos_noise": 0.5, "joint_vel_noise": 0.5,
     "target_radius": [1.0, 4.0], "target_height": 0.25, "min_base_height": 0.1, "max_base_speed": 50.0,
+    "base_vel_noise": 0.0, "target_sampling": "radius", "terrain_probe": "centre", "curriculum_finish": "clamp",
     "curriculum": True, "action_rate_of": "actions", "sigma_action_rate": 1.0, "sigma_contact": 1.0,
     "sigma_foot_force": 1.0, "sigma_gravity": 1.0,
     "sigma_torque": 300.0, "sigma_stall": 0.1, "stall_speed": 0.3, "sigma_joint_default": 5.0,

@@ -147,7 +147,10 @@ def _run(args: argparse.Namespace, preset: str, expert: TrainCfg, ranks: Ranks |
     mine = range(len(cfgs)) if ranks is None else range(ranks.rank, len(cfgs), ranks.size)
     tag = "" if ranks is None else f"rank {ranks.rank}: "
     groups: dict[int | None, list[int]] = {}
-    total = cfgs[0].schedule.total_iterations
+    s = cfgs[0].schedule  # every member starts where the expert ended
+    total = (
+        int(torch.load(args.expert, weights_only=True)["iteration"]) + s.warm_start_iterations + s.diversity_iterations
+    )
     stop = total if args.until is None else min(args.until, total)
     for k in mine:
         ckpt = Path(cfgs[k].run_dir) / "checkpoints" / "compact.pt"
@@ -161,7 +164,7 @@ def _run(args: argparse.Namespace, preset: str, expert: TrainCfg, ranks: Ranks |
             batch = ks[start : start + size]
             pop = Population([cfgs[k] for k in batch], device=device)
             if it is None:
-                pop.load_expert(args.expert)
+                pop.start_from(args.expert)
             else:
                 pop.load()
             print(f"{PROG}: {tag}{len(batch)} members from iteration {pop.iteration} / {total}", flush=True)

@@ -40,7 +40,7 @@ def member_cfg(run_dir: Path, *, seed: int, alpha: tuple[float, float, float], l
 
 def population(tmp: Path, specs: list[dict], expert: Path, **kw) -> Population:
     pop = Population([member_cfg(tmp / f"member{k}", **spec) for k, spec in enumerate(specs)], log=False, **kw)
-    pop.load_expert(expert)
+    pop.start_from(expert)
     return pop
 
 
@@ -64,7 +64,7 @@ def singles(expert, tmp_path_factory):
     out = []
     for k, spec in enumerate(SPECS):
         runner = Runner(member_cfg(tmp_path_factory.mktemp(f"single{k}"), **spec), display=False)
-        runner.load_expert(expert)
+        runner.start_from(expert)
         runner.learn()
         out.append(records(runner.run_dir))
     assert out[0] != out[1]  # the members differ, so a swap or a coupling would show

@@ -61,7 +61,7 @@ def test_the_gpu_runs_learner_resumes_whole_on_the_cpu():
     )
     assert torch.equal(algo.generators[0].get_state(), fresh)
     # the GPU's fused, capturable Adam state steps here as a CPU optimiser's
-    for opt in (algo.optimizer, algo.sf_optimizer, algo.mu_optimizer):
+    for opt in (algo.optimizer, algo.sf_optimizer):
         assert not any(group.get("capturable") or group.get("fused") for group in opt.param_groups)
         for group in opt.param_groups:
             for p in group["params"]:

@@ -326,7 +326,7 @@ def test_truncated_or_mismatched_checkpoint_is_a_one_line_error(bad_checkpoints,
 def test_checkpoint_of_another_observation_size_or_feature_dim_is_refused_by_the_runner(
     shared_env, reference, tmp_path
 ):
-    """Sizes that only the built env knows: Runner.load / load_expert compare the tensors and change nothing."""
+    """Sizes that only the built env knows: Runner.load / start_from compare the tensors and change nothing."""
     run_dir, _ = reference
     good = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
     env, _ = shared_env
@@ -351,12 +351,12 @@ def test_checkpoint_of_another_observation_size_or_feature_dim_is_refused_by_the
     ):
         runner.load(obs)
     with pytest.raises(ValueError, match=r"obs170\.pt: .*observation size 170"):
-        runner.load_expert(obs)
+        runner.start_from(obs)
     with pytest.raises(ValueError, match=r"feat15\.pt: .*feature_dim 15, this run 3"):
         runner.load(feat)
     with pytest.raises(ValueError, match=r"envs8\.pt: .*--env.num-envs 8, this run 4"):
         runner.load(envs)
-    runner.load_expert(envs)  # an expert's networks do not depend on the number of worlds
+    runner.start_from(envs)  # an expert's networks do not depend on the number of worlds
     runner2 = Runner(cfg, env=env, display=False)
     with pytest.raises(ValueError):
         runner2.load(obs)

@@ -69,7 +69,7 @@ def test_checkpoint_loads_with_everything(smoke_training):
     latest = load_checkpoint(ckpt_dir / "latest.pt")
     assert latest["iteration"] == total and latest["phase"] == "done"
     alg = latest["alg"]
-    for key in ("nets", "normalizer", "optimizer", "sf_optimizer", "mu", "mu_optimizer", "vbar", "psi", "v_star"):
+    for key in ("nets", "normalizer", "optimizer", "sf_optimizer", "mu", "mu_update", "vbar", "psi", "v_star"):
         assert key in alg, key
     assert alg["v_star_set"] and alg["phase"] == "diversity"
     assert any(k.endswith("mask_0") for k in alg["nets"])
@@ -168,11 +168,12 @@ def test_paper_preset_is_spec_and_configs_round_trip():
 
     c = paper_cfg()
     s, p, d = c.schedule, c.ppo, c.dominic
-    assert (c.env.num_envs, c.env.terrain, s.num_steps_per_env, s.warm_start_iterations) == (4096, "mixed", 48, 800)
+    assert (c.env.num_envs, c.env.terrain, s.num_steps_per_env, s.warm_start_iterations) == (4096, "dominic", 48, 800)
     assert s.warm_start_iterations + s.diversity_iterations == 2000
     assert (p.num_epochs, p.num_minibatches, p.clip_coef, p.entropy_coef, p.learning_rate) == (5, 4, 0.2, 0.03, 1e-3)
     assert (p.gamma, p.gae_lambda, p.max_grad_norm, p.use_clipped_value_loss) == (0.99, 0.95, 1.0, True)
-    assert (d.num_skills, d.alpha, d.l0, d.mask_keep_prob) == (8, (0.9, 0.8, 0.7), 2.0, 0.9)
+    assert (d.num_skills, d.alpha, d.intrinsic, d.mask_keep_prob) == (8, (0.9, 0.8, 0.7), "repulsive", 0.9)
+    assert (d.lagrange_update, s.expert_stop) == ("adam", "plateau")
     assert (d.lagrange_lr, d.mu_clamp, d.mu_init, d.value_avg_decay, d.gamma_sf, d.sf_lr) == (
         5e-3,
         3.0,
@@ -252,8 +253,17 @@ def test_a_checkpoint_of_the_old_config_layout_resumes(smoke_training, tmp_path,
     assert "env" not in old and "features" in old["dominic"]
     cfg = cfg_from_dict(old)
     assert cfg.env == LocalNavEnvCfg(
-        num_envs=4, terrain="flat", features="velocity_direction", seed=0, action_rate_of="actions"
-    )  # that version's action rate (of the raw actions), LEGACY_ENV
+        num_envs=4,
+        terrain="flat",
+        features="velocity_direction",
+        seed=0,
+        action_rate_of="actions",
+        joint_vel_noise=0.5,
+        base_vel_noise=0.0,
+        target_sampling="radius",
+        terrain_probe="centre",
+        curriculum_finish="clamp",
+    )  # that version's action rate (of the raw actions), resets and curriculum, LEGACY_ENV
     monkeypatch.setitem(LocalNavEnvCfg.__init__.__kwdefaults__, "sigma_torque", 1.0)  # a default changes later:
     assert cfg_from_dict(old).env.sigma_torque == LEGACY_ENV["sigma_torque"] == 300.0  # the old run's env does not
     monkeypatch.undo()
