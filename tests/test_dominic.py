@@ -12,6 +12,7 @@ from dominic_newton.algo.dominic import (
     compute_gae,
     diversity,
     lagrange_loss,
+    multiplier_step,
     nearest_skill,
     repulsive_reward,
     sf_td_loss,
@@ -146,6 +147,63 @@ def test_learner_multiplier_step_direction():
     for _ in range(5):
         alg._update_multipliers()
     assert float(alg.mu.detach().max()) <= 3.0  # clamped to [-3, 3]
+
+
+def fresh_multiplier_state(shape):
+    state = {k: torch.zeros(shape) for k in ("exp_avg", "exp_avg_sq", "integral", "prev_error")}
+    state["step"] = torch.zeros(())
+    return state
+
+
+def test_multiplier_step_adam_is_torch_adam_ascending_the_paper_loss():
+    """The 'adam' update is torch's Adam (maximize=True) on L_mu, then the clamp, over a sequence of moving vbar."""
+    vstar, alpha = t([28.0, 36.0, 52.0]), t([0.9, 0.8, 0.7])
+    mu = torch.zeros(3, 4)
+    ref = torch.zeros(3, 4, requires_grad=True)
+    opt = torch.optim.Adam([ref], lr=0.05, maximize=True)
+    state = fresh_multiplier_state(mu.shape)
+    target = alpha * vstar
+    for _ in range(30):
+        vbar = t(RNG.uniform(15.0, 55.0, size=(3, 4)))
+        gap = target[:, None] - vbar
+        multiplier_step(mu, gap, target, state, lr=0.05, kp=0.0, ki=0.0, kd=0.0, pid=False, clamp=0.5)
+        opt.zero_grad()
+        lagrange_loss(ref, vbar, vstar, alpha).backward()
+        opt.step()
+        with torch.no_grad():
+            ref.clamp_(-0.5, 0.5)
+        torch.testing.assert_close(mu, ref.detach(), rtol=1e-5, atol=1e-6)
+    assert float(state["step"]) == 30 and mu.abs().max() == 0.5  # some reached the clamp
+
+
+def test_multiplier_step_pid_matches_numpy():
+    """PID Lagrangian on e = (alpha v* - vbar) / (alpha v*): I <- clip(I + ki e), mu = clip(kp e + I + kd de)."""
+    target = t([25.2, 28.8, 36.4])
+    kp, ki, kd, c = 4.0, 0.3, 2.0, 3.0
+    mu, state = torch.zeros(3, 2), fresh_multiplier_state((3, 2))
+    integral, prev = np.zeros((3, 2)), None
+    for _ in range(25):
+        gap = RNG.uniform(-10.0, 10.0, size=(3, 2))
+        multiplier_step(mu, t(gap), target, state, lr=1.0, kp=kp, ki=ki, kd=kd, pid=True, clamp=c)
+        e = gap / target.numpy()[:, None]
+        integral = np.clip(integral + ki * e, -c, c)
+        expected = np.clip(kp * e + integral + kd * (0.0 if prev is None else e - prev), -c, c)
+        prev = e
+        np.testing.assert_allclose(mu.numpy(), expected, rtol=1e-5, atol=1e-6)
+
+
+def test_multiplier_step_chooses_the_update_per_member():
+    """Member 0 steps by Adam, member 1 by the PID, each as it would alone."""
+    target = t([[25.2, 28.8, 36.4], [25.2, 28.8, 36.4]])
+    gap = t(RNG.uniform(-5.0, 5.0, size=(2, 3, 4)))
+    mu, state = torch.zeros(2, 3, 4), fresh_multiplier_state((2, 3, 4))
+    lr, kp = t([0.01, 0.0]), t([0.0, 5.0])
+    multiplier_step(mu, gap, target, state, lr=lr, kp=kp, ki=0.0, kd=0.0, pid=torch.tensor([False, True]), clamp=3.0)
+    for k, pid in enumerate((False, True)):
+        alone, s_k = torch.zeros(3, 4), fresh_multiplier_state((3, 4))
+        multiplier_step(alone, gap[k], target[k], s_k, lr=float(lr[k]), kp=float(kp[k]), ki=0.0, kd=0.0, pid=pid,
+                        clamp=3.0)  # fmt: skip
+        torch.testing.assert_close(mu[k], alone, rtol=1e-6, atol=1e-7)
 
 
 def test_lagrange_loss_bad_shapes():

@@ -341,7 +341,9 @@ def assert_member_is(stacked, k, single):
             assert torch.equal(a[key][name], value), (k, key, name)
     for name in ("mu", "vbar", "vbar_seen", "v_star", "psi"):
         assert torch.equal(a[name], b[name]), (k, name)
-    for opt in ("optimizer", "sf_optimizer", "mu_optimizer"):
+    for name, value in b["mu_update"].items():
+        assert torch.equal(a["mu_update"][name], value), (k, "mu_update", name)
+    for opt in ("optimizer", "sf_optimizer"):
         assert a[opt]["state"].keys() == b[opt]["state"].keys()
         for i, entry in b[opt]["state"].items():
             for name, value in entry.items():
@@ -350,13 +352,18 @@ def assert_member_is(stacked, k, single):
 
 
 def test_population_learner_members_learn_as_their_single_learners(one_thread):
-    """Two members with other seeds, alpha and l0 in one stacked learner end every phase exactly where each one's
-    single learner does (networks, optimiser moments, normaliser, mu, vbar, psi, initial states, generator, every
-    logged statistic): nothing of one member reaches the other."""
-    specs = [dict(seed=3, alpha=(0.9, 0.8, 0.7), l0=1.0), dict(seed=4, alpha=(0.5, 0.7, 0.9), l0=0.3)]
+    """Three members with other seeds, alpha, l0, intrinsic rewards and multiplier updates in one stacked learner end
+    every phase exactly where each one's single learner does (networks, optimiser moments, normaliser, mu and its
+    update's state, vbar, psi, initial states, generator, every logged statistic): nothing of one member reaches the
+    other."""
+    specs = [
+        dict(seed=3, alpha=(0.9, 0.8, 0.7), intrinsic="vdw", l0=1.0),
+        dict(seed=4, alpha=(0.5, 0.7, 0.9), intrinsic="vdw", l0=0.3, lagrange_lr=1e-3),
+        dict(seed=5, alpha=(0.9, 0.8, 0.7), intrinsic="repulsive", lagrange_update="pid", pid_kp=4.0, pid_kd=1.0),
+    ]
     stacked, singles = make_population(specs)
-    envs = [Chain(num_envs=4, reward_seed=k) for k in range(2)]
-    together = Chains([Chain(num_envs=4, reward_seed=k) for k in range(2)])
+    envs = [Chain(num_envs=4, reward_seed=k) for k in range(3)]
+    together = Chains([Chain(num_envs=4, reward_seed=k) for k in range(3)])
     obs, obs_k = together.obs(), [env.obs() for env in envs]
     for phase in ("expert", "warm_start", "diversity", "diversity"):
         for alg in (stacked, *singles):
@@ -370,6 +377,7 @@ def test_population_learner_members_learn_as_their_single_learners(one_thread):
                 assert torch.equal(stats[name][k], value), (phase, k, name)
             assert_member_is(stacked, k, single)
     assert not torch.equal(stacked.mu[0], stacked.mu[1])  # the members did differ
+    assert not torch.equal(stacked.mu[0], stacked.mu[2])
 
 
 def test_member_state_is_a_single_learners_state():
@@ -414,10 +422,11 @@ def test_clip_grad_norm_is_torch_s_per_member():
     assert torch.linalg.vector_norm(torch.cat([p.grad[0].flatten() for p in stacked])) == pytest.approx(1.0, rel=1e-5)
 
 
-def test_members_may_differ_in_alpha_and_l0_only():
+def test_members_may_differ_in_what_a_sweep_varies_only():
     check_member_cfgs([DominicCfg(alpha=(0.5, 0.7, 0.9), l0=10.0), DominicCfg(alpha=(0.9, 0.7, 0.9), l0=40.0)])
-    with pytest.raises(ValueError, match="member 1 has another --dominic.intrinsic than member 0"):
-        check_member_cfgs([DominicCfg(), DominicCfg(intrinsic="repulsive")])
+    check_member_cfgs([DominicCfg(), DominicCfg(intrinsic="repulsive", lagrange_update="pid", pid_ki=0.1)])
+    with pytest.raises(ValueError, match="member 1 has another --dominic.num-skills than member 0"):
+        check_member_cfgs([DominicCfg(), DominicCfg(num_skills=4)])
     with pytest.raises(ValueError, match="configs for 1 seeds"):
         DominicPPO(
             num_obs=6, num_actions=2, num_groups=3, feature_dim=3, num_envs=4, num_steps=5,
@@ -429,7 +438,10 @@ def test_members_may_differ_in_alpha_and_l0_only():
 def test_population_rollout_and_update_have_no_host_sync_on_cuda():
     """The stacked learner of two members, as the single one: no device-to-host synchronisation in any phase."""
     dev = torch.device("cuda:0")
-    specs = [dict(seed=3, alpha=(0.9, 0.8, 0.7), l0=1.0), dict(seed=4, alpha=(0.5, 0.7, 0.9), l0=0.3)]
+    specs = [
+        dict(seed=3, alpha=(0.9, 0.8, 0.7), intrinsic="vdw", l0=1.0),
+        dict(seed=4, alpha=(0.5, 0.7, 0.9), intrinsic="vdw", l0=0.3),
+    ]
     base = dict(num_skills=4, initial_state_buffer=16, skill_assignment="resample")
     alg = DominicPPO(
         num_obs=6, num_actions=2, num_groups=3, feature_dim=3, num_envs=64, num_steps=8,

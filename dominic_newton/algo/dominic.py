@@ -21,6 +21,7 @@ __all__ = [
     "compute_gae",
     "diversity",
     "lagrange_loss",
+    "multiplier_step",
     "nearest_skill",
     "repulsive_reward",
     "sf_td_loss",
@@ -98,6 +99,67 @@ def lagrange_loss(mu: torch.Tensor, v_avg: torch.Tensor, v_star: torch.Tensor, a
         )
     gap = (alpha * v_star).unsqueeze(-1) - v_avg  # alpha^j v*_j - vbar^{j,z}
     return (mu * gap.detach()).sum(dim=(-2, -1))
+
+
+ADAM_BETAS = (0.9, 0.999)
+ADAM_EPS = 1e-8
+MULTIPLIER_STATE = ("exp_avg", "exp_avg_sq", "integral", "prev_error")
+"""The per-multiplier state of ``multiplier_step`` (each shaped like mu), beside its step count ``step``."""
+
+
+def _per_member(x: torch.Tensor | float) -> torch.Tensor | float:
+    """A per-member setting [...] as a factor of [..., m, n] tensors."""
+    return x[..., None, None] if torch.is_tensor(x) else x
+
+
+def multiplier_step(
+    mu: torch.Tensor,
+    gap: torch.Tensor,
+    target: torch.Tensor,
+    state: dict[str, torch.Tensor],
+    *,
+    lr: torch.Tensor | float,
+    kp: torch.Tensor | float,
+    ki: torch.Tensor | float,
+    kd: torch.Tensor | float,
+    pid: torch.Tensor | bool,
+    clamp: float,
+) -> None:
+    """One step of the Lagrange multipliers, in place (``mu`` and ``state``), then mu clamped to [-clamp, clamp].
+
+    ``gap`` = alpha^j v*_j - vbar^{j,z} [..., m, n] is d L_mu / d mu^{j,z} of the paper's loss (``lagrange_loss``),
+    positive where the constraint is violated. Two updates, chosen per member by ``pid`` [...]:
+
+    - the paper's gradient step, ascending L_mu with Adam (``lr``; betas 0.9, 0.999, eps 1e-8, as torch's Adam):
+      m <- b1 m + (1 - b1) g, v <- b2 v + (1 - b2) g^2, mu <- mu + lr (m / (1 - b1^t)) / (sqrt(v / (1 - b2^t)) + eps).
+      Adam's step is about lr whatever |g|: mu integrates the constraint's sign, an integral-only controller.
+    - the PID Lagrangian of Stooke et al. 2020, on the violation relative to the bound, e = gap / |alpha v*|:
+      I <- clip(I + ki e, -clamp, clamp), mu = kp e + I + kd (e - e_prev) (no derivative at the first step).
+
+    Args:
+        mu: unbounded multipliers [..., m, n]; gap: [..., m, n]; target: alpha^j v*_j [..., m].
+        state: ``exp_avg``, ``exp_avg_sq``, ``integral``, ``prev_error`` [..., m, n] and ``step`` (0-d, the number of
+            steps so far, shared by the members), all updated in place.
+        lr, kp, ki, kd: per member [...] (tensors) or one value; pid: bool [...] or one value.
+        clamp: |mu| bound.
+    No host sync (``step`` stays on the device), so the step can be recorded in a CUDA graph.
+    """
+    b1, b2 = ADAM_BETAS
+    state["step"].add_(1.0)
+    t = state["step"]
+    m, v = state["exp_avg"], state["exp_avg_sq"]
+    m.lerp_(gap, 1.0 - b1)
+    v.mul_(b2).addcmul_(gap, gap, value=1.0 - b2)
+    adam = mu + _per_member(lr) / (1.0 - b1**t) * m / ((v / (1.0 - b2**t)).sqrt() + ADAM_EPS)
+    # PID on the relative violation e = (alpha v* - vbar) / |alpha v*|
+    e = gap / target.abs().clamp_min(1e-8).unsqueeze(-1)
+    integral = state["integral"]
+    integral.add_(_per_member(ki) * e).clamp_(-clamp, clamp)
+    derivative = torch.where(t > 1.0, e - state["prev_error"], torch.zeros_like(e))
+    state["prev_error"].copy_(e)
+    pid_mu = _per_member(kp) * e + integral + _per_member(kd) * derivative
+    use_pid = pid[..., None, None] if torch.is_tensor(pid) else torch.tensor(pid, device=mu.device)
+    mu.copy_(torch.where(use_pid, pid_mu, adam).clamp(-clamp, clamp))
 
 
 def _check_psi(psi: torch.Tensor, name: str) -> None:

@@ -40,11 +40,13 @@ import torch
 
 from ..train_cfg import DominicCfg, NetworkCfg, PPOCfg
 from .dominic import (
+    MULTIPLIER_STATE,
     aggregate_advantage,
     bounded_multipliers,
     compute_gae,
     diversity,
     lagrange_loss,
+    multiplier_step,
     repulsive_reward,
     sf_td_loss,
     skill_mean,
@@ -72,7 +74,16 @@ __all__ = [
 Phase = Literal["expert", "warm_start", "diversity"]
 PHASES: tuple[Phase, ...] = ("expert", "warm_start", "diversity")
 
-MEMBER_FIELDS: tuple[str, ...] = ("alpha", "l0")
+MEMBER_FIELDS: tuple[str, ...] = (
+    "alpha",
+    "l0",
+    "intrinsic",
+    "lagrange_update",
+    "lagrange_lr",
+    "pid_kp",
+    "pid_ki",
+    "pid_kd",
+)
 """The ``DominicCfg`` fields in which the members of one learner may differ (per-member tensors); every other field is
 one value for the whole population (it shapes the stacked tensors, branches the update or sets an optimiser)."""
 
@@ -86,6 +97,20 @@ def check_member_cfgs(cfgs: Sequence[DominicCfg]) -> None:
                     f"population: member {k} has another --dominic.{f.name.replace('_', '-')} than member 0 (members "
                     f"may differ in {', '.join(MEMBER_FIELDS)} only)"
                 )
+
+
+def _mu_update_state(state: dict) -> dict[str, torch.Tensor]:
+    """The multiplier update's state of a learner ``state_dict``; from a checkpoint written when mu had a torch Adam
+    optimiser (``mu_optimizer``), its step count and moments, with no PID state yet."""
+    if "mu_update" in state:
+        return state["mu_update"]
+    adam = state["mu_optimizer"]["state"].get(0)
+    mu = state["mu"]
+    if adam is None:  # never stepped
+        return {"step": torch.zeros(()), **{k: torch.zeros_like(mu) for k in MULTIPLIER_STATE}}
+    zero = torch.zeros_like(mu)
+    step = torch.as_tensor(adam["step"], dtype=torch.float32).reshape(())
+    return dict(step=step, exp_avg=adam["exp_avg"], exp_avg_sq=adam["exp_avg_sq"], integral=zero, prev_error=zero)
 
 
 def clipped_surrogate_loss(
@@ -198,21 +223,29 @@ class DominicPPO:
         self.normalizer = EmpiricalNormalizer(num_obs, members=members, combine_moments=self._combine_moments).to(dev)
         self._build_optimizers()
 
-        # Lagrange multipliers mu [..., m, n]; sigma(mu) weighs the extrinsic advantage of group j for skill z.
-        self.mu = torch.full((*members, m, n), float(self.dcfg.mu_init), device=dev, requires_grad=True)
-        # maximize=True: see dominic.lagrange_loss for the sign.
-        self.mu_optimizer = torch.optim.Adam(
-            [self.mu], lr=self.dcfg.lagrange_lr, maximize=True, capturable=dev.type == "cuda"
-        )
+        # Lagrange multipliers mu [..., m, n]; sigma(mu) weighs the extrinsic advantage of group j for skill z. Their
+        # update's state (dominic.multiplier_step): Adam's moments, the PID's integral and last error, the step count.
+        self.mu = torch.full((*members, m, n), float(self.dcfg.mu_init), device=dev)
+        self.mu_state = {name: torch.zeros_like(self.mu) for name in MULTIPLIER_STATE}
+        self.mu_state["step"] = torch.zeros((), device=dev)
         self.vbar = torch.zeros(*members, m, n, device=dev)  # moving averages vbar^{j,z}
         self.vbar_seen = torch.zeros(*members, n, dtype=torch.bool, device=dev)
         self.v_star = torch.zeros(*members, m, device=dev)  # expert values v*_j (set by finish_expert)
         self.v_star_set = False
         self.reinit_done = False
         self.psi = torch.zeros(*members, n, feature_dim, device=dev)  # feature expectations psi^z
-        # The per-member settings (MEMBER_FIELDS): alpha [..., m], l0 [...].
+
+        # The per-member settings (MEMBER_FIELDS): alpha [..., m], the rest [...]. The repulsive reward is VdW with
+        # l0 = inf (1 - (l / inf)^3 = 1), so that members of either intrinsic reward share one computation.
+        def each(value) -> torch.Tensor:
+            return torch.tensor([value(c) for c in cfgs], device=dev).reshape(members)
+
         self.alpha = torch.tensor([c.alpha for c in cfgs], dtype=torch.float32, device=dev).reshape(*members, m)
-        self.l0 = torch.tensor([c.l0 for c in cfgs], dtype=torch.float32, device=dev).reshape(members)
+        self.l0 = each(lambda c: c.l0 if c.intrinsic == "vdw" else float("inf")).float()
+        self._vdw = any(c.intrinsic == "vdw" for c in cfgs)
+        self.lagrange_lr = each(lambda c: c.lagrange_lr).float()
+        self.pid_use = each(lambda c: c.lagrange_update == "pid")
+        self.pid_gains = {k: each(lambda c, k=k: getattr(c, f"pid_{k}")).float() for k in ("kp", "ki", "kd")}
         self.group_weights = torch.tensor(self.dcfg.group_weights, dtype=torch.float32, device=dev)
 
         self.storage = RolloutStorage(
@@ -376,8 +409,8 @@ class DominicPPO:
 
     def intrinsic_reward(self, features: torch.Tensor, skills: torch.Tensor) -> torch.Tensor:
         """r_i [..., B] of features phi(s') [..., B, d] under the current psi^z (repulsive or VdW,
-        ``dominic.intrinsic``; each member with its own l0)."""
-        if self.dcfg.intrinsic == "vdw":
+        ``dominic.intrinsic``; each member with its own reward and l0)."""
+        if self._vdw:
             return vdw_reward(features, self.psi, skills, self.l0)
         return repulsive_reward(features, self.psi, skills)
 
@@ -527,7 +560,7 @@ class DominicPPO:
             self._graph_warmup += 1
             return
         self._graph_idx = idx.clone()
-        for opt in (self.optimizer, self.sf_optimizer, self.mu_optimizer):
+        for opt in (self.optimizer, self.sf_optimizer):
             opt.zero_grad(set_to_none=True)  # gradients are then allocated (and kept) in the graph's memory pool
         graph = torch.cuda.CUDAGraph()
         try:
@@ -560,15 +593,23 @@ class DominicPPO:
         self.vbar.copy_(torch.where(has.unsqueeze(-2), blended, self.vbar))
         self.vbar_seen |= has
 
+    @torch.no_grad()
     def _update_multipliers(self) -> torch.Tensor:
-        """One Adam step ascending L_mu = sum mu (alpha v* - vbar) (per member), then clamp mu to [-c, c]."""
+        """One step of mu on L_mu = sum mu (alpha v* - vbar) (per member, by its lagrange_update), clamped to [-c, c];
+        returns L_mu before the step [...]."""
         loss = lagrange_loss(self.mu, self.vbar, self.v_star, self.alpha)
-        self.mu_optimizer.zero_grad(set_to_none=True)
-        loss.sum().backward()
-        self.mu_optimizer.step()
-        with torch.no_grad():
-            self.mu.clamp_(-self.dcfg.mu_clamp, self.dcfg.mu_clamp)
-        return loss.detach()
+        target = self.alpha * self.v_star  # alpha^j v*_j [..., m]
+        multiplier_step(
+            self.mu,
+            target.unsqueeze(-1) - self.vbar,
+            target,
+            self.mu_state,
+            lr=self.lagrange_lr,
+            pid=self.pid_use,
+            clamp=self.dcfg.mu_clamp,
+            **self.pid_gains,
+        )
+        return loss
 
     @torch.no_grad()
     def update_feature_expectations(self) -> None:
@@ -617,7 +658,7 @@ class DominicPPO:
             optimizer=optimizer_state(self.optimizer, member),
             sf_optimizer=optimizer_state(self.sf_optimizer, member),
             mu=own(self.mu),
-            mu_optimizer=optimizer_state(self.mu_optimizer, member),
+            mu_update={k: v.detach().clone() if k == "step" else own(v) for k, v in self.mu_state.items()},
             vbar=own(self.vbar),
             vbar_seen=own(self.vbar_seen),
             v_star=own(self.v_star),
@@ -658,7 +699,11 @@ class DominicPPO:
         if optimizers:
             load_optimizer_state(self.optimizer, state["optimizer"], member)
             load_optimizer_state(self.sf_optimizer, state["sf_optimizer"], member)
-            load_optimizer_state(self.mu_optimizer, state["mu_optimizer"], member)
+            for key, value in _mu_update_state(state).items():
+                if key == "step":
+                    self.mu_state[key].copy_(value)  # the members step together: one count
+                else:
+                    into(self.mu_state[key], value)
         self._drop_update_graph()
         into(self.vbar, state["vbar"])
         into(self.vbar_seen, state["vbar_seen"])
