@@ -53,10 +53,11 @@ def exercise(runs: list[str]):
             )
             env.step(torch.zeros(4, 12))
     # the height-field and box-primitive terrains' collision kernels (bench_throughput.py --terrain-collision
-    # heightfield boxes); mixed tiles, so that yawed walls and random boxes are both in the box path
-    for collision in ("heightfield", "boxes"):
+    # heightfield boxes); mixed tiles, so that yawed walls and random boxes are both in the box path, and the authors'
+    # terrain (rings and box fields) on either path
+    for collision, terrain in (("heightfield", "mixed"), ("boxes", "mixed"), ("boxes", "dominic"), ("mesh", "dominic")):
         robot = Solo12Cfg(terrain_collision=collision)
-        cfg = LocalNavEnvCfg(num_envs=4, terrain="mixed", terrain_rows=2, terrain_cols=2, robot=robot)
+        cfg = LocalNavEnvCfg(num_envs=4, terrain=terrain, terrain_rows=2, terrain_cols=2, robot=robot)
         env = LocalNavEnv(cfg, device="cpu")
         bt.bench_env_step(env, 2, "cpu")
         bt.bench_ceiling(env, 1)

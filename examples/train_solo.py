@@ -18,16 +18,14 @@ for --device cpu) and they train one learner (dominic_newton.distributed); rank 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
-import io
 import re
 import sys
 from pathlib import Path
 
 import torch
-import tyro
 
+from dominic_newton.cli import flags_cfg
 from dominic_newton.distributed import Ranks, check_data_parallel, launched_ranks, print_main
 from dominic_newton.train_cfg import PRESETS, TrainCfg
 
@@ -68,43 +66,7 @@ def parse_cfg(argv: list[str]) -> TrainCfg:
     if known.seed is not None and known.env_seed is None and re.fullmatch(r"\d{1,10}", known.seed):
         if int(known.seed) <= 2**31 - 1:
             base.env = dataclasses.replace(base.env, seed=int(known.seed))
-    # tyro documents every field in --help and rejects unknown flags, unknown choices and unparsable values itself;
-    # its boxed message becomes our one line.
-    err = io.StringIO()
-    try:
-        with contextlib.redirect_stderr(err):
-            return tyro.cli(TrainCfg, args=argv, default=base, prog=PROG, description=__doc__)
-    except SystemExit as e:
-        if e.code not in (0, None):
-            raise ValueError(_one_line(err.getvalue())) from None
-        sys.stderr.write(err.getvalue())
-        raise
-
-
-def _one_line(boxed: str) -> str:
-    """A tyro / rich error box as one line: its first paragraph, plus the flags of a "Perhaps you meant" paragraph."""
-    paragraphs, current = [], []
-    for line in boxed.splitlines():
-        text = line.strip().strip("\u2502\u256d\u256e\u2570\u256f").strip()
-        if not text or text.startswith("\u2500") or text.startswith("\u256d") or text.startswith("\u256e"):
-            if current:
-                paragraphs.append(current)
-                current = []
-            continue
-        current.append(text)
-    if current:
-        paragraphs.append(current)
-    if not paragraphs:
-        return "invalid command line (see --help)"
-    message = " ".join(" ".join(paragraphs[0]).split())
-    # a config's own check raised inside tyro ("Error parsing env: --env.x: got ..."): keep our message
-    message = re.sub(r"^Error parsing [\w.-]+: (?=--)", "", message)
-    for par in paragraphs[1:]:
-        if par[0].lower().startswith("perhaps you meant"):
-            flags = [t.split()[0] for t in par[1:] if t.startswith("-")]
-            if flags:
-                message += f" (perhaps you meant {', '.join(flags)})"
-    return message
+    return flags_cfg(argv, default=base, prog=PROG, description=__doc__)
 
 
 def _check_checkpoints(cfg: TrainCfg) -> None:
@@ -180,7 +142,7 @@ def _train(cfg: TrainCfg, ranks: Ranks | None) -> int:
         if cfg.resume is not None:
             runner.load(cfg.resume)
         elif cfg.expert is not None:
-            runner.load_expert(cfg.expert)
+            runner.start_from(cfg.expert)
     except ValueError as e:  # sizes only the built env knows (observation size, network shapes)
         return _fail(f"--{'resume' if cfg.resume is not None else 'expert'}: {e}")
     shards = "" if ranks is None else f" on {ranks.size} ranks ({cfg.env.num_envs // ranks.size} each)"

@@ -89,6 +89,21 @@ def constraint_ratios(records: list[dict], alpha) -> np.ndarray | None:
     return out
 
 
+def constraint_settling(ratios: np.ndarray, last: int = 300) -> dict:
+    """How well the constraints held over the last ``last`` records of ``constraint_ratios`` [records, m, n]:
+    ``met_share`` [n], each skill's share of the records in which it met all m constraints (ratio >= 1), and
+    ``worst_swing`` [m], the peak-to-peak range of the worst skill's ratio per group (max - min over the records of
+    min over skills). A record with a NaN ratio counts as not met, and is left out of the swing."""
+    window = ratios[-last:]
+    met = np.all(np.nan_to_num(window, nan=-np.inf) >= 1.0, axis=1)  # [records, n]
+    worst = np.nanmin(window, axis=2)  # [records, m]
+    return dict(
+        records=len(window),
+        met_share=met.mean(axis=0).tolist(),
+        worst_swing=(np.nanmax(worst, axis=0) - np.nanmin(worst, axis=0)).tolist(),
+    )
+
+
 def plot_training_curves(records: list[dict], alpha, out_dir: str | Path, *, smooth: int = 10) -> list[Path]:
     """Write the run's training figures into ``out_dir``; returns the PNG paths written.
 

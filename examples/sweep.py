@@ -1,0 +1,198 @@
+"""A sweep: DOMiNiC runs that differ in their intrinsic reward, l0, alpha, multiplier update or seed, trained side by
+side from one shared starting point as one population (``dominic_newton.population``: one simulation, one stacked
+learner, the cost of about one run).
+
+  python examples/sweep.py --from runs/base/checkpoints/compact.pt --out runs/sweep --member-worlds 1024 \\
+      --member repulsive --dominic.intrinsic repulsive \\
+      --member vdw_l0_1 --dominic.intrinsic vdw --dominic.l0 1 \\
+      --member pid --dominic.intrinsic repulsive --dominic.lagrange-update pid
+
+--from is any compact checkpoint: an expert (expert.pt: every member then runs its own warm start, the same for all
+of them unless their seeds differ) or, to spend the sweep on the diversity phase alone, a run's compact.pt at the end
+of its warm start (e.g. train_solo.py --schedule.diversity-iterations 0). Every member takes its configuration from
+that checkpoint, with its own flags (``--dominic.*`` of ``algo.ppo.MEMBER_FIELDS`` and ``--seed``; anything else the
+members must share) and the sweep's --member-worlds and schedule flags on top. A member's first flag list may be
+empty: the checkpoint's own configuration, the baseline.
+
+OUT holds one run directory per member (config.yaml, metrics.jsonl, checkpoints/compact.pt) and sweep.json (the
+members, their flags and a summary of each: success, diversity and how well the constraints held over the last
+--settle-window iterations; the population's env-steps/s). Running the same command again resumes the members
+(exactly from the first member's checkpoints/population.pt where it stands at their iteration), --until K stops them
+after K completed iterations, and Ctrl-C, SIGTERM or SIGUSR1 saves them first.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+from dominic_newton.checkpoint import atomic_write, checkpoint_cfg
+from dominic_newton.cli import flags_cfg
+from dominic_newton.train_cfg import TrainCfg
+
+PROG = "sweep.py"
+INTERRUPTED = 130  # the exit status after Ctrl-C
+NAME_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789._-")
+
+
+def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[tuple[str, list[str]]]]:
+    """The sweep's own flags, and each ``--member NAME FLAGS...`` (the flags up to the next --member)."""
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--from", dest="start", required=True, help="the shared starting checkpoint (compact form)")
+    p.add_argument("--out", required=True, help="the sweep directory")
+    p.add_argument("--member-worlds", type=int, default=None, help="worlds per member (default: the checkpoint's / P)")
+    p.add_argument("--warm-start-iterations", type=int, default=None, help="default: the checkpoint's schedule")
+    p.add_argument("--diversity-iterations", type=int, default=None, help="default: the checkpoint's schedule")
+    p.add_argument("--save-interval", type=int, default=None, help="default: the checkpoint's schedule")
+    p.add_argument("--until", type=int, default=None, help="stop after this many completed iterations (resumable)")
+    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda:0 when available)")
+    p.add_argument("--settle-window", type=int, default=300, help="iterations of the constraint summary")
+    p.add_argument("--member", nargs=argparse.REMAINDER, default=None, help="NAME [FLAGS ...], repeated")
+    first = argv.index("--member") if "--member" in argv else len(argv)
+    args = p.parse_args(argv[:first])
+    members, rest = [], argv[first:]
+    while rest:
+        nxt = rest.index("--member", 1) if "--member" in rest[1:] else len(rest)
+        if len(rest) < 2 or rest[1].startswith("-"):
+            p.error("--member: expected a NAME, then its flags")
+        members.append((rest[1], rest[2:nxt]))
+        rest = rest[nxt:]
+    return args, members
+
+
+def member_cfgs(args: argparse.Namespace, members: list[tuple[str, list[str]]], base: TrainCfg) -> list[TrainCfg]:
+    """Each member's configuration: the checkpoint's, the sweep's worlds and schedule, the member's flags."""
+    s = base.schedule
+    schedule = dataclasses.replace(
+        s,
+        warm_start_iterations=_given(args.warm_start_iterations, s.warm_start_iterations),
+        diversity_iterations=_given(args.diversity_iterations, s.diversity_iterations),
+        save_interval=_given(args.save_interval, s.save_interval),
+    )
+    worlds = args.member_worlds or base.env.num_envs // len(members)
+    common = dataclasses.replace(
+        base,
+        device=args.device,
+        resume=None,
+        expert=None,
+        viz="none",
+        env=dataclasses.replace(base.env, num_envs=worlds),
+        schedule=schedule,
+    )
+    out = []
+    for name, flags in members:
+        if not set(name) <= NAME_CHARS or name.startswith("."):
+            raise ValueError(f"--member: got {name!r}, allowed: a name of letters, digits, '.', '_' and '-'")
+        try:
+            cfg = flags_cfg(flags, default=dataclasses.replace(common, run_dir=None), prog=f"{PROG} --member {name}")
+        except ValueError as e:
+            raise ValueError(f"--member {name}: {e}") from None
+        cfg.run_dir = str(Path(args.out) / name)
+        cfg.validate()
+        out.append(cfg)
+    return out
+
+
+def _given(value, default):
+    return default if value is None else value
+
+
+def summary(run_dir: Path, cfg: TrainCfg, window: int) -> dict | None:
+    """A member's last record (success, diversity, constraint ratios) and how its constraints held over the last
+    ``window`` iterations (``viz.curves.constraint_settling``)."""
+    from dominic_newton.viz.curves import constraint_ratios, constraint_settling
+
+    path = run_dir / "metrics.jsonl"
+    records = [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
+    if not records:
+        return None
+    last = records[-1]
+    diversity = [r for r in records if r["phase"] == "diversity"][-window:]
+    successes = [r["success_rate"] for r in records[-50:] if r["success_rate"] is not None]
+    ratios = constraint_ratios(diversity, cfg.dominic.alpha) if diversity else None
+    return dict(
+        iteration=last["iteration"],
+        success_rate_last_50=sum(successes) / len(successes) if successes else None,
+        diversity=last["diversity"],
+        constraint_min=last["constraint_min"],
+        settling=None if ratios is None else constraint_settling(ratios, window),
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args, members = parse_args(sys.argv[1:] if argv is None else list(argv))
+    for flag, value in (
+        ("--member-worlds", args.member_worlds),
+        ("--until", args.until),
+        ("--save-interval", args.save_interval),
+        ("--settle-window", args.settle_window),
+    ):
+        if value is not None and value < 1:
+            return _fail(f"{flag}: got {value}, allowed: an integer >= 1")
+    phases = (
+        ("--warm-start-iterations", args.warm_start_iterations),
+        ("--diversity-iterations", args.diversity_iterations),
+    )
+    for flag, value in phases:
+        if value is not None and value < 0:
+            return _fail(f"{flag}: got {value}, allowed: an integer >= 0")
+    if not members:
+        return _fail("--member: got none, allowed: one or more --member NAME [FLAGS ...]")
+    if len({name for name, _ in members}) != len(members):
+        return _fail(f"--member: got the names {[n for n, _ in members]}, allowed: distinct names")
+    try:
+        base = checkpoint_cfg(args.start)
+    except (FileNotFoundError, ValueError) as e:
+        return _fail(f"--from: {e}")
+    try:
+        cfgs = member_cfgs(args, members, base)
+        from dominic_newton.population import Population, population_env_cfg
+
+        population_env_cfg(cfgs)  # the members may differ where one stacked learner allows, nowhere else
+    except ValueError as e:
+        return _fail(str(e))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    saved = [(Path(c.run_dir) / "checkpoints" / "compact.pt").is_file() for c in cfgs]
+    if any(saved) and not all(saved):
+        return _fail(f"--out: {out} holds checkpoints of some members only; add no member to a started sweep")
+    pop = Population(cfgs, device=args.device)
+    if all(saved):
+        pop.load()
+    else:
+        try:
+            pop.start_from(args.start)
+        except ValueError as e:
+            return _fail(f"--from: {e}")
+    total = pop.members[0].total_iterations
+    stop = total if args.until is None else min(args.until, total)
+    print(f"{PROG}: {len(cfgs)} members x {cfgs[0].env.num_envs} worlds from iteration {pop.iteration} / {total}")
+    try:
+        pop.learn(until=stop)
+    except KeyboardInterrupt:  # the population saved every member: the same command resumes
+        return INTERRUPTED
+    record = dict(
+        start=str(args.start),
+        member_worlds=cfgs[0].env.num_envs,
+        env_steps_per_s=pop.env_steps_per_s,
+        members=[
+            dict(name=name, flags=flags, result=summary(Path(c.run_dir), c, args.settle_window))
+            for (name, flags), c in zip(members, cfgs, strict=True)
+        ],
+    )
+    atomic_write(out / "sweep.json", json.dumps(record, indent=1).encode())
+    state = "done" if stop == total else f"stopped at iteration {stop} / {total} (--until)"
+    print(f"{PROG}: {state}, {len(cfgs)} members in {out}", flush=True)
+    return 0
+
+
+def _fail(message: str) -> int:
+    print(f"{PROG}: error: {message}", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
