@@ -32,7 +32,6 @@ their results.
 from __future__ import annotations
 
 import os
-import sys
 from typing import Any
 
 import torch
@@ -176,8 +175,9 @@ def _to_host(obj: Any) -> Any:
     return obj
 
 
-def print_main(*args, file=sys.stdout, **kw) -> None:
+def print_main(*args, file=None, **kw) -> None:
     """``print`` on rank 0 of a launch only, or in a process started without torchrun (every rank runs the same
-    command: one line, not G); usable before any process group exists."""
+    command: one line, not G); usable before any process group exists. ``file`` is ``sys.stdout`` at the call, as
+    for ``print`` (a redirected or captured stdout gets the line)."""
     if os.environ.get("RANK", "0") == "0":
         print(*args, file=file, **kw)

@@ -82,11 +82,13 @@ def parse_cfg(argv: list[str]) -> TrainCfg:
 
 
 def _one_line(boxed: str) -> str:
-    """A tyro / rich error box as one line: its first paragraph, plus the flags of a "Perhaps you meant" paragraph."""
+    """A tyro / rich error box as one line: its first paragraph, plus the flags of a "Perhaps you meant" paragraph.
+    tyro draws the box in Unicode, its title in the top border, or where stdout is not UTF-8 in ASCII, its title on a
+    line of its own above a rule of dashes."""
     paragraphs, current = [], []
     for line in boxed.splitlines():
         text = line.strip().strip("\u2502\u256d\u256e\u2570\u256f").strip()
-        if not text or text.startswith("\u2500") or text.startswith("\u256d") or text.startswith("\u256e"):
+        if not text or text.startswith("\u2500") or set(text) == {"-"}:  # a blank line, a border or a rule
             if current:
                 paragraphs.append(current)
                 current = []
@@ -94,6 +96,8 @@ def _one_line(boxed: str) -> str:
         current.append(text)
     if current:
         paragraphs.append(current)
+    if "\u2500" not in boxed:  # the ASCII box: the first paragraph is its title
+        paragraphs = paragraphs[1:]
     if not paragraphs:
         return "invalid command line (see --help)"
     message = " ".join(" ".join(paragraphs[0]).split())
