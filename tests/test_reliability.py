@@ -93,9 +93,9 @@ def reference(shared_env, tmp_path_factory):
         (["--seed", "-1"], "--seed", "-1"),
     ],
 )
-def test_invalid_flags_exit_2_with_one_line(args, flag, value):
+def test_invalid_flags_exit_2_with_one_line(run_main, args, flag, value):
     t0 = time.perf_counter()
-    proc = train("--preset", "smoke", *args, timeout=120)
+    proc = run_main("train_solo", "--preset", "smoke", *args)
     assert_one_line_error(proc, flag, value)
     assert time.perf_counter() - t0 < 60  # refused before the environment is built
 
@@ -315,11 +315,11 @@ def bad_checkpoints(reference, tmp_path_factory):
         "expert-features",
     ],
 )
-def test_truncated_or_mismatched_checkpoint_is_a_one_line_error(bad_checkpoints, args, needles):
+def test_truncated_or_mismatched_checkpoint_is_a_one_line_error(run_main, bad_checkpoints, args, needles):
     run_dir, bad = bad_checkpoints
     args = [a.format(bad=bad, run=run_dir) for a in args]
     t0 = time.perf_counter()
-    assert_one_line_error(train(*args, timeout=120), *needles)
+    assert_one_line_error(run_main("train_solo", *args), *needles)
     assert time.perf_counter() - t0 < 60  # found before the environment is built
 
 

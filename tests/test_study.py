@@ -118,8 +118,8 @@ def test_study_stopped_with_until_resumes_to_the_uninterrupted_study(smoke_run, 
     assert member_records(out) == member_records(study[0])
 
 
-def test_study_rejects_a_bad_l0_in_one_line(smoke_run, tmp_path):
-    proc = run(
-        "study.py", "--expert", str(smoke_run / "checkpoints" / "expert.pt"), "--out", str(tmp_path), "--l0", "0"
+def test_study_rejects_a_bad_l0_in_one_line(run_main, smoke_run, tmp_path):
+    proc = run_main(
+        "study", "--expert", str(smoke_run / "checkpoints" / "expert.pt"), "--out", str(tmp_path), "--l0", "0"
     )
     assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0 and "--l0" in proc.stderr

@@ -111,11 +111,11 @@ def test_start_from_saved_expert_skips_phase_one(smoke_training, tmp_path):
     assert torch.allclose(load_checkpoint(out / "checkpoints" / "latest.pt")["alg"]["v_star"], expert_v)
 
 
-def test_a_new_run_into_a_finished_runs_dir_is_refused_and_leaves_it_as_it_was(smoke_training):
+def test_a_new_run_into_a_finished_runs_dir_is_refused_and_leaves_it_as_it_was(run_main, smoke_training):
     run_dir, _ = smoke_training
     files = {p: p.read_bytes() for p in [run_dir / "metrics.jsonl", *sorted((run_dir / "checkpoints").iterdir())]}
     for extra in ([], ["--expert", str(run_dir / "checkpoints" / "expert.pt")]):
-        proc = train("--preset", "smoke", "--run-dir", str(run_dir), *extra, timeout=120)
+        proc = run_main("train_solo", "--preset", "smoke", "--run-dir", str(run_dir), *extra)
         assert proc.returncode == 2, proc.stdout[-2000:]
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and "--run-dir" in lines[0] and f"--resume {run_dir}" in lines[0], proc.stderr
@@ -136,9 +136,9 @@ def test_a_new_run_into_a_finished_runs_dir_is_refused_and_leaves_it_as_it_was(s
         (["--device", "tpu"], "--device"),
     ],
 )
-def test_invalid_values_exit_2_with_one_line_before_building(args, flag):
+def test_invalid_values_exit_2_with_one_line_before_building(run_main, args, flag):
     t0 = time.perf_counter()
-    proc = train("--preset", "smoke", *args, timeout=120)
+    proc = run_main("train_solo", "--preset", "smoke", *args)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and flag in lines[0] and "allowed" in lines[0], proc.stderr
@@ -293,7 +293,7 @@ class _RunsCodeOnLoad:
         return (Path.touch, (self.marker,))
 
 
-def test_a_checkpoint_holding_a_pickled_object_is_refused_without_running_it(smoke_training, tmp_path):
+def test_a_checkpoint_holding_a_pickled_object_is_refused_without_running_it(run_main, smoke_training, tmp_path):
     run_dir, _ = smoke_training
     ckpt = load_checkpoint(run_dir / "checkpoints" / "compact.pt")
     marker = tmp_path / "code_ran"
@@ -304,7 +304,7 @@ def test_a_checkpoint_holding_a_pickled_object_is_refused_without_running_it(smo
         load_checkpoint(planted)
     assert "\n" not in str(err.value)
     assert not marker.exists()
-    proc = train("--resume", str(planted), timeout=120)
+    proc = run_main("train_solo", "--resume", str(planted))
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and "--resume" in proc.stderr
     assert not marker.exists()
 
