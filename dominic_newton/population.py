@@ -31,6 +31,7 @@ import torch
 from .algo.ppo import DominicPPO, check_member_cfgs
 from .checkpoint import CHECKPOINT_VERSION, atomic_save, get_rng_state, set_rng_state
 from .config import resolve_device
+from .preemption import check_stop, stop_reason
 from .runner import EpisodeStats, Runner, guard_step, rollout_state, start_rollout
 from .train_cfg import TrainCfg
 
@@ -258,7 +259,8 @@ class Population:
         shared rollout (each member acting on its own worlds), the stacked update, then each member's metrics.jsonl
         record (``Runner.learn`` describes it) and checkpoints (``save`` every ``save_interval`` iterations, at each
         phase end and at the stop). Ctrl-C saves (``save``) and re-raises KeyboardInterrupt; as for a single run, the
-        interrupted iteration's samples are dropped."""
+        interrupted iteration's samples are dropped. So does SIGTERM / SIGUSR1 under ``preemption.stop_on_signals``,
+        between two iterations (``StopRequested``)."""
         env, alg, members = self.env, self.alg, self.members
         first, dev = members[0], alg.device
         p, m, steps = len(members), alg.num_groups, first.cfg.schedule.num_steps_per_env
@@ -273,6 +275,7 @@ class Population:
         start_time = time.perf_counter()
         try:
             while first.iteration < stop:
+                check_stop()  # SIGTERM / SIGUSR1 under preemption.stop_on_signals: stop between iterations
                 it = first.iteration
                 phase = first.phase_at(it)
                 first._enter_phase(phase)  # the population's phase: every member's (MemberView)
@@ -315,10 +318,10 @@ class Population:
                     )
                 if self.on_iteration is not None:
                     self.on_iteration(self, it)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as e:
             self.save()
             print(
-                f"interrupted: saved {p} members and {self.checkpoint_path} (iteration {self.iteration})",
+                f"{stop_reason(e)}: saved {p} members and {self.checkpoint_path} (iteration {self.iteration})",
                 file=sys.stderr,
             )
             raise

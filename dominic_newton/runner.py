@@ -52,6 +52,7 @@ from .checkpoint import (
     set_rng_state,
 )
 from .config import resolve_device
+from .preemption import check_stop, stop_reason
 from .train_cfg import TrainCfg, cfg_to_dict
 
 if TYPE_CHECKING:
@@ -297,7 +298,8 @@ class Runner:
 
     # -- the loop -----------------------------------------------------------------------------------------------
     def learn(self) -> None:
-        """Run the remaining iterations of all phases. Ctrl-C saves a checkpoint and re-raises KeyboardInterrupt.
+        """Run the remaining iterations of all phases. Ctrl-C saves a checkpoint and re-raises KeyboardInterrupt; so
+        does SIGTERM / SIGUSR1 under ``preemption.stop_on_signals``, between two iterations (``StopRequested``).
 
         Each iteration appends one record to metrics.jsonl (per-group values are dicts keyed by
         ``env.reward_group_names``; ``None`` where undefined, e.g. no episode ended or no v* yet):
@@ -331,6 +333,7 @@ class Runner:
             self.display.start()
         try:
             while self.iteration < self.total_iterations:
+                check_stop()  # SIGTERM / SIGUSR1 under preemption.stop_on_signals: stop between iterations
                 it = self.iteration
                 phase = self.phase_at(it)
                 self._enter_phase(phase)
@@ -361,12 +364,12 @@ class Runner:
                     self.save_compact("expert.pt")
                 if self.iteration % self.cfg.schedule.save_interval == 0 or self.iteration == self.phase_end(phase):
                     self.save()
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as e:
             if self.display is not None:
                 self.display.stop()
             if self.ranks is None:  # data parallel: the ranks stop at different points, where no collective can run
                 path = self.save()
-                print(f"interrupted: saved {path} (iteration {self.iteration})", file=sys.stderr)
+                print(f"{stop_reason(e)}: saved {path} (iteration {self.iteration})", file=sys.stderr)
             raise
         if self.display is not None:
             self.display.stop()

@@ -13,8 +13,10 @@ STUDY_DIR holds one run directory per member (config.yaml, metrics.jsonl, checkp
 running the same command again resumes every unfinished member: exactly where the population's first member holds
 checkpoints/population.pt of the same iteration (written at every save, at --until and on Ctrl-C), else from the
 compact checkpoints on a fresh simulation (e.g. on another machine). --until K stops every member after K completed
-iterations (the expert's included), to run the study in pieces. Under torchrun, rank r runs the members k with
-k mod G = r on its own device (cuda:LOCAL_RANK, or the CPU for --device cpu), as populations of up to
+iterations (the expert's included), to run the study in pieces. Ctrl-C saves and exits with status 130; SIGTERM and
+SIGUSR1 (what preemptible machines, Kubernetes and SLURM send before a kill) save once the iteration in flight ends
+and exit with 143 and 138 (dominic_newton.preemption), under torchrun too. Under torchrun, rank r runs the members
+k with k mod G = r on its own device (cuda:LOCAL_RANK, or the CPU for --device cpu), as populations of up to
 --population-size on its own simulation, each with one stacked learner; rank 0 gathers the results and writes
 study.json.
 """
@@ -31,10 +33,10 @@ import torch
 
 from dominic_newton.checkpoint import atomic_write, checkpoint_cfg
 from dominic_newton.distributed import Ranks, check_device, launched_ranks, print_main
+from dominic_newton.preemption import exit_status, stop_on_signals
 from dominic_newton.train_cfg import PRESETS, TrainCfg
 
 PROG = "study.py"
-INTERRUPTED = 130  # the exit status after Ctrl-C
 RATIOS = (0.5, 0.7, 0.9)
 PANELS = {  # the varied group's index and the alphas of each panel
     "alpha_t": (0, [(a, 0.7, 0.9) for a in RATIOS]),
@@ -124,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(f"--expert: {e}")
     ranks = Ranks.start(args.device) if launched_ranks() > 1 else None
     code = _run(args, preset, expert, ranks)
-    if ranks is not None and code != INTERRUPTED:  # after Ctrl-C the ranks stand at different points: no barrier
+    if ranks is not None and code < 128:  # 128 + a signal: the ranks stand at different points, no barrier
         ranks.stop()
     return code
 
@@ -166,9 +168,10 @@ def _run(args: argparse.Namespace, preset: str, expert: TrainCfg, ranks: Ranks |
                 pop.load()
             print(f"{PROG}: {tag}{len(batch)} members from iteration {pop.iteration} / {total}", flush=True)
             try:
-                pop.learn(until=stop)
-            except KeyboardInterrupt:  # the population saved every member; the same command resumes
-                return INTERRUPTED
+                with stop_on_signals():  # a rank's populations share nothing with the others': each stops on its own
+                    pop.learn(until=stop)
+            except KeyboardInterrupt as e:  # the population saved every member; the same command resumes
+                return exit_status(e)
             env_steps_per_s = pop.env_steps_per_s
     results = {members[k]["name"]: summary(out / members[k]["name"]) for k in mine}
     if ranks is not None:  # every rank's results and last speed (its populations ran side by side) on rank 0

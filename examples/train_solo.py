@@ -10,7 +10,10 @@ Examples:
   torchrun --nproc-per-node 4 examples/train_solo.py --env.num-envs 16384     # one run on 4 GPUs, 4096 worlds each
 
 The run directory holds config.yaml (the whole configuration, the environment's included), metrics.jsonl (one line
-per iteration) and checkpoints/; Ctrl-C saves a checkpoint first (under torchrun: not; resume from the last one).
+per iteration) and checkpoints/. Ctrl-C saves a checkpoint and exits with status 130; SIGTERM and SIGUSR1 (what
+preemptible machines, Kubernetes and SLURM send before a kill) save one once the iteration in flight ends and exit
+with 143 and 138 (dominic_newton.preemption); --resume continues. Under torchrun none of them saves (the ranks stop
+at different points, where no collective can run): resume from the last periodic checkpoint.
 Under torchrun every rank simulates its share of --env.num-envs on its own GPU (cuda:LOCAL_RANK; the CPU with gloo
 for --device cpu) and they train one learner (dominic_newton.distributed); rank 0 writes the run directory.
 """
@@ -29,10 +32,10 @@ import torch
 import tyro
 
 from dominic_newton.distributed import Ranks, check_data_parallel, launched_ranks, print_main
+from dominic_newton.preemption import exit_status, stop_on_signals, stop_reason
 from dominic_newton.train_cfg import PRESETS, TrainCfg
 
 PROG = "train_solo.py"
-INTERRUPTED = 130  # the exit status after Ctrl-C
 
 
 def _fail(message: str) -> int:
@@ -162,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
 
     ranks = Ranks.start(cfg.device) if launched_ranks() > 1 else None
     code = _train(cfg, ranks)
-    if ranks is not None and code != INTERRUPTED:  # after Ctrl-C the ranks stand at different points: no barrier
+    if ranks is not None and code < 128:  # 128 + a signal: the ranks stand at different points, no barrier
         ranks.stop()
     return code
 
@@ -193,10 +196,16 @@ def _train(cfg: TrainCfg, ranks: Ranks | None) -> int:
         f"{shards} | iteration {runner.iteration} / {runner.total_iterations}",
         flush=True,
     )
-    try:
-        runner.learn()
-    except KeyboardInterrupt:
-        return INTERRUPTED
+    # A single process stops between iterations; data parallel at once, as after Ctrl-C (the ranks could not agree
+    # on an iteration without a collective).
+    with stop_on_signals(between_iterations=ranks is None):
+        try:
+            runner.learn()
+        except KeyboardInterrupt as e:  # the runner saved a checkpoint, unless data parallel
+            if ranks is not None:
+                msg = f"{PROG}: {stop_reason(e)}: nothing saved under torchrun, resume from the last checkpoint"
+                print_main(msg, file=sys.stderr)
+            return exit_status(e)
     print_main(f"{PROG}: done, checkpoints in {runner.checkpoint_dir}", flush=True)
     return 0
 

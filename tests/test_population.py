@@ -1,5 +1,5 @@
 """A population of DOMiNiC runs (one shared env, one stacked learner) reproduces its members' single runs exactly, and
-resumes exactly after a Ctrl-C (CPU, real sim).
+resumes exactly after a Ctrl-C or a stop signal (CPU, real sim).
 
 Exact means bit for bit on the CPU with one torch thread (the smoke preset's): a member's slice of the stacked
 learner does the same floating-point operations in the same order as its single run's learner."""
@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import signal
 from pathlib import Path
 
 import pytest
@@ -15,6 +17,7 @@ import torch
 
 from dominic_newton.checkpoint import checkpoint_cfg
 from dominic_newton.population import Population, population_env_cfg
+from dominic_newton.preemption import StopRequested, exit_status, stop_on_signals
 from dominic_newton.runner import Runner
 from dominic_newton.train_cfg import DominicCfg, ScheduleCfg, smoke_cfg
 
@@ -152,3 +155,39 @@ def test_members_must_share_env_schedule_and_learner_settings(tmp_path):
     c.dominic = dataclasses.replace(c.dominic, num_skills=3)
     with pytest.raises(ValueError, match="member 1 has another --dominic.num-skills"):
         population_env_cfg([a, c])
+
+
+def test_a_stop_signal_ends_the_iteration_in_flight_saves_every_member_and_the_population_resumes_exactly(
+    expert, singles, tmp_path, capsys
+):
+    """SIGTERM under stop_on_signals (as examples/study.py runs a population), arriving in the middle of iteration
+    2's rollout: the iteration runs to its end and writes its records, then the population stops with StopRequested
+    (exit status 143), every member's compact.pt and population.pt at iteration 3 and a one-line message; resumed, it
+    repeats the uninterrupted runs exactly."""
+    pop = population(tmp_path, SPECS, expert)
+    real_step, steps = pop.env.step, [0]
+    mid_iteration_2 = pop.members[0].cfg.schedule.num_steps_per_env + 3  # iteration 1's steps came first
+
+    def step(actions):
+        steps[0] += 1
+        if steps[0] == mid_iteration_2:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return real_step(actions)
+
+    pop.env.step = step
+    capsys.readouterr()
+    with stop_on_signals(), pytest.raises(StopRequested) as stopped:
+        pop.learn()
+    assert exit_status(stopped.value) == 143
+    full = tmp_path / "member0" / "checkpoints" / "population.pt"
+    assert capsys.readouterr().err.splitlines() == [f"stopped by SIGTERM: saved 2 members and {full} (iteration 3)"]
+    assert torch.load(full, weights_only=True)["iteration"] == 3
+    for k in range(2):
+        compact = torch.load(tmp_path / f"member{k}" / "checkpoints" / "compact.pt", weights_only=True)
+        assert compact["iteration"] == 3
+        assert records(tmp_path / f"member{k}") == singles[k][:2]  # iterations 1 and 2: the one in flight ended
+    resumed = Population([member_cfg(tmp_path / f"member{k}", **spec) for k, spec in enumerate(SPECS)], log=False)
+    resumed.load()
+    resumed.learn()
+    for k in range(2):
+        assert records(tmp_path / f"member{k}") == singles[k], f"member {k}"

@@ -283,6 +283,60 @@ def test_a_kill_during_a_save_leaves_the_previous_checkpoint_and_resume_repeats_
     assert load_checkpoint(ckpts / "latest.pt")["iteration"] == 5
 
 
+def complete_records(run_dir: Path) -> int:
+    """The number of whole lines in metrics.jsonl (a record being appended is not one yet)."""
+    path = run_dir / "metrics.jsonl"
+    return path.read_bytes().count(b"\n") if path.is_file() else 0
+
+
+def test_stop_signals_save_between_iterations_and_the_resumed_run_repeats_the_run(run_main, reference, tmp_path):
+    """A preempted run: SIGTERM, sent once the first record is written, lets the iteration in flight end, saves the
+    checkpoint of the iterations reached, prints one line and exits with 143; resumed (another process), SIGUSR1 does
+    the same with 138; resumed once more (in this process), the run ends. Every iteration has one record, and they
+    are the uninterrupted run's: the stops fall between iterations."""
+    run_dir = tmp_path / "preempted"
+    ckpts = run_dir / "checkpoints"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    long = ["--schedule.diversity-iterations", "100"]  # no end within the test: a signal that does nothing is seen
+    commands = [["--preset", "smoke", "--run-dir", str(run_dir), *long], ["--resume", str(run_dir)]]
+    reached = 0
+    for signum, args in zip((signal.SIGTERM, signal.SIGUSR1), commands, strict=True):
+        log = tmp_path / f"{signum.name}.stderr"
+        with open(log, "w") as stderr:
+            cmd = [sys.executable, str(SCRIPT), *args]
+            proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=stderr)
+            try:
+                deadline = time.monotonic() + 240
+                while complete_records(run_dir) <= reached:  # the first record of this command
+                    assert proc.poll() is None, log.read_text()[-3000:]
+                    assert time.monotonic() < deadline, "no record written"
+                    time.sleep(0.05)
+                proc.send_signal(signum)
+                code = proc.wait(timeout=120)
+            finally:
+                if proc.poll() is None:
+                    proc.kill()
+        err = log.read_text()
+        assert code == 128 + signum, (code, err[-3000:])
+        recs = records(run_dir)
+        assert [r["iteration"] for r in recs] == list(range(len(recs))) and len(recs) > reached
+        reached = len(recs)
+        ckpt = ckpts / f"model_{reached:06d}.pt"
+        assert err.splitlines() == [f"stopped by {signum.name}: saved {ckpt} (iteration {reached})"], err
+        assert load_checkpoint(ckpt)["iteration"] == load_checkpoint(ckpts / "latest.pt")["iteration"] == reached
+
+    s = smoke_cfg().schedule
+    diversity = reached + 1 - s.expert_iterations - s.warm_start_iterations  # one more iteration
+    proc = run_main("train_solo", "--resume", str(run_dir), "--schedule.diversity-iterations", str(diversity))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    recs = records(run_dir)
+    assert [r["iteration"] for r in recs] == list(range(reached + 1))
+    ref = {r["iteration"]: without_timings(r) for r in reference[1]}  # the smoke run's first iterations
+    for r in recs:
+        if r["iteration"] in ref:
+            assert without_timings(r) == ref[r["iteration"]], r["iteration"]
+
+
 @pytest.fixture(scope="module")
 def bad_checkpoints(reference, tmp_path_factory):
     run_dir, _ = reference
