@@ -31,10 +31,10 @@ from pathlib import Path
 
 from dominic_newton.checkpoint import atomic_write, checkpoint_cfg
 from dominic_newton.cli import flags_cfg
+from dominic_newton.preemption import exit_status, stop_on_signals
 from dominic_newton.train_cfg import TrainCfg
 
 PROG = "sweep.py"
-INTERRUPTED = 130  # the exit status after Ctrl-C
 NAME_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789._-")
 
 
@@ -171,9 +171,10 @@ def main(argv: list[str] | None = None) -> int:
     stop = total if args.until is None else min(args.until, total)
     print(f"{PROG}: {len(cfgs)} members x {cfgs[0].env.num_envs} worlds from iteration {pop.iteration} / {total}")
     try:
-        pop.learn(until=stop)
-    except KeyboardInterrupt:  # the population saved every member: the same command resumes
-        return INTERRUPTED
+        with stop_on_signals():
+            pop.learn(until=stop)
+    except KeyboardInterrupt as e:  # the population saved every member: the same command resumes
+        return exit_status(e)
     record = dict(
         start=str(args.start),
         member_worlds=cfgs[0].env.num_envs,
