@@ -39,6 +39,7 @@ import numpy as np
 import torch
 import yaml
 
+from .algo.dominic import constraint_ratio
 from .algo.ppo import DominicPPO, Phase
 from .checkpoint import (
     CHECKPOINT_VERSION,
@@ -457,17 +458,15 @@ class Runner:
         return float(self.env.cfg.reach_radius)
 
     def _constraint(self, vbar: list[float], v_star: list[float]) -> tuple[dict | None, dict | None]:
-        """Constraint satisfaction per group, mean and worst over skills of vbar^{j,z} / (alpha^j v*_j) (>= 1: met),
-        on the host; None before v* exists, and None for a group whose target alpha^j v*_j <= 0 (the ratio has no
-        meaning there: a negative target is met by any vbar above it, which a ratio cannot say)."""
+        """Constraint satisfaction per group, mean and worst over skills of ``constraint_ratio`` (>= 1: met), on the
+        host; None before v* exists, and None for a group whose ratio is undefined or not finite for some skill."""
         if not self.alg.v_star_set:
             return None, None
         n, g = self.alg.num_skills, self.group_names
         mean, worst = {}, {}
         for j, name in enumerate(g):
-            target = self.cfg.dominic.alpha[j] * v_star[j]
-            ratios = [v / target for v in vbar[j * n : (j + 1) * n]] if target > 0 else []
-            ok = ratios and all(math.isfinite(r) for r in ratios)
+            ratios = [constraint_ratio(v, v_star[j], self.cfg.dominic.alpha[j]) for v in vbar[j * n : (j + 1) * n]]
+            ok = all(r is not None and math.isfinite(r) for r in ratios)
             mean[name] = sum(ratios) / n if ok else None
             worst[name] = min(ratios) if ok else None
         return mean, worst

@@ -14,8 +14,9 @@ paper's top-down figure) and ``eval.json`` into ``--out-dir`` (default: ``<run-d
 success rate (final distance within the run's reach radius), final distance, the value per reward group as a
 percentage of the expert's v*, the side it passed the box on (over / left / right / none) and its psi's distance to
 the nearest other skill, then how the episodes ended (reached the target and when; fell, over a box or elsewhere;
-short at the time-out, by how much; every episode's in eval.json) and the diversity of psi. The table is plain text of
-about 80 columns. ``--min-base-height 0`` evaluates without the fall termination, ``--terrain-collision boxes`` on
+short at the time-out, by how much; every episode's in eval.json), the diversity of psi and, from training, each
+group's constraint ratio vbar / (alpha v*) (``dominic_newton.algo.dominic.constraint_ratio``). The table is plain text
+of about 80 columns. ``--min-base-height 0`` evaluates without the fall termination, ``--terrain-collision boxes`` on
 the terrain's box primitives instead of the trimesh it trained on.
 """
 
@@ -76,6 +77,7 @@ def main(args: PlayArgs) -> dict:
     from rich.console import Console
 
     from dominic_newton import evaluation as ev
+    from dominic_newton.algo.dominic import constraint_ratio
     from dominic_newton.config import bad, resolve_device
     from dominic_newton.env import LocalNavEnv
     from dominic_newton.robot import TERRAIN_COLLISIONS
@@ -250,18 +252,15 @@ def main(args: PlayArgs) -> dict:
             )
         )
     if v_star is not None:
-        vbar = algo.vbar.cpu().numpy()  # [m, n]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.where(np.abs(v_star[:, None]) > ev.V_STAR_EPS, vbar / v_star[:, None], np.nan)
-        report["train_vbar_over_v_star"] = [_finite_or_none(row) for row in ratio]
-        alpha = np.asarray(cfg.dominic.alpha)
+        ratio = constraint_ratio(algo.vbar, algo.v_star, cfg.dominic.alpha).cpu().numpy()  # [m, n]
+        report["train_constraint_ratio"] = [_finite_or_none(row) for row in ratio]
 
         def pct(x: float) -> str:
             return f"{100 * x:.0f}%" if np.isfinite(x) else "-"
 
         console.print(
-            "training: vbar / v* per group (mean over skills; the constraint asks >= alpha): "
-            + ", ".join(f"{g} {pct(ratio[j].mean())} (alpha {alpha[j]:.1f})" for j, g in enumerate(group_names))
+            "training: vbar / (alpha v*) per group (mean over skills; >= 100%: the constraint is met): "
+            + ", ".join(f"{g} {pct(ratio[j].mean())}" for j, g in enumerate(group_names))
         )
     (out_dir / "eval.json").write_text(json.dumps(report, indent=2))
     written.append(out_dir / "eval.json")

@@ -10,6 +10,7 @@ from dominic_newton.algo.dominic import (
     aggregate_advantage,
     bounded_multipliers,
     compute_gae,
+    constraint_ratio,
     diversity,
     lagrange_loss,
     nearest_skill,
@@ -62,6 +63,17 @@ def np_gae(r, v, d, last_v, gamma, lam):
             a = delta + gamma * lam * nd * a
             adv[s, n] = a
     return adv, adv + v
+
+
+def np_constraint_ratio(vbar, v_star, alpha):
+    """vbar^{j,z} / (alpha^j v*_j) [m, n], NaN for a group whose target alpha^j v*_j is not positive."""
+    out = np.full(vbar.shape, np.nan)
+    for j in range(vbar.shape[0]):
+        target = alpha[j] * v_star[j]
+        if target > 0:
+            for z in range(vbar.shape[1]):
+                out[j, z] = vbar[j, z] / target
+    return out
 
 
 # ---- aggregate_advantage -----------------------------------------------------------------------------------------
@@ -208,6 +220,37 @@ def test_diversity_matches_numpy():
     psi = RNG.normal(size=(8, 3)).astype(np.float32)
     np.testing.assert_allclose(diversity(t(psi)).item(), np_nearest(psi)[1].mean(), rtol=1e-5)
     assert diversity(torch.zeros(4, 3)).item() == 0.0
+
+
+# ---- constraint_ratio ----------------------------------------------------------------------------------------------
+def test_constraint_ratio_matches_numpy_and_is_undefined_without_a_positive_target():
+    vbar = RNG.normal(size=(4, 5)) * 3.0
+    v_star = np.array([2.0, 0.0, -1.5, np.nan])  # a positive target, then zero, negative and NaN ones
+    alpha = np.array([0.9, 0.8, 0.7, 0.6])
+    want = np_constraint_ratio(vbar, v_star, alpha)
+    assert np.isfinite(want[0]).all() and np.isnan(want[1:]).all()
+    got = constraint_ratio(torch.as_tensor(vbar), torch.as_tensor(v_star), tuple(alpha))
+    np.testing.assert_allclose(got.numpy(), want, rtol=1e-12)
+    # numbers, one group and skill at a time: the same values, None where the tensor has NaN
+    for j in range(4):
+        for z in range(5):
+            one = constraint_ratio(float(vbar[j, z]), float(v_star[j]), float(alpha[j]))
+            assert (one is None) if np.isnan(want[j, z]) else one == pytest.approx(want[j, z], rel=1e-12)
+    assert constraint_ratio(1.8, 2.0, 0.9) == pytest.approx(1.0)
+    # a member axis: v* [k, m] per member, alpha [m] shared or [k, m] per member
+    vbars, v_stars = RNG.normal(size=(2, 3, 4)), np.abs(RNG.normal(size=(2, 3))) * np.array([[1, 1, 1], [1, -1, 1]])
+    alphas = np.array([[0.9, 0.8, 0.7], [0.5, 0.5, 0.5]])
+    shared = constraint_ratio(t(vbars), t(v_stars), t(alphas[0]))
+    own = constraint_ratio(t(vbars), t(v_stars), t(alphas))
+    for k in range(2):
+        np.testing.assert_allclose(shared[k].numpy(), np_constraint_ratio(vbars[k], v_stars[k], alphas[0]), rtol=1e-5)
+        np.testing.assert_allclose(own[k].numpy(), np_constraint_ratio(vbars[k], v_stars[k], alphas[k]), rtol=1e-5)
+    assert torch.isnan(own[1, 1]).all() and not torch.isnan(own[0]).any()
+    for bad in ((torch.zeros(3), torch.zeros(3), torch.ones(3)), (torch.zeros(3, 4), torch.zeros(4), torch.ones(4))):
+        with pytest.raises(ValueError, match="constraint_ratio"):
+            constraint_ratio(*bad)
+    with pytest.raises(ValueError, match="constraint_ratio"):
+        constraint_ratio(torch.zeros(3, 4), torch.zeros(3), torch.ones(2))
 
 
 # ---- GAE -----------------------------------------------------------------------------------------------------------

@@ -76,16 +76,19 @@ def constraint_ratios(records: list[dict], alpha) -> np.ndarray | None:
     per_skill = next((r for r in records if r.get("vbar_per_skill") and r.get("v_star")), None)
     if per_skill is None:
         return None
+    import torch
+
+    from dominic_newton.algo.dominic import constraint_ratio
+
     groups = _groups(records)
     n = len(per_skill["vbar_per_skill"][groups[0]])
     out = np.full((len(records), len(groups), n), np.nan)
     for t, r in enumerate(records):
         if not (r.get("vbar_per_skill") and r.get("v_star")):
             continue
-        for j, g in enumerate(groups):
-            target = alpha[j] * r["v_star"][g]
-            if target > 0:
-                out[t, j] = np.asarray(r["vbar_per_skill"][g], dtype=np.float64) / target
+        vbar = np.asarray([r["vbar_per_skill"][g] for g in groups], dtype=np.float64)  # [m, n], None -> NaN
+        v_star = np.asarray([r["v_star"][g] for g in groups], dtype=np.float64)
+        out[t] = constraint_ratio(torch.from_numpy(vbar), torch.from_numpy(v_star), tuple(alpha)).numpy()
     return out
 
 

@@ -19,6 +19,7 @@ __all__ = [
     "aggregate_advantage",
     "bounded_multipliers",
     "compute_gae",
+    "constraint_ratio",
     "diversity",
     "lagrange_loss",
     "nearest_skill",
@@ -184,6 +185,36 @@ def diversity(psi: torch.Tensor) -> torch.Tensor:
     """
     _, distance = nearest_skill(psi)
     return distance.mean(dim=-1)
+
+
+def constraint_ratio(vbar, v_star, alpha):
+    """How far each skill meets its optimality constraint: vbar^{j,z} / (alpha^j v*_j), >= 1 where it is met.
+
+    The ratio is undefined where the target alpha^j v*_j is not positive (or not a number): a negative target is met
+    by any vbar above it, which a ratio cannot say. Tensors give NaN there, numbers give None.
+
+    Args:
+        vbar: moving averages of each skill's extrinsic values, a tensor [..., m, n] (groups x skills), or a number
+            (one group and skill; then ``v_star`` and ``alpha`` are numbers too).
+        v_star: the expert's values v* [..., m] (a tensor or a sequence of numbers), or a number.
+        alpha: optimality ratios alpha^j [m] or [..., m] (a tensor or a sequence of numbers), or a number.
+
+    Returns:
+        A tensor [..., m, n] like ``vbar`` (NaN where undefined), or a float (None where undefined).
+    """
+    if not torch.is_tensor(vbar):
+        target = alpha * v_star
+        return vbar / target if target > 0 else None
+    v_star = torch.as_tensor(v_star, dtype=vbar.dtype, device=vbar.device)
+    alpha = torch.as_tensor(alpha, dtype=vbar.dtype, device=vbar.device)
+    suffix = v_star.shape[max(v_star.ndim - alpha.ndim, 0) :]
+    if vbar.ndim < 2 or v_star.shape != vbar.shape[:-1] or alpha.ndim > v_star.ndim or alpha.shape != suffix:
+        raise ValueError(
+            f"constraint_ratio: expected vbar [..., m, n], v_star [..., m], alpha [m] or [..., m]; got "
+            f"{tuple(vbar.shape)}, {tuple(v_star.shape)}, {tuple(alpha.shape)}"
+        )
+    target = (alpha * v_star).unsqueeze(-1)  # alpha^j v*_j [..., m, 1]
+    return torch.where(target > 0, vbar / target, torch.nan)
 
 
 def compute_gae(
