@@ -5,7 +5,8 @@ box, psi diversity); ``examples/play_skills.py`` and the training viewer use it,
   (:func:`evaluation_env_cfg`): a run is evaluated in the env it trained in, whatever today's defaults are.
 - Scenarios place every skill (:func:`eval_box_scenario`: the 1.4 m box between spawn and target;
   :func:`random_tile_scenario`), :func:`rollout_skills` runs one episode of every world and copies it to the host
-  once, the rest is NumPy on those host arrays.
+  once, the rest is NumPy on those host arrays. The box geometry (footprints, the side of the box a path took) is
+  ``dominic_newton.terrains.geometry``.
 
 Conventions: positions in metres in the world frame, yaw in radians, ``S`` skills, ``E`` seeds (episodes per skill),
 ``T`` policy steps, ``G`` reward groups, ``D`` successor-feature dimension. World ``w = z * E + e`` of a scenario runs
@@ -20,16 +21,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dominic_newton.terrains.geometry import BOX_SIDES, as_boxes, classify_box_side, side_counts
+
 __all__ = [
-    "BOX_SIDES",
     "EpisodeOutcomes",
     "EvalScenario",
     "SkillRollouts",
     "SkillSummary",
-    "as_boxes",
-    "box_footprints",
     "box_sides",
-    "classify_box_side",
     "discounted_return_to_go",
     "episode_outcomes",
     "eval_box_scenario",
@@ -432,130 +431,8 @@ def monte_carlo_psi(rollouts: SkillRollouts, gamma_sf: float) -> np.ndarray:
 # summaries (NumPy on the host arrays)
 
 
-BOX_SIDES: tuple[str, ...] = ("over", "left", "right", "none")
-"""Outcomes of :func:`classify_box_side`."""
-
 V_STAR_EPS: float = 1e-6
 """Expert values with |v*| at or below this give no percentage (NaN)."""
-
-
-def _as_xy(name: str, value, shape: tuple[int, ...] = (2,)) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr}")
-    return arr
-
-
-def as_boxes(boxes) -> np.ndarray:
-    """Obstacles as [K, 7] (cx, cy, cz, sx, sy, sz, yaw) (m, rad), the terrain's convention; [K, 6] means yaw 0."""
-    b = np.asarray(boxes, dtype=np.float64)
-    if b.size == 0:
-        return np.zeros((0, 7))
-    if b.ndim != 2 or b.shape[1] not in (6, 7):
-        raise ValueError(f"boxes must have shape [K, 7] (centre xyz, size xyz, yaw) or [K, 6], got {b.shape}")
-    if b.shape[1] == 6:
-        b = np.concatenate([b, np.zeros((len(b), 1))], axis=1)
-    return b
-
-
-def box_footprints(boxes) -> np.ndarray:
-    """Corners [K, 4, 2] (m, counter-clockwise) of the xy footprints of boxes [K, 7] or [K, 6]."""
-    b = as_boxes(boxes)
-    unit = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
-    local = unit[None] * b[:, None, 3:5]
-    c, s = np.cos(b[:, 6])[:, None], np.sin(b[:, 6])[:, None]
-    # p_w = centre + R_z(yaw) p_local
-    x = c * local[..., 0] - s * local[..., 1] + b[:, None, 0]
-    y = s * local[..., 0] + c * local[..., 1] + b[:, None, 1]
-    return np.stack([x, y], axis=-1)
-
-
-def _polyline_hits_box(pts: np.ndarray, half: np.ndarray) -> bool:
-    """Whether a polyline [T, 2] (box frame) touches the box |x| <= half[0], |y| <= half[1] (slab test)."""
-    if np.any(np.all(np.abs(pts) <= half, axis=1)):
-        return True
-    p0, d = pts[:-1], pts[1:] - pts[:-1]
-    # Segment p0 + t d, t in [0, 1], is inside slab k for t between (-h_k - p0_k) / d_k and (h_k - p0_k) / d_k.
-    t_lo, t_hi = np.zeros(len(p0)), np.ones(len(p0))
-    for k in range(2):
-        moving = np.abs(d[:, k]) > 1e-12
-        with np.errstate(divide="ignore", invalid="ignore"):
-            a = (-half[k] - p0[:, k]) / d[:, k]
-            b = (half[k] - p0[:, k]) / d[:, k]
-        t_lo = np.where(moving, np.maximum(t_lo, np.minimum(a, b)), t_lo)
-        t_hi = np.where(moving, np.minimum(t_hi, np.maximum(a, b)), t_hi)
-        # A segment parallel to slab k is inside it everywhere or nowhere.
-        t_hi = np.where(~moving & (np.abs(p0[:, k]) > half[k]), -1.0, t_hi)
-    return bool(np.any(t_lo <= t_hi))
-
-
-def classify_box_side(
-    xy,
-    box_center,
-    box_size,
-    start,
-    target,
-    *,
-    box_yaw: float = 0.0,
-    margin: float = 0.0,
-) -> str:
-    """Which way a base trajectory got past a box: ``"over"``, ``"left"``, ``"right"`` or ``"none"``.
-
-    - ``"over"``: the trajectory (the polyline through its samples) touches the box footprint grown by
-      ``margin``, i.e. the robot climbed onto the box.
-    - ``"left"`` / ``"right"``: the trajectory crossed the line through the box centre perpendicular to the
-      travel direction ``d = target - start`` outside the footprint; left / right as seen when facing along ``d``
-      (left: ``d x (p - c) > 0``, the z component of the cross product).
-    - ``"none"``: it did neither (stopped in front of the box or turned back before reaching its centre line).
-
-    Args:
-        xy: base positions [T, 2] (m), world frame, in time order.
-        box_center: box centre [2] (m).
-        box_size: box side lengths, a scalar or [2] (m), along the box's own x and y axes.
-        start: spawn position [2] (m).
-        target: target position [2] (m); must differ from ``start``.
-        box_yaw: rotation of the box about z (rad).
-        margin: grows the footprint by this much on every side (m, >= 0).
-    """
-    pts = np.asarray(xy, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 1:
-        raise ValueError(f"xy must have shape [T >= 1, 2], got {pts.shape}")
-    if not np.all(np.isfinite(pts)):
-        raise ValueError("xy must be finite")
-    c = _as_xy("box_center", box_center)
-    size = np.broadcast_to(np.asarray(box_size, dtype=np.float64), (2,))
-    if not np.all(size > 0.0):
-        raise ValueError(f"box_size must be > 0, got {box_size}")
-    if margin < 0.0:
-        raise ValueError(f"margin must be >= 0, got {margin}")
-    p0 = _as_xy("start", start)
-    p1 = _as_xy("target", target)
-    travel = p1 - p0
-    length = float(np.linalg.norm(travel))
-    if length < 1e-9:
-        raise ValueError(f"target must differ from start, got start={p0}, target={p1}")
-
-    # Footprint test in the box frame: |R(-yaw) (p - c)| <= size / 2 + margin, per axis.
-    rel = pts - c
-    cy, sy = np.cos(box_yaw), np.sin(box_yaw)
-    local = np.stack([cy * rel[:, 0] + sy * rel[:, 1], -sy * rel[:, 0] + cy * rel[:, 1]], axis=1)
-    if _polyline_hits_box(local, 0.5 * size + margin):
-        return "over"
-
-    # Along-track s = d_hat . (p - c) and lateral l = d_hat x (p - c) (positive = left of the travel direction).
-    d_hat = travel / length
-    s = rel @ d_hat
-    lateral = d_hat[0] * rel[:, 1] - d_hat[1] * rel[:, 0]
-    crossing = np.nonzero((s[:-1] < 0.0) & (s[1:] >= 0.0))[0]
-    if crossing.size == 0:
-        return "none"
-    i = int(crossing[0])
-    # Linear interpolation of the lateral offset where s = 0 between samples i and i + 1.
-    w = -s[i] / (s[i + 1] - s[i])
-    l_cross = (1.0 - w) * lateral[i] + w * lateral[i + 1]
-    return "left" if l_cross > 0.0 else "right"
 
 
 def success(final_distance, *, radius: float) -> np.ndarray:
@@ -741,13 +618,7 @@ def summarize_skills(
     ok = success(fd, radius=success_radius)
     rows = []
     for z in range(num_skills):
-        counts = None
-        if sides is not None:
-            counts = {k: 0 for k in BOX_SIDES}
-            for side in sides[z]:
-                if side not in counts:
-                    raise ValueError(f"sides[{z}] holds {side!r}; allowed: {BOX_SIDES}")
-                counts[side] += 1
+        counts = None if sides is None else side_counts(sides[z], name=f"sides[{z}]")
         pct = None
         if vs is not None:
             # A v* of (about) zero has no meaningful percentage: NaN, shown as "-".

@@ -81,6 +81,7 @@ def main(args: PlayArgs) -> dict:
     from dominic_newton.config import bad, resolve_device
     from dominic_newton.env import LocalNavEnv
     from dominic_newton.robot import TERRAIN_COLLISIONS
+    from dominic_newton.terrains.geometry import box_footprints, boxes_near
     from dominic_newton.viz import plot, recording
 
     if not (isinstance(args.seeds, int) and args.seeds >= 1):
@@ -155,11 +156,7 @@ def main(args: PlayArgs) -> dict:
     if scenario.boxes is not None:
         boxes = scenario.boxes[:1]
     else:  # random tiles: the boxes near any path
-        b = env.terrain.boxes
-        pts = r.xy.reshape(-1, 2)
-        reach = 0.5 * np.hypot(b[:, 3], b[:, 4]) + 0.5
-        near = np.linalg.norm(b[:, None, :2] - pts[None, :, :], axis=-1).min(axis=1) < reach
-        boxes = b[near]
+        boxes = boxes_near(env.terrain.boxes, r.xy, clearance=0.5)
     written = []
     if _has("matplotlib"):
         plot.plot_skill_trajectories(
@@ -179,7 +176,7 @@ def main(args: PlayArgs) -> dict:
         mode = "spawn" if args.spawn else "web" if args.web else "save"
         pts = np.concatenate([r.xy.reshape(-1, 2), r.target_xy.reshape(-1, 2)])
         if boxes is not None and len(boxes):
-            pts = np.concatenate([pts, ev.box_footprints(boxes).reshape(-1, 2)])
+            pts = np.concatenate([pts, box_footprints(boxes).reshape(-1, 2)])
         lo, hi = pts.min(axis=0) - 0.5, pts.max(axis=0) + 0.5
         blueprint = recording.make_blueprint(group_names=group_names, topdown_bounds=tuple(zip(lo, hi, strict=True)))
         rec = recording.open_recording(out_dir / "eval.rrd", mode=mode, open_browser=args.web, blueprint=blueprint)

@@ -18,6 +18,7 @@ import torch
 import yaml
 
 from dominic_newton import evaluation as ev
+from dominic_newton.terrains.geometry import BOX_SIDES
 from dominic_newton.viz.training import make_training_logger
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -176,7 +177,7 @@ def test_play_skills_on_a_smoke_checkpoint(smoke_run_with_env_flags):
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     out = res.stdout.splitlines()
     header = next(line for line in out if line.startswith("skill "))
-    assert header.split() == ["skill", "success", "dist", "task", "regularizer", "style", *ev.BOX_SIDES, "psi", "nn"]
+    assert header.split() == ["skill", "success", "dist", "task", "regularizer", "style", *BOX_SIDES, "psi", "nn"]
     table = out[out.index(header) : out.index(header) + 2 + 2 + 1]  # header, 2 skills, the rule, "all"
     assert [line.split()[0] for line in table] == ["skill", "0", "1", "-" * len(header), "all"]
     assert max(len(line) for line in table) <= 80

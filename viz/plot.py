@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dominic_newton.evaluation import box_footprints
+from dominic_newton.terrains.geometry import box_footprints
 
 from .colors import skill_color_hex
 

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dominic_newton.evaluation import as_boxes, box_footprints
+from dominic_newton.terrains.geometry import as_boxes, box_footprints
 
 from .colors import skill_color_rgb
 
