@@ -16,7 +16,7 @@ skill ``z`` from seed ``e``. Torch is imported inside the functions that need it
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,6 +43,7 @@ __all__ = [
     "rotate_by_quat_xyzw",
     "success",
     "summarize_skills",
+    "text_table",
 ]
 
 
@@ -690,16 +691,34 @@ def format_summary(rows: list[SkillSummary], group_names: tuple[str, ...]) -> st
                 f"{np.mean(nearest):.3f}" if nearest else "-",
             )
         )
-    widths = [max(len(c[k]) for c in [header, *lines]) for k in range(len(header))]
     side_cols = range(3 + len(group_names), 3 + len(group_names) + len(BOX_SIDES))
+    return text_table(header, lines[:-1], footer=lines[-1:], tight=side_cols)
 
-    def join(row: list[str]) -> str:
+
+def text_table(
+    header: Sequence[str],
+    rows: Sequence[Sequence[str]],
+    *,
+    footer: Sequence[Sequence[str]] = (),
+    tight=(),
+    labels: int = 1,
+) -> str:
+    """Rows of cells as plain text, nothing cut: the first ``labels`` columns left-aligned, the others right-aligned
+    under their header, each as wide as its widest cell; two spaces between columns, one between neighbours both in
+    ``tight`` (column indices); a rule of dashes, as wide as the header line, before the ``footer`` rows (if any)."""
+    table = [header, *rows, *footer]
+    if any(len(row) != len(header) for row in table):
+        raise ValueError(f"every row must have the header's {len(header)} cells")
+    widths = [max(len(row[k]) for row in table) for k in range(len(header))]
+
+    def join(row: Sequence[str]) -> str:
         out = row[0].ljust(widths[0])
         for k in range(1, len(row)):
-            out += (" " if k - 1 in side_cols and k in side_cols else "  ") + row[k].rjust(widths[k])
+            cell = row[k].ljust(widths[k]) if k < labels else row[k].rjust(widths[k])
+            out += (" " if k - 1 in tight and k in tight else "  ") + cell
         return out.rstrip()
 
-    text = [join(header)] + [join(r) for r in lines[:-1]]
-    if rows:
-        text += ["-" * len(join(header)), join(lines[-1])]
+    text = [join(header), *map(join, rows)]
+    if footer:
+        text += ["-" * len(join(header)), *map(join, footer)]
     return "\n".join(text)

@@ -25,10 +25,12 @@ import mujoco
 import numpy as np
 import torch
 
+from dominic_newton.evaluation import text_table, yaw_from_quat_xyzw
 from dominic_newton.kernels.height_scan import OFF_TERRAIN_HEIGHT, scan_offsets
 from dominic_newton.kernels.observations import OBS_DIM, OBS_SLICES
+from dominic_newton.terrains.geometry import BOX_SIDES, side_counts
 
-__all__ = ["MujocoSolo12", "base_trajectory", "sim2sim_env_cfg", "solo12_mjspec"]
+__all__ = ["SIMULATORS", "MujocoSolo12", "base_trajectory", "format_comparison", "sim2sim_env_cfg", "solo12_mjspec"]
 
 TERRAIN_GROUP = 2
 """MuJoCo geom group of the terrain (the height scan's rays see this group only)."""
@@ -39,6 +41,10 @@ ROBOT_GROUP = 3
 CONTACT_SOLREF = (0.02, 1.0)
 CONTACT_SOLIMP = (0.9, 0.95, 0.001, 0.5, 2.0)
 CONTACT_FRICTION_TORSION_ROLL = (0.005, 0.0001)
+
+
+SIMULATORS: dict[str, str] = {"mujoco": "MuJoCo", "newton": "Newton"}
+"""The compared simulators: report key -> name in the table."""
 
 
 def sim2sim_env_cfg(env_cfg, num_worlds: int):
@@ -293,6 +299,33 @@ def base_trajectory(env, actions: torch.Tensor, placement: tuple) -> tuple[np.nd
         pos.append(env.base_pos_w.clone())
         quat.append(env.base_quat_w.clone())
     pos_np = torch.stack(pos).cpu().numpy().astype(np.float64)
-    q = torch.stack(quat).cpu().numpy().astype(np.float64)
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return pos_np, np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return pos_np, yaw_from_quat_xyzw(torch.stack(quat).cpu().numpy().astype(np.float64))
+
+
+def format_comparison(skills: list[dict]) -> str:
+    """The comparison as a plain text table (``evaluation.text_table``), one line per skill and simulator and one per
+    simulator for all skills. ``skills``: the report's rows, ``{"skill": z, "max_path_gap": [m], <sim>:
+    {"success_rate", "final_distance" [m], "falls", "sides": [E] box sides}}`` for every key of :data:`SIMULATORS`.
+    Columns: ``success`` (share of the episodes that ended within the reach radius), ``dist`` (mean final distance
+    [m]), ``falls`` (episodes that ended early), the episodes that passed the box ``over`` / ``left`` / ``right`` /
+    ``none``, ``gap`` (the largest distance between the two simulators' base paths [m], on the skill's first line)."""
+    header = ["skill", "sim", "success", "dist", "falls", *BOX_SIDES, "gap"]
+
+    def cells(name: str, sim: str, success: float, dist: float, falls: int, sides: dict, gap: str) -> list[str]:
+        return [name, sim, f"{100 * success:.0f}%", f"{dist:.2f}", str(falls), *map(str, sides.values()), gap]
+
+    rows, footer = [], []
+    for row in skills:
+        for k, (key, sim) in enumerate(SIMULATORS.items()):
+            r = row[key]
+            gap = f"{row['max_path_gap']:.3f}" if k == 0 else ""
+            sides = side_counts(r["sides"])
+            rows.append(cells(str(row["skill"]), sim, r["success_rate"], r["final_distance"], r["falls"], sides, gap))
+    for k, (key, sim) in enumerate(SIMULATORS.items()):
+        r = [row[key] for row in skills]
+        gap = f"{max(row['max_path_gap'] for row in skills):.3f}" if k == 0 else ""
+        success, dist = np.mean([x["success_rate"] for x in r]), np.mean([x["final_distance"] for x in r])
+        sides = side_counts(s for x in r for s in x["sides"])
+        footer.append(cells("all", sim, success, dist, sum(x["falls"] for x in r), sides, gap))
+    tight = range(5, 5 + len(BOX_SIDES))
+    return text_table(header, rows, footer=footer, tight=tight, labels=2)

@@ -5,8 +5,10 @@
 
 Both simulators start every skill from the same placement (the paper's evaluation: in front of the box, the target
 behind it), without observation noise, pushes or domain randomisation, and run the same deterministic policy (the
-mean of pi^z). Printed per skill: success rate (final distance < 0.25 m), final distance and falls in MuJoCo and in
-Newton, the side each passed the box on, and the largest distance between the two simulators' base paths.
+mean of pi^z). Printed as a plain text table like play_skills' (about 80 columns,
+``dominic_newton.sim2sim.format_comparison``), a line per skill and simulator: success rate (final distance
+< 0.25 m), mean final distance, falls, the episodes per side of the box, and the largest distance between the two
+simulators' base paths.
 ``--out-dir`` (default ``<run-dir>/sim2sim``) receives ``sim2sim.json``, ``scene.xml`` (the MuJoCo scene as MJCF)
 and ``sim2sim.rrd`` (Rerun: Newton's paths as in play_skills, MuJoCo's under ``topdown/mujoco`` / ``world/mujoco``).
 CPU only: MuJoCo C runs one world per ``MjData`` on the host.
@@ -42,20 +44,16 @@ class Sim2SimArgs:
 
 
 def main(args: Sim2SimArgs) -> dict:
-    from rich.console import Console
-    from rich.table import Table
-
     from dominic_newton import evaluation as ev
     from dominic_newton.config import bad
     from dominic_newton.env import LocalNavEnv
     from dominic_newton.export import load_learner, run_env_cfg
-    from dominic_newton.sim2sim import MujocoSolo12, sim2sim_env_cfg
+    from dominic_newton.sim2sim import MujocoSolo12, format_comparison, sim2sim_env_cfg
 
     if args.seeds < 1:
         bad("seeds", args.seeds, "an integer >= 1")
     if not args.distance > 1.4:
         bad("distance", args.distance, "a number > 1.4 (m, the box's side)")
-    console = Console()
     ckpt_path, cfg, algo = load_learner(args.run)
     num_skills = algo.num_skills
     env_cfg = sim2sim_env_cfg(run_env_cfg(cfg), num_skills * args.seeds)
@@ -79,31 +77,35 @@ def main(args: Sim2SimArgs) -> dict:
     }
     sides = {name: ev.box_sides(r, scenario) for name, r in runs.items()}
     gap = np.linalg.norm(runs["mujoco"].xy - runs["newton"].xy, axis=-1).max(axis=-1)  # [S, E] [m]
-
-    table = Table(title=f"{ckpt_path}: {num_skills} skills x {args.seeds} seeds on the 1.4 m box, MuJoCo | Newton")
-    for col in ("skill", "success", "final distance [m]", "falls", "side", "max path gap [m]"):
-        table.add_column(col, justify="right")
-    report = {"checkpoint": str(ckpt_path), "seeds": args.seeds, "steps": runs["newton"].xy.shape[2], "skills": []}
-    for z in range(num_skills):
-        row = {"skill": z, "max_path_gap": float(gap[z].max())}
-        for name, r in runs.items():
-            row[name] = dict(
-                success_rate=float(ev.success(r.final_distance[z], radius=env_cfg.reach_radius).mean()),
-                final_distance=float(r.final_distance[z].mean()),
-                falls=int(r.terminated[z].sum()),
-                sides=sides[name][z],
-            )
-        report["skills"].append(row)
-        m, n = row["mujoco"], row["newton"]
-        table.add_row(
-            f"skill {z}",
-            f"{m['success_rate']:.2f} | {n['success_rate']:.2f}",
-            f"{m['final_distance']:.3f} | {n['final_distance']:.3f}",
-            f"{m['falls']} | {n['falls']}",
-            f"{','.join(m['sides'])} | {','.join(n['sides'])}",
-            f"{row['max_path_gap']:.3f}",
-        )
-    console.print(table)
+    report = {
+        "checkpoint": str(ckpt_path),
+        "seeds": args.seeds,
+        "steps": runs["newton"].xy.shape[2],
+        "skills": [
+            {
+                "skill": z,
+                "max_path_gap": float(gap[z].max()),
+                **{
+                    name: dict(
+                        success_rate=float(ev.success(r.final_distance[z], radius=env_cfg.reach_radius).mean()),
+                        final_distance=float(r.final_distance[z].mean()),
+                        falls=int(r.terminated[z].sum()),
+                        sides=sides[name][z],
+                    )
+                    for name, r in runs.items()
+                },
+            }
+            for z in range(num_skills)
+        ],
+    }
+    print(
+        f"{ckpt_path}: {num_skills} skills x {args.seeds} seeds on the 1.4 m box in MuJoCo and in Newton\n\n"
+        f"success = final distance < {env_cfg.reach_radius:g} m, dist = mean final distance [m],\n"
+        "falls = episodes that ended before the time-out,\n"
+        "over / left / right / none = episodes per side of the box,\n"
+        "gap = largest distance between MuJoCo's and Newton's base paths [m]\n"
+    )
+    print(format_comparison(report["skills"]), flush=True)
 
     run_dir = ckpt_path.parent.parent if ckpt_path.parent.name == "checkpoints" else ckpt_path.parent
     out = Path(args.out_dir) if args.out_dir else run_dir / "sim2sim"
@@ -111,7 +113,7 @@ def main(args: Sim2SimArgs) -> dict:
     (out / "scene.xml").write_text(mujoco_env.mjcf())
     (out / "sim2sim.json").write_text(json.dumps(report, indent=2))
     _record(out / "sim2sim.rrd", newton, runs, group_names=tuple(newton.reward_group_names))
-    console.print(f"wrote {out / 'sim2sim.json'}, {out / 'scene.xml'}, {out / 'sim2sim.rrd'}")
+    print(f"wrote {out / 'sim2sim.json'}, {out / 'scene.xml'}, {out / 'sim2sim.rrd'}")
     return report
 
 

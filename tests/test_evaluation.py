@@ -197,3 +197,24 @@ def test_rotation_by_quaternion_is_the_rotation_matrix():
     np.testing.assert_allclose(ev.rotate_by_quat_xyzw(q[:, None], v), np.einsum("nij,nkj->nki", r, v), atol=1e-12)
     quarter = np.array([0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)])
     np.testing.assert_allclose(ev.rotate_by_quat_xyzw(quarter, np.array([1.0, 0.0, 0.0])), [0, 1, 0], atol=1e-12)
+
+
+def test_text_table_aligns_every_cell_and_cuts_none():
+    header = ["name", "a", "b", "c", "value"]
+    rows = [["x", "1", "22", "3", "0.5"], ["longer name", "100", "2", "3", "12.25"]]
+    lines = ev.text_table(header, rows, footer=[["all", "101", "24", "6", "-"]], tight=(2, 3)).splitlines()
+    assert lines == [
+        "name           a   b c  value",
+        "x              1  22 3    0.5",
+        "longer name  100   2 3  12.25",
+        "-----------------------------",
+        "all          101  24 6      -",
+    ]
+    assert ev.text_table(header, []) == "name  a  b  c  value"
+    assert ev.text_table(["k", "sim", "n"], [["0", "MuJoCo", "1"], ["1", "Newton", "22"]], labels=2).splitlines() == [
+        "k  sim      n",
+        "0  MuJoCo   1",
+        "1  Newton  22",
+    ]
+    with pytest.raises(ValueError, match="5 cells"):
+        ev.text_table(header, [["x", "1"]])

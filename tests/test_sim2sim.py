@@ -16,7 +16,8 @@ import torch
 
 from dominic_newton.env import LocalNavEnvCfg
 from dominic_newton.kernels.observations import OBS_SLICES
-from dominic_newton.sim2sim import MujocoSolo12, base_trajectory, sim2sim_env_cfg
+from dominic_newton.sim2sim import MujocoSolo12, base_trajectory, format_comparison, sim2sim_env_cfg
+from dominic_newton.terrains.geometry import BOX_SIDES
 
 ROOT = Path(__file__).resolve().parents[1]
 # two worlds near the box, one head-on, one yawed so that its scan covers the box's corner and the ground
@@ -151,7 +152,14 @@ def test_sim2sim_script_on_a_smoke_run(smoke_run, tmp_path):
     cmd = [sys.executable, str(script), str(smoke_run), "--steps", "20", "--out-dir", str(out)]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    assert "MuJoCo | Newton" in res.stdout and "skill 0" in res.stdout and "skill 1" in res.stdout
+    lines = res.stdout.splitlines()
+    header = next(line for line in lines if line.startswith("skill "))
+    assert header.split() == ["skill", "sim", "success", "dist", "falls", *BOX_SIDES, "gap"]
+    table = lines[lines.index(header) : lines.index(header) + 1 + 4 + 1 + 2]  # header, 2 skills x 2 sims, rule, all
+    labels = [line.split()[:2] for line in table[1:5] + table[6:]]
+    assert labels == [[z, sim] for z in ("0", "1", "all") for sim in ("MuJoCo", "Newton")]
+    assert table[5] == "-" * len(header)
+    assert max(len(line) for line in table) <= 80
     report = json.loads((out / "sim2sim.json").read_text())
     assert report["steps"] == 20 and len(report["skills"]) == 2
     for row in report["skills"]:
@@ -166,3 +174,24 @@ def test_sim2sim_script_on_a_smoke_run(smoke_run, tmp_path):
     assert verify.returncode == 0, verify.stderr
     bad = subprocess.run(cmd[:3] + ["--steps", "0"], capture_output=True, text=True, timeout=600, env=env)
     assert bad.returncode == 2 and bad.stderr.strip() == "sim2sim.py: --steps: got 0, allowed: an integer in [1, 300]"
+
+
+def test_comparison_table_is_plain_text_and_cuts_nothing():
+    """12 seeds per skill (two-digit counts), every side taken: each cell whole, within 80 columns."""
+    sides = ["over"] * 5 + ["left"] * 4 + ["right"] * 2 + ["none"]
+    skills = [
+        {
+            "skill": z,
+            "max_path_gap": 0.5 + z,
+            "mujoco": dict(success_rate=1.0, final_distance=12.345, falls=12, sides=sides),
+            "newton": dict(success_rate=0.25, final_distance=0.1, falls=0, sides=sides[::-1]),
+        }
+        for z in range(10)
+    ]
+    lines = format_comparison(skills).splitlines()
+    assert len(lines) == 1 + 20 + 1 + 2 and max(len(line) for line in lines) <= 80
+    assert lines[0].split() == ["skill", "sim", "success", "dist", "falls", *BOX_SIDES, "gap"]
+    assert lines[1].split() == ["0", "MuJoCo", "100%", "12.35", "12", "5", "4", "2", "1", "0.500"]
+    assert lines[2].split() == ["0", "Newton", "25%", "0.10", "0", "5", "4", "2", "1"]  # the gap once per skill
+    assert lines[-2].split() == ["all", "MuJoCo", "100%", "12.35", "120", "50", "40", "20", "10", "9.500"]
+    assert lines[-1].split() == ["all", "Newton", "25%", "0.10", "0", "50", "40", "20", "10"]
