@@ -8,12 +8,12 @@ terrain is exactly that). Solver settings mirror ``Solo12Sim``'s ``SolverMuJoCo`
 solimp, friction 1 / 0.005 / 0.0001, contacts from zero distance on).
 
 ``MujocoSolo12`` runs N independent worlds (one ``MjData`` each) behind the part of ``LocalNavEnv``'s interface that
-the evaluation rollouts use (``reset_to``, ``step``, ``base_pos_w``, ``base_quat_w``), so
-``dominic_newton.evaluation.rollout_skills`` drives both simulators with the same code. Control and observation
-are written out again here in NumPy, from the same constants: target = clamp(q0 + 0.25 a), the 15 ms (3 physics
-steps) actuator delay, PD torques tau = clamp(kp (q* - q) - kd qd, +-2.5) applied as joint forces every 5 ms, and
-the 171 observation entries including the 11 x 11 height scan (``mj_ray`` against the terrain geoms). No
-observation noise and no rewards: the comparison is of motion, between deterministic runs.
+the evaluation rollouts use (``reset_to``, ``step``, ``base_pos_w``, ``base_quat_w``), so one
+``dominic_newton.evaluation.SkillEvaluator`` drives both simulators with the same code (``evaluate(env=...)``).
+Control and observation are written out again here in NumPy, from the same constants: target = clamp(q0 + 0.25 a),
+the 15 ms (3 physics steps) actuator delay, PD torques tau = clamp(kp (q* - q) - kd qd, +-2.5) applied as joint
+forces every 5 ms, and the 171 observation entries including the 11 x 11 height scan (``mj_ray`` against the
+terrain geoms). No observation noise and no rewards: the comparison is of motion, between deterministic runs.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from dominic_newton.kernels.height_scan import OFF_TERRAIN_HEIGHT, scan_offsets
 from dominic_newton.kernels.observations import OBS_DIM, OBS_SLICES
 from dominic_newton.terrains.geometry import BOX_SIDES, side_counts
 
-__all__ = ["SIMULATORS", "MujocoSolo12", "base_trajectory", "format_comparison", "sim2sim_env_cfg", "solo12_mjspec"]
+__all__ = ["SIM2SIM_SCENE", "SIMULATORS", "MujocoSolo12", "base_trajectory", "format_comparison", "solo12_mjspec"]
 
 TERRAIN_GROUP = 2
 """MuJoCo geom group of the terrain (the height scan's rays see this group only)."""
@@ -43,19 +43,13 @@ CONTACT_SOLIMP = (0.9, 0.95, 0.001, 0.5, 2.0)
 CONTACT_FRICTION_TORSION_ROLL = (0.005, 0.0001)
 
 
+SIM2SIM_SCENE = dict(observation_noise=False, friction_range=(1.0, 1.0), added_mass_range=(0.0, 0.0))
+"""``LocalNavEnvCfg`` fields of the Newton side of the comparison, on top of the evaluation scene
+(``dominic_newton.evaluation.evaluation_env_cfg``): no observation noise and no domain randomisation (friction 1, no
+added mass), as the MuJoCo scene is."""
+
 SIMULATORS: dict[str, str] = {"mujoco": "MuJoCo", "newton": "Newton"}
 """The compared simulators: report key -> name in the table."""
-
-
-def sim2sim_env_cfg(env_cfg, num_worlds: int):
-    """The Newton side of the comparison: ``env_cfg`` on the evaluation box (``evaluation_env_cfg``), without
-    observation noise, pushes or domain randomisation (friction 1, no added mass), as the MuJoCo scene is."""
-    import dataclasses
-
-    from dominic_newton.evaluation import evaluation_env_cfg
-
-    cfg = evaluation_env_cfg(env_cfg, num_worlds)
-    return dataclasses.replace(cfg, observation_noise=False, friction_range=(1.0, 1.0), added_mass_range=(0.0, 0.0))
 
 
 def _urdf_without_meshes(urdf_path) -> str:

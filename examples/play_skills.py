@@ -79,7 +79,6 @@ def main(args: PlayArgs) -> dict:
     from dominic_newton import evaluation as ev
     from dominic_newton.algo.dominic import constraint_ratio
     from dominic_newton.config import bad, resolve_device
-    from dominic_newton.env import LocalNavEnv
     from dominic_newton.robot import TERRAIN_COLLISIONS
     from dominic_newton.terrains.geometry import box_footprints, boxes_near
     from dominic_newton.viz import plot, recording
@@ -95,43 +94,42 @@ def main(args: PlayArgs) -> dict:
     ckpt_path, ckpt, cfg = ev.load_run(args.checkpoint, device=device)
     num_skills = cfg.dominic.num_skills
     num_worlds = num_skills * args.seeds
-    env_cfg = ev.evaluation_env_cfg(cfg.env, num_worlds, terrain=args.terrain, pushes=args.pushes, seed=args.seed)
+    scene = {}  # the LocalNavEnvCfg fields the flags set
     if args.terrain_collision is not None:
         if args.terrain_collision not in TERRAIN_COLLISIONS:
             bad("terrain-collision", args.terrain_collision, f"one of {', '.join(TERRAIN_COLLISIONS)}")
-        robot = dataclasses.replace(env_cfg.robot, terrain_collision=args.terrain_collision)
-        env_cfg = dataclasses.replace(env_cfg, robot=robot)
+        scene["robot"] = dataclasses.replace(cfg.env.robot, terrain_collision=args.terrain_collision)
     if args.min_base_height is not None:
         if not 0.0 <= args.min_base_height <= 1.0:
             bad("min-base-height", args.min_base_height, "a number in [0, 1] [m]")
-        env_cfg = dataclasses.replace(env_cfg, min_base_height=args.min_base_height)
+        scene["min_base_height"] = args.min_base_height
     if args.box_height is not None:
         if args.terrain != "eval_box":
             raise ValueError(f"--box-height: only with --terrain eval_box (got --terrain {args.terrain})")
         if not 0.0 < args.box_height <= 1.0:
             bad("box-height", args.box_height, "a number in (0, 1] [m]")
-        env_cfg = dataclasses.replace(env_cfg, terrain_eval_box_height=args.box_height)
-    if args.steps is not None and not 1 <= args.steps <= env_cfg.max_episode_length:
-        bad("steps", args.steps, f"an integer in [1, {env_cfg.max_episode_length}] (the episode) or None")
-    env = LocalNavEnv(env_cfg, device=device)
-    algo = ev.load_learner(ckpt, cfg, env)
-    make_scenario = ev.eval_box_scenario if args.terrain == "eval_box" else ev.random_tile_scenario
-    scenario = make_scenario(
-        env.terrain,
+        scene["terrain_eval_box_height"] = args.box_height
+    if args.steps is not None and not 1 <= args.steps <= cfg.env.max_episode_length:
+        bad("steps", args.steps, f"an integer in [1, {cfg.env.max_episode_length}] (the episode) or None")
+    evaluator = ev.SkillEvaluator(
+        cfg.env,
         num_skills=num_skills,
         num_seeds=args.seeds,
+        terrain=args.terrain,
         distance=args.distance,
-        spawn_height=env_cfg.robot.spawn_height,
-        target_height=env_cfg.target_height,
         seed=args.seed,
+        pushes=args.pushes,
+        device=device,
+        **scene,
     )
+    env, env_cfg, scenario = evaluator.env, evaluator.cfg, evaluator.scenario
+    algo = ev.load_learner(ckpt, cfg, env)
     console.print(
         f"[bold]{ckpt_path}[/]: phase {algo.phase}, {num_skills} skills x {args.seeds} seeds on '{args.terrain}', "
         f"device {device}"
     )
-    r = ev.rollout_skills(env, algo.act_inference, scenario, num_steps=args.steps, record_bodies=args.robot)
-    sides = ev.box_sides(r, scenario)
-    outcomes = ev.episode_outcomes(r, env.terrain, radius=env_cfg.reach_radius)
+    evaluation = evaluator.evaluate(algo.act_inference, num_steps=args.steps, record_bodies=args.robot)
+    r, sides, outcomes = evaluation.rollouts, evaluation.sides, evaluation.outcomes
 
     # psi: the learner's (training initial states), the SF network's at the evaluation starts, and measured here.
     psi_train = algo.psi.cpu().numpy() if algo.phase != "expert" else None
@@ -156,7 +154,7 @@ def main(args: PlayArgs) -> dict:
     if scenario.boxes is not None:
         boxes = scenario.boxes[:1]
     else:  # random tiles: the boxes near any path
-        boxes = boxes_near(env.terrain.boxes, r.xy, clearance=0.5)
+        boxes = boxes_near(evaluation.terrain.boxes, r.xy, clearance=0.5)
     written = []
     if _has("matplotlib"):
         plot.plot_skill_trajectories(
@@ -180,9 +178,9 @@ def main(args: PlayArgs) -> dict:
         lo, hi = pts.min(axis=0) - 0.5, pts.max(axis=0) + 0.5
         blueprint = recording.make_blueprint(group_names=group_names, topdown_bounds=tuple(zip(lo, hi, strict=True)))
         rec = recording.open_recording(out_dir / "eval.rrd", mode=mode, open_browser=args.web, blueprint=blueprint)
-        terrain = env.terrain
+        terrain = evaluation.terrain
         recording.log_terrain(rec, terrain.vertices, terrain.faces, terrain.boxes)
-        visuals = recording.load_robot_visuals(env.robot.urdf_path, env.body_names) if args.robot else None
+        visuals = recording.load_robot_visuals(evaluation.urdf_path, evaluation.body_names) if args.robot else None
         recording.log_skill_rollouts(rec, r, group_names=group_names, visuals=visuals)
     elif args.spawn or args.web:
         raise ValueError("--spawn / --web need rerun-sdk (pip install rerun-sdk)")

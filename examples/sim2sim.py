@@ -5,10 +5,10 @@
 
 Both simulators start every skill from the same placement (the paper's evaluation: in front of the box, the target
 behind it), without observation noise, pushes or domain randomisation, and run the same deterministic policy (the
-mean of pi^z). Printed as a plain text table like play_skills' (about 80 columns,
-``dominic_newton.sim2sim.format_comparison``), a line per skill and simulator: success rate (final distance
-< 0.25 m), mean final distance, falls, the episodes per side of the box, and the largest distance between the two
-simulators' base paths.
+mean of pi^z), through one ``dominic_newton.evaluation.SkillEvaluator``. Printed as a plain text table like
+play_skills' (about 80 columns, ``dominic_newton.sim2sim.format_comparison``), a line per skill and simulator: success
+rate (final distance < 0.25 m), mean final distance, falls, the episodes per side of the box, and the largest distance
+between the two simulators' base paths.
 ``--out-dir`` (default ``<run-dir>/sim2sim``) receives ``sim2sim.json``, ``scene.xml`` (the MuJoCo scene as MJCF)
 and ``sim2sim.rrd`` (Rerun: Newton's paths as in play_skills, MuJoCo's under ``topdown/mujoco`` / ``world/mujoco``).
 CPU only: MuJoCo C runs one world per ``MjData`` on the host.
@@ -38,7 +38,8 @@ class Sim2SimArgs:
     distance: float = 3.5
     """Spawn-to-target distance [m], more than the box's 1.4 m."""
     seed: int = 0
-    """Seed of the start offsets."""
+    """Seed of the start offsets (and of Newton's random streams, which this scene without noise, pushes or
+    randomisation leaves unused)."""
     out_dir: str | None = None
     """Where sim2sim.json, scene.xml and sim2sim.rrd go (default: <run-dir>/sim2sim)."""
 
@@ -46,9 +47,8 @@ class Sim2SimArgs:
 def main(args: Sim2SimArgs) -> dict:
     from dominic_newton import evaluation as ev
     from dominic_newton.config import bad
-    from dominic_newton.env import LocalNavEnv
     from dominic_newton.export import load_learner, run_env_cfg
-    from dominic_newton.sim2sim import MujocoSolo12, format_comparison, sim2sim_env_cfg
+    from dominic_newton.sim2sim import SIM2SIM_SCENE, MujocoSolo12, format_comparison
 
     if args.seeds < 1:
         bad("seeds", args.seeds, "an integer >= 1")
@@ -56,43 +56,35 @@ def main(args: Sim2SimArgs) -> dict:
         bad("distance", args.distance, "a number > 1.4 (m, the box's side)")
     ckpt_path, cfg, algo = load_learner(args.run)
     num_skills = algo.num_skills
-    env_cfg = sim2sim_env_cfg(run_env_cfg(cfg), num_skills * args.seeds)
-    if args.steps is not None and not 1 <= args.steps <= env_cfg.max_episode_length:
-        bad("steps", args.steps, f"an integer in [1, {env_cfg.max_episode_length}]")
-    newton = LocalNavEnv(env_cfg, device="cpu")
-    mujoco_env = MujocoSolo12(env_cfg, newton.robot, newton.terrain, num_worlds=num_skills * args.seeds)
-    scenario = ev.eval_box_scenario(
-        newton.terrain,
-        num_skills=num_skills,
-        num_seeds=args.seeds,
-        distance=args.distance,
-        spawn_height=env_cfg.robot.spawn_height,
-        target_height=env_cfg.target_height,
-        seed=args.seed,
+    run_env = run_env_cfg(cfg)
+    if args.steps is not None and not 1 <= args.steps <= run_env.max_episode_length:
+        bad("steps", args.steps, f"an integer in [1, {run_env.max_episode_length}]")
+    evaluator = ev.SkillEvaluator(
+        run_env, num_skills=num_skills, num_seeds=args.seeds, distance=args.distance, seed=args.seed, **SIM2SIM_SCENE
     )
-    act = algo.act_inference
+    newton = evaluator.env
+    mujoco_env = MujocoSolo12(evaluator.cfg, newton.robot, newton.terrain, num_worlds=newton.num_envs)
     runs = {
-        "mujoco": ev.rollout_skills(mujoco_env, act, scenario, num_steps=args.steps, record_bodies=False),
-        "newton": ev.rollout_skills(newton, act, scenario, num_steps=args.steps, record_bodies=False),
+        name: evaluator.evaluate(algo.act_inference, env=env, num_steps=args.steps, record_bodies=False)
+        for name, env in (("mujoco", mujoco_env), ("newton", newton))
     }
-    sides = {name: ev.box_sides(r, scenario) for name, r in runs.items()}
-    gap = np.linalg.norm(runs["mujoco"].xy - runs["newton"].xy, axis=-1).max(axis=-1)  # [S, E] [m]
+    gap = np.linalg.norm(runs["mujoco"].rollouts.xy - runs["newton"].rollouts.xy, axis=-1).max(axis=-1)  # [S, E] [m]
     report = {
         "checkpoint": str(ckpt_path),
         "seeds": args.seeds,
-        "steps": runs["newton"].xy.shape[2],
+        "steps": runs["newton"].rollouts.xy.shape[2],
         "skills": [
             {
                 "skill": z,
                 "max_path_gap": float(gap[z].max()),
                 **{
                     name: dict(
-                        success_rate=float(ev.success(r.final_distance[z], radius=env_cfg.reach_radius).mean()),
-                        final_distance=float(r.final_distance[z].mean()),
-                        falls=int(r.terminated[z].sum()),
-                        sides=sides[name][z],
+                        success_rate=float(e.outcomes.reached[z].mean()),
+                        final_distance=float(e.rollouts.final_distance[z].mean()),
+                        falls=int(e.rollouts.terminated[z].sum()),
+                        sides=e.sides[z],
                     )
-                    for name, r in runs.items()
+                    for name, e in runs.items()
                 },
             }
             for z in range(num_skills)
@@ -100,7 +92,7 @@ def main(args: Sim2SimArgs) -> dict:
     }
     print(
         f"{ckpt_path}: {num_skills} skills x {args.seeds} seeds on the 1.4 m box in MuJoCo and in Newton\n\n"
-        f"success = final distance < {env_cfg.reach_radius:g} m, dist = mean final distance [m],\n"
+        f"success = final distance < {evaluator.cfg.reach_radius:g} m, dist = mean final distance [m],\n"
         "falls = episodes that ended before the time-out,\n"
         "over / left / right / none = episodes per side of the box,\n"
         "gap = largest distance between MuJoCo's and Newton's base paths [m]\n"
@@ -112,12 +104,12 @@ def main(args: Sim2SimArgs) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     (out / "scene.xml").write_text(mujoco_env.mjcf())
     (out / "sim2sim.json").write_text(json.dumps(report, indent=2))
-    _record(out / "sim2sim.rrd", newton, runs, group_names=tuple(newton.reward_group_names))
+    _record(out / "sim2sim.rrd", runs, group_names=tuple(newton.reward_group_names))
     print(f"wrote {out / 'sim2sim.json'}, {out / 'scene.xml'}, {out / 'sim2sim.rrd'}")
     return report
 
 
-def _record(path: Path, newton, runs: dict, *, group_names: tuple[str, ...]) -> None:
+def _record(path: Path, runs: dict, *, group_names: tuple[str, ...]) -> None:
     """Newton's rollouts as play_skills logs them, MuJoCo's base paths beside them (thin, same skill colours)."""
     import rerun as rr
 
@@ -125,10 +117,10 @@ def _record(path: Path, newton, runs: dict, *, group_names: tuple[str, ...]) -> 
     from dominic_newton.viz.colors import skill_color_rgb
 
     rec = recording.open_recording(path, mode="save", blueprint=recording.make_blueprint(group_names=group_names))
-    terrain = newton.terrain
+    terrain = runs["newton"].terrain
     recording.log_terrain(rec, terrain.vertices, terrain.faces, terrain.boxes)
-    recording.log_skill_rollouts(rec, runs["newton"], group_names=group_names)
-    r = runs["mujoco"]
+    recording.log_skill_rollouts(rec, runs["newton"].rollouts, group_names=group_names)
+    r = runs["mujoco"].rollouts
     for z in range(r.xy.shape[0]):
         color = skill_color_rgb(z)
         screen = r.xy[z] * np.array([1.0, -1.0])  # the top-down view's (x, -y)

@@ -171,7 +171,9 @@ def _train(cfg: TrainCfg, ranks: Ranks | None) -> int:
         except ImportError as e:
             return _fail(f"--viz {cfg.viz}: the training viewer (dominic_newton.viz.training) is not available ({e})")
         if ranks is None or ranks.is_main:  # the viewer shows rank 0's worlds
-            on_iteration = viz_training.make_on_iteration(cfg.viz, cfg)
+            from dominic_newton.evaluation import RunnerEvaluator
+
+            on_iteration = viz_training.make_on_iteration(cfg.viz, cfg, RunnerEvaluator())
 
     from dominic_newton.runner import Runner
 

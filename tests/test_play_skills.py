@@ -99,13 +99,38 @@ def test_rollout_on_eval_box_matches_the_env_state(eval_env):
     np.testing.assert_allclose(r2.xy[:, :, 0], r.xy[:, :, 0], atol=1e-6)
 
 
+def test_skill_evaluator_builds_the_scene_of_its_terrain():
+    """The one evaluator of play_skills, sim2sim and the training view: its terrain picks the env's scene and the
+    scenario (random tiles of the box grid here), its seed both the start placements and the env, its fields land
+    in the env configuration."""
+    from dominic_newton.env import LocalNavEnvCfg
+
+    run = LocalNavEnvCfg(num_envs=64, terrain="flat", seed=5)
+    evaluator = ev.SkillEvaluator(run, num_skills=2, num_seeds=2, terrain="boxes", seed=9, min_base_height=0.05)
+    cfg = evaluator.cfg
+    assert (cfg.terrain, cfg.terrain_rows, cfg.num_envs, cfg.seed, cfg.min_base_height) == ("boxes", 4, 4, 9, 0.05)
+    heights = dict(spawn_height=cfg.robot.spawn_height, target_height=cfg.target_height)
+    tiles = ev.random_tile_scenario(evaluator.env.terrain, num_skills=2, num_seeds=2, seed=9, **heights)
+    np.testing.assert_array_equal(evaluator.scenario.start_pos_w, tiles.start_pos_w)
+    np.testing.assert_array_equal(evaluator.scenario.target_pos_w, tiles.target_pos_w)
+    hold = lambda obs, skills: torch.zeros(obs.shape[0], evaluator.env.num_actions)  # the default joint pose
+    e = evaluator.evaluate(hold, num_steps=5, record_bodies=False)
+    assert e.rollouts.xy.shape == (2, 2, 5, 2) and e.rollouts.body_q is None
+    assert e.sides is None and e.terrain is evaluator.env.terrain  # no single box on random tiles
+    assert e.body_names == list(evaluator.env.body_names)
+    assert set(e.scalars(gamma_sf=0.9)) == {"success_rate", "final_distance", "diversity_mc_psi"}
+    with pytest.raises(ValueError, match="terrain"):
+        ev.SkillEvaluator(run, num_skills=1, num_seeds=1, terrain="flat")
+
+
 def test_training_logger_writes_curves_and_skill_rollouts(tmp_path, eval_env):
     from rerun.chunk import RrdReader
 
-    # The logger builds its own evaluation env from the runner's; here the runner's env is the eval env itself.
+    # The evaluator builds its own evaluation env from the runner's; here the runner's env is the eval env itself.
     algo = _algo(eval_env)
     runner = SimpleNamespace(env=eval_env, alg=algo)
-    logger = make_training_logger(tmp_path, "save", every_k=2, num_seeds=NUM_SEEDS, eval_steps=10)
+    evaluate = ev.RunnerEvaluator(num_seeds=NUM_SEEDS, num_steps=10)
+    logger = make_training_logger(tmp_path, "save", every_k=2, evaluate=evaluate)
     for it in range(3):
         metrics = {"fps": 100.0 + it, "sigma_mu": torch.tensor([1.0, 1.0, 1.0]), "reward_terms": {"torque": 0.5}}
         logger(runner, it, metrics)

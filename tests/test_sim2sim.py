@@ -15,8 +15,9 @@ import pytest
 import torch
 
 from dominic_newton.env import LocalNavEnvCfg
+from dominic_newton.evaluation import evaluation_env_cfg
 from dominic_newton.kernels.observations import OBS_SLICES
-from dominic_newton.sim2sim import MujocoSolo12, base_trajectory, format_comparison, sim2sim_env_cfg
+from dominic_newton.sim2sim import SIM2SIM_SCENE, MujocoSolo12, base_trajectory, format_comparison
 from dominic_newton.terrains.geometry import BOX_SIDES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -42,7 +43,7 @@ def sims():
     """(Newton env, MuJoCo worlds) of the same 2-world evaluation scene."""
     from dominic_newton.env import LocalNavEnv
 
-    cfg = sim2sim_env_cfg(LocalNavEnvCfg(), 2)
+    cfg = evaluation_env_cfg(LocalNavEnvCfg(), 2, **SIM2SIM_SCENE)
     newton = LocalNavEnv(cfg, device="cpu")
     return newton, MujocoSolo12(cfg, newton.robot, newton.terrain, num_worlds=2)
 

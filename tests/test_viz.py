@@ -1,4 +1,4 @@
-"""Viz without the simulator: recordings read back, the figure and the training logger's metrics."""
+"""Viz without the simulator: recordings read back, the figure and the training logger's metrics; viz only draws."""
 
 from __future__ import annotations
 
@@ -61,6 +61,20 @@ def _rerun_cli() -> list[str]:
     if shutil.which("rerun"):
         return ["rerun"]
     return [sys.executable, "-m", "rerun"]
+
+
+def test_viz_never_imports_the_env_the_simulator_or_the_evaluation():
+    """Viz draws what it is given: importing every module of it loads no env, no Newton / Warp and no evaluation."""
+    modules = ("colors", "curves", "plot", "recording", "training")
+    code = (
+        "import sys\n"
+        + "".join(f"import dominic_newton.viz.{m}\n" for m in modules)
+        + "print(sorted(m for m in sys.modules if m.split('.')[0] in ('newton', 'warp') or m in "
+        "('dominic_newton.env', 'dominic_newton.evaluation', 'dominic_newton.sim')))"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "[]"
 
 
 def test_palette_has_distinct_colours():

@@ -6,5 +6,5 @@ Modules (import them explicitly; this package imports nothing, so env and learne
   - ``plot``: the paper's top-down figure with matplotlib.
   - ``recording``: Rerun recordings (top-down 2D, 3D robot and terrain, time series) and their blueprint.
   - ``training``: the training logger plugged into the runner (``make_training_logger``): curves, including the
-    reward terms, and an evaluation on the box every K iterations.
+    reward terms, and every K iterations the evaluation it is given (``dominic_newton.evaluation.RunnerEvaluator``).
 """

@@ -1,10 +1,11 @@
-"""The training logger: curves every iteration and, every K iterations, an evaluation rollout of every skill, into
+"""The training logger: curves every iteration and, every K iterations, an evaluation of every skill, into
 ``<run-dir>/skills.rrd`` (and a live viewer with ``--viz spawn`` / ``--viz web``).
 
-The runner calls ``logger(runner, iteration, metrics)`` after each iteration (``on_iteration``). Device-to-host
-copies happen only in this logger: the metrics of the iteration (once), and the evaluation rollout every
-``every_k`` iterations (once per rollout, see :func:`dominic_newton.evaluation.rollout_skills`). The evaluation env
-is the runner's env configuration moved to the box (:func:`dominic_newton.evaluation.evaluation_env_cfg`).
+The runner calls ``logger(runner, iteration, metrics)`` after each iteration (``on_iteration``). The logger only
+draws: the evaluation is the ``evaluate(runner)`` it is given (:class:`dominic_newton.evaluation.RunnerEvaluator`),
+and it logs the :class:`~dominic_newton.evaluation.SkillEvaluation` that comes back. Device-to-host copies happen
+only in these calls: the metrics of the iteration (once, :func:`flatten_metrics`) and, every ``every_k``
+iterations, the evaluation's rollout (once, :func:`dominic_newton.evaluation.rollout_skills`).
 """
 
 from __future__ import annotations
@@ -27,9 +28,7 @@ def make_training_logger(
     mode: str,
     every_k: int = 50,
     *,
-    num_seeds: int = 1,
-    eval_steps: int | None = None,
-    robot: bool = True,
+    evaluate=None,
     viewer_port: int = 9876,
     web_port: int = 9090,
 ):
@@ -39,10 +38,9 @@ def make_training_logger(
         run_dir: the run directory; the recording is ``<run_dir>/skills.rrd``, opened at the first call (the
             blueprint needs the env's reward groups). None: the runner's ``run_dir``.
         mode: one of :data:`TRAINING_VIZ_MODES` (``--viz``).
-        every_k: evaluate every skill every this many iterations (>= 1), starting at iteration 0.
-        num_seeds: episodes per skill in each evaluation (>= 1).
-        eval_steps: policy steps per evaluation episode (default: the whole episode).
-        robot: also record the posed Solo12 links (3D view).
+        every_k: log ``evaluate(runner)`` every this many iterations (>= 1), starting at iteration 0.
+        evaluate: ``evaluate(runner) -> SkillEvaluation`` (``dominic_newton.evaluation.RunnerEvaluator``), or None
+            for curves only. Its rollouts carry the links' transforms for the 3D robot if it recorded them.
         viewer_port: gRPC port of the viewer (``spawn`` / ``web``).
         web_port: HTTP port of the web viewer (``web``).
     """
@@ -54,20 +52,18 @@ def make_training_logger(
         run_dir=None if run_dir is None else Path(run_dir),
         mode=mode,
         every_k=every_k,
-        num_seeds=num_seeds,
-        eval_steps=eval_steps,
-        robot=robot,
+        evaluate=evaluate,
         viewer_port=viewer_port,
         web_port=web_port,
     )
 
 
-def make_on_iteration(mode: str, cfg):
+def make_on_iteration(mode: str, cfg, evaluate):
     """``make_training_logger`` for a ``TrainCfg`` (what ``train_solo.py --viz`` calls): the run directory is the
-    runner's; one evaluation every ``every_k = clip(total_iterations // 20, 1, 100)`` iterations (about 20 per
-    run, every 100 in the paper's 3000-iteration schedule)."""
+    runner's; ``evaluate`` every ``every_k = clip(total_iterations // 20, 1, 100)`` iterations (about 20 per run,
+    every 100 in the paper's 3000-iteration schedule)."""
     every_k = int(np.clip(cfg.schedule.total_iterations // 20, 1, 100))
-    return make_training_logger(cfg.run_dir, mode, every_k)
+    return make_training_logger(cfg.run_dir, mode, every_k, evaluate=evaluate)
 
 
 def flatten_metrics(metrics: dict, group_names: tuple[str, ...] = ()) -> dict[str, float]:
@@ -106,37 +102,18 @@ class TrainingLogger:
     """See :func:`make_training_logger`. Call it as ``logger(runner, iteration, metrics)``; ``close()`` at the end
     (also registered with ``atexit``)."""
 
-    def __init__(
-        self,
-        *,
-        run_dir: Path | None,
-        mode: str,
-        every_k: int,
-        num_seeds: int,
-        eval_steps: int | None,
-        robot: bool,
-        viewer_port: int,
-        web_port: int,
-    ):
+    def __init__(self, *, run_dir: Path | None, mode: str, every_k: int, evaluate, viewer_port: int, web_port: int):
         if every_k < 1:
             raise ValueError(f"every_k must be >= 1, got {every_k}")
-        if num_seeds < 1:
-            raise ValueError(f"num_seeds must be >= 1, got {num_seeds}")
-        if eval_steps is not None and eval_steps < 1:
-            raise ValueError(f"eval_steps must be >= 1 or None, got {eval_steps}")
         self.run_dir = run_dir
         self.mode = mode
         self.viewer_port, self.web_port = viewer_port, web_port
         self.every_k = every_k
-        self.num_seeds = num_seeds
-        self.eval_steps = eval_steps
-        self.robot = robot
+        self.evaluate = evaluate
         self.rec = None
         self.path: Path | None = None
-        self._env = None
-        self._scenario = None
         self._visuals = None
-        self._meshes_logged = False
+        self._scene_logged = False
         self._closed = False
         atexit.register(self.close)
 
@@ -153,63 +130,39 @@ class TrainingLogger:
         )
 
     def __call__(self, runner, iteration: int, metrics: dict) -> None:
-        from . import recording
-
         if self._closed:
             return
+        from . import recording
+
         group_names = tuple(runner.env.reward_group_names)
         if self.rec is None:
             self._open(Path(self.run_dir or runner.run_dir), group_names)
         recording.log_training_metrics(self.rec, iteration, flatten_metrics(metrics, group_names))
-        if iteration % self.every_k == 0:
-            self.evaluate(runner, iteration)
+        if self.evaluate is not None and iteration % self.every_k == 0:
+            self.log_evaluation(self.evaluate(runner), iteration, group_names, gamma_sf=runner.alg.dcfg.gamma_sf)
 
-    def evaluate(self, runner, iteration: int) -> None:
-        """Roll out every skill once per seed on the evaluation box and log it at ``iteration``."""
-        from dominic_newton import evaluation as ev
-
+    def log_evaluation(self, evaluation, iteration: int, group_names: tuple[str, ...], *, gamma_sf: float) -> None:
+        """Log a ``SkillEvaluation`` at ``iteration``: its scene (terrain, link meshes) the first time, the rollouts
+        and its ``eval/...`` scalars (``SkillEvaluation.scalars(gamma_sf)``)."""
         from . import recording
 
-        algo = runner.alg
-        num_skills = int(algo.num_skills)
-        if self._env is None:
-            from dominic_newton.env import LocalNavEnv
-
-            cfg = ev.evaluation_env_cfg(runner.env.cfg, num_skills * self.num_seeds)
-            self._env = LocalNavEnv(cfg, device=runner.env.device)
-            self._scenario = ev.eval_box_scenario(
-                self._env.terrain,
-                num_skills=num_skills,
-                num_seeds=self.num_seeds,
-                spawn_height=cfg.robot.spawn_height,
-                target_height=cfg.target_height,
-            )
-            if self.robot:
-                self._visuals = recording.load_robot_visuals(self._env.robot.urdf_path, self._env.body_names)
-            terrain = self._env.terrain
+        r = evaluation.rollouts
+        if not self._scene_logged:
+            terrain = evaluation.terrain
             recording.log_terrain(self.rec, terrain.vertices, terrain.faces, terrain.boxes)
-        r = ev.rollout_skills(
-            self._env, algo.act_inference, self._scenario, num_steps=self.eval_steps, record_bodies=self.robot
-        )
+            if r.body_q is not None:
+                self._visuals = recording.load_robot_visuals(evaluation.urdf_path, evaluation.body_names)
         recording.log_skill_rollouts(
             self.rec,
             r,
-            group_names=tuple(self._env.reward_group_names),
+            group_names=group_names,
             visuals=self._visuals,
             iteration=iteration,
-            log_meshes=not self._meshes_logged,
+            log_meshes=not self._scene_logged,
         )
-        self._meshes_logged = True
-        sides = ev.box_sides(r, self._scenario)
-        summary = {
-            "eval/success_rate": float(ev.success(r.final_distance, radius=self._env.cfg.reach_radius).mean()),
-            "eval/final_distance": float(r.final_distance.mean()),
-        }
-        for side in ("over", "left", "right"):
-            summary[f"eval/{side}"] = float(np.mean([s == side for row in sides for s in row]))
-        if num_skills >= 2:
-            summary["eval/diversity_mc_psi"] = ev.psi_diversity(ev.monte_carlo_psi(r, algo.dcfg.gamma_sf))[0]
-        recording.log_training_metrics(self.rec, iteration, summary)
+        self._scene_logged = True
+        scalars = evaluation.scalars(gamma_sf)
+        recording.log_training_metrics(self.rec, iteration, {f"eval/{k}": v for k, v in scalars.items()})
 
     def close(self) -> None:
         """Flush and close the recording (idempotent)."""
