@@ -831,7 +831,9 @@ class SkillEvaluator:
             seed=0 if seed is None else seed,
         )
 
-    def evaluate(self, act: Callable, *, env=None, num_steps: int | None = None, record_bodies: bool = True):
+    def evaluate(
+        self, act: Callable, *, env=None, num_steps: int | None = None, record_bodies: bool = True
+    ) -> SkillEvaluation:
         """One episode of every world with ``act`` (:func:`rollout_skills`), its box sides and outcomes: a
         :class:`SkillEvaluation`. ``env``: another simulator of the same scene (default: :attr:`env`)."""
         env = self.env if env is None else env
