@@ -1,35 +1,44 @@
-"""The paper's evaluation of skills: scenarios, rollouts and per-skill summaries (success, returns, the side of the
-box, psi diversity); ``examples/play_skills.py`` and the training viewer use it, ``dominic_newton.viz`` only draws.
+"""The paper's evaluation of skills in one place: scenes, scenarios, rollouts and per-skill summaries (success,
+returns, the side of the box, psi diversity). ``examples/play_skills.py``, ``examples/sim2sim.py`` and the training
+viewer evaluate through :class:`SkillEvaluator`; ``dominic_newton.viz`` only draws what it returns.
 
 - The evaluation env is the run's own environment configuration with the scene's overrides on top
   (:func:`evaluation_env_cfg`): a run is evaluated in the env it trained in, whatever today's defaults are.
 - Scenarios place every skill (:func:`eval_box_scenario`: the 1.4 m box between spawn and target;
   :func:`random_tile_scenario`), :func:`rollout_skills` runs one episode of every world and copies it to the host
-  once, the rest is NumPy on those host arrays.
+  once, the rest is NumPy on those host arrays. The box geometry (footprints, the side of the box a path took) is
+  ``dominic_newton.terrains.geometry``.
 
 Conventions: positions in metres in the world frame, yaw in radians, ``S`` skills, ``E`` seeds (episodes per skill),
 ``T`` policy steps, ``G`` reward groups, ``D`` successor-feature dimension. World ``w = z * E + e`` of a scenario runs
-skill ``z`` from seed ``e``. Torch is imported inside the functions that need it.
+skill ``z`` from seed ``e``. Torch and the env are imported inside the functions that need them.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dominic_newton.terrains.geometry import BOX_SIDES, as_boxes, classify_box_side, side_counts
+
+if TYPE_CHECKING:
+    from dominic_newton.terrains import Terrain
+
 __all__ = [
-    "BOX_SIDES",
+    "EVAL_TERRAINS",
     "EpisodeOutcomes",
     "EvalScenario",
+    "RunnerEvaluator",
+    "SkillEvaluation",
+    "SkillEvaluator",
     "SkillRollouts",
     "SkillSummary",
-    "as_boxes",
-    "box_footprints",
     "box_sides",
-    "classify_box_side",
     "discounted_return_to_go",
     "episode_outcomes",
     "eval_box_scenario",
@@ -37,6 +46,7 @@ __all__ = [
     "format_outcomes",
     "format_summary",
     "load_learner",
+    "load_run",
     "monte_carlo_psi",
     "psi_diversity",
     "random_tile_scenario",
@@ -44,21 +54,30 @@ __all__ = [
     "rotate_by_quat_xyzw",
     "success",
     "summarize_skills",
+    "text_table",
 ]
 
+EVAL_TERRAINS: tuple[str, ...] = ("eval_box", "boxes")
+"""Evaluation scenes: ``eval_box``, the 1.4 m box between spawn and target (:func:`eval_box_scenario`); ``boxes``,
+random tiles of a 4 x 4 grid of box tiles (:func:`random_tile_scenario`)."""
 
-def evaluation_env_cfg(run_env_cfg, num_worlds: int, *, terrain: str = "eval_box", pushes: bool = False, seed=None):
-    """The run's environment configuration moved to the evaluation scene: ``num_worlds`` worlds on ``terrain``
-    (``eval_box``: the 1.4 m box; ``boxes``: a 4 x 4 grid of box tiles), the clock starting at 0, no curriculum and
-    (unless ``pushes``) no pushes; ``seed`` (None: the run's) seeds the noise and the domain randomisation. Every
-    other field (rewards, noise, robot, ...) is the run's."""
+
+def evaluation_env_cfg(
+    run_env_cfg, num_worlds: int, *, terrain: str = "eval_box", pushes: bool = False, seed=None, **fields
+):
+    """The run's environment configuration moved to the evaluation scene: ``num_worlds`` worlds on ``terrain`` (one
+    of :data:`EVAL_TERRAINS`), the clock starting at 0, no curriculum and (unless ``pushes``) no pushes; ``seed``
+    (None: the run's) seeds the noise and the domain randomisation; ``fields`` are further ``LocalNavEnvCfg`` fields
+    the scene sets. Every other field (rewards, noise, robot, ...) is the run's."""
+    if terrain not in EVAL_TERRAINS:
+        raise ValueError(f"terrain: got {terrain!r}, allowed: one of {', '.join(EVAL_TERRAINS)}")
     grid = dict(terrain_rows=4, terrain_cols=4) if terrain == "boxes" else dict(terrain_rows=None, terrain_cols=None)
     overrides = dict(num_envs=num_worlds, terrain=terrain, **grid, random_episode_start=False, curriculum=False)
     if not pushes:
         overrides["push_interval_s"] = 0.0
     if seed is not None:
         overrides["seed"] = seed
-    return dataclasses.replace(run_env_cfg, **overrides)
+    return dataclasses.replace(run_env_cfg, **{**overrides, **fields})
 
 
 def load_run(path, *, device: str):
@@ -432,130 +451,8 @@ def monte_carlo_psi(rollouts: SkillRollouts, gamma_sf: float) -> np.ndarray:
 # summaries (NumPy on the host arrays)
 
 
-BOX_SIDES: tuple[str, ...] = ("over", "left", "right", "none")
-"""Outcomes of :func:`classify_box_side`."""
-
 V_STAR_EPS: float = 1e-6
 """Expert values with |v*| at or below this give no percentage (NaN)."""
-
-
-def _as_xy(name: str, value, shape: tuple[int, ...] = (2,)) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr}")
-    return arr
-
-
-def as_boxes(boxes) -> np.ndarray:
-    """Obstacles as [K, 7] (cx, cy, cz, sx, sy, sz, yaw) (m, rad), the terrain's convention; [K, 6] means yaw 0."""
-    b = np.asarray(boxes, dtype=np.float64)
-    if b.size == 0:
-        return np.zeros((0, 7))
-    if b.ndim != 2 or b.shape[1] not in (6, 7):
-        raise ValueError(f"boxes must have shape [K, 7] (centre xyz, size xyz, yaw) or [K, 6], got {b.shape}")
-    if b.shape[1] == 6:
-        b = np.concatenate([b, np.zeros((len(b), 1))], axis=1)
-    return b
-
-
-def box_footprints(boxes) -> np.ndarray:
-    """Corners [K, 4, 2] (m, counter-clockwise) of the xy footprints of boxes [K, 7] or [K, 6]."""
-    b = as_boxes(boxes)
-    unit = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
-    local = unit[None] * b[:, None, 3:5]
-    c, s = np.cos(b[:, 6])[:, None], np.sin(b[:, 6])[:, None]
-    # p_w = centre + R_z(yaw) p_local
-    x = c * local[..., 0] - s * local[..., 1] + b[:, None, 0]
-    y = s * local[..., 0] + c * local[..., 1] + b[:, None, 1]
-    return np.stack([x, y], axis=-1)
-
-
-def _polyline_hits_box(pts: np.ndarray, half: np.ndarray) -> bool:
-    """Whether a polyline [T, 2] (box frame) touches the box |x| <= half[0], |y| <= half[1] (slab test)."""
-    if np.any(np.all(np.abs(pts) <= half, axis=1)):
-        return True
-    p0, d = pts[:-1], pts[1:] - pts[:-1]
-    # Segment p0 + t d, t in [0, 1], is inside slab k for t between (-h_k - p0_k) / d_k and (h_k - p0_k) / d_k.
-    t_lo, t_hi = np.zeros(len(p0)), np.ones(len(p0))
-    for k in range(2):
-        moving = np.abs(d[:, k]) > 1e-12
-        with np.errstate(divide="ignore", invalid="ignore"):
-            a = (-half[k] - p0[:, k]) / d[:, k]
-            b = (half[k] - p0[:, k]) / d[:, k]
-        t_lo = np.where(moving, np.maximum(t_lo, np.minimum(a, b)), t_lo)
-        t_hi = np.where(moving, np.minimum(t_hi, np.maximum(a, b)), t_hi)
-        # A segment parallel to slab k is inside it everywhere or nowhere.
-        t_hi = np.where(~moving & (np.abs(p0[:, k]) > half[k]), -1.0, t_hi)
-    return bool(np.any(t_lo <= t_hi))
-
-
-def classify_box_side(
-    xy,
-    box_center,
-    box_size,
-    start,
-    target,
-    *,
-    box_yaw: float = 0.0,
-    margin: float = 0.0,
-) -> str:
-    """Which way a base trajectory got past a box: ``"over"``, ``"left"``, ``"right"`` or ``"none"``.
-
-    - ``"over"``: the trajectory (the polyline through its samples) touches the box footprint grown by
-      ``margin``, i.e. the robot climbed onto the box.
-    - ``"left"`` / ``"right"``: the trajectory crossed the line through the box centre perpendicular to the
-      travel direction ``d = target - start`` outside the footprint; left / right as seen when facing along ``d``
-      (left: ``d x (p - c) > 0``, the z component of the cross product).
-    - ``"none"``: it did neither (stopped in front of the box or turned back before reaching its centre line).
-
-    Args:
-        xy: base positions [T, 2] (m), world frame, in time order.
-        box_center: box centre [2] (m).
-        box_size: box side lengths, a scalar or [2] (m), along the box's own x and y axes.
-        start: spawn position [2] (m).
-        target: target position [2] (m); must differ from ``start``.
-        box_yaw: rotation of the box about z (rad).
-        margin: grows the footprint by this much on every side (m, >= 0).
-    """
-    pts = np.asarray(xy, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 1:
-        raise ValueError(f"xy must have shape [T >= 1, 2], got {pts.shape}")
-    if not np.all(np.isfinite(pts)):
-        raise ValueError("xy must be finite")
-    c = _as_xy("box_center", box_center)
-    size = np.broadcast_to(np.asarray(box_size, dtype=np.float64), (2,))
-    if not np.all(size > 0.0):
-        raise ValueError(f"box_size must be > 0, got {box_size}")
-    if margin < 0.0:
-        raise ValueError(f"margin must be >= 0, got {margin}")
-    p0 = _as_xy("start", start)
-    p1 = _as_xy("target", target)
-    travel = p1 - p0
-    length = float(np.linalg.norm(travel))
-    if length < 1e-9:
-        raise ValueError(f"target must differ from start, got start={p0}, target={p1}")
-
-    # Footprint test in the box frame: |R(-yaw) (p - c)| <= size / 2 + margin, per axis.
-    rel = pts - c
-    cy, sy = np.cos(box_yaw), np.sin(box_yaw)
-    local = np.stack([cy * rel[:, 0] + sy * rel[:, 1], -sy * rel[:, 0] + cy * rel[:, 1]], axis=1)
-    if _polyline_hits_box(local, 0.5 * size + margin):
-        return "over"
-
-    # Along-track s = d_hat . (p - c) and lateral l = d_hat x (p - c) (positive = left of the travel direction).
-    d_hat = travel / length
-    s = rel @ d_hat
-    lateral = d_hat[0] * rel[:, 1] - d_hat[1] * rel[:, 0]
-    crossing = np.nonzero((s[:-1] < 0.0) & (s[1:] >= 0.0))[0]
-    if crossing.size == 0:
-        return "none"
-    i = int(crossing[0])
-    # Linear interpolation of the lateral offset where s = 0 between samples i and i + 1.
-    w = -s[i] / (s[i + 1] - s[i])
-    l_cross = (1.0 - w) * lateral[i] + w * lateral[i + 1]
-    return "left" if l_cross > 0.0 else "right"
 
 
 def success(final_distance, *, radius: float) -> np.ndarray:
@@ -741,13 +638,7 @@ def summarize_skills(
     ok = success(fd, radius=success_radius)
     rows = []
     for z in range(num_skills):
-        counts = None
-        if sides is not None:
-            counts = {k: 0 for k in BOX_SIDES}
-            for side in sides[z]:
-                if side not in counts:
-                    raise ValueError(f"sides[{z}] holds {side!r}; allowed: {BOX_SIDES}")
-                counts[side] += 1
+        counts = None if sides is None else side_counts(sides[z], name=f"sides[{z}]")
         pct = None
         if vs is not None:
             # A v* of (about) zero has no meaningful percentage: NaN, shown as "-".
@@ -819,16 +710,164 @@ def format_summary(rows: list[SkillSummary], group_names: tuple[str, ...]) -> st
                 f"{np.mean(nearest):.3f}" if nearest else "-",
             )
         )
-    widths = [max(len(c[k]) for c in [header, *lines]) for k in range(len(header))]
     side_cols = range(3 + len(group_names), 3 + len(group_names) + len(BOX_SIDES))
+    return text_table(header, lines[:-1], footer=lines[-1:], tight=side_cols)
 
-    def join(row: list[str]) -> str:
+
+def text_table(
+    header: Sequence[str],
+    rows: Sequence[Sequence[str]],
+    *,
+    footer: Sequence[Sequence[str]] = (),
+    tight=(),
+    labels: int = 1,
+) -> str:
+    """Rows of cells as plain text, nothing cut: the first ``labels`` columns left-aligned, the others right-aligned
+    under their header, each as wide as its widest cell; two spaces between columns, one between neighbours both in
+    ``tight`` (column indices); a rule of dashes, as wide as the header line, before the ``footer`` rows (if any)."""
+    table = [header, *rows, *footer]
+    if any(len(row) != len(header) for row in table):
+        raise ValueError(f"every row must have the header's {len(header)} cells")
+    widths = [max(len(row[k]) for row in table) for k in range(len(header))]
+
+    def join(row: Sequence[str]) -> str:
         out = row[0].ljust(widths[0])
         for k in range(1, len(row)):
-            out += (" " if k - 1 in side_cols and k in side_cols else "  ") + row[k].rjust(widths[k])
+            cell = row[k].ljust(widths[k]) if k < labels else row[k].rjust(widths[k])
+            out += (" " if k - 1 in tight and k in tight else "  ") + cell
         return out.rstrip()
 
-    text = [join(header)] + [join(r) for r in lines[:-1]]
-    if rows:
-        text += ["-" * len(join(header)), join(lines[-1])]
+    text = [join(header), *map(join, rows)]
+    if footer:
+        text += ["-" * len(join(header)), *map(join, footer)]
     return "\n".join(text)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# the evaluator: one scene, every skill
+
+
+@dataclass(kw_only=True)
+class SkillEvaluation:
+    """One evaluation of every skill on the host: what happened, and the scene it happened in (for the viewers)."""
+
+    rollouts: SkillRollouts
+    sides: list[list[str]] | None
+    """[S][E] the side of the box each episode took (:func:`box_sides`), or None without a box."""
+    outcomes: EpisodeOutcomes
+    terrain: Terrain
+    """The scene's terrain (mesh and boxes)."""
+    urdf_path: Path
+    """The robot's URDF (its link meshes for the 3D view)."""
+    body_names: list[str]
+    """Names of the links of ``rollouts.body_q``, in its order."""
+
+    def scalars(self, gamma_sf: float) -> dict[str, float]:
+        """The training view's numbers: ``success_rate`` and ``final_distance`` (mean over episodes), the share of
+        episodes that passed the box ``over`` / ``left`` / ``right`` (none without a box) and, with two skills or
+        more, ``diversity_mc_psi`` (:func:`psi_diversity` of :func:`monte_carlo_psi` with ``gamma_sf``)."""
+        r = self.rollouts
+        out = {"success_rate": float(self.outcomes.reached.mean()), "final_distance": float(r.final_distance.mean())}
+        if self.sides is not None:
+            for side in ("over", "left", "right"):
+                out[side] = float(np.mean([s == side for row in self.sides for s in row]))
+        if r.final_distance.shape[0] >= 2:
+            out["diversity_mc_psi"] = psi_diversity(monte_carlo_psi(r, gamma_sf))[0]
+        return out
+
+
+class SkillEvaluator:
+    """Every skill of a run, ``num_seeds`` episodes each, in one evaluation scene: the run's env configuration moved
+    there (:func:`evaluation_env_cfg`), its ``LocalNavEnv`` and the start placements of its scenario, built once.
+    :meth:`evaluate` plays a policy there, as often as wanted (``reset_to`` restarts every episode at t = 0), also in
+    another simulator behind the same interface (sim2sim's MuJoCo worlds).
+
+    Args:
+        run_env_cfg: the run's ``LocalNavEnvCfg`` (``TrainCfg.env``).
+        num_skills: S (>= 1).
+        num_seeds: E (>= 1).
+        terrain: one of :data:`EVAL_TERRAINS`; it picks the scenario too.
+        distance: start-to-target distance [m].
+        seed: seeds the start offsets and the env's noise and domain randomisation; None: offsets from seed 0, the
+            env the run's seed.
+        pushes: keep the training pushes.
+        device: torch / Warp device of the env.
+        fields: further ``LocalNavEnvCfg`` fields of the scene (``evaluation_env_cfg``).
+
+    Attributes:
+        cfg: the evaluation env configuration.
+        env: the ``LocalNavEnv`` of ``S * E`` worlds.
+        scenario: the :class:`EvalScenario`.
+    """
+
+    def __init__(
+        self,
+        run_env_cfg,
+        *,
+        num_skills: int,
+        num_seeds: int,
+        terrain: str = "eval_box",
+        distance: float = 3.5,
+        seed: int | None = None,
+        pushes: bool = False,
+        device="cpu",
+        **fields,
+    ):
+        from .env import LocalNavEnv
+
+        _check_counts(num_skills, num_seeds)
+        self.cfg = evaluation_env_cfg(
+            run_env_cfg, num_skills * num_seeds, terrain=terrain, pushes=pushes, seed=seed, **fields
+        )
+        self.env = LocalNavEnv(self.cfg, device=device)
+        make_scenario = eval_box_scenario if terrain == "eval_box" else random_tile_scenario
+        self.scenario = make_scenario(
+            self.env.terrain,
+            num_skills=num_skills,
+            num_seeds=num_seeds,
+            distance=distance,
+            spawn_height=self.cfg.robot.spawn_height,
+            target_height=self.cfg.target_height,
+            seed=0 if seed is None else seed,
+        )
+
+    def evaluate(
+        self, act: Callable, *, env=None, num_steps: int | None = None, record_bodies: bool = True
+    ) -> SkillEvaluation:
+        """One episode of every world with ``act`` (:func:`rollout_skills`), its box sides and outcomes: a
+        :class:`SkillEvaluation`. ``env``: another simulator of the same scene (default: :attr:`env`)."""
+        env = self.env if env is None else env
+        r = rollout_skills(env, act, self.scenario, num_steps=num_steps, record_bodies=record_bodies)
+        return SkillEvaluation(
+            rollouts=r,
+            sides=box_sides(r, self.scenario),
+            outcomes=episode_outcomes(r, self.env.terrain, radius=self.cfg.reach_radius),
+            terrain=self.env.terrain,
+            urdf_path=env.robot.urdf_path,
+            body_names=list(env.body_names),
+        )
+
+
+class RunnerEvaluator:
+    """``evaluate(runner) -> SkillEvaluation``: the runner's learner (its deterministic policy) on the evaluation
+    box, every skill ``num_seeds`` times for ``num_steps`` steps (None: the whole episode), the links recorded for the
+    3D view if ``record_bodies``. The :class:`SkillEvaluator` is built at the first call, from the runner's env
+    configuration on its device; the training viewer calls this every K iterations."""
+
+    def __init__(self, *, num_seeds: int = 1, num_steps: int | None = None, record_bodies: bool = True):
+        if num_seeds < 1:
+            raise ValueError(f"num_seeds must be >= 1, got {num_seeds}")
+        if num_steps is not None and num_steps < 1:
+            raise ValueError(f"num_steps must be >= 1 or None, got {num_steps}")
+        self.num_seeds = num_seeds
+        self.num_steps = num_steps
+        self.record_bodies = record_bodies
+        self.evaluator: SkillEvaluator | None = None
+
+    def __call__(self, runner) -> SkillEvaluation:
+        algo = runner.alg
+        if self.evaluator is None:
+            self.evaluator = SkillEvaluator(
+                runner.env.cfg, num_skills=int(algo.num_skills), num_seeds=self.num_seeds, device=runner.env.device
+            )
+        return self.evaluator.evaluate(algo.act_inference, num_steps=self.num_steps, record_bodies=self.record_bodies)
