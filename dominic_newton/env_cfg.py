@@ -29,7 +29,7 @@ SEED = Check(ge=0, le=2**31 - 1)
 
 @dataclass(frozen=True, kw_only=True)
 class LocalNavEnvCfg:
-    """The local-navigation task (SPEC.md, "Task"). Units SI; times in seconds."""
+    """The local-navigation task (docs/method.md, "Task"). Units SI; times in seconds."""
 
     num_envs: Annotated[int, Check(ge=1, le=2**20), FIXED] = 4096
     """Number of simulated worlds (one robot each)."""

@@ -630,7 +630,7 @@ def format_outcomes(o: EpisodeOutcomes, *, radius: float) -> str:
 def discounted_return_to_go(rewards, gamma: float) -> np.ndarray:
     """Monte-Carlo return from every step of a fixed-length episode, not bootstrapped at the end.
 
-    ``G_t = r_t + gamma G_{t+1}``, ``G_T = 0`` (time-outs are not bootstrapped, SPEC.md).
+    ``G_t = r_t + gamma G_{t+1}``, ``G_T = 0`` (time-outs are not bootstrapped, docs/method.md).
 
     Args:
         rewards: [..., T, G] rewards per step and group.

@@ -1,7 +1,7 @@
 """Solo12: the robot description (URDF, joints, default pose, colliders, PD gains).
 
 The URDF comes from the installed ``example-robot-data`` package (never a copied file). Newton loads it for
-simulation, with the STL collision meshes replaced by primitives as SPEC.md prescribes (``Solo12.colliders``);
+simulation, with the STL collision meshes replaced by primitives (docs/method.md, "Task") (``Solo12.colliders``);
 yourdfpy parses it for its joints (``Solo12.urdf``), the viewer for its visual meshes
 (``dominic_newton.viz.recording.load_robot_visuals``).
 """
@@ -46,7 +46,7 @@ POSITIVE = Check(gt=0.0)
 
 @dataclass(frozen=True, kw_only=True)
 class Solo12Cfg:
-    """Physical parameters of Solo12 (SPEC.md, "Task"); the ``--env.robot.*`` flags of ``train_solo.py``."""
+    """Physical parameters of Solo12 (docs/method.md, "Task"); the ``--env.robot.*`` flags of ``train_solo.py``."""
 
     urdf: Annotated[str | None, FIXED] = None
     """Path of solo12.urdf; None finds it in the installed example-robot-data package."""
@@ -110,7 +110,7 @@ class Solo12Cfg:
 
 
 def default_joint_angle(joint_name: str) -> float:
-    """SPEC.md default pose: HAA 0, HFE +pi/4 front / -pi/4 hind, KFE -pi/2 front / +pi/2 hind [rad]."""
+    """The default pose (docs/method.md): HAA 0, HFE +pi/4 front / -pi/4 hind, KFE -pi/2 front / +pi/2 hind [rad]."""
     leg, kind = joint_name.split("_")
     sign = 1.0 if leg.startswith("F") else -1.0
     return {"HAA": 0.0, "HFE": sign * math.pi / 4, "KFE": -sign * math.pi / 2}[kind]
@@ -171,7 +171,7 @@ class Solo12:
         return self._urdf
 
     def colliders(self) -> list[Collider]:
-        """The primitive colliders that replace the STL meshes (SPEC.md), in simulation order: the base box, then per
+        """Primitive colliders for the STL meshes (docs/method.md), in simulation order: the base box, then per
         leg (FL, FR, HL, HR) the thigh capsule, the shank capsule and the foot sphere. Newton's ``Solo12Sim`` and the
         MuJoCo scene of ``dominic_newton.sim2sim`` are both built from this list."""
         cfg = self.cfg

@@ -4,7 +4,7 @@ One tree: ``TrainCfg`` holds the environment's configuration (``env``, with the 
 learner's, so every field of the run is a flag (``--env.sigma-torque``, ``--env.robot.kp``, ``--ppo.gamma``), is
 saved in ``config.yaml`` and in every checkpoint, and comes back on ``--resume`` and in ``play_skills.py``.
 
-``paper_cfg()`` is SPEC.md's schedule, ``cpu_cfg()`` a run that finishes its three phases on 2 CPU cores in about
+``paper_cfg()`` is docs/method.md's schedule, ``cpu_cfg()`` a run that ends its three phases on 2 CPU cores in about
 10 minutes, ``smoke_cfg()`` a few iterations of each phase for tests. Each field declares its bounds once, on its type
 (``dominic_newton.config``); ``TrainCfg.validate()`` checks the whole tree before anything is built and names the
 command-line flag in its error.
@@ -75,7 +75,7 @@ class DominicCfg:
     """Adam learning rate of the successor-feature network."""
     group_weights: Annotated[tuple[float, float, float], NONNEGATIVE] = (3.0, 1.5, 1.0)
     """Fixed weights w_j of the extrinsic advantages in the aggregate,
-    a = c (1 - max_j sigma_j) a_i + sum_j w_j sigma_j a_e^j. Default: the authors' implementation (SPEC.md);
+    a = c (1 - max_j sigma_j) a_i + sum_j w_j sigma_j a_e^j. Default: the authors' implementation (docs/method.md);
     1 1 1 with --dominic.intrinsic-weight 1 is the paper's equation. They matter against the entropy bonus: every
     stream's advantage is normalised to unit scale."""
     intrinsic_weight: Annotated[float, NONNEGATIVE] = 10.0
@@ -161,7 +161,7 @@ class TrainCfg:
     """Train DOMiNiC skills for Solo12 local navigation (expert, warm start, diversity) in one run."""
 
     preset: Literal["paper", "cpu", "smoke"] = "paper"
-    """Base configuration that the other flags edit: 'paper' (SPEC.md: 4096 envs, 48 steps, 1000 expert + 800 warm
+    """Base configuration the other flags edit: 'paper' (docs/method.md: 4096 envs, 48 steps, 1000 expert + 800 warm
     start + 1200 diversity iterations), 'cpu' (about 10 min on 2 cores), 'smoke' (seconds, for tests). Default: 'paper'
     when CUDA is available, else 'cpu'."""
     device: str | None = None
@@ -256,7 +256,7 @@ def _check_resume(resume: str) -> None:
 
 
 def paper_cfg() -> TrainCfg:
-    """SPEC.md's run: 4096 envs on the mixed terrain, 48 steps per iteration, 2000 DOMiNiC iterations of which 800
+    """docs/method.md's run: 4096 envs, mixed terrain, 48 steps per iteration, 2000 DOMiNiC iterations of which 800
     warm start, after a 1000-iteration expert (our default: the paper trains its expert separately and does not say
     for how long)."""
     return TrainCfg(preset="paper", env=LocalNavEnvCfg(num_envs=4096, terrain="mixed"))

@@ -1,4 +1,4 @@
-"""Actions to joint torques: targets with clamps, the actuator delay, and the PD law (SPEC.md "Control")."""
+"""Actions to joint torques: targets with clamps, the actuator delay, and the PD law (docs/method.md, "Task")."""
 
 import warp as wp
 

@@ -1,4 +1,4 @@
-"""Diversity features phi(s) (paper, "Diversity Measures"; SPEC.md "Learner").
+"""Diversity features phi(s) (paper, "Diversity Measures"; docs/method.md, "Diversity features").
 
 - ``velocity_direction`` (3): the base velocity direction in the base frame, v_b / max(|v_b|, v_min): a unit vector
   while the robot moves faster than ``v_min`` (5 cm/s), shrinking to 0 at rest instead of amplifying noise.

@@ -2,14 +2,14 @@
 
 The grid (like Rudin et al. 2022 / legged_gym) is n x n points with spacing s, centred on the base and rotated by the
 base heading (yaw) only, so it stays level when the base rolls or pitches. The default 11 x 11 points at 0.1 m cover
-a 1.0 x 1.0 m square (121 values, SPEC.md's observation). Point k = i n + j sits at the base-yaw-frame offset
+a 1.0 x 1.0 m square (121 values, docs/method.md's observation). Point k = i n + j sits at the base-yaw-frame offset
 (x_i, y_j) = ((i - (n - 1) / 2) s, (j - (n - 1) / 2) s): i runs along the heading (x, forward), j to the left (y).
 
 Each value is a ray cast straight down from ``z_top`` (world frame) onto the terrain mesh:
 
     h_k = terrain_height(p_k) - z_base + noise,  p_k = p_base,xy + R_z(yaw) (x_i, y_j)
 
-with noise ~ U[-noise_scale, noise_scale] (SPEC: 0.02 m) when noise_scale > 0. A ray that misses the mesh (a point
+with noise ~ U[-noise_scale, noise_scale] (default 0.02 m) when noise_scale > 0. A ray that misses the mesh (a point
 beyond the terrain's extent) reads :data:`OFF_TERRAIN_HEIGHT` = 0 (the ground level), never NaN or inf.
 
 Everything runs on the device without host synchronisation, so the launch can be recorded in a CUDA graph; the noise

@@ -1,4 +1,4 @@
-"""The policy observation (171 values, SPEC.md order) with uniform sensor noise, written in place.
+"""The policy observation (171 values, the order of docs/method.md) with uniform sensor noise, written in place.
 
 Layout of ``obs [N, 171]``:
     0:3     base linear velocity, base frame          noise lin_vel

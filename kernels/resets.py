@@ -158,7 +158,7 @@ def reset_kernel(
     target_curr: wp.array2d[float],
 ):
     """Spawn world ``w`` afresh on its tile: xy +-2 m around the tile centre, random yaw, 0.4 m above the terrain,
-    joints default +-0.5 rad at +-0.5 rad/s, the target on a 1-4 m ring at a uniform direction and yaw (SPEC.md's
+    joints default +-0.5 rad at +-0.5 rad/s, the target on a 1-4 m ring at a uniform direction and yaw (docs/method.md's
     values, the defaults of ``ResetParams``' config fields)."""
     w = wp.tid()
     if not mask[w]:
@@ -227,7 +227,7 @@ def push_kernel(
     # in/out
     joint_qd: wp.array2d[float],
 ):
-    """Every ``push_interval`` policy steps of its episode a world's base gets a random velocity kick (SPEC: every 2 s,
+    """Every ``push_interval`` policy steps of its episode a world's base gets a velocity kick (defaults: every 2 s,
     up to 0.5 m/s planar and 0.5 rad/s angular)."""
     w = wp.tid()
     p = params[0]

@@ -31,7 +31,7 @@ def _is_real(value: object) -> bool:
 
 @dataclass(frozen=True, kw_only=True)
 class TerrainCfg:
-    """Procedural terrain of ``rows x cols`` square tiles plus a flat border (SPEC.md, "Terrains")."""
+    """Procedural terrain of ``rows x cols`` square tiles plus a flat border (docs/method.md, "Terrain")."""
 
     kind: str = "boxes"
     """Terrain type, one of :data:`TERRAIN_KINDS`. ``"flat"``: flat tiles; ``"barrier"``: every tile has a ring of walls
@@ -81,7 +81,7 @@ class TerrainCfg:
     union). Boxes lower than 1 mm are dropped (they are drawn all the same, so the layout does not depend on d)."""
 
     spawn_half_extent: float = 2.0
-    """Half side of the square around each tile centre where the environment spawns robots [m] (SPEC: xy +-2 m).
+    """Half side of the square around each tile centre where the environment spawns robots [m] (default: xy +-2 m).
     Used to check the barrier ring clears every spawn."""
 
     spawn_clearance: float = 0.0
@@ -170,7 +170,7 @@ def _pair(value: object, name: str) -> tuple[float, float]:
 
 def make_terrain_cfg(kind: str, **overrides: object) -> TerrainCfg:
     """The preset terrain of a kind: ``"flat"`` and ``"eval_box"`` as one tile (``rows = cols = 1``), ``"barrier"``,
-    ``"boxes"`` and ``"mixed"`` as SPEC's 20 x 5 grid; keyword ``overrides`` replace any field afterwards."""
+    ``"boxes"`` and ``"mixed"`` as docs/method.md's 20 x 5 grid; keyword ``overrides`` replace any field afterwards."""
     base = TerrainCfg(kind=kind)
     if kind in ("flat", "eval_box"):
         base = replace(base, rows=1, cols=1)

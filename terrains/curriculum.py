@@ -1,4 +1,4 @@
-"""Terrain curriculum (SPEC.md): after an episode a robot moves one row (difficulty level) up when its final
+"""Terrain curriculum (docs/method.md): after an episode a robot moves one row (difficulty level) up when its final
 distance to the target is below the reach radius (0.25 m, ``LocalNavEnvCfg.reach_radius``), one row down when it is
 above 2.0 m, and stays otherwise; rows are clamped to [0, rows - 1]. This NumPy function is the reference; the
 environment applies the same rule on the device:

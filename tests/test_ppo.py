@@ -135,7 +135,7 @@ def assert_every_phase_runs_without_host_sync(alg, env):
 
 def test_sf_td_loss_falls_on_fixed_chain_and_psi_converges():
     env = Chain(num_envs=4)
-    alg = make_alg(num_envs=4, num_steps=5)  # SPEC's gamma_sf 0.95, lr 1e-3
+    alg = make_alg(num_envs=4, num_steps=5)  # docs/method.md's gamma_sf 0.95, lr 1e-3
     alg.phase = "warm_start"
     obs = env.obs()
     losses = []

@@ -46,7 +46,7 @@ def test_the_gpu_runs_learner_resumes_whole_on_the_cpu():
     _, ckpt, cfg = ev.load_run(PRETRAINED / "checkpoints" / "expert.pt", device="cpu")
     saved = ckpt["alg"]
     assert saved["generator"].numel() == 16  # a CUDA generator's state (a CPU one's is 5056 bytes)
-    sizes = dict(num_obs=171, num_actions=12, num_groups=3, feature_dim=3)  # SPEC.md's observation and groups
+    sizes = dict(num_obs=171, num_actions=12, num_groups=3, feature_dim=3)  # docs/method.md's observation and groups
     algo = DominicPPO(
         **sizes, num_envs=8, num_steps=1, device="cpu", dominic=cfg.dominic, ppo=cfg.ppo, network=cfg.network
     )

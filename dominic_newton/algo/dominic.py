@@ -54,9 +54,9 @@ def aggregate_advantage(
         adv_ext: extrinsic advantage of each reward group a_e^j [..., B, m].
         sigma_mu: bounded multipliers of each sample's skill, sigma(mu^{j,z(b)}) [..., B, m], in [0, 1].
         group_weights: optional fixed weights w_j [m] of the extrinsic groups, a = ... + sum_j w_j sigma_j a_e^j.
-            ``None`` is the paper's equation (all 1); the authors' implementation used [3.0, 1.5, 1.0] (SPEC.md).
+            ``None`` is the paper's equation (all 1); the authors' implementation used [3.0, 1.5, 1.0] (docs/method.md).
         intrinsic_weight: optional fixed weight c of the intrinsic term, a = c (1 - max_j sigma_j) a_i + ...
-            1 is the paper's equation; the authors' implementation used 10 (SPEC.md).
+            1 is the paper's equation; the authors' implementation used 10 (docs/method.md).
 
     Returns:
         The aggregate advantage a [..., B].
@@ -201,7 +201,7 @@ def compute_gae(
     A_t = delta_t + gamma lambda (1 - done_t) A_{t+1},  returns R_t = A_t + V(s_t)
 
     ``done_t`` means the episode ended with transition t (termination or time-out: time-outs are not bootstrapped,
-    SPEC.md), so s_{t+1} (the next stored state) belongs to a new episode and neither term crosses it.
+    docs/method.md, "PPO"), so s_{t+1} (the next stored state) belongs to a new episode and neither term crosses it.
 
     Args:
         rewards: r_t [T, N, ...] (any trailing stream dims, e.g. [T, N, 4]; N may be several dims, e.g. [P, N]).
