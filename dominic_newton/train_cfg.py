@@ -270,8 +270,8 @@ def cpu_cfg() -> TrainCfg:
     (about 600 k env steps) the paper's value clipping would stall learning, so the preset departs from it: the
     critics must reach returns of ~20-30 within a few hundred updates, and a clip of 0.2 allows 0.2 per iteration.
     The paper's initial std (1) and entropy bonus (0.03) stay: with the action rate of the joint targets
-    (``env.action_rate_of``) the regulariser has a gradient from the start. Measured on 2 CPU cores, 2026-12-14, 150
-    expert iterations of this preset: the regulariser return rose from 0.2 to 20-30 and the action std stayed at
+    (``env.action_rate_of``) the regulariser has a gradient from the start. Measured on 2 CPU cores (docs/results.md),
+    150 expert iterations of this preset: the regulariser return rose from 0.2 to 20-30 and the action std stayed at
     1.00-1.02; with the action rate of the raw actions the regulariser return was 0.00 throughout and the std rose to
     1.22. The navigation task itself needs the GPU schedule."""
     cfg = TrainCfg(preset="cpu", env=LocalNavEnvCfg(num_envs=64, terrain="flat"), torch_threads=1)
@@ -358,6 +358,6 @@ LEGACY_ENV = {
     "joint_default_cap": 0.9, "reach_radius": 0.25, "contact_threshold": 0.1,
 }
 # fmt: on
-"""The environment every run written before ``TrainCfg.env`` existed trained in (checkpoint version 2 of commit
-092e964 and earlier: ``make_env`` built ``LocalNavEnvCfg`` defaults with the run's num_envs, terrain, features and
+"""The environment every run written before ``TrainCfg.env`` existed trained in (checkpoint version 2 and
+older: ``make_env`` built ``LocalNavEnvCfg`` defaults with the run's num_envs, terrain, features and
 seed). A literal, not today's defaults, so that such a run is evaluated the same after a default changes."""

@@ -80,7 +80,7 @@ def retuned_step():
 @pytest.fixture(scope="session")
 def legacy_layout():
     """``legacy_layout(cfg_dict)``: a config dict of today's tree as ``cfg_to_dict(TrainCfg)`` wrote it before
-    ``TrainCfg.env`` (checkpoint version 2, commit 092e964): top-level num_envs / terrain / seed, dominic.features."""
+    ``TrainCfg.env`` (checkpoint version 2): top-level num_envs / terrain / seed, dominic.features."""
 
     def convert(cfg: dict) -> dict:
         old = {k: v for k, v in cfg.items() if k != "env"}

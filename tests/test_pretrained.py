@@ -28,7 +28,7 @@ def test_pretrained_run_is_the_paper_preset_in_compact_form():
     assert alg["v_star_set"] and all(v > 0 for v in alg["v_star"].tolist())  # the expert's v*, every group
     paper = paper_cfg()
     assert cfg.dominic == paper.dominic and cfg.network == paper.network and cfg.ppo == paper.ppo
-    # the schedule's, but for how often it was saved on the borrowed GPU
+    # the schedule's, but for how often it saved a checkpoint
     assert dataclasses.replace(cfg.schedule, save_interval=paper.schedule.save_interval) == paper.schedule
     assert (cfg.env.num_envs, cfg.env.terrain) == (paper.env.num_envs, paper.env.terrain)
     assert (ckpt["iteration"], ckpt["phase"]) == (paper.schedule.total_iterations, "done")  # the whole schedule

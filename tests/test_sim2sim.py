@@ -124,8 +124,8 @@ def trot(steps: int, dt: float) -> torch.Tensor:
 def test_open_loop_base_trajectory_matches_newton(sims):
     """2 s of the same actions after a drop from 0.4 m: world 0 holds the default pose, world 1 trots in place
     (``trot``) and turns by up to 0.15 rad. Tolerance over the whole 2 s: 2 cm on the base position, 0.05 rad on the
-    yaw. Measured here: 0.7 mm (standing) and 4.0 mm, 12 mrad (trot; 5.4 mm and 19 mrad while Newton's lower legs had
-    twice their inertia, see the scene test). The gap grows with the gait's vigour (before the inertia fix: a 3 Hz
+    yaw. Measured here: 0.7 mm (standing) and 4.0 mm, 12 mrad (trot; 5.4 mm and 19 mrad with Newton's lower legs at
+    twice their inertia, see the scene test). The gap grows with the gait's vigour (with that inertia: a 3 Hz
     trot 2.4 cm, 42 mrad; a violent one 20 cm after 2 s): open-loop contact sequences diverge. Its sources, as far as
     found: the contact models (Newton's collision pipeline against the terrain mesh, MuJoCo's native sphere / capsule
     / box against a plane and a box) and float32 against float64."""

@@ -237,7 +237,7 @@ def test_compact_checkpoint_is_small_and_resumes_on_a_fresh_simulation(smoke_tra
 
 
 def test_a_checkpoint_of_the_old_config_layout_resumes(smoke_training, tmp_path, legacy_layout, monkeypatch):
-    """A checkpoint written before the env joined the config tree (the GPU run in flight when it did) resumes with
+    """A checkpoint written before the env joined the config tree resumes with
     --resume: its env is that version's defaults with its num_envs / terrain / features / seed, pinned, and the
     resumed run's config.yaml and checkpoints carry the whole tree from then on."""
     import shutil
