@@ -10,7 +10,7 @@ and prints a table with each as a ratio to (a), plus peak GPU memory, and writes
 With ``--population P ...`` it measures instead, for each total world count, DOMiNiC populations of P members
 (``dominic_newton.population``: one shared sim, total / P worlds per member, one learner with the members stacked along
 a leading axis) as env-steps/s over whole diversity-phase iterations (the median), with the ratio to P = 1 (the
-issue's goal: 12 x 512 at >= 70 % of one run at 6144).
+goal: 12 x 512 at >= 70 % of one run at 6144).
 
     python benchmarks/bench_throughput.py                      # GPU: 1024 4096 8192 worlds; CPU: 16 64
     python benchmarks/bench_throughput.py --worlds 4096 --terrain boxes --out bench.json
@@ -223,7 +223,7 @@ def bench_population(worlds: int, size: int, iterations: int, device: str, terra
 
 
 def profile_iteration(alg, rollout, obs, device: str, path: str) -> str:
-    """One more iteration under torch.profiler; the kernels by total device time go to a text table at ``path``."""
+    """One more iteration under torch.profiler; the kernels by total GPU (CPU) time go to a text table at ``path``."""
     from torch.profiler import ProfilerActivity, profile
 
     acts = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device.startswith("cuda") else [])
