@@ -1,7 +1,7 @@
 """Solo12: the robot description (URDF, joints, default pose, colliders, PD gains).
 
 The URDF comes from the installed ``example-robot-data`` package (never a copied file). Newton loads it for
-simulation, with the STL collision meshes replaced by primitives (docs/method.md, "Task") (``Solo12.colliders``);
+simulation, with the STL collision meshes replaced by primitives (``Solo12.colliders``, docs/method.md);
 yourdfpy parses it for its joints (``Solo12.urdf``), the viewer for its visual meshes
 (``dominic_newton.viz.recording.load_robot_visuals``).
 """

@@ -31,7 +31,7 @@ def _is_real(value: object) -> bool:
 
 @dataclass(frozen=True, kw_only=True)
 class TerrainCfg:
-    """Procedural terrain of ``rows x cols`` square tiles plus a flat border (docs/method.md, "Terrain")."""
+    """Procedural terrain of ``rows x cols`` tiles plus a flat border (docs/method.md, "Terrain and curriculum")."""
 
     kind: str = "boxes"
     """Terrain type, one of :data:`TERRAIN_KINDS`. ``"flat"``: flat tiles; ``"barrier"``: every tile has a ring of walls
