@@ -275,7 +275,7 @@ def push_kernel(
     # in/out
     joint_qd: wp.array2d[float],
 ):
-    """Every ``push_interval`` policy steps of its episode a world's base gets a random velocity kick (SPEC: every 2 s,
+    """Every ``push_interval`` policy steps of its episode a world's base gets a velocity kick (defaults: every 2 s,
     up to 0.5 m/s planar and 0.5 rad/s angular)."""
     w = wp.tid()
     p = params[0]

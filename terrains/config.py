@@ -32,11 +32,11 @@ def _is_real(value: object) -> bool:
 
 @dataclass(frozen=True, kw_only=True)
 class TerrainCfg:
-    """Procedural terrain of ``rows x cols`` square tiles plus a flat border (SPEC.md, "Terrains")."""
+    """Procedural terrain of ``rows x cols`` tiles plus a flat border (docs/method.md, "Terrain and curriculum")."""
 
     kind: str = "boxes"
     """Terrain type, one of :data:`TERRAIN_KINDS`. ``"dominic"``: the authors' training terrain (docs/method.md,
-    "Terrain"): the first half of the columns are ring tiles (a square ring of 1 m-wide platforms around the tile
+    "Terrain and curriculum"): the first half of the columns are ring tiles (a square ring of 1 m-wide platforms around the tile
     centre, ``ring_*``), the second half box-field tiles (``box_field_count`` square boxes of one height per tile,
     ``box_field_height_max``); ``"flat"``: flat tiles; ``"barrier"``: every tile has a ring of walls
     around its centre; ``"boxes"``: random boxes; ``"mixed"``: columns alternate barrier (even column index) and boxes
@@ -85,7 +85,7 @@ class TerrainCfg:
     union). Boxes lower than 1 mm are dropped (they are drawn all the same, so the layout does not depend on d)."""
 
     spawn_half_extent: float = 2.0
-    """Half side of the square around each tile centre where the environment spawns robots [m] (SPEC: xy +-2 m).
+    """Half side of the square around each tile centre where the environment spawns robots [m] (default: xy +-2 m).
     Used to check the barrier ring clears every spawn."""
 
     spawn_clearance: float = 0.0
