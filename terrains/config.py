@@ -36,9 +36,9 @@ class TerrainCfg:
 
     kind: str = "boxes"
     """Terrain type, one of :data:`TERRAIN_KINDS`. ``"dominic"``: the authors' training terrain (docs/method.md,
-    "Terrain and curriculum"): the first half of the columns are ring tiles (a square ring of 1 m-wide platforms around the tile
-    centre, ``ring_*``), the second half box-field tiles (``box_field_count`` square boxes of one height per tile,
-    ``box_field_height_max``); ``"flat"``: flat tiles; ``"barrier"``: every tile has a ring of walls
+    "Terrain and curriculum"): the first half of the columns are ring tiles (a square ring of 1 m-wide platforms
+    around the tile centre, ``ring_*``), the second half box-field tiles (``box_field_count`` square boxes of one
+    height per tile, ``box_field_height_max``); ``"flat"``: flat tiles; ``"barrier"``: every tile has a ring of walls
     around its centre; ``"boxes"``: random boxes; ``"mixed"``: columns alternate barrier (even column index) and boxes
     (odd); ``"eval_box"``: the paper's evaluation obstacle, one ``eval_box_size`` square box at each tile centre (with
     ``rows = cols = 1``, see :func:`make_terrain_cfg`, exactly one box centred at the world origin)."""
