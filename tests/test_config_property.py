@@ -233,6 +233,17 @@ def train_own_fields(p: dict) -> list:
             one_of("fixed", "resample"),
         ),
         (
+            "dominic.lagrange_update",
+            "dominic.lagrange-update",
+            st.sampled_from(["adam", "pid"]),
+            WIDE_STR,
+            one_of("adam", "pid"),
+        ),
+        *[
+            (f"dominic.pid_{k}", f"dominic.pid-{k}", f(min_value=0.0, max_value=100.0), WIDE_FLOAT, num_in(0))
+            for k in ("kp", "ki", "kd")
+        ],
+        (
             "dominic.lagrange_lr",
             "dominic.lagrange-lr",
             f(min_value=1e-8, max_value=1.0),
@@ -338,6 +349,34 @@ def train_own_fields(p: dict) -> list:
             lambda v, c: isinstance(v, bool),
         ),
         ("schedule.save_interval", "schedule.save-interval", st.integers(1, 10**6), WIDE_INT, int_in(1)),
+        (
+            "schedule.expert_stop",
+            "schedule.expert-stop",
+            st.sampled_from(["plateau", "fixed"]),
+            WIDE_STR,
+            one_of("plateau", "fixed"),
+        ),
+        (
+            "schedule.expert_min_iterations",
+            "schedule.expert-min-iterations",
+            st.integers(0, 10**8),
+            WIDE_INT,
+            int_in(0, 10**8),
+        ),
+        (
+            "schedule.expert_plateau_window",
+            "schedule.expert-plateau-window",
+            st.integers(1, 10**6),
+            WIDE_INT,
+            int_in(1, 10**6),
+        ),
+        (
+            "schedule.expert_plateau_gain",
+            "schedule.expert-plateau-gain",
+            f(min_value=0.0, max_value=1.0),
+            WIDE_FLOAT,
+            num_in(0, 1),
+        ),
     ]
 
 
@@ -511,7 +550,7 @@ def env_fields() -> list:
     nonneg = [
         "noise_lin_vel", "noise_ang_vel", "noise_joint_pos", "noise_joint_vel", "noise_gravity", "noise_heights",
         "noise_command", "push_interval_s", "push_lin_vel", "push_ang_vel", "joint_pos_noise", "joint_vel_noise",
-        "target_height",
+        "base_vel_noise", "target_height",
     ]  # fmt: skip
     sigmas = [
         "sigma_action_rate", "sigma_contact", "sigma_foot_force", "sigma_gravity", "sigma_torque", "sigma_stall",
@@ -543,6 +582,9 @@ def env_fields() -> list:
         ("random_episode_start", st.booleans(), WIDE_BOOL, lambda v, c: isinstance(v, bool)),
         ("observation_noise", st.booleans(), WIDE_BOOL, lambda v, c: isinstance(v, bool)),
         ("curriculum", st.booleans(), WIDE_BOOL, lambda v, c: isinstance(v, bool)),
+        ("curriculum_finish", st.sampled_from(["spread", "clamp"]), WIDE_STR, one_of("spread", "clamp")),
+        ("target_sampling", st.sampled_from(["area", "radius"]), WIDE_STR, one_of("area", "radius")),
+        ("terrain_probe", st.sampled_from(["3x3", "centre"]), WIDE_STR, one_of("3x3", "centre")),
         ("action_rate_of", st.sampled_from(["joint_targets", "actions"]), WIDE_STR, one_of("joint_targets", "actions")),
         *[(n, f(0.0, 1e3), WIDE_FLOAT, num_in(0, 1e3)) for n in nonneg],
         ("spawn_xy", f(0.0, 2.0), WIDE_FLOAT, spawn_ok),
