@@ -1,4 +1,5 @@
-"""Checkpoint files: the atomic write, the safe load, the RNG states in plain types, and the checks against a run.
+"""Checkpoint files: where a run's lives, the atomic write, the safe load (``Checkpoint.open``) with the checks
+against a run, and the RNG states in plain types.
 
 Two forms, both written by ``Runner.save`` and both resumable:
   - **full** (``model_<iteration>.pt``, ``latest.pt``): the learner and the simulation with the rollout in flight; a
@@ -29,9 +30,11 @@ from .train_cfg import TrainCfg, cfg_from_dict
 
 if TYPE_CHECKING:
     from .algo.ppo import DominicPPO
+    from .distributed import Ranks
 
 __all__ = [
     "CHECKPOINT_VERSION",
+    "Checkpoint",
     "atomic_save",
     "atomic_write",
     "check_checkpoint_cfg",
@@ -50,8 +53,9 @@ REQUIRED_KEYS = ("version", "iteration", "cfg", "alg", "rng")
 
 
 def resolve_checkpoint(path: str | os.PathLike) -> Path:
-    """A checkpoint file, or a run directory: its checkpoints/latest.pt, else its checkpoints/compact.pt (a run
-    carried as its compact form only, e.g. the pretrained skills)."""
+    """Where a run's checkpoint lives: a checkpoint file, or a run directory's checkpoints/latest.pt, else its
+    checkpoints/compact.pt (a run carried as its compact form only, e.g. the pretrained skills). FileNotFoundError
+    when there is none."""
     p = Path(path)
     if p.is_dir():
         folder = p / "checkpoints" if (p / "checkpoints").is_dir() else p
@@ -61,25 +65,119 @@ def resolve_checkpoint(path: str | os.PathLike) -> Path:
     return p
 
 
-def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
-    """Load a checkpoint written by ``Runner.save`` without unpickling any object (``weights_only=True``).
+class Checkpoint:
+    """A checkpoint written by ``Runner.save``, found (``resolve_checkpoint``) and read once (``open``): its state,
+    the configuration it was trained with, and its checks against a run.
 
-    Raises FileNotFoundError when there is none, ValueError (one line naming the file) when it cannot be read
-    (truncated, not a checkpoint, or holding objects other than tensors and plain values) or is of another version."""
-    p = resolve_checkpoint(path)
-    try:
-        ckpt = torch.load(p, map_location=map_location, weights_only=True)
-    except Exception as e:  # truncated zip, foreign pickle, a planted object: all mean "not a checkpoint we can use"
-        reason = " ".join(f"{type(e).__name__}: {e}".split())[:200]
-        raise ValueError(
-            f"{p}: not a readable checkpoint (truncated, not written by Runner.save, or holding objects that "
-            f"loading would have to run; {reason})"
-        ) from None
-    if not isinstance(ckpt, dict) or any(k not in ckpt for k in REQUIRED_KEYS):
-        raise ValueError(f"{p}: not a training checkpoint (expected the entries {', '.join(REQUIRED_KEYS)})")
-    if ckpt.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(f"{p}: checkpoint version {ckpt.get('version')!r}, expected {CHECKPOINT_VERSION}")
-    return ckpt
+    ``state`` is the file's dict on the CPU; a learner takes ``state_on(device)``, a copy, so that the checkpoint
+    stays as read whatever the run does with its tensors."""
+
+    def __init__(self, path: Path, state: dict):
+        self.path = path
+        self.state = state
+
+    @classmethod
+    def open(cls, path: str | os.PathLike) -> Checkpoint:
+        """Read the checkpoint of ``path`` (a file or a run directory, ``resolve_checkpoint``) without unpickling any
+        object (``weights_only=True``).
+
+        Raises FileNotFoundError when there is none, ValueError (one line naming the file) when it cannot be read
+        (truncated, not a checkpoint, or holding objects other than tensors and plain values) or is of another
+        version."""
+        p = resolve_checkpoint(path)
+        try:
+            state = torch.load(p, map_location="cpu", weights_only=True)
+        except Exception as e:  # truncated zip, foreign pickle, a planted object: all mean "not one we can use"
+            reason = " ".join(f"{type(e).__name__}: {e}".split())[:200]
+            raise ValueError(
+                f"{p}: not a readable checkpoint (truncated, not written by Runner.save, or holding objects that "
+                f"loading would have to run; {reason})"
+            ) from None
+        if not isinstance(state, dict) or any(k not in state for k in REQUIRED_KEYS):
+            raise ValueError(f"{p}: not a training checkpoint (expected the entries {', '.join(REQUIRED_KEYS)})")
+        if state.get("version") != CHECKPOINT_VERSION:
+            raise ValueError(f"{p}: checkpoint version {state.get('version')!r}, expected {CHECKPOINT_VERSION}")
+        return cls(p, state)
+
+    @property
+    def iteration(self) -> int:
+        """The number of completed iterations, i.e. the next one to run."""
+        return int(self.state["iteration"])
+
+    @property
+    def cfg(self) -> TrainCfg:
+        """The resolved configuration the checkpoint was trained with (a new ``TrainCfg`` at each call). ValueError
+        naming the file when it does not load."""
+        try:
+            return cfg_from_dict(self.state.get("cfg", {}))
+        except (ValueError, TypeError) as e:
+            raise ValueError(f"{self.path}: checkpoint's config does not load ({e})") from None
+
+    @property
+    def run_dir(self) -> Path | None:
+        """The run directory the file lies in (``<run>/checkpoints/<name>``); None for a file elsewhere."""
+        return self.path.parent.parent if self.path.parent.name == "checkpoints" else None
+
+    def state_on(self, device: str | torch.device) -> dict:
+        """A copy of ``state`` with every tensor on ``device``."""
+        return _to(self.state, torch.device(device))
+
+    def check_cfg(self, cfg: TrainCfg, *, resume: bool) -> None:
+        """Compare the sizes the checkpoint was trained with to ``cfg``'s before anything is built: the number of
+        skills, the feature map (feature_dim), the hidden layers and, for ``resume``, num_envs (the simulation and
+        the rollout in flight belong to that many worlds). ValueError naming the file, the flag and both values."""
+        saved = self.cfg
+        pairs = [
+            ("dominic.num-skills", saved.dominic.num_skills, cfg.dominic.num_skills),
+            ("env.features", saved.env.features, cfg.env.features),
+            ("network.hidden", list(saved.network.hidden), list(cfg.network.hidden)),
+        ]
+        if resume:
+            pairs.append(("env.num-envs", saved.env.num_envs, cfg.env.num_envs))
+        for flag, was, now in pairs:
+            if was != now:
+                raise ValueError(
+                    f"{self.path}: checkpoint has --{flag} {was!r}, this run {now!r} (mismatched checkpoint)"
+                )
+
+    def check_sizes(self, alg: DominicPPO, num_envs: int | None) -> None:
+        """The tensors of the checkpoint against a learner (a single run's, or each member's of a stacked one):
+        observation size, skills, features, groups, network shapes and (resume) the simulation's num_envs.
+        ValueError naming the file and the first mismatch."""
+        try:
+            _compare_sizes(self.state, self.path, alg, num_envs)
+        except (KeyError, IndexError, AttributeError, TypeError) as e:
+            raise ValueError(f"{self.path}: malformed checkpoint (entry {e} missing or of the wrong kind)") from None
+
+    def share(self, ranks: Ranks | None) -> Checkpoint:
+        """The checkpoint as this rank resumes it: a full one of a data-parallel run with this rank's simulation,
+        rollout and initial-state buffer where a single run's has them (``ranks`` None: one process). ValueError when
+        a full checkpoint was written by another number of ranks (its simulation is split into that many shares)."""
+        state = self.state
+        size = 1 if ranks is None else ranks.size
+        if "ranks" not in state and "env" not in state:
+            return self  # compact: the learner and the run's curriculum rows, for any number of ranks
+        saved = len(state["ranks"]) if "ranks" in state else 1
+        if saved != size:
+            raise ValueError(
+                f"{self.path}: checkpoint of {saved} data-parallel rank(s), this run has {size} (resume it with "
+                f"torchrun --nproc-per-node {saved}, or from the compact form, compact.pt)"
+            )
+        if ranks is None:
+            return self
+        share = state["ranks"][ranks.rank]
+        alg = {**state["alg"], "initial_states": share["initial_states"]}
+        return Checkpoint(self.path, {**state, "alg": alg, "env": share["env"], "rollout": share["rollout"]})
+
+
+def _to(x, device: torch.device):
+    if isinstance(x, torch.Tensor):
+        return x.to(device, copy=True)
+    if isinstance(x, dict):
+        return {k: _to(v, device) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return type(x)(_to(v, device) for v in x)
+    return x
 
 
 def get_rng_state() -> dict:
@@ -159,35 +257,6 @@ def remove_stale_tmp(checkpoint_dir: Path) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def check_checkpoint_cfg(ckpt: dict, path: str | os.PathLike, cfg: TrainCfg, *, resume: bool) -> None:
-    """Compare the sizes a checkpoint was trained with to ``cfg``'s before anything is built: the number of skills,
-    the feature map (feature_dim), the hidden layers and, for ``resume``, num_envs (the simulation and the rollout in
-    flight belong to that many worlds). ValueError naming the file, the flag and both values."""
-    try:
-        saved = cfg_from_dict(ckpt.get("cfg", {}))
-    except (ValueError, TypeError) as e:
-        raise ValueError(f"{path}: checkpoint's config does not load ({e})") from None
-    pairs = [
-        ("dominic.num-skills", saved.dominic.num_skills, cfg.dominic.num_skills),
-        ("env.features", saved.env.features, cfg.env.features),
-        ("network.hidden", list(saved.network.hidden), list(cfg.network.hidden)),
-    ]
-    if resume:
-        pairs.append(("env.num-envs", saved.env.num_envs, cfg.env.num_envs))
-    for flag, was, now in pairs:
-        if was != now:
-            raise ValueError(f"{path}: checkpoint has --{flag} {was!r}, this run {now!r} (mismatched checkpoint)")
-
-
-def check_checkpoint_sizes(ckpt: dict, path: Path, alg: DominicPPO, num_envs: int | None) -> None:
-    """The tensors of a checkpoint against this run's learner: observation size, skills, features, groups, network
-    shapes and (resume) num_envs. ValueError naming the file and the first mismatch."""
-    try:
-        _compare_sizes(ckpt, path, alg, num_envs)
-    except (KeyError, IndexError, AttributeError, TypeError) as e:
-        raise ValueError(f"{path}: malformed checkpoint (entry {e} missing or of the wrong kind)") from None
-
-
 def _compare_sizes(ckpt: dict, path: Path, alg: DominicPPO, num_envs: int | None) -> None:
     a = ckpt["alg"]
 
@@ -218,6 +287,21 @@ def _compare_sizes(ckpt: dict, path: Path, alg: DominicPPO, num_envs: int | None
         bad(f"--env.num-envs {env_state.get('num_envs')}, this run {num_envs} (a resumed run keeps its worlds)")
 
 
+def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
+    """``Checkpoint.open(path)``'s state on ``map_location``."""
+    return Checkpoint.open(path).state_on(map_location)
+
+
+def check_checkpoint_cfg(ckpt: dict, path: str | os.PathLike, cfg: TrainCfg, *, resume: bool) -> None:
+    """``Checkpoint.check_cfg`` of a loaded state."""
+    Checkpoint(Path(path), ckpt).check_cfg(cfg, resume=resume)
+
+
+def check_checkpoint_sizes(ckpt: dict, path: Path, alg: DominicPPO, num_envs: int | None) -> None:
+    """``Checkpoint.check_sizes`` of a loaded state."""
+    Checkpoint(Path(path), ckpt).check_sizes(alg, num_envs)
+
+
 def checkpoint_cfg(path: str | os.PathLike) -> TrainCfg:
     """The resolved configuration saved in a checkpoint."""
-    return cfg_from_dict(load_checkpoint(path)["cfg"])
+    return Checkpoint.open(path).cfg

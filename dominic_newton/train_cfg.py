@@ -274,8 +274,11 @@ def _check_run_dir(run_dir: str) -> None:
 
 
 def _check_resume(resume: str) -> None:
-    p = Path(resume)
-    if not (p.is_file() or any((d / f).is_file() for d in (p / "checkpoints", p) for f in ("latest.pt", "compact.pt"))):
+    from .checkpoint import resolve_checkpoint  # here: checkpoint.py reads configs with this module
+
+    try:
+        resolve_checkpoint(resume)
+    except FileNotFoundError:
         bad("resume", resume, "a checkpoint file or a run directory with checkpoints/latest.pt (or compact.pt)")
 
 
