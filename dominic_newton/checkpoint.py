@@ -271,7 +271,7 @@ def _compare_sizes(ckpt: dict, path: Path, alg: DominicPPO, num_envs: int | None
         bad(f"{psi[0]} skills, this run --dominic.num-skills {alg.num_skills}")
     if psi[1] != alg.feature_dim:
         bad(f"feature_dim {psi[1]}, this run {alg.feature_dim} (--env.features)")
-    if tuple(a["mu"].shape) != tuple(alg.mu.shape):
+    if tuple(a["mu"].shape) != tuple(alg.mu.shape[len(alg.members) :]):  # a stacked learner: each member's
         bad(f"{a['mu'].shape[0]} reward groups, this env has {alg.num_groups}")
     own = alg.network_shapes()
     for key, value in a["nets"].items():

@@ -11,16 +11,16 @@ clipped norms are its own, and nearest skills are taken within its own psi. So m
 for bit, the single run of its configuration on ``N`` worlds (``tests/test_population.py``).
 
 Each member keeps a run directory of a single run: ``config.yaml``, ``metrics.jsonl`` and ``checkpoints/compact.pt``
-(with ``expert.pt`` if the expert phase ends inside the population), written by a ``Runner`` that drives the member's
-``MemberView`` of the stacked learner. Member 0's ``checkpoints/population.pt`` holds what an exact resume needs on top
-(``Population.save``): the shared simulation, the rollout in flight and every member's full learner state.
+(with ``expert.pt`` if the expert phase ends inside the population), kept by a ``runner.Run`` of the member's slice of
+the stacked learner and its worlds. Every iteration is ``runner.train_iteration``, a single run's, and each member's
+record ``metrics.metrics_record`` of its own values. Member 0's ``checkpoints/population.pt`` holds what an exact
+resume needs on top (``Population.save``): the shared simulation, the rollout in flight and every member's full
+learner state.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
 import sys
 import time
 from collections.abc import Callable
@@ -29,79 +29,17 @@ from typing import Any
 import torch
 
 from .algo.ppo import DominicPPO, check_member_cfgs
-from .checkpoint import CHECKPOINT_VERSION, atomic_save, get_rng_state, set_rng_state
+from .checkpoint import CHECKPOINT_VERSION, Checkpoint, atomic_save, get_rng_state, set_rng_state
 from .config import resolve_device
+from .metrics import metrics_record
 from .preemption import check_stop, stop_reason
-from .runner import EpisodeStats, Runner, guard_step, rollout_state, start_rollout
+from .runner import Rollout, Run, train_iteration
 from .train_cfg import TrainCfg
 
-__all__ = ["EnvSlice", "MemberView", "Population", "population_env_cfg"]
+__all__ = ["Population", "population_env_cfg"]
 
 POPULATION_CHECKPOINT = "population.pt"
 """Member 0's checkpoints/ file of the population's shared state (``Population.save``)."""
-
-
-class EnvSlice:
-    """Member ``index``'s view of the shared env: its ``num_envs`` worlds, what ``Runner`` reads (sizes, reward
-    names, the member's own env config, its curriculum rows as a view of the shared ones)."""
-
-    def __init__(self, env: Any, index: int, cfg: TrainCfg):
-        n = cfg.env.num_envs
-        self.worlds = slice(index * n, (index + 1) * n)
-        self.num_envs = n
-        self.cfg = cfg.env
-        self.device = env.device
-        self.num_obs, self.num_actions = env.num_obs, env.num_actions
-        self.num_reward_groups, self.feature_dim = env.num_reward_groups, env.feature_dim
-        self.reward_group_names, self.reward_term_names = env.reward_group_names, env.reward_term_names
-        self.terrain_row = env.terrain_row[self.worlds]
-        self.terrain_col = env.terrain_col[self.worlds]
-        self.terrain_finished = env.terrain_finished[self.worlds]
-
-
-class MemberView:
-    """Member ``member`` of a stacked learner as ``Runner`` sees a ``DominicPPO``: its slice of psi, vbar, v*, mu and
-    sigma(mu), and its checkpoint entries in a single run's form (``state_dict`` / ``load_state_dict``). The phase,
-    ``finish_expert`` and ``reinitialize_networks`` are the population's: the members share one schedule, so these
-    act on every member."""
-
-    def __init__(self, alg: DominicPPO, member: int):
-        self.alg, self.member = alg, member
-        self.num_obs, self.num_skills, self.feature_dim = alg.num_obs, alg.num_skills, alg.feature_dim
-        self.num_groups = alg.num_groups
-
-    psi = property(lambda self: self.alg.psi[self.member])
-    vbar = property(lambda self: self.alg.vbar[self.member])
-    v_star = property(lambda self: self.alg.v_star[self.member])
-    mu = property(lambda self: self.alg.mu.detach()[self.member])
-    v_star_set = property(lambda self: self.alg.v_star_set)
-    reinit_done = property(lambda self: self.alg.reinit_done)
-
-    @property
-    def phase(self):
-        return self.alg.phase
-
-    @phase.setter
-    def phase(self, phase) -> None:
-        self.alg.phase = phase
-
-    def sigma_mu(self) -> torch.Tensor:
-        return self.alg.sigma_mu()[self.member]
-
-    def network_shapes(self) -> dict[str, tuple[int, ...]]:
-        return self.alg.network_shapes()
-
-    def state_dict(self, *, initial_states: bool = True) -> dict:
-        return self.alg.state_dict(member=self.member, initial_states=initial_states)
-
-    def load_state_dict(self, state: dict, *, optimizers: bool = True) -> None:
-        self.alg.load_state_dict(state, member=self.member, optimizers=optimizers)
-
-    def finish_expert(self) -> None:
-        self.alg.finish_expert()
-
-    def reinitialize_networks(self) -> None:
-        self.alg.reinitialize_networks()
 
 
 def population_env_cfg(cfgs: list[TrainCfg]):
@@ -117,20 +55,6 @@ def population_env_cfg(cfgs: list[TrainCfg]):
                 raise ValueError(f"population: member {k} has another --{what} than member 0 (members share them)")
     check_member_cfgs([c.dominic for c in cfgs])
     return dataclasses.replace(first.env, num_envs=len(cfgs) * first.env.num_envs, member_worlds=first.env.num_envs)
-
-
-def _split_info(info: dict, members: int) -> dict:
-    """``env.step``'s info with the member axis: per-world tensors [P N, ...] viewed as [P, N, ...] (dicts of them
-    too)."""
-    out = {}
-    for key, value in info.items():
-        if isinstance(value, dict):
-            out[key] = _split_info(value, members)
-        elif isinstance(value, torch.Tensor) and value.ndim >= 1:
-            out[key] = value.view(members, -1, *value.shape[1:])
-        else:
-            out[key] = value
-    return out
 
 
 OnPopulationIteration = Callable[["Population", int], None]
@@ -160,14 +84,18 @@ class Population:
     ):
         if not cfgs:
             raise ValueError("population: no members")
+        for cfg in cfgs:
+            cfg.validate()
         env_cfg = population_env_cfg(cfgs)
-        device = resolve_device(device or cfgs[0].device)
+        first = cfgs[0]
+        device = resolve_device(device or first.device)
+        if first.torch_threads is not None:
+            torch.set_num_threads(first.torch_threads)
         if env is None:
             from .env import LocalNavEnv
 
             env = LocalNavEnv(env_cfg, device=device)
         self.env = env
-        first = cfgs[0]
         self.alg = DominicPPO(
             num_obs=env.num_obs,
             num_actions=env.num_actions,
@@ -181,16 +109,12 @@ class Population:
             device=device,
             seed=[c.seed for c in cfgs],
         )
-        self.members = [
-            Runner(cfg, env=EnvSlice(env, k, cfg), alg=MemberView(self.alg, k), device=device, display=False)
-            for k, cfg in enumerate(cfgs)
-        ]
+        self.members = [Run(cfg, env=env, alg=self.alg, member=k) for k, cfg in enumerate(cfgs)]
         self.checkpoint_path = self.members[0].checkpoint_dir / POPULATION_CHECKPOINT
         self.log = log
         self.on_iteration = on_iteration
         self.env_steps_per_s: float | None = None  # of the whole population, last iteration (rollout and update)
-        self._ep_return: torch.Tensor | None = None  # running return of each world's episode [P, N, m]
-        self._resume_state: tuple[dict, dict] | None = None  # (env state, rollout state) to continue from
+        self.rollout: Rollout | None = None  # None until the simulation starts (learn) or population.pt loads
 
     @property
     def iteration(self) -> int:
@@ -199,19 +123,19 @@ class Population:
     def _names(self) -> list[str]:
         return [m.run_dir.name for m in self.members]
 
-    def start_from(self, path: str | os.PathLike) -> None:
-        """Every member starts from the same saved learner: an expert or a shared warm start (``Runner.start_from``)."""
+    def start_from(self, ckpt: Checkpoint) -> None:
+        """Every member starts from the same saved learner: an expert or a shared warm start (``Run.start_from``)."""
         for member in self.members:
-            member.start_from(path)
+            member.start_from(ckpt)
 
     def load(self) -> None:
         """Resume every member from its ``checkpoints/compact.pt`` and drop its metrics records past the checkpoint.
         Where member 0's ``population.pt`` holds these members at that iteration, the simulation, the rollout in
         flight and the full learners come from it (the uninterrupted run's iterations repeat exactly on the CPU);
-        otherwise the simulation starts afresh on the saved curriculum rows (as ``Runner.load`` from a compact
+        otherwise the simulation starts afresh on the saved curriculum rows (as ``Run.load`` from a compact
         checkpoint). ValueError (one line) when the members stand at different iterations."""
         for member in self.members:
-            member.load(member.checkpoint_dir / "compact.pt")
+            member.load(Checkpoint.open(member.checkpoint_dir / "compact.pt"))
         its = {m.iteration for m in self.members}
         if len(its) > 1:
             raise ValueError(f"population: members' checkpoints stand at different iterations {sorted(its)}")
@@ -220,7 +144,7 @@ class Population:
             for k, state in enumerate(full["learners"]):
                 self.alg.load_state_dict(state, member=k)
             set_rng_state(full["rng"])
-            self._resume_state = (full["env"], full["rollout"])
+            self.rollout = Rollout.start(self.env, self.alg, full)
 
     def _read_full_checkpoint(self) -> dict | None:
         """``population.pt`` when it belongs to these members at their iteration, else None (with a note why)."""
@@ -242,7 +166,7 @@ class Population:
         in flight (skills, initial flags, running returns), every member's full learner and the RNG states."""
         for m in self.members:
             m.save_compact("compact.pt")
-        if self._ep_return is None:  # nothing simulated yet
+        if self.rollout is None:  # nothing simulated yet
             return
         alg = self.alg
         state = dict(
@@ -250,7 +174,7 @@ class Population:
             iteration=self.iteration,
             members=self._names(),
             env=self.env.state_dict(),
-            rollout=rollout_state(alg, self._ep_return),
+            rollout=self.rollout.state(alg),
             learners=[alg.state_dict(member=k) for k in range(len(self.members))],
             rng=get_rng_state(),
         )
@@ -259,54 +183,33 @@ class Population:
     def learn(self, *, until: int | None = None) -> None:
         """Run the remaining iterations (up to ``until`` completed ones, if given) of every member in lockstep: the
         shared rollout (each member acting on its own worlds), the stacked update, then each member's metrics.jsonl
-        record (``Runner.learn`` describes it) and checkpoints (``save`` every ``save_interval`` iterations, at each
-        phase end and at the stop). Ctrl-C saves (``save``) and re-raises KeyboardInterrupt; as for a single run, the
-        interrupted iteration's samples are dropped. So does SIGTERM / SIGUSR1 under ``preemption.stop_on_signals``,
-        between two iterations (``StopRequested``)."""
+        record (``dominic_newton.metrics``) and checkpoints (``save`` every ``save_interval`` iterations, at each
+        phase end and at the stop). The members share one schedule: the expert phase runs its ``expert_iterations``
+        (``ScheduleCfg.expert_stop`` is a single run's). Ctrl-C saves (``save``) and re-raises KeyboardInterrupt; as
+        for a single run, the interrupted iteration's samples are dropped. So does SIGTERM / SIGUSR1 under
+        ``preemption.stop_on_signals``, between two iterations (``StopRequested``)."""
         env, alg, members = self.env, self.alg, self.members
-        first, dev = members[0], alg.device
-        p, m, steps = len(members), alg.num_groups, first.cfg.schedule.num_steps_per_env
+        first = members[0]
+        p, steps = len(members), first.cfg.schedule.num_steps_per_env
         stop = first.total_iterations if until is None else min(until, first.total_iterations)
-
-        def split(x: torch.Tensor) -> torch.Tensor:  # the shared env's [P N, ...] as [P, N, ...]
-            return x.view(p, -1, *x.shape[1:])
-
-        obs, ep_return = start_rollout(env, alg, self._resume_state, (p, alg.num_envs, m), dev)
-        self._resume_state = None
-        self._ep_return = ep_return
-        start_time = time.perf_counter()
+        if self.rollout is None:
+            self.rollout = Rollout.start(env, alg)
+        run_start = time.perf_counter()
         try:
             while first.iteration < stop:
                 check_stop()  # SIGTERM / SIGUSR1 under preemption.stop_on_signals: stop between iterations
                 it = first.iteration
                 phase = first.phase_at(it)
-                first._enter_phase(phase)  # the population's phase: every member's (MemberView)
-                t0 = time.perf_counter()
-                episodes = EpisodeStats(
-                    m, len(first.term_names), reach_radius=first._reach_radius(), device=dev, members=(p,)
-                )
-                for _ in range(steps):
-                    actions = alg.act(split(obs)).reshape(env.num_envs, -1)
-                    obs, rewards, dones, leak, info = guard_step(*env.step(actions))
-                    info_m = _split_info(info, p)
-                    alg.process_env_step(split(rewards), split(dones), info_m)
-                    episodes.add(ep_return, split(rewards), split(dones), split(leak), info_m)
-                t1 = time.perf_counter()
-                alg.compute_returns(split(obs))
-                stats = alg.update()
+                values, times = train_iteration(env, alg, self.rollout, phase, first.cfg.schedule, run_start=run_start)
                 records = [
-                    r._metrics(it, phase, {k: v[i] for k, v in stats.items()}, episodes.member(i), t0, t1, start_time)
-                    for i, r in enumerate(members)
+                    metrics_record(r.layout, it, phase, v, v_star_set=alg.v_star_set, times=times)
+                    for r, v in zip(members, values, strict=True)
                 ]
-                self.env_steps_per_s = steps * env.num_envs / max(time.perf_counter() - t0, 1e-9)
-                for r in members:
-                    r.iteration = it + 1
+                self.env_steps_per_s = steps * env.num_envs / max(time.perf_counter() - times.start, 1e-9)
                 for r, record in zip(members, records, strict=True):
-                    with open(r.metrics_path, "a") as f:
-                        f.write(json.dumps(record) + "\n")
-                    r.last_metrics = record
+                    r.iteration = it + 1
+                    r.record(record)
                 if phase == "expert" and first.iteration == first.phase_end("expert"):
-                    # the members share one schedule: a population's expert runs expert_iterations (no plateau stop)
                     alg.finish_expert()
                     for r in members:
                         r.expert_end = first.iteration

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import torch
 
-from dominic_newton.checkpoint import atomic_write, checkpoint_cfg
+from dominic_newton.checkpoint import Checkpoint, atomic_write
 from dominic_newton.distributed import Ranks, check_device, launched_ranks, print_main
 from dominic_newton.preemption import exit_status, stop_on_signals
 from dominic_newton.train_cfg import PRESETS, TrainCfg
@@ -121,23 +121,24 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         return _fail(str(e))
     try:
-        expert = checkpoint_cfg(args.expert)
+        expert = Checkpoint.open(args.expert)
+        expert_cfg = expert.cfg
     except (FileNotFoundError, ValueError) as e:
         return _fail(f"--expert: {e}")
     ranks = Ranks.start(args.device) if launched_ranks() > 1 else None
-    code = _run(args, preset, expert, ranks)
+    code = _run(args, preset, expert, expert_cfg, ranks)
     if ranks is not None and code < 128:  # 128 + a signal: the ranks stand at different points, no barrier
         ranks.stop()
     return code
 
 
-def _run(args: argparse.Namespace, preset: str, expert: TrainCfg, ranks: Ranks | None) -> int:
+def _run(args: argparse.Namespace, preset: str, expert: Checkpoint, expert_cfg: TrainCfg, ranks: Ranks | None) -> int:
     device = args.device if ranks is None else str(ranks.device)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     members = grid(args.panel, args.l0)
     try:
-        cfgs = [member_cfg(expert, preset, device, m["alpha"], m["l0"], out / m["name"]) for m in members]
+        cfgs = [member_cfg(expert_cfg, preset, device, m["alpha"], m["l0"], out / m["name"]) for m in members]
     except ValueError as e:
         return _fail(str(e))
     study = dict(expert=str(args.expert), preset=preset, panels=list(PANELS), members=members)
@@ -150,13 +151,11 @@ def _run(args: argparse.Namespace, preset: str, expert: TrainCfg, ranks: Ranks |
     tag = "" if ranks is None else f"rank {ranks.rank}: "
     groups: dict[int | None, list[int]] = {}
     s = cfgs[0].schedule  # every member starts where the expert ended
-    total = (
-        int(torch.load(args.expert, weights_only=True)["iteration"]) + s.warm_start_iterations + s.diversity_iterations
-    )
+    total = expert.iteration + s.warm_start_iterations + s.diversity_iterations
     stop = total if args.until is None else min(args.until, total)
     for k in mine:
         ckpt = Path(cfgs[k].run_dir) / "checkpoints" / "compact.pt"
-        it = int(torch.load(ckpt, weights_only=True)["iteration"]) if ckpt.is_file() else None
+        it = Checkpoint.open(ckpt).iteration if ckpt.is_file() else None
         if it is None or it < stop:
             groups.setdefault(it, []).append(k)
     size = args.population_size or len(cfgs)
@@ -166,7 +165,7 @@ def _run(args: argparse.Namespace, preset: str, expert: TrainCfg, ranks: Ranks |
             batch = ks[start : start + size]
             pop = Population([cfgs[k] for k in batch], device=device)
             if it is None:
-                pop.start_from(args.expert)
+                pop.start_from(expert)
             else:
                 pop.load()
             print(f"{PROG}: {tag}{len(batch)} members from iteration {pop.iteration} / {total}", flush=True)

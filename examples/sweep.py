@@ -29,7 +29,7 @@ import json
 import sys
 from pathlib import Path
 
-from dominic_newton.checkpoint import atomic_write, checkpoint_cfg
+from dominic_newton.checkpoint import Checkpoint, atomic_write
 from dominic_newton.cli import flags_cfg
 from dominic_newton.preemption import exit_status, stop_on_signals
 from dominic_newton.train_cfg import TrainCfg
@@ -144,7 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     if len({name for name, _ in members}) != len(members):
         return _fail(f"--member: got the names {[n for n, _ in members]}, allowed: distinct names")
     try:
-        base = checkpoint_cfg(args.start)
+        start = Checkpoint.open(args.start)
+        base = start.cfg
     except (FileNotFoundError, ValueError) as e:
         return _fail(f"--from: {e}")
     try:
@@ -164,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         pop.load()
     else:
         try:
-            pop.start_from(args.start)
+            pop.start_from(start)
         except ValueError as e:
             return _fail(f"--from: {e}")
     total = pop.members[0].total_iterations

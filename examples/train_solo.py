@@ -28,6 +28,7 @@ from pathlib import Path
 
 import torch
 
+from dominic_newton.checkpoint import Checkpoint, resolve_checkpoint
 from dominic_newton.cli import flags_cfg
 from dominic_newton.distributed import Ranks, check_data_parallel, launched_ranks, print_main
 from dominic_newton.preemption import exit_status, stop_on_signals, stop_reason
@@ -41,26 +42,23 @@ def _fail(message: str) -> int:
     return 2
 
 
-def parse_cfg(argv: list[str]) -> TrainCfg:
-    """Resolve the configuration: a preset (or a resumed run's saved config) edited by the command-line flags."""
+def parse_cfg(argv: list[str]) -> tuple[TrainCfg, Checkpoint | None]:
+    """Resolve the configuration: a preset (or a resumed run's saved config) edited by the command-line flags. With
+    --resume and no --preset, also the checkpoint whose config is the base, opened (else None)."""
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--preset", default=None)
     pre.add_argument("--resume", default=None)
     pre.add_argument("--seed", default=None)
     pre.add_argument("--env.seed", dest="env_seed", default=None)
     known, _ = pre.parse_known_args(argv)
+    resumed = None
     if known.resume is not None and known.preset is None:
-        from dominic_newton.checkpoint import checkpoint_cfg, resolve_checkpoint
-
         try:
-            ckpt = resolve_checkpoint(known.resume)
-        except FileNotFoundError as e:
+            resumed = Checkpoint.open(known.resume)
+            base = resumed.cfg
+        except (FileNotFoundError, ValueError) as e:
             raise ValueError(f"--resume: {e}") from None
-        try:
-            base = checkpoint_cfg(ckpt)
-        except ValueError as e:
-            raise ValueError(f"--resume: {e}") from None
-        base.run_dir = str(ckpt.parent.parent) if ckpt.parent.name == "checkpoints" else base.run_dir
+        base.run_dir = base.run_dir if resumed.run_dir is None else str(resumed.run_dir)
     else:
         preset = known.preset if known.preset in PRESETS else ("paper" if torch.cuda.is_available() else "cpu")
         base = PRESETS[preset]()
@@ -69,30 +67,26 @@ def parse_cfg(argv: list[str]) -> TrainCfg:
     if known.seed is not None and known.env_seed is None and re.fullmatch(r"\d{1,10}", known.seed):
         if int(known.seed) <= 2**31 - 1:
             base.env = dataclasses.replace(base.env, seed=int(known.seed))
-    return flags_cfg(argv, default=base, prog=PROG, description=__doc__)
+    return flags_cfg(argv, default=base, prog=PROG, description=__doc__), resumed
 
 
-def _check_checkpoints(cfg: TrainCfg) -> None:
-    """Read --resume / --expert before anything is built: a truncated or mismatched file is a one-line error."""
-    from dominic_newton.checkpoint import check_checkpoint_cfg, load_checkpoint, resolve_checkpoint
-
-    for flag, path in (("resume", cfg.resume), ("expert", cfg.expert)):
-        if path is None:
-            continue
-        try:
-            ckpt = resolve_checkpoint(path)
-        except FileNotFoundError as e:
-            raise ValueError(f"--{flag}: {e}") from None
-        try:
-            check_checkpoint_cfg(load_checkpoint(ckpt), ckpt, cfg, resume=flag == "resume")
-        except ValueError as e:
-            raise ValueError(f"--{flag}: {e}") from None
+def open_checkpoint(cfg: TrainCfg, resumed: Checkpoint | None) -> Checkpoint | None:
+    """The checkpoint of --resume or --expert (the validation allows one of them), opened once (``resumed``, if
+    ``parse_cfg`` has) and checked against ``cfg`` before anything is built: a missing, truncated or mismatched file
+    is a one-line error naming the flag. None without either flag."""
+    flag, path = ("resume", cfg.resume) if cfg.resume is not None else ("expert", cfg.expert)
+    if path is None:
+        return None
+    try:
+        ckpt = resumed if resumed is not None else Checkpoint.open(path)
+        ckpt.check_cfg(cfg, resume=flag == "resume")
+    except (FileNotFoundError, ValueError) as e:
+        raise ValueError(f"--{flag}: {e}") from None
+    return ckpt
 
 
 def _check_new_run_dir(cfg: TrainCfg) -> None:
     """A new run (not --resume) would overwrite the checkpoints and metrics of a run already in --run-dir."""
-    from dominic_newton.checkpoint import resolve_checkpoint
-
     if cfg.resume is not None or cfg.run_dir is None or not Path(cfg.run_dir).is_dir():
         return
     try:
@@ -113,22 +107,22 @@ def _check_new_run_dir(cfg: TrainCfg) -> None:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
-        cfg = parse_cfg(argv)
+        cfg, resumed = parse_cfg(argv)
         cfg.validate()
         check_data_parallel(cfg, launched_ranks())
-        _check_checkpoints(cfg)
+        ckpt = open_checkpoint(cfg, resumed)
         _check_new_run_dir(cfg)
     except ValueError as e:
         return _fail(str(e))
 
     ranks = Ranks.start(cfg.device) if launched_ranks() > 1 else None
-    code = _train(cfg, ranks)
+    code = _train(cfg, ckpt, ranks)
     if ranks is not None and code < 128:  # 128 + a signal: the ranks stand at different points, no barrier
         ranks.stop()
     return code
 
 
-def _train(cfg: TrainCfg, ranks: Ranks | None) -> int:
+def _train(cfg: TrainCfg, ckpt: Checkpoint | None, ranks: Ranks | None) -> int:
     on_iteration = None
     if cfg.viz != "none":
         try:
@@ -145,9 +139,9 @@ def _train(cfg: TrainCfg, ranks: Ranks | None) -> int:
     runner = Runner(cfg, on_iteration=on_iteration, ranks=ranks)
     try:
         if cfg.resume is not None:
-            runner.load(cfg.resume)
-        elif cfg.expert is not None:
-            runner.start_from(cfg.expert)
+            runner.load(ckpt)
+        elif ckpt is not None:
+            runner.start_from(ckpt)
     except ValueError as e:  # sizes only the built env knows (observation size, network shapes)
         return _fail(f"--{'resume' if cfg.resume is not None else 'expert'}: {e}")
     shards = "" if ranks is None else f" on {ranks.size} ranks ({cfg.env.num_envs // ranks.size} each)"

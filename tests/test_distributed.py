@@ -17,7 +17,7 @@ import torch
 from dp_worker import LEARNER_WORLDS, drive_learner, make_learner
 
 from dominic_newton.algo.ppo import DominicPPO
-from dominic_newton.checkpoint import load_checkpoint
+from dominic_newton.checkpoint import Checkpoint, load_checkpoint
 from dominic_newton.distributed import Ranks
 from dominic_newton.runner import Runner
 from dominic_newton.train_cfg import DominicCfg, NetworkCfg, PPOCfg, ScheduleCfg, cfg_to_dict, smoke_cfg
@@ -170,10 +170,10 @@ def test_a_two_rank_checkpoint_resumes(dp_training, one_rank, tmp_path):
 
     runner = one_rank[0]
     with pytest.raises(ValueError, match=r"model_000002\.pt: checkpoint of 2 data-parallel rank\(s\), this run has 1"):
-        runner.load(copy_dir / "checkpoints" / "model_000002.pt")
+        runner.load(Checkpoint.open(copy_dir / "checkpoints" / "model_000002.pt"))
     compact = load_checkpoint(run_dir / "checkpoints" / "compact.pt")
     assert compact["curriculum_rows"].shape == (WORLDS,)  # the run's worlds, in the run's order
-    runner.load(run_dir / "checkpoints" / "compact.pt")
+    runner.load(Checkpoint.open(run_dir / "checkpoints" / "compact.pt"))
     assert runner.iteration == 4
     assert_same(runner.alg.normalizer.state_dict(), states[0, 3]["normalizer"])
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from dominic_newton.checkpoint import checkpoint_cfg
+from dominic_newton.checkpoint import Checkpoint, checkpoint_cfg
 from dominic_newton.population import Population, population_env_cfg
 from dominic_newton.preemption import StopRequested, exit_status, stop_on_signals
 from dominic_newton.runner import Runner
@@ -43,7 +43,7 @@ def member_cfg(run_dir: Path, *, seed: int, alpha: tuple[float, float, float], l
 
 def population(tmp: Path, specs: list[dict], expert: Path, **kw) -> Population:
     pop = Population([member_cfg(tmp / f"member{k}", **spec) for k, spec in enumerate(specs)], log=False, **kw)
-    pop.start_from(expert)
+    pop.start_from(Checkpoint.open(expert))
     return pop
 
 
@@ -67,7 +67,7 @@ def singles(expert, tmp_path_factory):
     out = []
     for k, spec in enumerate(SPECS):
         runner = Runner(member_cfg(tmp_path_factory.mktemp(f"single{k}"), **spec), display=False)
-        runner.start_from(expert)
+        runner.start_from(Checkpoint.open(expert))
         runner.learn()
         out.append(records(runner.run_dir))
     assert out[0] != out[1]  # the members differ, so a swap or a coupling would show
@@ -76,7 +76,7 @@ def singles(expert, tmp_path_factory):
 
 def test_population_of_two_repeats_the_two_single_runs(expert, singles, tmp_path):
     pop = population(tmp_path, SPECS, expert)
-    assert pop.env.num_envs == 2 * pop.members[0].env.num_envs
+    assert pop.env.num_envs == 2 * pop.members[0].num_envs
     assert pop.alg.members == (2,)  # one stacked learner, not one per member
     pop.learn()
     for k in range(2):
@@ -87,7 +87,7 @@ def test_population_of_two_repeats_the_two_single_runs(expert, singles, tmp_path
     cfg = checkpoint_cfg(compact)
     cfg.run_dir = str(tmp_path / "single_from_member1")
     runner = Runner(cfg, display=False)
-    runner.load(compact)
+    runner.load(Checkpoint.open(compact))
     assert runner.iteration == 4
     own, member = runner.alg.state_dict(initial_states=False), pop.alg.state_dict(member=1, initial_states=False)
     for name, value in member["nets"].items():

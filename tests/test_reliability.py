@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 import torch
 
-from dominic_newton.checkpoint import load_checkpoint
+from dominic_newton.checkpoint import Checkpoint, load_checkpoint
+from dominic_newton.metrics import constraint_summary
 from dominic_newton.runner import Runner, make_env
 from dominic_newton.train_cfg import smoke_cfg
 
@@ -202,9 +203,10 @@ def test_constraint_is_none_where_the_target_is_not_positive(reference, shared_e
     cfg = smoke_cfg()
     cfg.run_dir = str(tmp_path / "run")
     runner = Runner(cfg, env=shared_env[0], display=False)
-    runner.alg.v_star_set = True
     n = runner.alg.num_skills
-    for ratios in runner._constraint([1.0] * (3 * n), [0.0, -2.0, 4.0]):  # mean, worst over skills
+    alpha, groups = cfg.dominic.alpha, runner.group_names
+    summary = constraint_summary([1.0] * (3 * n), [0.0, -2.0, 4.0], alpha=alpha, group_names=groups)
+    for ratios in summary:  # mean, worst over skills
         assert ratios["task"] is None and ratios["regularizer"] is None
         assert ratios["style"] == pytest.approx(1.0 / (cfg.dominic.alpha[2] * 4.0))
 
@@ -403,17 +405,17 @@ def test_checkpoint_of_another_observation_size_or_feature_dim_is_refused_by_the
     with pytest.raises(
         ValueError, match=r"obs170\.pt: checkpoint does not match this run: observation size 170, .* 171"
     ):
-        runner.load(obs)
+        runner.load(Checkpoint.open(obs))
     with pytest.raises(ValueError, match=r"obs170\.pt: .*observation size 170"):
-        runner.start_from(obs)
+        runner.start_from(Checkpoint.open(obs))
     with pytest.raises(ValueError, match=r"feat15\.pt: .*feature_dim 15, this run 3"):
-        runner.load(feat)
+        runner.load(Checkpoint.open(feat))
     with pytest.raises(ValueError, match=r"envs8\.pt: .*--env.num-envs 8, this run 4"):
-        runner.load(envs)
-    runner.start_from(envs)  # an expert's networks do not depend on the number of worlds
+        runner.load(Checkpoint.open(envs))
+    runner.start_from(Checkpoint.open(envs))  # an expert's networks do not depend on the number of worlds
     runner2 = Runner(cfg, env=env, display=False)
     with pytest.raises(ValueError):
-        runner2.load(obs)
+        runner2.load(Checkpoint.open(obs))
     assert runner2.iteration == 0
     assert all(torch.equal(v, weights[k]) for k, v in runner2.alg.nets.state_dict().items())  # nothing changed
 

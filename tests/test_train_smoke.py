@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from dominic_newton.checkpoint import load_checkpoint
+from dominic_newton.checkpoint import Checkpoint, load_checkpoint
 from dominic_newton.runner import Runner
 from dominic_newton.train_cfg import smoke_cfg
 
@@ -289,7 +289,7 @@ def test_compact_resume_restores_the_curriculum_rows(tmp_path):
     runner.save_compact("compact.pt")
     again = Runner(dataclasses.replace(cfg, run_dir=str(tmp_path / "b")), display=False)
     assert not torch.equal(again.env.terrain_row.cpu(), rows)
-    again.load(Path(cfg.run_dir) / "checkpoints" / "compact.pt")
+    again.load(Checkpoint.open(Path(cfg.run_dir) / "checkpoints" / "compact.pt"))
     assert torch.equal(again.env.terrain_row.cpu(), rows)
 
 

@@ -111,7 +111,7 @@ def plot_training_curves(records: list[dict], alpha, out_dir: str | Path, *, smo
     """Write the run's training figures into ``out_dir``; returns the PNG paths written.
 
     Args:
-        records: metrics.jsonl records (``Runner.learn`` documents the fields), in iteration order.
+        records: metrics.jsonl records (``dominic_newton.metrics`` documents the fields), in iteration order.
         alpha: optimality ratios alpha^j of the run [m] (config.yaml's dominic.alpha).
         out_dir: folder for the PNGs.
         smooth: moving-average window (iterations) of the noisy episode statistics.

@@ -1,0 +1,372 @@
+"""A run's metrics: one iteration's statistics on the device, their one read to the host, the metrics.jsonl record
+made of them, the file that keeps the records and the progress display.
+
+Each iteration appends one record to the run directory's ``metrics.jsonl`` (``metrics_record``; per-group values are
+dicts keyed by ``env.reward_group_names``; ``None`` where undefined, e.g. no episode ended or no v* yet):
+``iteration`` (0-based), ``phase``, ``env_steps``, ``env_steps_per_s`` (whole iteration), ``collection_s``,
+``learn_s``, ``elapsed_s``, ``episodes`` (ended this iteration), ``mean_return`` (undiscounted, per ended episode),
+``mean_reward`` (per env step), ``reward_terms`` (mean of each reward term per env step, keyed by
+``env.reward_term_names``), ``terrain_level`` (mean curriculum row of the worlds), ``terrain_finished`` (share of the
+worlds the curriculum has finished with), ``success_rate`` (final distance below the env's reach radius) and
+``final_distance`` [m] of ended episodes, ``nonfinite_resets`` (worlds reset after a physics blow-up this iteration,
+``info["nonfinite"]``; such a reset ends no episode in these statistics), ``nonfinite_inputs`` (worlds whose
+observation, rewards or features were still non-finite after ``env.step``: zeroed before the learner and treated as
+a termination; 0 unless the env misses a blow-up), ``constraint`` = mean over skills of vbar / (alpha v*) (>= 1:
+met; ``None`` for a group whose alpha v* <= 0), ``constraint_min`` (worst skill), ``sigma_mu`` (mean over skills),
+``vbar``, ``sigma_mu_per_skill`` and ``vbar_per_skill`` ({group: [n]}), ``v_star``, ``diversity`` (mean
+nearest-other distance of psi), ``intrinsic_reward`` (mean r_i per step), ``psi`` [n][d], ``action_std`` and
+``losses`` (surrogate, entropy, value_<group>, value_intrinsic, sf, lagrange; means over the minibatches).
+
+A resumed run drops the records from the checkpoint's iteration on and appends from there (``MetricsLog``). Data
+parallel: the records are the run's (every rank's episodes, the ranks' mean losses), written by rank 0. A population's
+members each have their own records, read from the stacked learner in the same single host read.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, NamedTuple
+
+import torch
+
+from .algo.dominic import constraint_ratio
+from .checkpoint import atomic_write
+
+if TYPE_CHECKING:
+    from .distributed import Ranks
+
+__all__ = [
+    "EpisodeStats",
+    "IterationTimes",
+    "MetricsLog",
+    "ProgressDisplay",
+    "RecordLayout",
+    "constraint_summary",
+    "iteration_values",
+    "metrics_record",
+]
+
+
+class EpisodeStats:
+    """One iteration's statistics, accumulated on the device and read once (``iteration_values``) at its end.
+
+    Returns of the episodes that ended (termination or time-out), their final distance to the target and success
+    (final distance < ``reach_radius``), the mean reward per env step of each group and of each reward term, and the
+    counts of worlds reset after a physics blow-up (``info["nonfinite"]``: such a reset ends no episode here) and of
+    non-finite values the env let through (``leak``). With ``members`` (a population, ``DominicPPO.members``) every
+    input has the leading member axis ([P, N, ...]) and every statistic is per member.
+    """
+
+    def __init__(
+        self,
+        num_groups: int,
+        num_terms: int,
+        *,
+        reach_radius: float,
+        device: torch.device,
+        members: tuple[int, ...] = (),
+    ):
+        z = lambda *shape: torch.zeros((*members, *shape), device=device)  # noqa: E731
+        self.reach_radius = reach_radius
+        self.ep_sum, self.ep_count, self.final_dist, self.successes = z(num_groups), z(), z(), z()
+        self.reward_sum, self.term_sum, self.nonfinite, self.leaked = z(num_groups), z(num_terms), z(), z()
+
+    def add(
+        self, ep_return: torch.Tensor, rewards: torch.Tensor, dones: torch.Tensor, leak: torch.Tensor, info: dict
+    ) -> None:
+        """One env step: ``ep_return [..., N, m]`` (the running return of each world's episode) is advanced in place
+        and cleared where the episode ended."""
+        ep_return += rewards
+        blown = leak
+        if info.get("nonfinite") is not None:
+            self.nonfinite += info["nonfinite"].sum(dim=-1)
+            blown = info["nonfinite"] | leak
+        self.leaked += leak.sum(dim=-1)
+        done_f = (dones & ~blown).float()
+        self.ep_sum += (ep_return * done_f[..., None]).sum(dim=-2)
+        self.ep_count += done_f.sum(dim=-1)
+        dist = info["target_distance"]
+        self.final_dist += (dist * done_f).sum(dim=-1)
+        self.successes += ((dist < self.reach_radius).float() * done_f).sum(dim=-1)
+        self.reward_sum += rewards.mean(dim=-2)
+        terms = info.get("reward_terms")
+        if terms:
+            self.term_sum += torch.stack(list(terms.values()), dim=-1).mean(dim=-2)
+        ep_return *= 1.0 - dones.float()[..., None]
+
+    _FIELDS = ("ep_sum", "ep_count", "final_dist", "successes", "reward_sum", "term_sum", "nonfinite", "leaked")
+
+    def reduce(self, ranks: Ranks) -> None:
+        """The run's statistics from every data-parallel rank's, in place: counts and sums over worlds add up, the
+        means over worlds per step (same number of worlds on each rank) average."""
+        ranks.sum_(*self.tensors().values())
+        self.reward_sum /= ranks.size
+        self.term_sum /= ranks.size
+
+    def tensors(self) -> dict[str, torch.Tensor]:
+        return {name: getattr(self, name) for name in self._FIELDS}
+
+
+def iteration_values(
+    env, alg, stats: dict[str, torch.Tensor], episodes: EpisodeStats, ranks: Ranks | None = None
+) -> list[dict[str, list[float]]]:
+    """The iteration's statistics on the host, in one read (the iteration's only host sync): the episodes', the
+    curriculum's (mean row and finished share of the worlds), the learner's (psi, v*, vbar and sigma(mu) per skill)
+    and ``stats`` (``DominicPPO.update``'s). One dict of flat value lists per member of ``alg`` (one for a single
+    run); data parallel (``ranks``), the run's: every rank's episodes, the mean over all worlds."""
+    members = alg.members
+    terrain_level = env.terrain_row.view(*members, -1).float().mean(dim=-1)
+    terrain_finished = env.terrain_finished.view(*members, -1).float().mean(dim=-1)
+    if ranks is not None:
+        episodes.reduce(ranks)
+        ranks.mean_(terrain_level, terrain_finished)
+    tensors = {
+        **episodes.tensors(),
+        "terrain_level": terrain_level,
+        "terrain_finished": terrain_finished,
+        "psi": alg.psi,
+        "v_star": alg.v_star,
+        "vbar_zs": alg.vbar,  # [m, n]
+        "sigma_mu_zs": alg.sigma_mu(),  # [m, n]
+        **stats,
+    }
+    count = math.prod(members)
+    flat = [v.detach().float().reshape(count, -1) for v in tensors.values()]
+    rows = torch.cat(flat, dim=1).tolist()  # the one host sync of the iteration
+    out = []
+    for row in rows:
+        values, i = {}, 0
+        for name, v in zip(tensors, flat, strict=True):
+            values[name] = row[i : i + v.shape[1]]
+            i += v.shape[1]
+        out.append(values)
+    return out
+
+
+@dataclass(frozen=True)
+class RecordLayout:
+    """What names and sizes the values of a run's records."""
+
+    group_names: tuple[str, ...]
+    term_names: tuple[str, ...]
+    num_skills: int
+    feature_dim: int
+    alpha: tuple[float, ...]
+    steps_per_env: int
+    """Env steps per world and iteration."""
+    worlds: int
+    """The run's worlds (every rank's)."""
+
+
+class IterationTimes(NamedTuple):
+    """``time.perf_counter()`` at the run's start (of this process's loop) and at the iteration's start, the end of
+    its rollout and the end of its update and host read."""
+
+    run_start: float
+    start: float
+    collected: float
+    read: float
+
+
+def metrics_record(
+    layout: RecordLayout, iteration: int, phase: str, values: dict, *, v_star_set: bool, times: IterationTimes
+) -> dict:
+    """The metrics.jsonl record (see the module docstring) of iteration ``iteration`` from its host ``values``
+    (``iteration_values``); ``v_star_set``: the learner has v* (the expert phase has ended)."""
+    g, n, steps = layout.group_names, layout.num_skills, layout.steps_per_env
+    count = values["ep_count"][0]
+
+    def per_group(xs):
+        return {name: _finite(x) for name, x in zip(g, xs, strict=True)}
+
+    def per_skill(xs):  # [m * n] group-major -> {group: [n]}
+        return {name: [_finite(x) for x in xs[j * n : (j + 1) * n]] for j, name in enumerate(g)}
+
+    value_losses = values["value"]
+    constraint, constraint_min = None, None  # before v* exists
+    if v_star_set:
+        constraint, constraint_min = constraint_summary(
+            values["vbar_zs"], values["v_star"], alpha=layout.alpha, group_names=g
+        )
+    d = layout.feature_dim
+    return {
+        "iteration": iteration,
+        "phase": phase,
+        "env_steps": (iteration + 1) * steps * layout.worlds,
+        "env_steps_per_s": steps * layout.worlds / max(times.read - times.start, 1e-9),
+        "collection_s": times.collected - times.start,
+        "learn_s": times.read - times.collected,
+        "elapsed_s": times.read - times.run_start,
+        "episodes": int(count),
+        "mean_return": per_group([s / count for s in values["ep_sum"]]) if count > 0 else None,
+        "mean_reward": per_group([s / steps for s in values["reward_sum"]]),
+        "reward_terms": {name: values["term_sum"][k] / steps for k, name in enumerate(layout.term_names)},
+        "terrain_level": values["terrain_level"][0],
+        "terrain_finished": values["terrain_finished"][0],
+        "success_rate": values["successes"][0] / count if count > 0 else None,
+        "final_distance": values["final_dist"][0] / count if count > 0 else None,
+        "nonfinite_resets": int(values["nonfinite"][0]),
+        "nonfinite_inputs": int(values["leaked"][0]),
+        "constraint": constraint,
+        "constraint_min": constraint_min,
+        "sigma_mu": per_group(values["sigma_mu"]),
+        "sigma_mu_per_skill": per_skill(values["sigma_mu_zs"]),
+        "vbar_per_skill": per_skill(values["vbar_zs"]),
+        "vbar": per_group(values["vbar"]),
+        "v_star": per_group(values["v_star"]) if v_star_set else None,
+        "diversity": values["diversity"][0] if phase != "expert" else None,
+        "intrinsic_reward": values["intrinsic_reward"][0],
+        "psi": [values["psi"][z * d : (z + 1) * d] for z in range(n)],
+        "action_std": values["action_std"][0],
+        "losses": {
+            "surrogate": values["surrogate"][0],
+            "entropy": values["entropy"][0],
+            **{f"value_{name}": value_losses[j] for j, name in enumerate(g)},
+            "value_intrinsic": value_losses[len(g)],
+            "sf": values["sf"][0],
+            "lagrange": values["lagrange"][0],
+        },
+    }
+
+
+def constraint_summary(
+    vbar: list[float], v_star: list[float], *, alpha: tuple[float, ...], group_names: tuple[str, ...]
+) -> tuple[dict, dict]:
+    """Constraint satisfaction per group, mean and worst over skills of ``constraint_ratio`` (>= 1: met), of the
+    moving averages ``vbar`` ([m * n], group-major) against ``v_star`` [m]; None for a group whose ratio is
+    undefined or not finite for some skill."""
+    n = len(vbar) // len(group_names)
+    mean, worst = {}, {}
+    for j, name in enumerate(group_names):
+        ratios = [constraint_ratio(v, v_star[j], alpha[j]) for v in vbar[j * n : (j + 1) * n]]
+        ok = all(r is not None and math.isfinite(r) for r in ratios)
+        mean[name] = sum(ratios) / n if ok else None
+        worst[name] = min(ratios) if ok else None
+    return mean, worst
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+class MetricsLog:
+    """A run's metrics.jsonl: one record a line, appended as each iteration ends."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def append(self, record: dict) -> None:
+        with open(self.path, "a") as f:
+            f.write(json.dumps(record) + "\n")
+
+    def repair(self) -> None:
+        """Drop a partial last line (a run killed mid-write), so that appended records stay one per line."""
+        if not self.path.is_file():
+            return
+        data = self.path.read_bytes()
+        if data and not data.endswith(b"\n"):
+            keep = data.rfind(b"\n") + 1
+            with open(self.path, "r+b") as f:
+                f.truncate(keep)
+            print(f"{self.path}: dropped a partial last record ({len(data) - keep} bytes)", file=sys.stderr)
+
+    def truncate(self, iteration: int) -> None:
+        """Keep the records of the iterations before ``iteration``: a run resumed from a checkpoint of that iteration
+        writes the later ones again (a compact checkpoint is saved every save_interval iterations, the records every
+        iteration)."""
+        if not self.path.is_file():
+            return
+        lines = self.path.read_text().splitlines(keepends=True)
+        keep = [line for line in lines if line.strip() and json.loads(line)["iteration"] < iteration]
+        if len(keep) != len(lines):
+            atomic_write(self.path, "".join(keep).encode())
+            print(
+                f"{self.path}: dropped {len(lines) - len(keep)} records from iteration {iteration} on", file=sys.stderr
+            )
+
+
+class ProgressDisplay:
+    """Rich progress: a bar over all iterations and a table of the latest metrics record (a plain line per update
+    when the output is not a terminal, e.g. in CI logs)."""
+
+    def __init__(self):
+        from rich.console import Console
+
+        self.console = Console(stderr=False)
+        self.live = None
+
+    def start(self, total: int, completed: int) -> None:
+        """Show the bar of ``total`` iterations, ``completed`` of them done."""
+        if not self.console.is_terminal:
+            return
+        from rich.live import Live
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        self.progress = Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+        )
+        self.task = self.progress.add_task("training", total=total, completed=completed)
+        self.live = Live(self.progress, console=self.console, refresh_per_second=4)
+        self.live.start()
+
+    def stop(self) -> None:
+        if self.live is not None:
+            self.live.stop()
+            self.live = None
+
+    @staticmethod
+    def _fmt(d: dict | None, digits: int = 2) -> str:
+        if d is None:
+            return "-"
+        return " ".join("-" if v is None else f"{v:.{digits}f}" for v in d.values())
+
+    def update(self, m: dict) -> None:
+        div = "-" if m["diversity"] is None else f"{m['diversity']:.3f}"
+        if self.live is None:
+            self.console.print(
+                f"it {m['iteration']:5d} {m['phase']:<10} {m['env_steps_per_s']:9.0f} steps/s | return "
+                f"{self._fmt(m['mean_return'])} | v/(a v*) {self._fmt(m['constraint'])} | sigma(mu) "
+                f"{self._fmt(m['sigma_mu'])} | diversity {div}"
+                + (f" | blow-ups {m['nonfinite_resets']}" if m.get("nonfinite_resets") else ""),
+                highlight=False,
+                soft_wrap=True,
+            )
+            return
+        from rich.console import Group
+        from rich.table import Table
+
+        table = Table(show_header=True, header_style="bold", box=None)
+        for col in ("iteration", "phase", "steps/s", "group", "return", "reward/step", "v/(a v*)", "sigma(mu)"):
+            table.add_column(col, justify="right")
+        groups = list(m["sigma_mu"].keys())
+        for j, g in enumerate(groups):
+            row0 = (str(m["iteration"]), m["phase"], f"{m['env_steps_per_s']:.0f}") if j == 0 else ("", "", "")
+
+            def get(key, g=g):
+                d = m[key]
+                return "-" if d is None or d[g] is None else f"{d[g]:.3f}"
+
+            table.add_row(*row0, g, get("mean_return"), get("mean_reward"), get("constraint"), get("sigma_mu"))
+        success = "-" if m["success_rate"] is None else f"{m['success_rate']:.2f}"
+        extra = (
+            f"diversity {div}   episodes {m['episodes']}   success {success}   "
+            f"entropy {m['losses']['entropy']:.2f}   sf loss {m['losses']['sf']:.4f}"
+            + (f"   blow-ups {m['nonfinite_resets']}" if m.get("nonfinite_resets") else "")
+        )
+        self.progress.update(self.task, completed=m["iteration"] + 1)
+        self.live.update(Group(self.progress, table, extra))
