@@ -37,11 +37,7 @@ __all__ = [
     "Checkpoint",
     "atomic_save",
     "atomic_write",
-    "check_checkpoint_cfg",
-    "check_checkpoint_sizes",
-    "checkpoint_cfg",
     "get_rng_state",
-    "load_checkpoint",
     "remove_stale_tmp",
     "resolve_checkpoint",
     "set_rng_state",
@@ -285,23 +281,3 @@ def _compare_sizes(ckpt: dict, path: Path, alg: DominicPPO, num_envs: int | None
     env_state = ckpt.get("env")
     if num_envs is not None and env_state is not None and env_state.get("num_envs") != num_envs:
         bad(f"--env.num-envs {env_state.get('num_envs')}, this run {num_envs} (a resumed run keeps its worlds)")
-
-
-def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
-    """``Checkpoint.open(path)``'s state on ``map_location``."""
-    return Checkpoint.open(path).state_on(map_location)
-
-
-def check_checkpoint_cfg(ckpt: dict, path: str | os.PathLike, cfg: TrainCfg, *, resume: bool) -> None:
-    """``Checkpoint.check_cfg`` of a loaded state."""
-    Checkpoint(Path(path), ckpt).check_cfg(cfg, resume=resume)
-
-
-def check_checkpoint_sizes(ckpt: dict, path: Path, alg: DominicPPO, num_envs: int | None) -> None:
-    """``Checkpoint.check_sizes`` of a loaded state."""
-    Checkpoint(Path(path), ckpt).check_sizes(alg, num_envs)
-
-
-def checkpoint_cfg(path: str | os.PathLike) -> TrainCfg:
-    """The resolved configuration saved in a checkpoint."""
-    return Checkpoint.open(path).cfg

@@ -83,15 +83,13 @@ def evaluation_env_cfg(
 def load_run(path, *, device: str):
     """(checkpoint file, checkpoint dict, TrainCfg) of a run directory (its checkpoints/latest.pt, else compact.pt) or
     a checkpoint file; a missing one is a one-line ValueError."""
-    from .checkpoint import load_checkpoint, resolve_checkpoint
-    from .train_cfg import cfg_from_dict
+    from .checkpoint import Checkpoint
 
     try:
-        ckpt_path = resolve_checkpoint(path)
+        ckpt = Checkpoint.open(path)
     except FileNotFoundError as err:
         raise ValueError(f"checkpoint: {err} (pass a run directory or a .pt file)") from None
-    ckpt = load_checkpoint(ckpt_path, map_location=device)
-    return ckpt_path, ckpt, cfg_from_dict(ckpt["cfg"])
+    return ckpt.path, ckpt.state_on(device), ckpt.cfg
 
 
 def load_learner(ckpt: dict, cfg, env):

@@ -55,15 +55,13 @@ def load_learner(path: str | Path, *, device: str = "cpu"):
     """``(checkpoint file, TrainCfg, DominicPPO)`` of a run directory or checkpoint file: the learner sized from the
     checkpoint's configuration (one world, no simulation) with its networks, masks and normaliser loaded."""
     from dominic_newton.algo.ppo import DominicPPO
-    from dominic_newton.checkpoint import load_checkpoint, resolve_checkpoint
-    from dominic_newton.train_cfg import cfg_from_dict
+    from dominic_newton.checkpoint import Checkpoint
 
     try:
-        ckpt_path = resolve_checkpoint(path)
+        opened = Checkpoint.open(path)
     except FileNotFoundError as err:
         raise ValueError(f"RUN: {err} (pass a run directory or a .pt checkpoint file)") from None
-    ckpt = load_checkpoint(ckpt_path, map_location=device)
-    cfg = cfg_from_dict(ckpt["cfg"])
+    ckpt_path, ckpt, cfg = opened.path, opened.state_on(device), opened.cfg
     sizes = SimpleNamespace(
         num_obs=OBS_DIM,
         num_actions=12,

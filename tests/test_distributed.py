@@ -17,7 +17,7 @@ import torch
 from dp_worker import LEARNER_WORLDS, drive_learner, make_learner
 
 from dominic_newton.algo.ppo import DominicPPO
-from dominic_newton.checkpoint import Checkpoint, load_checkpoint
+from dominic_newton.checkpoint import Checkpoint
 from dominic_newton.distributed import Ranks
 from dominic_newton.runner import Runner
 from dominic_newton.train_cfg import DominicCfg, NetworkCfg, PPOCfg, ScheduleCfg, cfg_to_dict, smoke_cfg
@@ -162,7 +162,7 @@ def test_a_two_rank_checkpoint_resumes(dp_training, one_rank, tmp_path):
     run_dir, states = dp_training
     copy_dir = tmp_path / "run"
     shutil.copytree(run_dir / "checkpoints", copy_dir / "checkpoints")
-    ckpt = load_checkpoint(copy_dir / "checkpoints" / "model_000002.pt")
+    ckpt = Checkpoint.open(copy_dir / "checkpoints" / "model_000002.pt").state
     assert len(ckpt["ranks"]) == 2 and "env" not in ckpt and "initial_states" not in ckpt["alg"]
     proc = torchrun("examples/train_solo.py", "--resume", copy_dir / "checkpoints" / "model_000002.pt")
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
@@ -171,7 +171,7 @@ def test_a_two_rank_checkpoint_resumes(dp_training, one_rank, tmp_path):
     runner = one_rank[0]
     with pytest.raises(ValueError, match=r"model_000002\.pt: checkpoint of 2 data-parallel rank\(s\), this run has 1"):
         runner.load(Checkpoint.open(copy_dir / "checkpoints" / "model_000002.pt"))
-    compact = load_checkpoint(run_dir / "checkpoints" / "compact.pt")
+    compact = Checkpoint.open(run_dir / "checkpoints" / "compact.pt").state
     assert compact["curriculum_rows"].shape == (WORLDS,)  # the run's worlds, in the run's order
     runner.load(Checkpoint.open(run_dir / "checkpoints" / "compact.pt"))
     assert runner.iteration == 4

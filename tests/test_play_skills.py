@@ -184,12 +184,12 @@ def smoke_run_with_env_flags(tmp_path_factory):
 def test_play_skills_on_a_smoke_checkpoint(smoke_run_with_env_flags):
     run_dir = smoke_run_with_env_flags
     # the flags are in the saved configuration, and play_skills evaluates with them (next test)
-    from dominic_newton.checkpoint import checkpoint_cfg
+    from dominic_newton.checkpoint import Checkpoint
 
     saved = yaml.safe_load((run_dir / "config.yaml").read_text())["env"]
     assert (saved["sigma_torque"], saved["push_interval_s"]) == (200.0, 0.0)
     for name in ("latest.pt", "compact.pt", "expert.pt"):
-        cfg = checkpoint_cfg(run_dir / "checkpoints" / name).env
+        cfg = Checkpoint.open(run_dir / "checkpoints" / name).cfg.env
         assert (cfg.sigma_torque, cfg.push_interval_s) == (200.0, 0.0), name
     env = {k: v for k, v in os.environ.items() if k != "COLUMNS"}  # piped, as in a CI log: no terminal width
     res = subprocess.run(
@@ -237,7 +237,7 @@ def test_an_old_run_is_evaluated_in_its_own_env_after_a_default_changes(
     """play_skills builds the env from the checkpoint's saved config: the run's sigma_torque (200) whatever the
     default says, and a default changed since does not move its numbers. A checkpoint whose config says otherwise
     does (the config is really what the evaluation reads)."""
-    from dominic_newton.checkpoint import load_checkpoint
+    from dominic_newton.checkpoint import Checkpoint
     from dominic_newton.env_cfg import LocalNavEnvCfg
 
     play = _play_module()
@@ -256,7 +256,7 @@ def test_an_old_run_is_evaluated_in_its_own_env_after_a_default_changes(
     np.testing.assert_array_equal(again, values)
     assert dist_again == dist
 
-    ckpt = load_checkpoint(ckpt_path)
+    ckpt = Checkpoint.open(ckpt_path).state
     ckpt["cfg"]["env"]["sigma_torque"] = 300.0
     torch.save(ckpt, tmp_path / "sigma300.pt")
     other, dist_other = evaluate(tmp_path / "sigma300.pt", "sigma300")
@@ -270,11 +270,11 @@ def test_a_checkpoint_of_the_old_layout_is_evaluated_in_the_env_it_trained_in(
 ):
     """A checkpoint written before the env joined the config tree (top-level num_envs / terrain / seed,
     dominic.features, no env entry) is evaluated in that version's defaults, pinned, not in today's."""
-    from dominic_newton.checkpoint import load_checkpoint
+    from dominic_newton.checkpoint import Checkpoint
     from dominic_newton.env_cfg import LocalNavEnvCfg
     from dominic_newton.train_cfg import cfg_from_dict
 
-    ckpt = load_checkpoint(smoke_run_with_env_flags / "checkpoints" / "compact.pt")
+    ckpt = Checkpoint.open(smoke_run_with_env_flags / "checkpoints" / "compact.pt").state
     old = legacy_layout(ckpt["cfg"])
     assert "env" not in old and old["num_envs"] == 4
     ckpt["cfg"] = old

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from dominic_newton.checkpoint import Checkpoint, checkpoint_cfg
+from dominic_newton.checkpoint import Checkpoint
 from dominic_newton.population import Population, population_env_cfg
 from dominic_newton.preemption import StopRequested, exit_status, stop_on_signals
 from dominic_newton.runner import Runner
@@ -84,7 +84,7 @@ def test_population_of_two_repeats_the_two_single_runs(expert, singles, tmp_path
     assert pop.env_steps_per_s > 0
     # a member's compact checkpoint is a single run's (what play_skills.py and --resume load)
     compact = tmp_path / "member1" / "checkpoints" / "compact.pt"
-    cfg = checkpoint_cfg(compact)
+    cfg = Checkpoint.open(compact).cfg
     cfg.run_dir = str(tmp_path / "single_from_member1")
     runner = Runner(cfg, display=False)
     runner.load(Checkpoint.open(compact))

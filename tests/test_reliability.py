@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import torch
 
-from dominic_newton.checkpoint import Checkpoint, load_checkpoint
+from dominic_newton.checkpoint import Checkpoint
 from dominic_newton.metrics import constraint_summary
 from dominic_newton.runner import Runner, make_env
 from dominic_newton.train_cfg import smoke_cfg
@@ -264,10 +264,10 @@ def test_a_kill_during_a_save_leaves_the_previous_checkpoint_and_resume_repeats_
     ckpts = run_dir / "checkpoints"
     partial = ckpts / "latest.pt.tmp"
     assert partial.is_file() and partial.stat().st_size > 0
-    assert load_checkpoint(ckpts / "latest.pt")["iteration"] == 3  # the previous complete checkpoint
-    assert load_checkpoint(ckpts / "model_000004.pt")["iteration"] == 4  # written whole before latest.pt
+    assert Checkpoint.open(ckpts / "latest.pt").state["iteration"] == 3  # the previous complete checkpoint
+    assert Checkpoint.open(ckpts / "model_000004.pt").state["iteration"] == 4  # written whole before latest.pt
     with pytest.raises(ValueError, match="latest.pt.tmp: not a readable checkpoint"):
-        load_checkpoint(partial)
+        Checkpoint.open(partial)
     before = records(run_dir)
     assert [r["iteration"] for r in before] == [0, 1, 2, 3]
     with open(run_dir / "metrics.jsonl", "a") as f:
@@ -282,7 +282,7 @@ def test_a_kill_during_a_save_leaves_the_previous_checkpoint_and_resume_repeats_
     ref = {r["iteration"]: without_timings(r) for r in reference[1]}
     for r in after:
         assert without_timings(r) == ref[r["iteration"]], r["iteration"]
-    assert load_checkpoint(ckpts / "latest.pt")["iteration"] == 5
+    assert Checkpoint.open(ckpts / "latest.pt").state["iteration"] == 5
 
 
 def complete_records(run_dir: Path) -> int:
@@ -325,7 +325,11 @@ def test_stop_signals_save_between_iterations_and_the_resumed_run_repeats_the_ru
         reached = len(recs)
         ckpt = ckpts / f"model_{reached:06d}.pt"
         assert err.splitlines() == [f"stopped by {signum.name}: saved {ckpt} (iteration {reached})"], err
-        assert load_checkpoint(ckpt)["iteration"] == load_checkpoint(ckpts / "latest.pt")["iteration"] == reached
+        assert (
+            Checkpoint.open(ckpt).state["iteration"]
+            == Checkpoint.open(ckpts / "latest.pt").state["iteration"]
+            == reached
+        )
 
     s = smoke_cfg().schedule
     diversity = reached + 1 - s.expert_iterations - s.warm_start_iterations  # one more iteration
@@ -384,7 +388,7 @@ def test_checkpoint_of_another_observation_size_or_feature_dim_is_refused_by_the
 ):
     """Sizes that only the built env knows: Runner.load / start_from compare the tensors and change nothing."""
     run_dir, _ = reference
-    good = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
+    good = Checkpoint.open(run_dir / "checkpoints" / "latest.pt").state
     env, _ = shared_env
     cfg = smoke_cfg()
     cfg.run_dir = str(tmp_path / "target")
@@ -392,7 +396,7 @@ def test_checkpoint_of_another_observation_size_or_feature_dim_is_refused_by_the
     weights = {k: v.clone() for k, v in runner.alg.nets.state_dict().items()}
 
     def doctored(name, edit):
-        ckpt = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
+        ckpt = Checkpoint.open(run_dir / "checkpoints" / "latest.pt").state
         edit(ckpt)
         path = tmp_path / name
         torch.save(ckpt, path)

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from dominic_newton.checkpoint import Checkpoint, load_checkpoint
+from dominic_newton.checkpoint import Checkpoint
 from dominic_newton.runner import Runner
 from dominic_newton.train_cfg import smoke_cfg
 
@@ -66,7 +66,7 @@ def test_checkpoint_loads_with_everything(smoke_training):
     ckpt_dir = run_dir / "checkpoints"
     assert not list(ckpt_dir.glob("*.tmp"))
     total = smoke_cfg().schedule.total_iterations
-    latest = load_checkpoint(ckpt_dir / "latest.pt")
+    latest = Checkpoint.open(ckpt_dir / "latest.pt").state
     assert latest["iteration"] == total and latest["phase"] == "done"
     alg = latest["alg"]
     for key in ("nets", "normalizer", "optimizer", "sf_optimizer", "mu", "mu_update", "vbar", "psi", "v_star"):
@@ -74,7 +74,7 @@ def test_checkpoint_loads_with_everything(smoke_training):
     assert alg["v_star_set"] and alg["phase"] == "diversity"
     assert any(k.endswith("mask_0") for k in alg["nets"])
     assert set(latest["rng"]) >= {"torch", "numpy", "python"}
-    expert = load_checkpoint(ckpt_dir / "expert.pt")
+    expert = Checkpoint.open(ckpt_dir / "expert.pt").state
     assert expert["iteration"] == smoke_cfg().schedule.expert_iterations and expert["alg"]["v_star_set"]
     assert torch.equal(expert["alg"]["v_star"], latest["alg"]["v_star"])  # v* fixed after the expert
 
@@ -83,7 +83,7 @@ def test_resume_continues_from_the_checkpoint_iteration(smoke_training):
     run_dir, _ = smoke_training
     first = records(run_dir)
     ckpt = run_dir / "checkpoints" / "model_000003.pt"
-    assert load_checkpoint(ckpt)["iteration"] == 3
+    assert Checkpoint.open(ckpt).state["iteration"] == 3
     proc = train("--resume", str(ckpt))
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     total = smoke_cfg().schedule.total_iterations
@@ -93,7 +93,7 @@ def test_resume_continues_from_the_checkpoint_iteration(smoke_training):
     assert after[:3] == first[:3]
     new = after[3:]
     assert all(r["phase"] == "diversity" for r in new)
-    assert load_checkpoint(run_dir / "checkpoints" / "latest.pt")["iteration"] == total
+    assert Checkpoint.open(run_dir / "checkpoints" / "latest.pt").state["iteration"] == total
     # Simulation, rollout, learner and RNG states all come back: the resumed iterations repeat the first run's.
     for r in new:
         for key in ("losses", "mean_reward", "vbar", "sigma_mu", "psi", "diversity", "episodes"):
@@ -107,8 +107,8 @@ def test_start_from_saved_expert_skips_phase_one(smoke_training, tmp_path):
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     recs = records(out)
     assert recs[0]["iteration"] == smoke_cfg().schedule.expert_iterations and recs[0]["phase"] == "warm_start"
-    expert_v = load_checkpoint(run_dir / "checkpoints" / "expert.pt")["alg"]["v_star"]
-    assert torch.allclose(load_checkpoint(out / "checkpoints" / "latest.pt")["alg"]["v_star"], expert_v)
+    expert_v = Checkpoint.open(run_dir / "checkpoints" / "expert.pt").state["alg"]["v_star"]
+    assert torch.allclose(Checkpoint.open(out / "checkpoints" / "latest.pt").state["alg"]["v_star"], expert_v)
 
 
 def test_a_new_run_into_a_finished_runs_dir_is_refused_and_leaves_it_as_it_was(run_main, smoke_training):
@@ -160,7 +160,7 @@ def test_ctrl_c_saves_a_checkpoint(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         runner.learn()
     assert seen == [(0, "expert"), (1, "expert")]
-    assert load_checkpoint(Path(cfg.run_dir) / "checkpoints" / "latest.pt")["iteration"] == 2
+    assert Checkpoint.open(Path(cfg.run_dir) / "checkpoints" / "latest.pt").state["iteration"] == 2
 
 
 def test_paper_preset_is_spec_and_configs_round_trip():
@@ -204,8 +204,8 @@ def test_compact_checkpoint_is_small_and_resumes_on_a_fresh_simulation(smoke_tra
     run_dir, _ = smoke_training
     ckpts = run_dir / "checkpoints"
     total = smoke_cfg().schedule.total_iterations
-    compact = load_checkpoint(ckpts / "compact.pt")
-    full = load_checkpoint(ckpts / "latest.pt")
+    compact = Checkpoint.open(ckpts / "compact.pt").state
+    full = Checkpoint.open(ckpts / "latest.pt").state
     assert compact["iteration"] == full["iteration"] == total
     assert "env" not in compact and "rollout" not in compact and "initial_states" not in compact["alg"]
     assert "env" in full and "initial_states" in full["alg"]
@@ -220,7 +220,7 @@ def test_compact_checkpoint_is_small_and_resumes_on_a_fresh_simulation(smoke_tra
     shutil.copytree(ckpts, copy / "checkpoints")
     shutil.copy(run_dir / "config.yaml", copy / "config.yaml")
     shutil.copy(run_dir / "metrics.jsonl", copy / "metrics.jsonl")  # every iteration's record, past the expert's too
-    expert = load_checkpoint(copy / "checkpoints" / "expert.pt")
+    expert = Checkpoint.open(copy / "checkpoints" / "expert.pt").state
     assert "env" not in expert and expert["alg"]["v_star_set"]
     proc = train("--resume", str(copy / "checkpoints" / "expert.pt"))
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
@@ -234,7 +234,7 @@ def test_compact_checkpoint_is_small_and_resumes_on_a_fresh_simulation(smoke_tra
     assert recs[0]["v_star"] == pytest.approx(
         dict(zip(("task", "regularizer", "style"), expert["alg"]["v_star"].tolist(), strict=True))
     )
-    assert load_checkpoint(copy / "checkpoints" / "latest.pt")["iteration"] == total
+    assert Checkpoint.open(copy / "checkpoints" / "latest.pt").state["iteration"] == total
 
 
 def test_a_checkpoint_of_the_old_config_layout_resumes(smoke_training, tmp_path, legacy_layout, monkeypatch):
@@ -249,7 +249,7 @@ def test_a_checkpoint_of_the_old_config_layout_resumes(smoke_training, tmp_path,
     from dominic_newton.train_cfg import LEGACY_ENV, cfg_from_dict
 
     run_dir, _ = smoke_training
-    old = legacy_layout(load_checkpoint(run_dir / "checkpoints" / "compact.pt")["cfg"])
+    old = legacy_layout(Checkpoint.open(run_dir / "checkpoints" / "compact.pt").state["cfg"])
     assert "env" not in old and "features" in old["dominic"]
     cfg = cfg_from_dict(old)
     assert cfg.env == LocalNavEnvCfg(
@@ -270,14 +270,14 @@ def test_a_checkpoint_of_the_old_config_layout_resumes(smoke_training, tmp_path,
 
     copy = tmp_path / "run"
     shutil.copytree(run_dir / "checkpoints", copy / "checkpoints")
-    ckpt = load_checkpoint(copy / "checkpoints" / "expert.pt")
+    ckpt = Checkpoint.open(copy / "checkpoints" / "expert.pt").state
     ckpt["cfg"] = old
     torch.save(ckpt, copy / "checkpoints" / "expert.pt")
     proc = train("--resume", str(copy / "checkpoints" / "expert.pt"))
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     saved = yaml.safe_load((copy / "config.yaml").read_text())
     assert saved["env"]["num_envs"] == 4 and saved["env"]["sigma_torque"] == 300.0 and "num_envs" not in saved
-    assert load_checkpoint(copy / "checkpoints" / "latest.pt")["cfg"]["env"] == saved["env"]
+    assert Checkpoint.open(copy / "checkpoints" / "latest.pt").state["cfg"]["env"] == saved["env"]
 
 
 def test_compact_resume_restores_the_curriculum_rows(tmp_path):
@@ -305,13 +305,13 @@ class _RunsCodeOnLoad:
 
 def test_a_checkpoint_holding_a_pickled_object_is_refused_without_running_it(run_main, smoke_training, tmp_path):
     run_dir, _ = smoke_training
-    ckpt = load_checkpoint(run_dir / "checkpoints" / "compact.pt")
+    ckpt = Checkpoint.open(run_dir / "checkpoints" / "compact.pt").state
     marker = tmp_path / "code_ran"
     ckpt["payload"] = _RunsCodeOnLoad(marker)
     planted = tmp_path / "planted.pt"
     torch.save(ckpt, planted)
     with pytest.raises(ValueError, match="planted.pt: not a readable checkpoint") as err:
-        load_checkpoint(planted)
+        Checkpoint.open(planted)
     assert "\n" not in str(err.value)
     assert not marker.exists()
     proc = run_main("train_solo", "--resume", str(planted))
