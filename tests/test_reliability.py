@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 import torch
 
-from dominic_newton.checkpoint import load_checkpoint
+from dominic_newton.checkpoint import Checkpoint
+from dominic_newton.metrics import constraint_summary
 from dominic_newton.runner import Runner, make_env
 from dominic_newton.train_cfg import smoke_cfg
 
@@ -202,9 +203,10 @@ def test_constraint_is_none_where_the_target_is_not_positive(reference, shared_e
     cfg = smoke_cfg()
     cfg.run_dir = str(tmp_path / "run")
     runner = Runner(cfg, env=shared_env[0], display=False)
-    runner.alg.v_star_set = True
     n = runner.alg.num_skills
-    for ratios in runner._constraint([1.0] * (3 * n), [0.0, -2.0, 4.0]):  # mean, worst over skills
+    alpha, groups = cfg.dominic.alpha, runner.group_names
+    summary = constraint_summary([1.0] * (3 * n), [0.0, -2.0, 4.0], alpha=alpha, group_names=groups)
+    for ratios in summary:  # mean, worst over skills
         assert ratios["task"] is None and ratios["regularizer"] is None
         assert ratios["style"] == pytest.approx(1.0 / (cfg.dominic.alpha[2] * 4.0))
 
@@ -262,10 +264,10 @@ def test_a_kill_during_a_save_leaves_the_previous_checkpoint_and_resume_repeats_
     ckpts = run_dir / "checkpoints"
     partial = ckpts / "latest.pt.tmp"
     assert partial.is_file() and partial.stat().st_size > 0
-    assert load_checkpoint(ckpts / "latest.pt")["iteration"] == 3  # the previous complete checkpoint
-    assert load_checkpoint(ckpts / "model_000004.pt")["iteration"] == 4  # written whole before latest.pt
+    assert Checkpoint.open(ckpts / "latest.pt").state["iteration"] == 3  # the previous complete checkpoint
+    assert Checkpoint.open(ckpts / "model_000004.pt").state["iteration"] == 4  # written whole before latest.pt
     with pytest.raises(ValueError, match="latest.pt.tmp: not a readable checkpoint"):
-        load_checkpoint(partial)
+        Checkpoint.open(partial)
     before = records(run_dir)
     assert [r["iteration"] for r in before] == [0, 1, 2, 3]
     with open(run_dir / "metrics.jsonl", "a") as f:
@@ -280,7 +282,7 @@ def test_a_kill_during_a_save_leaves_the_previous_checkpoint_and_resume_repeats_
     ref = {r["iteration"]: without_timings(r) for r in reference[1]}
     for r in after:
         assert without_timings(r) == ref[r["iteration"]], r["iteration"]
-    assert load_checkpoint(ckpts / "latest.pt")["iteration"] == 5
+    assert Checkpoint.open(ckpts / "latest.pt").state["iteration"] == 5
 
 
 def complete_records(run_dir: Path) -> int:
@@ -323,7 +325,11 @@ def test_stop_signals_save_between_iterations_and_the_resumed_run_repeats_the_ru
         reached = len(recs)
         ckpt = ckpts / f"model_{reached:06d}.pt"
         assert err.splitlines() == [f"stopped by {signum.name}: saved {ckpt} (iteration {reached})"], err
-        assert load_checkpoint(ckpt)["iteration"] == load_checkpoint(ckpts / "latest.pt")["iteration"] == reached
+        assert (
+            Checkpoint.open(ckpt).state["iteration"]
+            == Checkpoint.open(ckpts / "latest.pt").state["iteration"]
+            == reached
+        )
 
     s = smoke_cfg().schedule
     diversity = reached + 1 - s.expert_iterations - s.warm_start_iterations  # one more iteration
@@ -382,7 +388,7 @@ def test_checkpoint_of_another_observation_size_or_feature_dim_is_refused_by_the
 ):
     """Sizes that only the built env knows: Runner.load / start_from compare the tensors and change nothing."""
     run_dir, _ = reference
-    good = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
+    good = Checkpoint.open(run_dir / "checkpoints" / "latest.pt").state
     env, _ = shared_env
     cfg = smoke_cfg()
     cfg.run_dir = str(tmp_path / "target")
@@ -390,7 +396,7 @@ def test_checkpoint_of_another_observation_size_or_feature_dim_is_refused_by_the
     weights = {k: v.clone() for k, v in runner.alg.nets.state_dict().items()}
 
     def doctored(name, edit):
-        ckpt = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
+        ckpt = Checkpoint.open(run_dir / "checkpoints" / "latest.pt").state
         edit(ckpt)
         path = tmp_path / name
         torch.save(ckpt, path)
@@ -403,17 +409,17 @@ def test_checkpoint_of_another_observation_size_or_feature_dim_is_refused_by_the
     with pytest.raises(
         ValueError, match=r"obs170\.pt: checkpoint does not match this run: observation size 170, .* 171"
     ):
-        runner.load(obs)
+        runner.load(Checkpoint.open(obs))
     with pytest.raises(ValueError, match=r"obs170\.pt: .*observation size 170"):
-        runner.start_from(obs)
+        runner.start_from(Checkpoint.open(obs))
     with pytest.raises(ValueError, match=r"feat15\.pt: .*feature_dim 15, this run 3"):
-        runner.load(feat)
+        runner.load(Checkpoint.open(feat))
     with pytest.raises(ValueError, match=r"envs8\.pt: .*--env.num-envs 8, this run 4"):
-        runner.load(envs)
-    runner.start_from(envs)  # an expert's networks do not depend on the number of worlds
+        runner.load(Checkpoint.open(envs))
+    runner.start_from(Checkpoint.open(envs))  # an expert's networks do not depend on the number of worlds
     runner2 = Runner(cfg, env=env, display=False)
     with pytest.raises(ValueError):
-        runner2.load(obs)
+        runner2.load(Checkpoint.open(obs))
     assert runner2.iteration == 0
     assert all(torch.equal(v, weights[k]) for k, v in runner2.alg.nets.state_dict().items())  # nothing changed
 
