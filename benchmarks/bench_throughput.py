@@ -37,7 +37,7 @@ import warp as wp
 from dominic_newton.config import resolve_device
 from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
 from dominic_newton.kernels import control as kcontrol
-from dominic_newton.robot import TERRAIN_COLLISIONS, Solo12Cfg
+from dominic_newton.sim_cfg import TERRAIN_COLLISIONS, SimCfg
 
 
 @wp.kernel
@@ -259,19 +259,19 @@ def main():
     p.add_argument("--steps", type=int, default=None, help="policy steps timed for (a) and (b)")
     p.add_argument("--iterations", type=int, default=None, help="training iterations timed for (c)")
     p.add_argument("--num-steps-per-env", type=int, default=48)
-    p.add_argument("--contact-gap", type=float, default=None, help="Solo12Cfg.contact_gap [m] (default: its default)")
+    p.add_argument("--contact-gap", type=float, default=None, help="SimCfg.contact_gap [m] (default: its default)")
     p.add_argument(
         "--terrain-collision",
         nargs="+",
         default=["mesh"],
         choices=TERRAIN_COLLISIONS,
-        help="Solo12Cfg.terrain_collision values, each timed at every world count",
+        help="SimCfg.terrain_collision values, each timed at every world count",
     )
-    p.add_argument("--heightfield-resolution", type=float, default=None, help="Solo12Cfg.heightfield_resolution [m]")
+    p.add_argument("--heightfield-resolution", type=float, default=None, help="SimCfg.heightfield_resolution [m]")
     p.add_argument(
         "--box-pair-columns",
         default=None,
-        help="Solo12Cfg.box_pair_columns (default: its default): an integer, or 'all' (every collider with every box)",
+        help="SimCfg.box_pair_columns (default: its default): an integer, or 'all' (every collider with every box)",
     )
     p.add_argument("--skip-training", action="store_true")
     p.add_argument("--population", type=int, nargs="+", default=None, help="population sizes P over --worlds")
@@ -286,13 +286,13 @@ def main():
     steps = a.steps or (300 if cuda else 20)
     iterations = a.iterations or (5 if cuda else 1)
     name = torch.cuda.get_device_name(device) if cuda else cpu_name()
-    robot_overrides = {
+    sim_overrides = {
         k: v
         for k, v in (("contact_gap", a.contact_gap), ("heightfield_resolution", a.heightfield_resolution))
         if v is not None
     }
     if a.box_pair_columns is not None:
-        robot_overrides["box_pair_columns"] = None if a.box_pair_columns == "all" else int(a.box_pair_columns)
+        sim_overrides["box_pair_columns"] = None if a.box_pair_columns == "all" else int(a.box_pair_columns)
     rows = []
     if a.population:
         for n in worlds:
@@ -311,17 +311,17 @@ def main():
         return
     for n, collision in itertools.product(worlds, a.terrain_collision):
         t0 = time.perf_counter()
-        robot = Solo12Cfg(terrain_collision=collision, **robot_overrides)
-        env = LocalNavEnv(LocalNavEnvCfg(num_envs=n, terrain=a.terrain, robot=robot), device=device)
+        sim = SimCfg(terrain_collision=collision, **sim_overrides)
+        env = LocalNavEnv(LocalNavEnvCfg(num_envs=n, terrain=a.terrain, sim=sim), device=device)
         build_s = time.perf_counter() - t0
         if cuda:
             torch.cuda.reset_peak_memory_stats(device)
-        r = {"worlds": n, "terrain": a.terrain, "contact_gap": robot.contact_gap, "build_s": round(build_s, 1)}
+        r = {"worlds": n, "terrain": a.terrain, "contact_gap": sim.contact_gap, "build_s": round(build_s, 1)}
         r["terrain_collision"] = collision
         if collision == "heightfield":
-            r["heightfield_resolution"] = robot.heightfield_resolution
+            r["heightfield_resolution"] = sim.heightfield_resolution
         if collision == "boxes":
-            r["box_pair_columns"] = robot.box_pair_columns
+            r["box_pair_columns"] = sim.box_pair_columns
             r["shape_pairs"] = env.sim.collision.shape_pairs_max
         r["env_step"] = bench_env_step(env, steps, device)
         r["ceiling"] = bench_ceiling(env, steps)

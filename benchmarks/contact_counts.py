@@ -1,6 +1,6 @@
 """What the collision settings do to the contacts: the same worlds, seed and random actions for each setting.
 
-A setting is a contact gap (Solo12Cfg.contact_gap) with a terrain representation (Solo12Cfg.terrain_collision: the
+A setting is a contact gap (SimCfg.contact_gap) with a terrain representation (SimCfg.terrain_collision: the
 trimesh, height fields at each of --resolutions, or the terrain's boxes). For each it builds LocalNavEnv, steps it
 with the same random actions and prints: the mean and the largest number of contacts per world that the collision
 pipeline hands the solver (averaged over the worlds at each step) and the mean on obstacles (box tops and sides: the
@@ -37,7 +37,7 @@ import torch
 from dominic_newton.config import resolve_device
 from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
 from dominic_newton.evaluation import load_learner, load_run, rotate_by_quat_xyzw
-from dominic_newton.robot import TERRAIN_COLLISIONS, Solo12Cfg
+from dominic_newton.sim_cfg import TERRAIN_COLLISIONS, SimCfg
 
 
 def main():
@@ -52,7 +52,7 @@ def main():
         default=None,
         help="LocalNavEnvCfg.terrain_rows (default: the kind's preset); 1 is one row of the hardest tiles",
     )
-    p.add_argument("--gaps", type=float, nargs="+", default=[0.1, 0.02], help="Solo12Cfg.contact_gap values [m]")
+    p.add_argument("--gaps", type=float, nargs="+", default=[0.1, 0.02], help="SimCfg.contact_gap values [m]")
     p.add_argument("--terrain-collision", nargs="+", default=["mesh"], choices=TERRAIN_COLLISIONS)
     p.add_argument("--resolutions", type=float, nargs="+", default=[0.02], help="heightfield_resolution values [m]")
     p.add_argument(
@@ -65,19 +65,19 @@ def main():
     run = load_run(a.checkpoint, device=device)[1:] if a.checkpoint else None
     base = run[1].env if run else LocalNavEnvCfg()  # the env every setting changes only the collision of
     settings = [
-        dataclasses.replace(base.robot, contact_gap=gap, terrain_collision=kind, heightfield_resolution=res)
+        dataclasses.replace(base.sim, contact_gap=gap, terrain_collision=kind, heightfield_resolution=res)
         for gap in a.gaps
         for kind in a.terrain_collision
-        for res in (a.resolutions if kind == "heightfield" else [base.robot.heightfield_resolution])
+        for res in (a.resolutions if kind == "heightfield" else [base.sim.heightfield_resolution])
     ]
     head = [("gap m", 6), ("terrain", 16), ("contacts/world", 15), ("max", 6), ("obstacles", 10), ("1 world", 8)]
     head += [("rows/njmax", 11), ("task", 10), ("regulariser", 12), ("style", 10), ("sunk", 6), ("deepest", 8)]
     head += [("s", 6)]
     print(" ".join(f"{h:>{w}}" for h, w in head), "blow-ups")
     rows, sunk_worlds = [], np.zeros(a.worlds, dtype=bool)
-    for robot in settings:
+    for sim in settings:
         world = dict(num_envs=a.worlds, terrain=a.terrain, terrain_rows=a.terrain_rows, seed=1)
-        env = LocalNavEnv(dataclasses.replace(base, robot=robot, **world), device=device)
+        env = LocalNavEnv(dataclasses.replace(base, sim=sim, **world), device=device)
         if run is not None:
             ckpt, train_cfg = run
             algo = load_learner(ckpt, train_cfg, env)
@@ -119,11 +119,11 @@ def main():
         seconds = time.perf_counter() - t0
         c = np.asarray(counts) / a.worlds
         r = world_reward.sum(axis=0)
-        rows.append((label(robot), world_contacts / a.steps, world_reward))
+        rows.append((label(sim), world_contacts / a.steps, world_reward))
         kind = rows[-1][0].split(" ", 2)[2]
         rows_cap = f"{rows_max}/{mjw_data.njmax}"
         on_obstacles = np.mean(obstacle) / a.worlds
-        row = f"{robot.contact_gap:6.3f} {kind:>16} {c.mean():15.2f} {c.max():6.2f} {on_obstacles:10.2f} {world_max:8d}"
+        row = f"{sim.contact_gap:6.3f} {kind:>16} {c.mean():15.2f} {c.max():6.2f} {on_obstacles:10.2f} {world_max:8d}"
         row += f" {rows_cap:>11}"
         row += f" {r[0]:10.3f} {r[1]:12.5f} {r[2]:10.3f} {sunk:6d} {100 * deepest:8.1f}"
         print(row, f"{seconds:6.1f}", blown, flush=True)
@@ -169,10 +169,10 @@ def foot_centres(sim) -> np.ndarray:
     return p.reshape(sim.world_count, -1, 3)
 
 
-def label(robot: Solo12Cfg) -> str:
+def label(sim: SimCfg) -> str:
     """'gap 0.02 mesh' or 'gap 0.02 heightfield 0.05'."""
-    kind = robot.terrain_collision
-    return f"gap {robot.contact_gap:g} {kind}" + (f" {robot.heightfield_resolution:g}" if kind == "heightfield" else "")
+    kind = sim.terrain_collision
+    return f"gap {sim.contact_gap:g} {kind}" + (f" {sim.heightfield_resolution:g}" if kind == "heightfield" else "")
 
 
 if __name__ == "__main__":

@@ -34,7 +34,7 @@ def exercise(runs: list[str]):
     import torch
 
     from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
-    from dominic_newton.robot import Solo12Cfg
+    from dominic_newton.sim_cfg import SimCfg
 
     sys.path.insert(0, HERE)
     import bench_throughput as bt
@@ -56,8 +56,8 @@ def exercise(runs: list[str]):
     # heightfield boxes); mixed tiles, so that yawed walls and random boxes are both in the box path, and the authors'
     # terrain (rings and box fields) on either path
     for collision, terrain in (("heightfield", "mixed"), ("boxes", "mixed"), ("boxes", "dominic"), ("mesh", "dominic")):
-        robot = Solo12Cfg(terrain_collision=collision)
-        cfg = LocalNavEnvCfg(num_envs=4, terrain=terrain, terrain_rows=2, terrain_cols=2, robot=robot)
+        sim = SimCfg(terrain_collision=collision)
+        cfg = LocalNavEnvCfg(num_envs=4, terrain=terrain, terrain_rows=2, terrain_cols=2, sim=sim)
         env = LocalNavEnv(cfg, device="cpu")
         bt.bench_env_step(env, 2, "cpu")
         bt.bench_ceiling(env, 1)

@@ -123,6 +123,7 @@ class LocalNavEnv:
             self.sim = Solo12Sim(
                 self.robot,
                 self.terrain,
+                cfg.sim,
                 world_count=N,
                 device=device,
                 sim_dt=cfg.sim_dt,

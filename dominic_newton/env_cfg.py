@@ -15,6 +15,7 @@ from typing import Annotated, Literal
 
 from .config import FIXED, Check, bad, check_fields
 from .robot import Solo12Cfg
+from .sim_cfg import SimCfg
 from .terrains import TERRAIN_KINDS, TerrainCfg, make_terrain_cfg
 
 __all__ = ["FEATURE_KINDS", "LocalNavEnvCfg"]
@@ -71,6 +72,8 @@ class LocalNavEnvCfg:
     """Spread the first episodes over the horizon (random initial clock) so a batch mixes episode phases."""
     robot: Solo12Cfg = field(default_factory=Solo12Cfg)
     """Solo12's physical parameters."""
+    sim: SimCfg = field(default_factory=SimCfg)
+    """How Newton computes the contacts: the detection distance and the terrain's collision representation."""
 
     observation_noise: bool = True
     """Add uniform sensor noise to the observation."""
@@ -187,11 +190,11 @@ class LocalNavEnvCfg:
             bad(
                 f"{prefix}task-window-s", self.task_window_s, f"<= --{prefix}episode-length-s ({self.episode_length_s})"
             )
-        culled = self.robot.terrain_collision == "boxes" and self.robot.box_pair_columns is not None
+        culled = self.sim.terrain_collision == "boxes" and self.sim.box_pair_columns is not None
         if culled and self.curriculum and self.curriculum_finish == "spread":
             bad(
-                f"{prefix}robot.box-pair-columns",
-                self.robot.box_pair_columns,
+                f"{prefix}sim.box-pair-columns",
+                self.sim.box_pair_columns,
                 f"None with --{prefix}curriculum-finish spread (finished robots move to any column)",
             )
         limit = TerrainCfg.barrier_radius / math.sqrt(2.0)  # the ring's inner radius over the spawn square's corner

@@ -16,13 +16,11 @@ from typing import Annotated, Literal
 
 from .config import FIXED, Check, bad, check_fields
 
-__all__ = ["SOLO12_URDF_RELPATH", "TERRAIN_COLLISIONS", "Collider", "Solo12", "Solo12Cfg", "find_solo12_urdf"]
+__all__ = ["SOLO12_URDF_RELPATH", "Collider", "Solo12", "Solo12Cfg", "find_solo12_urdf"]
 
 SOLO12_URDF_RELPATH = "cmeel.prefix/share/example-robot-data/robots/solo_description/robots/solo12.urdf"
 LEGS = ("FL", "FR", "HL", "HR")
 JOINT_KINDS = ("HAA", "HFE", "KFE")
-TERRAIN_COLLISIONS = ("mesh", "heightfield", "boxes")
-"""Allowed values of :attr:`Solo12Cfg.terrain_collision`."""
 
 
 def find_solo12_urdf() -> pathlib.Path:
@@ -78,28 +76,6 @@ class Solo12Cfg:
     """Foot sphere centre below the knee, in the lower-leg frame [m]."""
     leg_capsule_radius: Annotated[float, POSITIVE, FIXED] = 0.012
     """Radius of the thigh and shank capsules [m] (their contacts are penalised)."""
-    contact_gap: Annotated[float, Check(gt=0.0, le=0.2), FIXED] = 0.02
-    """Contact detection distance [m] of every collider and of the terrain, in (0, 0.2]: shape pairs closer than this
-    become (speculative) contacts for the solver. Newton's default, 0.1 m, doubles the collision work with the
-    capsules' and the base's speculative contacts (H100, 4096 worlds: 322 ms against 162 ms of collision kernels per
-    48-step rollout, docs/performance.md); 2 cm still covers 4 m/s of approach within one 5 ms substep."""
-    terrain_collision: Annotated[Literal[TERRAIN_COLLISIONS], FIXED] = "mesh"
-    """What Newton's collision pipeline collides the colliders with: ``"mesh"``, the terrain's trimesh (a BVH query
-    over all of its triangles per collider), ``"heightfield"``, a ``newton.Heightfield`` ray-cast from that trimesh
-    every ``heightfield_resolution`` metres (a grid-cell lookup; a box edge becomes a slope one cell wide), or
-    ``"boxes"``, the boxes the trimesh is built from as static box primitives on a ground plane (analytic or GJK
-    contacts, no triangles; the broad phase tests each collider against the boxes of ``box_pair_columns``). The height
-    scan, the viewer and the evaluation always use the trimesh."""
-    box_pair_columns: Annotated[int | None, Check(ge=0, le=1000), FIXED] = None
-    """With ``terrain_collision="boxes"``: the broad phase pairs a world's colliders with the ground plane and with the
-    boxes of the tile columns at most this many columns from its own, not with every box (None). Only where a world
-    keeps its column for the whole run (``curriculum_finish="clamp"``), so that one column either side leaves out only
-    boxes more than 1.5 tiles (12 m) sideways from its column's centre: a robot spawned within 2 m of a tile centre
-    would need more than 1.6 m/s sideways for all of a 6 s episode to reach them. Same contacts while no robot travels
-    that far; 52 % of the pair tests on the box terrain of 5 columns."""
-    heightfield_resolution: Annotated[float, Check(ge=0.005, le=0.5), FIXED] = 0.05
-    """Grid spacing of the ``"heightfield"`` terrain [m]: box edges are this sharp, and a finer grid
-    gives each foot more contacts (box terrain: 27, 49, 93 per world at 0.1, 0.05, 0.02 m against 7.5 on the mesh)."""
 
     def __post_init__(self):
         check_fields(self, "env.robot.")

@@ -2,7 +2,7 @@
 
 ``Solo12Sim`` builds ``world_count`` Solo12 worlds from one robot builder (``ModelBuilder.replicate`` with zero
 spacing: worlds never collide with each other, so robots may overlap in space), one global static terrain (the
-trimesh, a height field sampled from it, or the boxes it is built from: ``Solo12Cfg.terrain_collision``), Newton's
+trimesh, a height field sampled from it, or the boxes it is built from: ``SimCfg.terrain_collision``), Newton's
 ``CollisionPipeline`` (MuJoCo would treat a concave mesh as its convex hull) and ``SolverMuJoCo`` (MuJoCo Warp). The
 env drives it one physics substep at a time and writes joint torques itself (PD in a Warp kernel, which makes the
 actuator delay and the torque penalty explicit); MuJoCo's own actuators are off.
@@ -17,6 +17,7 @@ import warp as wp
 from dominic_newton.terrains import Terrain
 
 from .robot import Solo12
+from .sim_cfg import SimCfg
 
 __all__ = ["Solo12Sim"]
 
@@ -59,15 +60,15 @@ class Solo12Sim:
     Args:
         robot: the robot description.
         terrain: the built terrain (world frame [m]): its trimesh (``vertices``, ``faces``) and the boxes it is made of
-            on the ground (``boxes``, ``bounds``); ``robot.cfg.terrain_collision`` says which the collision pipeline
-            gets.
+            on the ground (``boxes``, ``bounds``); ``cfg.terrain_collision`` says which the collision pipeline gets.
+        cfg: the contact detection distance and the terrain's collision representation.
         world_count: number of worlds (one robot each).
         device: Warp device string ("cpu", "cuda:0").
         sim_dt: physics step [s].
         friction: float [world_count] friction coefficient of each world's robot shapes.
         added_base_mass: float [world_count] mass added to each world's base [kg].
-        world_columns: int [world_count] the terrain's tile column of each world (``robot.cfg.box_pair_columns``
-            pairs its colliders with the boxes near that column).
+        world_columns: int [world_count] the terrain's tile column of each world (``cfg.box_pair_columns`` pairs its
+            colliders with the boxes near that column).
 
     Layout facts for the env (all per world, identical across worlds):
         ``coords_per_world`` (7 free-joint coordinates + 12 joints), ``dofs_per_world`` (6 + 12),
@@ -83,6 +84,7 @@ class Solo12Sim:
         self,
         robot: Solo12,
         terrain: Terrain,
+        cfg: SimCfg,
         *,
         world_count: int,
         device: str,
@@ -92,6 +94,7 @@ class Solo12Sim:
         world_columns: np.ndarray,
     ):
         self.robot = robot
+        self.cfg = cfg
         self.world_count = world_count
         self.device = wp.get_device(device)
         self.sim_dt = sim_dt
@@ -100,13 +103,13 @@ class Solo12Sim:
 
     # ------------------------------------------------------------------ construction
     def _robot_builder(self) -> newton.ModelBuilder:
-        cfg = self.robot.cfg
+        robot_cfg = self.robot.cfg
         b = newton.ModelBuilder()
-        b.rigid_gap = cfg.contact_gap
+        b.rigid_gap = self.cfg.contact_gap
         newton.solvers.SolverMuJoCo.register_custom_attributes(b)
         b.add_urdf(
             str(self.robot.urdf_path),
-            xform=wp.transform(wp.vec3(0.0, 0.0, cfg.spawn_height), wp.quat_identity()),
+            xform=wp.transform(wp.vec3(0.0, 0.0, robot_cfg.spawn_height), wp.quat_identity()),
             floating=True,
             enable_self_collisions=False,
             collapse_fixed_joints=True,
@@ -157,7 +160,7 @@ class Solo12Sim:
         for i in range(len(b.joint_target_ke)):
             b.joint_target_ke[i] = 0.0
             b.joint_target_kd[i] = 0.0
-            b.joint_armature[i] = cfg.armature
+            b.joint_armature[i] = robot_cfg.armature
         for i in range(len(b.joint_target_mode)):
             b.joint_target_mode[i] = int(newton.JointTargetMode.NONE)
         self.coords_per_world = b.joint_coord_count
@@ -168,13 +171,13 @@ class Solo12Sim:
         return b
 
     def _add_terrain(self, main: newton.ModelBuilder, terrain: Terrain) -> list[int]:
-        """The static terrain shapes of ``Solo12Cfg.terrain_collision`` on body -1; returns their shape indices.
+        """The static terrain shapes of ``SimCfg.terrain_collision`` on body -1; returns their shape indices.
 
         ``"mesh"``: the trimesh. ``"heightfield"``: a height field whose node (row, col) is a downward ray cast onto the
         trimesh at x = x_min + col * res, y = y_min + row * res (Newton's rasteriser; heights are linear inside a cell,
         so a box edge is a one-cell slope). ``"boxes"``: the rows of ``terrain.boxes`` that the trimesh is built from,
         one box primitive each, on a ground plane at z = 0 over ``terrain.bounds`` (the slab's top face)."""
-        cfg = self.robot.cfg
+        cfg = self.cfg
         self.heightfield = None
         if cfg.terrain_collision == "boxes":
             return self._add_terrain_boxes(main, terrain)
@@ -220,7 +223,7 @@ class Solo12Sim:
 
     def _nearby_box_pairs(self, terrain: Terrain, world_columns: np.ndarray, reach: int) -> wp.array:
         """The model's contact pairs less those of a world's collider with a box more than ``reach`` tile columns
-        from the world's column (``Solo12Cfg.box_pair_columns``); the ground plane's pairs all stay, in order."""
+        from the world's column (``SimCfg.box_pair_columns``); the ground plane's pairs all stay, in order."""
         m = self.model
         pairs = m.shape_contact_pairs.numpy().reshape(-1, 2)
         column = np.full(m.shape_count, -1)  # the tile column of each terrain box, -1 for every other shape
@@ -234,7 +237,7 @@ class Solo12Sim:
     def _build(self, terrain, friction, added_base_mass, world_columns):
         robot_builder = self._robot_builder()
         main = newton.ModelBuilder()
-        main.rigid_gap = self.robot.cfg.contact_gap  # the terrain's
+        main.rigid_gap = self.cfg.contact_gap  # the terrain's
         newton.solvers.SolverMuJoCo.register_custom_attributes(main)
         main.replicate(robot_builder, self.world_count, spacing=(0.0, 0.0, 0.0))
         self.terrain_shapes = self._add_terrain(main, terrain)
@@ -267,7 +270,7 @@ class Solo12Sim:
         self.state_1 = m.state()
         self.control = m.control()
         newton.eval_fk(m, self.state_0.joint_q, self.state_0.joint_qd, self.state_0)
-        kind = self.robot.cfg.terrain_collision
+        kind = self.cfg.terrain_collision
         nconmax, njmax = _SOLVER_CAPACITY[kind]
         # The explicit broad phase (Newton's default, named here because the boxes depend on it) tests a fixed list of
         # pairs, every robot collider with every static terrain shape: 13 (K + 1) per world for K boxes (mixed
@@ -280,7 +283,7 @@ class Solo12Sim:
         # CPU, 64 worlds: 58.5 ms per collide against 12.6 ms), and NxN tests (13 + K + 1)^2 / 2 pairs per world.
         # The capacity: the height field's contacts overflow the pipeline's own estimate (65 per world here), and the
         # boxes' estimate is thousands per world (5 per candidate pair): give both the solver's.
-        reach = self.robot.cfg.box_pair_columns
+        reach = self.cfg.box_pair_columns
         self.collision = newton.CollisionPipeline(
             m,
             broad_phase="explicit",

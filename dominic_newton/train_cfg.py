@@ -1,8 +1,9 @@
 """Training configuration: small kw-only dataclasses composed into ``TrainCfg``, and the named presets.
 
-One tree: ``TrainCfg`` holds the environment's configuration (``env``, with the robot's inside it) beside the
-learner's, so every field of the run is a flag (``--env.sigma-torque``, ``--env.robot.kp``, ``--ppo.gamma``), is
-saved in ``config.yaml`` and in every checkpoint, and comes back on ``--resume`` and in ``play_skills.py``.
+One tree: ``TrainCfg`` holds the environment's configuration (``env``, with the robot's and the simulation's inside
+it) beside the learner's, so every field of the run is a flag (``--env.sigma-torque``, ``--env.robot.kp``,
+``--env.sim.contact-gap``, ``--ppo.gamma``), is saved in ``config.yaml`` and in every checkpoint, and comes back on
+``--resume`` and in ``play_skills.py``.
 
 ``paper_cfg()`` is docs/method.md's schedule, ``cpu_cfg()`` a run that ends its three phases on 2 CPU cores in about
 10 minutes, ``smoke_cfg()`` a few iterations of each phase for tests. Each field declares its bounds once, on its type
@@ -12,6 +13,7 @@ command-line flag in its error.
 
 from __future__ import annotations
 
+import copy
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -217,8 +219,8 @@ class TrainCfg:
     log_interval: Annotated[int, Check(ge=1)] = 1
     """Print progress every this many iterations (metrics.jsonl always gets every iteration)."""
     env: LocalNavEnvCfg = field(default_factory=lambda: LocalNavEnvCfg(terrain="dominic"))
-    """The environment: worlds, terrain, rewards, noise, domain randomisation, resets and the robot. Under torchrun
-    num_envs is the run's, split evenly over the ranks."""
+    """The environment: worlds, terrain, rewards, noise, domain randomisation, resets, the robot and the contacts.
+    Under torchrun num_envs is the run's, split evenly over the ranks."""
     dominic: DominicCfg = field(default_factory=DominicCfg)
     """DOMiNiC settings."""
     ppo: PPOCfg = field(default_factory=PPOCfg)
@@ -348,10 +350,21 @@ ADDED_FIELDS = {
 """Fields added after runs had been saved, each with the value that reproduces how such a run trained (the behaviour
 before the field existed): a saved config without one of them takes it from here, not from today's default."""
 
+MOVED_FIELDS = {
+    "env.robot.contact_gap": "env.sim.contact_gap",
+    "env.robot.terrain_collision": "env.sim.terrain_collision",
+    "env.robot.box_pair_columns": "env.sim.box_pair_columns",
+    "env.robot.heightfield_resolution": "env.sim.heightfield_resolution",
+}
+"""Fields saved at another place of the tree than they have now, old path -> new path: a saved config that has one at
+its old place is read with it at the new one. The collision settings, saved within the robot's description
+(``Solo12Cfg``), belong to the simulation's (``SimCfg``)."""
+
 
 def cfg_from_dict(data: dict) -> TrainCfg:
     """Inverse of ``cfg_to_dict``; unknown keys are an error (a config from another version), a missing key takes
-    the field's default, or for a field added since (``ADDED_FIELDS``) the value the run trained with. A config saved
+    the field's default, or for a field added since (``ADDED_FIELDS``) the value the run trained with, and a field
+    saved at its old place (``MOVED_FIELDS``) is read at its new one. A config saved
     before the environment joined the tree (no ``env`` entry: top-level ``num_envs``, ``terrain``, ``seed`` and
     ``dominic.features``) is read as the environment it trained in: the environment defaults of that version
     (``LEGACY_ENV``, pinned here, so later default changes do not move it) with its worlds, terrain, features and
@@ -360,11 +373,32 @@ def cfg_from_dict(data: dict) -> TrainCfg:
         raise ValueError(f"config: expected a mapping, got {type(data).__name__}")
     if "env" not in data:
         data = _from_legacy_layout(data)
-    data = dict(data)
+    data = _move_fields(data)
     for section, added in ADDED_FIELDS.items():
         if isinstance(data.get(section), dict):
             data[section] = {**added, **data[section]}
     return from_dict(TrainCfg, data)
+
+
+def _move_fields(data: dict) -> dict:
+    """``data`` (not changed) with each field of ``MOVED_FIELDS`` that it has at its old path at its new path."""
+    data = copy.deepcopy(data)
+    for old, new in MOVED_FIELDS.items():
+        *path, key = old.split(".")
+        section = data
+        for name in path:
+            section = section.get(name) if isinstance(section, dict) else None
+        if not isinstance(section, dict) or key not in section:
+            continue
+        value = section.pop(key)
+        *path, key = new.split(".")
+        section = data
+        for name in path:
+            section = section.setdefault(name, {})
+        if key in section:
+            raise ValueError(f"config: both {old} and {new} are given ({old} is read as {new})")
+        section[key] = value
+    return data
 
 
 def _from_legacy_layout(data: dict) -> dict:

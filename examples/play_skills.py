@@ -56,7 +56,7 @@ class PlayArgs:
     pushes: bool = False
     """Keep the training pushes during the evaluation."""
     terrain_collision: str | None = None
-    """How the terrain collides in the evaluation: 'mesh', 'heightfield' or 'boxes' (``Solo12Cfg.terrain_collision``;
+    """How the terrain collides in the evaluation: 'mesh', 'heightfield' or 'boxes' (``SimCfg.terrain_collision``;
     default: the run's), to play a policy on other contact geometry than it trained on."""
     min_base_height: float | None = None
     """Termination: base lower than the terrain under it + this [m], in [0, 1] (default: the run's; 0 never ends an
@@ -79,7 +79,7 @@ def main(args: PlayArgs) -> dict:
     from dominic_newton import evaluation as ev
     from dominic_newton.algo.dominic import constraint_ratio
     from dominic_newton.config import bad, resolve_device
-    from dominic_newton.robot import TERRAIN_COLLISIONS
+    from dominic_newton.sim_cfg import TERRAIN_COLLISIONS
     from dominic_newton.terrains.geometry import box_footprints, boxes_near
     from dominic_newton.viz import plot, recording
 
@@ -98,7 +98,7 @@ def main(args: PlayArgs) -> dict:
     if args.terrain_collision is not None:
         if args.terrain_collision not in TERRAIN_COLLISIONS:
             bad("terrain-collision", args.terrain_collision, f"one of {', '.join(TERRAIN_COLLISIONS)}")
-        scene["robot"] = dataclasses.replace(cfg.env.robot, terrain_collision=args.terrain_collision)
+        scene["sim"] = dataclasses.replace(cfg.env.sim, terrain_collision=args.terrain_collision)
     if args.min_base_height is not None:
         if not 0.0 <= args.min_base_height <= 1.0:
             bad("min-base-height", args.min_base_height, "a number in [0, 1] [m]")

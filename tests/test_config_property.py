@@ -1,5 +1,6 @@
-"""Property tests over the configuration space: every invalid TrainCfg / LocalNavEnvCfg / Solo12Cfg is refused with one
-line that names the command-line flag (``--env.robot.kp``), every valid one passes, and a few valid env configs build.
+"""Property tests over the configuration space: every invalid TrainCfg / LocalNavEnvCfg / Solo12Cfg / SimCfg is refused
+with one line that names the command-line flag (``--env.robot.kp``), every valid one passes, and a few valid env configs
+build.
 
 The tables below are the specification of what is allowed, written independently of the validation code: for each
 field a strategy of valid values, a strategy of arbitrary values (wrong types, NaN, infinities, out of range) and a
@@ -346,8 +347,8 @@ def train_fields(p: dict) -> list:
 
 
 def env_rows_of_train() -> list:
-    """The env and robot tables below as rows of TrainCfg (``env.<field>``, ``env.robot.<field>``); at least 4 worlds,
-    so that every valid minibatch count fits the batch."""
+    """The env, robot and sim tables below as rows of TrainCfg (``env.<field>``, ``env.robot.<field>``,
+    ``env.sim.<field>``); at least 4 worlds, so that every valid minibatch count fits the batch."""
 
     def of_env(pred):
         return edged(lambda v, c: pred(v, c.env), getattr(pred, "edges", []))
@@ -355,12 +356,25 @@ def env_rows_of_train() -> list:
     def of_robot(pred):
         return edged(lambda v, c: pred(v, c.env.robot), getattr(pred, "edges", []))
 
+    def of_sim(name, pred):
+        def ok(v, c):
+            if name == "box_pair_columns" and v is not None and c.env.sim.terrain_collision == "boxes":
+                # LocalNavEnvCfg: culled box pairs only where every world keeps its column
+                return pred(v, c.env.sim) and not (c.env.curriculum and c.env.curriculum_finish == "spread")
+            return pred(v, c.env.sim)
+
+        return edged(ok, getattr(pred, "edges", []))
+
     rows = []
     for name, valid, wide, pred in env_fields():
         valid = st.integers(4, 4096) if name == "num_envs" else valid
         rows.append((f"env.{name}", f"env.{dashed(name)}", valid, wide, of_env(pred)))
     for name, valid, wide, pred in robot_fields():
         rows.append((f"env.robot.{name}", f"env.robot.{dashed(name)}", valid, wide, of_robot(pred)))
+    for name, valid, wide, pred in sim_fields():
+        # a column count is valid only where the worlds keep their columns: a valid draw keeps None
+        valid = st.none() if name == "box_pair_columns" else valid
+        rows.append((f"env.sim.{name}", f"env.sim.{dashed(name)}", valid, wide, of_sim(name, pred)))
     return rows
 
 
@@ -390,7 +404,8 @@ def paths(tmp_path_factory):
 
 
 def test_the_table_covers_every_train_field(paths):
-    """A new field without a row here would go untested: every leaf field of TrainCfg (env and robot too) has one."""
+    """A new field without a row here would go untested: every leaf field of TrainCfg (env, robot and sim too) has
+    one."""
 
     def leaves(obj, prefix=""):
         out = set()
@@ -464,7 +479,7 @@ def _check_train(cfg, rows):
 
 
 # ---------------------------------------------------------------------------------------------------------------------
-# LocalNavEnvCfg and Solo12Cfg: (field, valid values, arbitrary values, allowed(value, cfg))
+# LocalNavEnvCfg, Solo12Cfg and SimCfg: (field, valid values, arbitrary values, allowed(value, cfg))
 
 
 def env_fields() -> list:
@@ -561,8 +576,6 @@ def env_fields() -> list:
 
 
 def robot_fields() -> list:
-    from dominic_newton.robot import TERRAIN_COLLISIONS
-
     f = st.floats
     positive = num_in(0, lo_open=True)
     angle = num_in(0, 2 * math.pi, lo_open=True)
@@ -586,6 +599,14 @@ def robot_fields() -> list:
         *[(n, f(1e-3, 6.0), WIDE_FLOAT, angle) for n in ("hip_clamp", "thigh_clamp", "knee_clamp")],
         ("base_box", st.tuples(*[f(1e-3, 2.0)] * 3), WIDE_TRIPLE, box_ok),
         ("foot_offset_z", f(-1.0, 1.0), WIDE_FLOAT, num_in(-1, 1)),
+    ]
+
+
+def sim_fields() -> list:
+    from dominic_newton.sim_cfg import TERRAIN_COLLISIONS
+
+    f = st.floats
+    return [
         ("contact_gap", f(1e-4, 0.2), WIDE_FLOAT, num_in(0, 0.2, lo_open=True)),
         ("terrain_collision", st.sampled_from(TERRAIN_COLLISIONS), WIDE_STR, one_of(*TERRAIN_COLLISIONS)),
         ("heightfield_resolution", f(0.005, 0.5), WIDE_FLOAT, num_in(0.005, 0.5)),
@@ -596,9 +617,11 @@ def robot_fields() -> list:
 def test_the_tables_cover_every_env_and_robot_field():
     from dominic_newton.env import LocalNavEnvCfg
     from dominic_newton.robot import Solo12Cfg
+    from dominic_newton.sim_cfg import SimCfg
 
-    assert {f.name for f in dataclasses.fields(LocalNavEnvCfg)} - {"robot"} == {row[0] for row in env_fields()}
+    assert {f.name for f in dataclasses.fields(LocalNavEnvCfg)} - {"robot", "sim"} == {row[0] for row in env_fields()}
     assert {f.name for f in dataclasses.fields(Solo12Cfg)} == {row[0] for row in robot_fields()}
+    assert {f.name for f in dataclasses.fields(SimCfg)} == {row[0] for row in sim_fields()}
 
 
 @settings(max_examples=400, deadline=None)
@@ -627,6 +650,17 @@ def test_robot_cfg_refuses_exactly_the_invalid_configs_naming_a_bad_flag(data):
     _check_cfg(values, rows, "env.robot.")
 
 
+@settings(max_examples=200, deadline=None)
+@given(data=st.data())
+def test_sim_cfg_refuses_exactly_the_invalid_configs_naming_a_bad_flag(data):
+    rows = sim_fields()
+    values = {name: data.draw(valid, label=name) for name, valid, _, _ in rows}
+    chosen = data.draw(st.lists(st.sampled_from(range(len(rows))), max_size=2, unique=True), label="mutated")
+    for i in chosen:
+        values[rows[i][0]] = data.draw(rows[i][2], label=rows[i][0])
+    _check_cfg(values, rows, "env.sim.")
+
+
 ENV_ROW_IDS = [
     "num_envs", "member_worlds", "terrain", "terrain_rows", "terrain_seed", "terrain_box_height_max",
     "terrain_eval_box_height", "features", "seed", "sim_dt", "decimation",
@@ -649,7 +683,7 @@ def test_each_env_field_on_and_beside_its_bounds(name, data):
     _check_cfg(values, rows, "env.")
 
 
-@pytest.mark.parametrize("name", ["urdf", "kp", "actuator_delay_substeps", "knee_clamp", "base_box", "contact_gap"])
+@pytest.mark.parametrize("name", ["urdf", "kp", "actuator_delay_substeps", "knee_clamp", "base_box"])
 @settings(max_examples=20, deadline=None)
 @given(data=st.data())
 def test_each_robot_field_on_and_beside_its_bounds(name, data):
@@ -661,13 +695,27 @@ def test_each_robot_field_on_and_beside_its_bounds(name, data):
     _check_cfg(values, rows, "env.robot.")
 
 
+@pytest.mark.parametrize("name", ["contact_gap", "terrain_collision", "heightfield_resolution", "box_pair_columns"])
+@settings(max_examples=20, deadline=None)
+@given(data=st.data())
+def test_each_sim_field_on_and_beside_its_bounds(name, data):
+    rows = sim_fields()
+    row = next(r for r in rows if r[0] == name)
+    values = {n: data.draw(valid, label=n) for n, valid, _, _ in rows}
+    edges = getattr(row[3], "edges", [])
+    values[name] = data.draw(st.one_of(st.sampled_from(edges), row[2]) if edges else row[2], label=name)
+    _check_cfg(values, rows, "env.sim.")
+
+
 def _check_cfg(values: dict, rows: list, prefix: str) -> None:
-    """Build the config (LocalNavEnvCfg for ``env.``, Solo12Cfg for ``env.robot.``) from ``values``: it must fail
-    with one line naming the flag of a field the table does not allow, or pass when the table allows every one."""
+    """Build the config (LocalNavEnvCfg for ``env.``, Solo12Cfg for ``env.robot.``, SimCfg for ``env.sim.``) from
+    ``values``: it must fail with one line naming the flag of a field the table does not allow, or pass when the
+    table allows every one."""
     from dominic_newton.env import LocalNavEnvCfg
     from dominic_newton.robot import Solo12Cfg
+    from dominic_newton.sim_cfg import SimCfg
 
-    cls = LocalNavEnvCfg if prefix == "env." else Solo12Cfg
+    cls = {"env.": LocalNavEnvCfg, "env.robot.": Solo12Cfg, "env.sim.": SimCfg}[prefix]
     view = type("Cfg", (), values)
 
     def allowed(row) -> bool:

@@ -160,10 +160,10 @@ def test_paper_preset_trains_on_the_authors_terrain_and_old_configs_keep_theirs(
 
 
 def test_box_pair_culling_needs_worlds_that_keep_their_column():
-    from dominic_newton.robot import Solo12Cfg
+    from dominic_newton.sim_cfg import SimCfg
 
-    robot = Solo12Cfg(terrain_collision="boxes", box_pair_columns=1)
-    with pytest.raises(ValueError, match="box-pair-columns.*curriculum-finish spread"):
-        LocalNavEnvCfg(terrain="dominic", robot=robot)
-    assert LocalNavEnvCfg(terrain="boxes", robot=robot, curriculum_finish="clamp").robot.box_pair_columns == 1
-    assert dataclasses.replace(robot, box_pair_columns=None).box_pair_columns is None
+    sim = SimCfg(terrain_collision="boxes", box_pair_columns=1)
+    with pytest.raises(ValueError, match="^--env.sim.box-pair-columns: .*curriculum-finish spread"):
+        LocalNavEnvCfg(terrain="dominic", sim=sim)
+    assert LocalNavEnvCfg(terrain="boxes", sim=sim, curriculum_finish="clamp").sim.box_pair_columns == 1
+    assert dataclasses.replace(sim, box_pair_columns=None).box_pair_columns is None

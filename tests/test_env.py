@@ -12,6 +12,7 @@ import warp as wp
 from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
 from dominic_newton.kernels.observations import OBS_DIM, OBS_SLICES
 from dominic_newton.robot import Solo12Cfg
+from dominic_newton.sim_cfg import SimCfg
 
 
 def yaw_of(q):
@@ -229,8 +230,8 @@ def test_missing_urdf_and_bad_device_fail_clearly():
     with pytest.raises(ValueError, match="--env.robot.urdf: got '/nonexistent/solo12.urdf'"):
         Solo12Cfg(urdf="/nonexistent/solo12.urdf")
     for gap in (0.0, -0.01, 0.5, float("nan"), "0.02"):
-        with pytest.raises(ValueError, match=r"--env.robot.contact-gap: .*\(0, 0.2\]"):
-            Solo12Cfg(contact_gap=gap)
+        with pytest.raises(ValueError, match=r"--env.sim.contact-gap: .*\(0, 0.2\]"):
+            SimCfg(contact_gap=gap)
     with pytest.raises(ValueError, match=r"--device: got 'tpu:0', allowed: 'cpu', 'cuda' or 'cuda:N'"):
         LocalNavEnv(LocalNavEnvCfg(num_envs=1, terrain="flat"), device="tpu:0")
 
@@ -254,7 +255,7 @@ def test_set_cfg_retunes_a_built_env_and_refuses_what_is_built_in(boxes_env, ret
     for change, flag in (
         (dict(decimation=6), "--env.decimation: got 6, allowed: 4 on a built env"),
         (dict(terrain="flat"), "--env.terrain: got 'flat', allowed: 'boxes' on a built env"),
-        (dict(robot=dataclasses.replace(cfg.robot, contact_gap=0.03)), "--env.robot.contact-gap: got 0.03, allowed"),
+        (dict(sim=dataclasses.replace(cfg.sim, contact_gap=0.03)), "--env.sim.contact-gap: got 0.03, allowed"),
     ):
         with pytest.raises(ValueError) as err:
             env.set_cfg(dataclasses.replace(cfg, **change))
@@ -265,12 +266,12 @@ def test_set_cfg_retunes_a_built_env_and_refuses_what_is_built_in(boxes_env, ret
 
 
 def test_contact_gap_reaches_every_collider_and_the_terrain(flat_env):
-    """Solo12Cfg.contact_gap is the detection gap of the robot's colliders and of the terrain mesh (not Newton's
+    """SimCfg.contact_gap is the detection gap of the robot's colliders and of the terrain mesh (not Newton's
     0.1 m default), so the speculative contacts stay near the surfaces."""
     gaps = flat_env.sim.model.shape_gap.numpy()
     colliding = flat_env.sim.model.shape_flags.numpy() & int(newton.ShapeFlags.COLLIDE_SHAPES) != 0
     assert colliding.sum() == flat_env.num_envs * len(flat_env.sim.robot_shape_labels) + 1
-    np.testing.assert_allclose(gaps[colliding], flat_env.cfg.robot.contact_gap)
+    np.testing.assert_allclose(gaps[colliding], flat_env.cfg.sim.contact_gap)
 
 
 def test_state_dict_round_trip_replays_bit_for_bit(boxes_env):

@@ -1,4 +1,4 @@
-"""Solo12Cfg.terrain_collision: the height field sampled from the trimesh and the box primitives the trimesh is built
+"""SimCfg.terrain_collision: the height field sampled from the trimesh and the box primitives the trimesh is built
 from, against the trimesh itself, on Warp's CPU device with the real simulation (the evaluation box: one 1.4 m x 1.4 m
 x 0.2 m box on flat ground; the box and barrier tiles at their hardest)."""
 
@@ -9,7 +9,7 @@ import torch
 
 from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
 from dominic_newton.evaluation import rotate_by_quat_xyzw
-from dominic_newton.robot import Solo12Cfg
+from dominic_newton.sim_cfg import SimCfg
 from dominic_newton.terrains import box_geometry
 
 # worlds 0 and 1 on the box top, 2 and 3 on the ground beside it
@@ -19,11 +19,10 @@ ON_BOX = np.array([True, True, False, False])
 
 def stand(terrain_collision: str):
     """An env on the evaluation box and each world's base height [m] after 1 s standing in the default pose."""
-    robot = Solo12Cfg(terrain_collision=terrain_collision, heightfield_resolution=0.02)
     cfg = LocalNavEnvCfg(
         num_envs=len(SPAWN_XY),
         terrain="eval_box",
-        robot=robot,
+        sim=SimCfg(terrain_collision=terrain_collision, heightfield_resolution=0.02),
         observation_noise=False,
         push_interval_s=0.0,
         random_episode_start=False,
@@ -32,7 +31,7 @@ def stand(terrain_collision: str):
     n = env.num_envs
     pos = torch.zeros(n, 3)
     pos[:, :2] = torch.tensor(SPAWN_XY)
-    pos[:, 2] = torch.from_numpy(env.terrain.height_at(pos[:, :2].numpy())).float() + robot.spawn_height
+    pos[:, 2] = torch.from_numpy(env.terrain.height_at(pos[:, :2].numpy())).float() + cfg.robot.spawn_height
     env.reset_to(pos, torch.zeros(n), torch.tensor([[3.0, 0.0, 0.25]]).repeat(n, 1), torch.zeros(n))
     ended = torch.zeros(n, dtype=torch.bool)
     for _ in range(50):
@@ -74,8 +73,8 @@ def test_height_field_nodes_are_the_trimesh_heights_away_from_box_edges(standing
 
 
 def test_height_field_of_random_boxes_on_an_oblong_grid():
-    robot = Solo12Cfg(terrain_collision="heightfield", heightfield_resolution=0.05)
-    cfg = LocalNavEnvCfg(num_envs=1, terrain="boxes", terrain_rows=1, terrain_cols=2, robot=robot)
+    sim = SimCfg(terrain_collision="heightfield", heightfield_resolution=0.05)
+    cfg = LocalNavEnvCfg(num_envs=1, terrain="boxes", terrain_rows=1, terrain_cols=2, sim=sim)
     env = LocalNavEnv(cfg, device="cpu")
     heights, expected, clear = node_heights(env)
     assert heights.shape == (int(round(26.0 / 0.05)) + 1, int(round(18.0 / 0.05)) + 1)  # y: 2 tiles + border
@@ -101,8 +100,8 @@ def test_box_primitives_are_the_trimesh_boxes():
     """On the mixed grid (random boxes, and barrier walls yawed to 16 bearings) the static shapes are a plane over the
     terrain's extent at z = 0 and one box per row of ``terrain.boxes``, in order, whose corners are the trimesh's box
     vertices: the collision boxes and the mesh come from the same list."""
-    robot = Solo12Cfg(terrain_collision="boxes")
-    cfg = LocalNavEnvCfg(num_envs=2, terrain="mixed", terrain_rows=2, terrain_cols=2, robot=robot)
+    sim = SimCfg(terrain_collision="boxes")
+    cfg = LocalNavEnvCfg(num_envs=2, terrain="mixed", terrain_rows=2, terrain_cols=2, sim=sim)
     env = LocalNavEnv(cfg, device="cpu")
     m, t, shapes = env.sim.model, env.terrain, np.array(env.sim.terrain_shapes)
     assert len(t.boxes) > 20 and np.any(t.boxes[:, 6] != 0.0)  # yawed walls are among them
@@ -125,7 +124,7 @@ def test_box_primitives_are_the_trimesh_boxes():
     np.testing.assert_allclose(mesh_corners, box_geometry(t.boxes)[0].reshape(-1, 8, 3), atol=2e-5)
 
 
-def random_steps(robot: Solo12Cfg, terrain_cols: int):
+def random_steps(sim: SimCfg, terrain_cols: int):
     """40 steps of the same random actions (0.5 standard deviations) in 8 worlds on one row of the hardest box tiles
     (world w on column w % terrain_cols, for the whole run): the env and each step's contact count, rewards [8, 3] and
     base positions."""
@@ -135,7 +134,7 @@ def random_steps(robot: Solo12Cfg, terrain_cols: int):
         terrain_rows=1,
         terrain_cols=terrain_cols,
         curriculum_finish="clamp",
-        robot=robot,
+        sim=sim,
         observation_noise=False,
         push_interval_s=0.0,
         seed=1,
@@ -157,7 +156,7 @@ def rollouts():
     end up on a box)."""
     out = {}
     for kind in ("mesh", "boxes"):
-        env, steps = random_steps(Solo12Cfg(terrain_collision=kind), terrain_cols=2)
+        env, steps = random_steps(SimCfg(terrain_collision=kind), terrain_cols=2)
         on_box = env.terrain.height_at(env.base_pos_w[:, :2].numpy()) > 0.0
         out[kind] = sum(c for c, _, _ in steps), sum(r.sum(axis=0) for _, r, _ in steps), on_box
     return out
@@ -181,8 +180,8 @@ def test_box_pairs_near_the_world_column_give_every_box_pairs_contacts():
     """box_pair_columns = 1 pairs each world's 13 colliders with the ground plane and the boxes of its own column and
     the next one either side, and nothing else; over the same rollout the contacts, rewards and base positions are
     those of the pairs with every box, to the bit (robots on boxes, in the columns at the edge and in the middle)."""
-    near, near_steps = random_steps(Solo12Cfg(terrain_collision="boxes", box_pair_columns=1), terrain_cols=4)
-    every, every_steps = random_steps(Solo12Cfg(terrain_collision="boxes", box_pair_columns=None), terrain_cols=4)
+    near, near_steps = random_steps(SimCfg(terrain_collision="boxes", box_pair_columns=1), terrain_cols=4)
+    every, every_steps = random_steps(SimCfg(terrain_collision="boxes", box_pair_columns=None), terrain_cols=4)
     t, sim = near.terrain, near.sim
     box_col = t.box_tile[:, 1]
     world_col = np.arange(8) % 4
@@ -213,28 +212,28 @@ def test_box_pairs_near_the_world_column_give_every_box_pairs_contacts():
     [
         (
             dict(box_pair_columns=-1),
-            "--env.robot.box-pair-columns: got -1, allowed: an integer in [0, 1000] (or None)",
+            "--env.sim.box-pair-columns: got -1, allowed: an integer in [0, 1000] (or None)",
         ),
         (
             dict(terrain_collision="plane"),
-            "--env.robot.terrain-collision: got 'plane', allowed: one of 'mesh', 'heightfield', 'boxes'",
+            "--env.sim.terrain-collision: got 'plane', allowed: one of 'mesh', 'heightfield', 'boxes'",
         ),
         (
             dict(terrain_collision=None),
-            "--env.robot.terrain-collision: got None, allowed: one of 'mesh', 'heightfield', 'boxes'",
+            "--env.sim.terrain-collision: got None, allowed: one of 'mesh', 'heightfield', 'boxes'",
         ),
         (
             dict(heightfield_resolution=0.0),
-            "--env.robot.heightfield-resolution: got 0.0, allowed: a number in [0.005, 0.5]",
+            "--env.sim.heightfield-resolution: got 0.0, allowed: a number in [0.005, 0.5]",
         ),
         (
             dict(heightfield_resolution=0.6),
-            "--env.robot.heightfield-resolution: got 0.6, allowed: a number in [0.005, 0.5]",
+            "--env.sim.heightfield-resolution: got 0.6, allowed: a number in [0.005, 0.5]",
         ),
-        (dict(heightfield_resolution="0.02"), "--env.robot.heightfield-resolution: got '0.02', allowed: a number in"),
+        (dict(heightfield_resolution="0.02"), "--env.sim.heightfield-resolution: got '0.02', allowed: a number in"),
     ],
 )
 def test_terrain_collision_fields_are_validated(value, message):
     with pytest.raises(ValueError) as err:
-        Solo12Cfg(**value)
+        SimCfg(**value)
     assert str(err.value).startswith(message) and "\n" not in str(err.value)

@@ -196,6 +196,35 @@ def test_paper_preset_is_spec_and_configs_round_trip():
     assert cfg_from_dict(saved_before).env == dataclasses.replace(c.env, action_rate_of="actions")
 
 
+def test_configs_with_the_collision_settings_in_the_robot_read_them_as_the_simulations():
+    """Configs saved with the collision settings among the robot's (pretrained/paper, docs/runs, their checkpoints)
+    read them as ``env.sim``'s (``MOVED_FIELDS``); both places at once is refused."""
+    import copy
+
+    import yaml
+
+    from dominic_newton.sim_cfg import SimCfg
+    from dominic_newton.train_cfg import MOVED_FIELDS, cfg_from_dict, cfg_to_dict, paper_cfg
+
+    sim = SimCfg(contact_gap=0.03, terrain_collision="boxes", box_pair_columns=1, heightfield_resolution=0.1)
+    c = paper_cfg()
+    c.env = dataclasses.replace(c.env, sim=sim, curriculum_finish="clamp")
+    old = cfg_to_dict(c)
+    old["env"]["robot"].update(old["env"].pop("sim"))
+    assert sorted(MOVED_FIELDS) == sorted(f"env.robot.{k}" for k in dataclasses.asdict(sim))
+    assert cfg_from_dict(old) == c and "contact_gap" in old["env"]["robot"]  # read, not changed
+    root = Path(__file__).resolve().parents[1]
+    saved = [root / "pretrained" / "paper" / "config.yaml", *sorted((root / "docs" / "runs").glob("*/config.yaml"))]
+    for path in saved:
+        data = yaml.safe_load(path.read_text())
+        assert "terrain_collision" in data["env"]["robot"], path
+        assert cfg_from_dict(data).env.sim == SimCfg(), path  # they trained on the mesh, 2 cm
+    both = copy.deepcopy(old)
+    both["env"]["sim"] = {"contact_gap": 0.02}
+    with pytest.raises(ValueError, match=r"^config: both env.robot.contact_gap and env.sim.contact_gap are given"):
+        cfg_from_dict(both)
+
+
 def test_compact_checkpoint_is_small_and_resumes_on_a_fresh_simulation(smoke_training, tmp_path):
     """compact.pt / expert.pt carry the learner without the simulation; --resume from one starts the env afresh and
     continues the schedule from the saved iteration with the saved v*, multipliers and normaliser."""

@@ -1,0 +1,54 @@
+"""How Newton simulates the task's worlds, ``SimCfg``: the ``--env.sim.*`` flags of ``train_solo.py``.
+
+The contact detection distance and what the collision pipeline collides the robots with. They say how contacts are
+computed, not what the robot or the task is, so they sit beside the robot's description (``Solo12Cfg``) rather than
+in it; ``Solo12Sim`` reads them. Every field is ``FIXED``: it is built into the Newton model and its collision pipeline.
+
+The physics step and the decimation stay on ``LocalNavEnvCfg`` (``sim_dt``, ``decimation``): they are the task's clock
+(the 50 Hz policy step, the episode length in steps, the actuator delay in substeps), which the exported policy keeps
+and a sim-to-sim evaluation replays. This module imports no Warp.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Annotated, Literal
+
+from .config import FIXED, Check, check_fields
+
+__all__ = ["TERRAIN_COLLISIONS", "SimCfg"]
+
+TERRAIN_COLLISIONS = ("mesh", "heightfield", "boxes")
+"""Allowed values of :attr:`SimCfg.terrain_collision`."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimCfg:
+    """Contact detection and the terrain's collision representation (docs/performance.md, "Terrain collision
+    paths")."""
+
+    contact_gap: Annotated[float, Check(gt=0.0, le=0.2), FIXED] = 0.02
+    """Contact detection distance [m] of every collider and of the terrain, in (0, 0.2]: shape pairs closer than this
+    become (speculative) contacts for the solver. Newton's default, 0.1 m, doubles the collision work with the
+    capsules' and the base's speculative contacts (H100, 4096 worlds: 322 ms against 162 ms of collision kernels per
+    48-step rollout, docs/performance.md); 2 cm still covers 4 m/s of approach within one 5 ms substep."""
+    terrain_collision: Annotated[Literal[TERRAIN_COLLISIONS], FIXED] = "mesh"
+    """What Newton's collision pipeline collides the colliders with: ``"mesh"``, the terrain's trimesh (a BVH query
+    over all of its triangles per collider), ``"heightfield"``, a ``newton.Heightfield`` ray-cast from that trimesh
+    every ``heightfield_resolution`` metres (a grid-cell lookup; a box edge becomes a slope one cell wide), or
+    ``"boxes"``, the boxes the trimesh is built from as static box primitives on a ground plane (analytic or GJK
+    contacts, no triangles; the broad phase tests each collider against the boxes of ``box_pair_columns``). The height
+    scan, the viewer and the evaluation always use the trimesh."""
+    box_pair_columns: Annotated[int | None, Check(ge=0, le=1000), FIXED] = None
+    """With ``terrain_collision="boxes"``: the broad phase pairs a world's colliders with the ground plane and with the
+    boxes of the tile columns at most this many columns from its own, not with every box (None). Only where a world
+    keeps its column for the whole run (``curriculum_finish="clamp"``), so that one column either side leaves out only
+    boxes more than 1.5 tiles (12 m) sideways from its column's centre: a robot spawned within 2 m of a tile centre
+    would need more than 1.6 m/s sideways for all of a 6 s episode to reach them. Same contacts while no robot travels
+    that far; 52 % of the pair tests on the box terrain of 5 columns."""
+    heightfield_resolution: Annotated[float, Check(ge=0.005, le=0.5), FIXED] = 0.05
+    """Grid spacing of the ``"heightfield"`` terrain [m]: box edges are this sharp, and a finer grid
+    gives each foot more contacts (box terrain: 27, 49, 93 per world at 0.1, 0.05, 0.02 m against 7.5 on the mesh)."""
+
+    def __post_init__(self):
+        check_fields(self, "env.sim.")
