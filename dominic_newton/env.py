@@ -531,8 +531,6 @@ class LocalNavEnv:
         return self._obs_t.clone()
 
     # ------------------------------------------------------------------ checkpoints
-    _SOLVER_STATE = ("qacc_warmstart", "cqacc_warmstart", "qacc", "qpos", "qvel", "act", "time")
-
     def _state_arrays(self) -> dict[str, wp.array]:
         s, c = self.sim.state_0, self.sim.control
         arrays = {
@@ -553,12 +551,8 @@ class LocalNavEnv:
             "env_finished": self._env_finished,
             "obs": self._obs,
         }
-        # MuJoCo Warp's data carries its solver warm start between steps; saved too, so nothing the solver keeps is lost
-        data = self.sim.solver.mjw_data
-        for name in self._SOLVER_STATE:
-            value = getattr(data, name, None)
-            if isinstance(value, wp.array):
-                arrays[f"solver.{name}"] = value
+        # the solver's warm start and clock too, so that nothing the solver keeps between steps is lost
+        arrays.update({f"solver.{name}": a for name, a in self.sim.solver_state_arrays().items()})
         return arrays
 
     def state_dict(self) -> dict:

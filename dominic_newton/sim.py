@@ -30,6 +30,9 @@ __all__ = ["Solo12Sim"]
 # 7.8, at most 23 in one world and 28 of its 64 constraint rows; benchmarks/contact_counts.py): the mesh's capacity.
 _SOLVER_CAPACITY = {"mesh": (32, 64), "heightfield": (128, 512), "boxes": (32, 64)}
 
+# The fields of MuJoCo Warp's data that outlive a step (Solo12Sim.solver_state_arrays)
+_SOLVER_STATE = ("qacc_warmstart", "cqacc_warmstart", "qacc", "qpos", "qvel", "act", "time")
+
 
 @wp.kernel
 def _contact_force_per_shape_kernel(
@@ -345,6 +348,13 @@ class Solo12Sim:
                 ],
                 outputs=[self.shape_force],
             )
+
+    def solver_state_arrays(self) -> dict[str, wp.array]:
+        """What the solver carries from one step to the next, by name: MuJoCo Warp's warm start (``qacc_warmstart``,
+        ...), its own copies of the state and its clock. Saved and restored with the Newton state, a run continues bit
+        for bit (``LocalNavEnv.state_dict``)."""
+        data = self.solver.mjw_data
+        return {name: getattr(data, name) for name in _SOLVER_STATE}
 
     def refresh_kinematics(self, world_mask: wp.array):
         """Recompute body poses of the masked worlds from their joint coordinates (after a reset)."""
