@@ -4,12 +4,14 @@
 masked resets, the curriculum, domain randomisation and the observation, all as Warp kernels on the sim's device.
 Torch sees every buffer through zero-copy views made once; ``step`` copies the actions in, runs one recorded
 sequence of launches (a CUDA graph on GPUs) and copies the outputs out, with no host synchronisation. The config's
-scalars reach the kernels as parameter structs in device memory (``set_cfg`` rewrites them on a built env).
+scalars reach the kernels as parameter structs in device memory, each field filled from the config field of its name
+(``kernel_params``); ``set_cfg`` rewrites them on a built env.
 """
 
 from __future__ import annotations
 
 import ctypes
+import numbers
 import os
 import sys
 import tempfile
@@ -31,7 +33,7 @@ from .env_cfg import FEATURE_KINDS, LocalNavEnvCfg
 from .robot import Solo12
 from .sim import Solo12Sim
 
-__all__ = ["FEATURE_KINDS", "LocalNavEnv", "LocalNavEnvCfg"]
+__all__ = ["FEATURE_KINDS", "LocalNavEnv", "LocalNavEnvCfg", "kernel_params"]
 
 SCAN_POINTS_PER_SIDE = 11
 SCAN_SPACING = 0.1
@@ -63,6 +65,40 @@ def _init_warp() -> None:
         captured.seek(0)
         text = captured.read().decode(errors="replace")
     sys.stderr.write("".join(line for line in text.splitlines(keepends=True) if _NO_DRIVER not in line))
+
+
+_PARAM_KINDS = {wp.float32: numbers.Real, wp.int32: numbers.Integral}
+"""The field types of the kernels' parameter structs, and the Python numbers each takes (never a bool)."""
+
+
+def kernel_params(struct, *cfgs, **derived):
+    """An instance of the Warp struct ``struct`` (``RewardParams``, ...) with every field set: a field named in
+    ``derived`` takes that value (a unit conversion, a switch, a duration in steps), every other field the same-named
+    field of the one config in ``cfgs`` that has it.
+
+    TypeError, naming the field, for one that neither gives (it would stay 0 unseen), that more than one config has,
+    that ``derived`` names but the struct lacks, or whose value is not of its type (a bool for an int field, say:
+    such a conversion is written out in ``derived``)."""
+    unknown = sorted(set(derived) - set(struct.vars))
+    if unknown:
+        raise TypeError(f"{struct.key}: has no fields {unknown}")
+    out = struct()
+    for name, var in struct.vars.items():
+        if name in derived:
+            value = derived[name]
+        else:
+            sources = [cfg for cfg in cfgs if hasattr(cfg, name)]
+            if len(sources) != 1:
+                raise TypeError(
+                    f"{struct.key}.{name}: {len(sources)} of the configs have a field of that name; "
+                    "pass its value as a derived one"
+                )
+            value = getattr(sources[0], name)
+        kind = _PARAM_KINDS.get(var.type)
+        if kind is None or isinstance(value, bool) or not isinstance(value, kind):
+            raise TypeError(f"{struct.key}.{name} ({var.type.__name__}): got {value!r}")
+        setattr(out, name, value)
+    return out
 
 
 class LocalNavEnv:
@@ -235,64 +271,43 @@ class LocalNavEnv:
             self._write_params()
 
     def _write_params(self):
-        """Write the config's scalars to the device (host -> device copies on the env's stream, between steps)."""
+        """Write the config's scalars to the device (host -> device copies on the env's stream, between steps): each
+        struct field takes the config field of its name (``kernel_params``); the values derived from the config are
+        the keywords below."""
         cfg, rc = self.cfg, self.cfg.robot
-        rp = krewards.RewardParams()
-        rp.sigma_action_rate = cfg.sigma_action_rate
-        rp.action_rate_scale = rc.action_scale if cfg.action_rate_of == "joint_targets" else 1.0
-        rp.sigma_contact = cfg.sigma_contact
-        rp.sigma_foot_force = cfg.sigma_foot_force
-        rp.sigma_gravity = cfg.sigma_gravity
-        rp.sigma_torque = cfg.sigma_torque
-        rp.sigma_stall = cfg.sigma_stall
-        rp.sigma_joint_default = cfg.sigma_joint_default
-        rp.joint_default_cap = cfg.joint_default_cap
-        rp.stall_speed = cfg.stall_speed
-        rp.reach_radius = cfg.reach_radius
-        rp.contact_threshold = cfg.contact_threshold
-        rp.weight = self.sim.robot_mass * 9.81
-        rp.task_window = int(round(cfg.task_window_s / self.step_dt))
-        self._reward_params.assign([rp])
-        sp = kresets.ResetParams()
-        sp.spawn_xy = cfg.spawn_xy
-        sp.spawn_height = rc.spawn_height
-        sp.joint_pos_noise = cfg.joint_pos_noise
-        sp.joint_vel_noise = cfg.joint_vel_noise
-        sp.base_vel_noise = cfg.base_vel_noise
-        sp.target_area_uniform = int(cfg.target_sampling == "area")
-        sp.terrain_probe_3x3 = int(cfg.terrain_probe == "3x3")
-        sp.target_radius_min, sp.target_radius_max = cfg.target_radius
-        sp.target_height = cfg.target_height
-        sp.min_base_height = cfg.min_base_height
-        sp.max_base_speed = cfg.max_base_speed
-        sp.curriculum = int(cfg.curriculum)
-        sp.curriculum_spread = int(cfg.curriculum_finish == "spread")
-        sp.curriculum_up_distance = cfg.reach_radius
-        sp.curriculum_down_distance = CURRICULUM_DOWN_DISTANCE
-        sp.push_interval = int(round(cfg.push_interval_s / self.step_dt)) if cfg.push_interval_s > 0 else 0
-        sp.push_lin_vel = cfg.push_lin_vel
-        sp.push_ang_vel = cfg.push_ang_vel
-        self._reset_params.assign([sp])
-        op = kobs.ObsParams()
-        on = cfg.observation_noise
-        op.noise_lin_vel = cfg.noise_lin_vel if on else 0.0
-        op.noise_ang_vel = cfg.noise_ang_vel if on else 0.0
-        op.noise_joint_pos = cfg.noise_joint_pos if on else 0.0
-        op.noise_joint_vel = cfg.noise_joint_vel if on else 0.0
-        op.noise_gravity = cfg.noise_gravity if on else 0.0
-        op.noise_heights = cfg.noise_heights if on else 0.0
-        op.noise_command = cfg.noise_command if on else 0.0
-        op.obs_clip = cfg.obs_clip
-        self._obs_params.assign([op])
-        cp = kcontrol.ControlParams()
-        cp.action_scale = rc.action_scale
-        cp.action_clip = cfg.action_clip
-        cp.kp = rc.kp
-        cp.kd = rc.kd
-        cp.torque_limit = rc.torque_limit
-        cp.delay_substeps = rc.actuator_delay_substeps
-        self._control_params.assign([cp])
+        reward = kernel_params(
+            krewards.RewardParams,
+            cfg,
+            action_rate_scale=rc.action_scale if cfg.action_rate_of == "joint_targets" else 1.0,
+            weight=self.sim.robot_mass * 9.81,
+            task_window=self._steps(cfg.task_window_s),
+        )
+        reset = kernel_params(
+            kresets.ResetParams,
+            cfg,
+            rc,
+            target_area_uniform=int(cfg.target_sampling == "area"),
+            terrain_probe_3x3=int(cfg.terrain_probe == "3x3"),
+            target_radius_min=cfg.target_radius[0],
+            target_radius_max=cfg.target_radius[1],
+            curriculum=int(cfg.curriculum),
+            curriculum_spread=int(cfg.curriculum_finish == "spread"),
+            curriculum_up_distance=cfg.reach_radius,
+            curriculum_down_distance=CURRICULUM_DOWN_DISTANCE,
+            push_interval=self._steps(cfg.push_interval_s) if cfg.push_interval_s > 0 else 0,
+        )
+        noise_off = {} if cfg.observation_noise else {f: 0.0 for f in kobs.ObsParams.vars if f.startswith("noise_")}
+        obs = kernel_params(kobs.ObsParams, cfg, **noise_off)
+        control = kernel_params(kcontrol.ControlParams, cfg, rc, delay_substeps=rc.actuator_delay_substeps)
+        self._reward_params.assign([reward])
+        self._reset_params.assign([reset])
+        self._obs_params.assign([obs])
+        self._control_params.assign([control])
         self._target_clamp.assign(np.array(self.robot.target_clamp, np.float32))
+
+    def _steps(self, seconds: float) -> int:
+        """A duration [s] in policy steps, rounded."""
+        return int(round(seconds / self.step_dt))
 
     # ------------------------------------------------------------------ kernels
     def _q2(self):

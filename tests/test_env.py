@@ -9,7 +9,12 @@ import pytest
 import torch
 import warp as wp
 
-from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
+from dominic_newton.config import changed_fixed_fields
+from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg, kernel_params
+from dominic_newton.kernels import control as kcontrol
+from dominic_newton.kernels import observations as kobs
+from dominic_newton.kernels import resets as kresets
+from dominic_newton.kernels import rewards as krewards
 from dominic_newton.kernels.observations import OBS_DIM, OBS_SLICES
 from dominic_newton.robot import Solo12Cfg
 from dominic_newton.sim_cfg import SimCfg
@@ -263,6 +268,78 @@ def test_set_cfg_retunes_a_built_env_and_refuses_what_is_built_in(boxes_env, ret
         assert env.cfg is cfg
     with pytest.raises(dataclasses.FrozenInstanceError):
         env.cfg.sigma_torque = 1.0
+
+
+PARAM_STRUCTS = {
+    "_reward_params": krewards.RewardParams,
+    "_reset_params": kresets.ResetParams,
+    "_obs_params": kobs.ObsParams,
+    "_control_params": kcontrol.ControlParams,
+}
+
+
+def device_params(env) -> dict[str, dict[str, float]]:
+    """The parameter structs as the kernels read them: struct name -> field -> value."""
+    out = {}
+    for attr, struct in PARAM_STRUCTS.items():
+        record = getattr(env, attr).numpy()[0]
+        out[struct.key] = {name: record[name].item() for name in struct.vars}
+    return out
+
+
+def test_every_parameter_struct_field_is_filled_from_the_config(boxes_env):
+    """Each field of the four parameter structs is written (none left at 0) and one with a config field of its name
+    holds that field's value; a config retuned in every such field that a built env may change reaches the device
+    through set_cfg, and the old one comes back the same way."""
+    env, cfg0 = boxes_env, boxes_env.cfg
+    sources = (cfg0, cfg0.robot)
+    names = [n for struct in PARAM_STRUCTS.values() for n in struct.vars]
+    same_named = {n: c for n in names for c in sources if hasattr(c, n)}  # field -> the config that has it
+    # every number moves to 3/4 of itself, within its bounds, and a 0 to 0.03 (the default joint_vel_noise); the
+    # switch of the same name (curriculum) stays
+    moved = {n: 0.75 * getattr(c, n) or 0.03 for n, c in same_named.items() if isinstance(getattr(c, n), float)}
+    env_changes = {n: v for n, v in moved.items() if same_named[n] is cfg0}
+    robot_changes = {n: v for n, v in moved.items() if same_named[n] is cfg0.robot}
+    candidate = dataclasses.replace(cfg0, **env_changes, robot=dataclasses.replace(cfg0.robot, **robot_changes))
+    fixed = {flag.split(".")[-1].replace("-", "_") for flag, _, _ in changed_fixed_fields(cfg0, candidate, "env.")}
+    assert fixed == {"spawn_xy"}  # built into the terrain: it keeps its value
+    env_changes.pop("spawn_xy")
+    retuned = dataclasses.replace(cfg0, **env_changes, robot=dataclasses.replace(cfg0.robot, **robot_changes))
+    assert len(moved) >= 30 and set(same_named) - set(moved) == {"curriculum"}
+
+    before = device_params(env)
+    try:
+        env.set_cfg(retuned)
+        after = device_params(env)
+        for struct, fields in after.items():
+            for name, value in fields.items():
+                assert value != 0, f"{struct}.{name} is 0"
+                if name in same_named:
+                    source = retuned if same_named[name] is cfg0 else retuned.robot
+                    assert value == np.float32(getattr(source, name)), f"{struct}.{name}"
+                    assert (value != before[struct][name]) == (name in moved and name != "spawn_xy"), name
+        env.set_cfg(dataclasses.replace(retuned, observation_noise=False))  # the noise switched off, nothing else
+        quiet = device_params(env)["ObsParams"]
+        assert quiet == {n: 0.0 if n.startswith("noise_") else v for n, v in after["ObsParams"].items()}
+    finally:
+        env.set_cfg(cfg0)
+    assert device_params(env) == before
+
+
+def test_kernel_params_refuses_a_field_it_cannot_fill():
+    cfg = LocalNavEnvCfg(num_envs=1)
+    with pytest.raises(TypeError, match=r"^RewardParams\.action_rate_scale: 0 of the configs have a field"):
+        kernel_params(krewards.RewardParams, cfg)  # the derived values are missing
+    with pytest.raises(TypeError, match=r"^ObsParams\.noise_lin_vel: 2 of the configs have a field"):
+        kernel_params(kobs.ObsParams, cfg, cfg)
+    with pytest.raises(TypeError, match=r"^ObsParams: has no fields \['noise_typo'\]"):
+        kernel_params(kobs.ObsParams, cfg, noise_typo=0.0)
+    with pytest.raises(TypeError, match=r"^ControlParams\.delay_substeps \(int32\): got True"):
+        kernel_params(kcontrol.ControlParams, cfg, cfg.robot, delay_substeps=True)
+    with pytest.raises(TypeError, match=r"^ControlParams\.kp \(float32\): got 'stiff'"):
+        kernel_params(kcontrol.ControlParams, cfg, cfg.robot, delay_substeps=3, kp="stiff")
+    params = kernel_params(kcontrol.ControlParams, cfg, cfg.robot, delay_substeps=3)
+    assert (params.kp, params.action_clip, params.delay_substeps) == (np.float32(cfg.robot.kp), cfg.action_clip, 3)
 
 
 def test_contact_gap_reaches_every_collider_and_the_terrain(flat_env):
