@@ -132,6 +132,8 @@ def test_a_new_run_into_a_finished_runs_dir_is_refused_and_leaves_it_as_it_was(r
         (["--env.num-envs", "0"], "--env.num-envs"),
         (["--env.sigma-torque", "-1"], "--env.sigma-torque"),
         (["--env.robot.kp", "0"], "--env.robot.kp"),
+        (["--env.sim.contact-gap", "0.5"], "--env.sim.contact-gap"),
+        (["--env.sim.terrain-collision", "boxes", "--env.sim.box-pair-columns", "1"], "--env.sim.box-pair-columns"),
         (["--env.decimation", "3"], "--env.decimation"),
         (["--device", "tpu"], "--device"),
     ],
