@@ -356,9 +356,10 @@ MOVED_FIELDS = {
     "env.robot.box_pair_columns": "env.sim.box_pair_columns",
     "env.robot.heightfield_resolution": "env.sim.heightfield_resolution",
 }
-"""Fields saved at another place of the tree than they have now, old path -> new path: a saved config that has one at
-its old place is read with it at the new one. The collision settings, saved within the robot's description
-(``Solo12Cfg``), belong to the simulation's (``SimCfg``)."""
+"""Fields that saved configs hold at another place of the tree than this one, saved path -> path here: a config with
+one at the saved path is read with it at this tree's. The collision settings: saved within the robot's description
+(``Solo12Cfg``), kept here in the simulation's (``SimCfg``): they say how contacts are computed, not what the
+robot is."""
 
 
 def cfg_from_dict(data: dict) -> TrainCfg:
