@@ -259,8 +259,8 @@ class LocalNavEnv:
         Rewards, observation noise and clip, resets, pushes, the curriculum and the control read their parameters
         from device arrays, rewritten here: the next step uses the new values, on the CPU and in a recorded CUDA graph
         alike, without recompiling anything. A new value of a ``FIXED`` field (worlds, terrain, features, seed,
-        physics step, decimation, episode length, domain randomisation, spawn square, the robot's geometry) is
-        refused with a one-line ValueError naming the flag: that needs a new ``LocalNavEnv``."""
+        physics step, decimation, episode length, domain randomisation, spawn square, the robot's geometry, the
+        collision settings) is refused with a one-line ValueError naming the flag: that needs a new ``LocalNavEnv``."""
         if not isinstance(cfg, LocalNavEnvCfg):
             raise TypeError(f"cfg: expected LocalNavEnvCfg, got {type(cfg).__name__}")
         for flag, old, new in changed_fixed_fields(self.cfg, cfg, "env."):
