@@ -295,14 +295,19 @@ def test_action_kernel_scales_clamps_and_keeps_the_previous_target():
 
 
 def test_curriculum_kernel_matches_reference_rule():
+    """The clamping rule (curriculum_finish 'clamp'): rows move by the reference, columns and flags stay."""
     rng = np.random.default_rng(6)
-    n, rows = 200, 5
+    n, rows, cols = 200, 5, 3
     row = rng.integers(0, rows, n).astype(np.int32)
+    col = rng.integers(0, cols, n).astype(np.int32)
     dist = rng.choice([0.1, 0.24, 0.26, 1.0, 1.99, 2.01, 3.0], n).astype(np.float32)
     dones = rng.random(n) < 0.7
-    reset = dict.fromkeys(kresets.ResetParams.vars, 0.0) | dict(push_interval=0, curriculum=1)
+    ints = dict(push_interval=0, curriculum=1, curriculum_spread=0, target_area_uniform=0, terrain_probe_3x3=0)
+    reset = dict.fromkeys(kresets.ResetParams.vars, 0.0) | ints
     reset.update(curriculum_up_distance=0.25, curriculum_down_distance=2.0)
     env_row = wp.array(row, dtype=wp.int32, device=DEV)
+    env_col = wp.array(col, dtype=wp.int32, device=DEV)
+    finished = wp.zeros(n, dtype=wp.bool, device=DEV)
     wp.launch(
         kresets.curriculum_kernel,
         dim=n,
@@ -311,11 +316,15 @@ def test_curriculum_kernel_matches_reference_rule():
             wp.ones(n, dtype=wp.bool, device=DEV),
             wp.array(dist, device=DEV),
             rows,
+            cols,
+            wp.array([7], dtype=wp.int32, device=DEV),
+            wp.array(np.arange(n, dtype=np.int32), device=DEV),
             params(kresets.ResetParams, **reset),
         ],
-        outputs=[env_row],
+        outputs=[env_row, env_col, finished],
         device=DEV,
     )
     ref = np.where(dones, curriculum_update(row, dist, rows, up_distance=0.25, down_distance=2.0), row)
     np.testing.assert_array_equal(env_row.numpy(), ref)
-    assert (ref != row).any()
+    np.testing.assert_array_equal(env_col.numpy(), col)
+    assert (ref != row).any() and not finished.numpy().any()
