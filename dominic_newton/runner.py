@@ -389,8 +389,9 @@ class Run:
         """Start from a saved learner: an expert (``expert.pt``, so that phase 1 is skipped) or any compact checkpoint
         (a warm start that a sweep's members share, say). It takes the learner whole (networks, optimisers, mu,
         vbar, psi, v*, normaliser; v* from its moving averages if its expert phase had not ended), its iteration and
-        where its expert ended, and each world's curriculum state (world w that of saved world w mod the saved
-        count); the simulation starts afresh. Any num_envs; ValueError as in ``load`` for other sizes."""
+        where its expert ended, and, where it trained on this run's terrain, each world's curriculum state (world w
+        that of saved world w mod the saved count; on another terrain the curriculum starts afresh); the simulation
+        starts afresh. Any num_envs; ValueError as in ``load`` for other sizes."""
         ckpt.check_sizes(self.alg, None)
         state = ckpt.state_on(self.alg.device)
         self.alg.load_state_dict(state["alg"], member=self.member)
@@ -398,7 +399,8 @@ class Run:
             self.alg.finish_expert()
         self.iteration = ckpt.iteration
         self.expert_end = _expert_end(state) or self.iteration
-        self._take_curriculum({name: state[key] for key, name in CURRICULUM_STATE.items() if key in state})
+        if ckpt.cfg.env.terrain_cfg() == self.cfg.env.terrain_cfg():  # rows and columns of the same tiles
+            self._take_curriculum({name: state[key] for key, name in CURRICULUM_STATE.items() if key in state})
 
     def _take_curriculum(self, curriculum: dict[str, torch.Tensor]) -> None:
         """Each world's curriculum state from a checkpoint's, ``{env tensor name: [saved worlds]}`` in the saved run's

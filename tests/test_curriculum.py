@@ -167,3 +167,32 @@ def test_box_pair_culling_needs_worlds_that_keep_their_column():
         LocalNavEnvCfg(terrain="dominic", sim=sim)
     assert LocalNavEnvCfg(terrain="boxes", sim=sim, curriculum_finish="clamp").sim.box_pair_columns == 1
     assert dataclasses.replace(sim, box_pair_columns=None).box_pair_columns is None
+
+
+def test_a_run_takes_a_checkpoints_curriculum_only_on_the_same_terrain(tmp_path):
+    """start_from (an expert, a shared warm start) puts each world on its saved row, column and finished flag, but
+    only where the checkpoint trained on this run's terrain: on other tiles the saved rows mean nothing."""
+    from dominic_newton.checkpoint import Checkpoint
+    from dominic_newton.runner import Runner
+    from dominic_newton.train_cfg import smoke_cfg
+
+    def runner(name, **env):
+        cfg = smoke_cfg()
+        cfg.run_dir = str(tmp_path / name)
+        cfg.env = dataclasses.replace(cfg.env, **env)
+        return Runner(cfg, display=False)
+
+    saved = runner("saved", **SMALL_DOMINIC, num_envs=4)
+    saved.env.terrain_row.copy_(torch.tensor([1, 2, 3, 4], dtype=torch.int32))
+    saved.env.terrain_col.copy_(torch.tensor([0, 1, 3, 2], dtype=torch.int32))
+    saved.env.terrain_finished.copy_(torch.tensor([False, False, True, True]))
+    ckpt = Checkpoint.open(saved.save_compact("compact.pt"))
+    same = runner("same", **SMALL_DOMINIC, num_envs=6)  # world w takes saved world w mod 4
+    same.start_from(ckpt)
+    assert same.env.terrain_row.tolist() == [1, 2, 3, 4, 1, 2]
+    assert same.env.terrain_col.tolist() == [0, 1, 3, 2, 0, 1]
+    assert same.env.terrain_finished.tolist() == [False, False, True, True, False, False]
+    other = runner("other", terrain="boxes", terrain_rows=2, terrain_cols=2, num_envs=4)
+    other.start_from(ckpt)
+    assert other.env.terrain_row.tolist() == [0, 0, 0, 0] and not other.env.terrain_finished.any()
+    assert other.iteration == same.iteration == ckpt.iteration
