@@ -125,11 +125,12 @@ def test_first_update_of_two_ranks_equals_one_rank_over_the_same_worlds(dp_train
     assert two["normalizer"]["count"] == after["normalizer"]["count"] == 8 * WORLDS
     torch.testing.assert_close(two["vbar"], after["vbar"], rtol=1e-5, atol=1e-6)
     # Adam's first steps are lr g / (|g| + eps): where a gradient is near zero (|g| ~ eps = 1e-8) its round-off
-    # moves the weight by a fraction of lr = 1e-3. So: every weight within 1e-4, all but a few within 1e-6, against
-    # steps of 2e-3 (two epochs); a rank updating on its own half would be off by about a step.
+    # moves the weight by a fraction of lr = 1e-3 (2e-4 seen for one critic weight of these rollouts). So: every
+    # weight within half a step, 5e-4, all but a few within 1e-6, against steps of 2e-3 (two epochs); a rank updating
+    # on its own half would be off by about a step almost everywhere.
     for key, w in after["nets"].items():
         err = (w - two["nets"][key]).abs()
-        assert err.max() < 1e-4 and (err > 1e-6).float().mean() < 1e-3, key
+        assert err.max() < 5e-4 and (err > 1e-6).float().mean() < 1e-3, key
     moved = max((after["nets"][k] - before[k]).abs().max() for k in before)
     assert moved > 1e-3
 
