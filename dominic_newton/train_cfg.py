@@ -14,6 +14,7 @@ command-line flag in its error.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -295,27 +296,35 @@ def paper_cfg() -> TrainCfg:
     return TrainCfg(preset="paper", env=LocalNavEnvCfg(num_envs=4096, terrain="dominic"))
 
 
-def cpu_cfg() -> TrainCfg:
-    """A run that finishes all three phases on 2 CPU cores in about 10 minutes and still shows returns rising.
+SHIPPED_EXPERT = Path(__file__).resolve().parents[1] / "pretrained" / "paper" / "checkpoints" / "expert.pt"
+"""The expert that ships with a checkout of the repository (pretrained/paper); the cpu preset starts from it."""
 
-    64 envs on flat ground, 24 steps per iteration (about 1.2-1.5 s per iteration here: Warp's CPU simulation runs
-    about 1300 env steps/s), 240 expert + 40 warm start + 120 diversity iterations, 4 skills. At this budget
-    (about 600 k env steps) the paper's value clipping would stall learning, so the preset departs from it: the
-    critics must reach returns of ~20-30 within a few hundred updates, and a clip of 0.2 allows 0.2 per iteration.
-    The paper's initial std (1) and entropy bonus (0.03) stay: with the action rate of the joint targets
-    (``env.action_rate_of``) the regulariser has a gradient from the start. Measured on 2 CPU cores (docs/results.md),
-    150 expert iterations of this preset: the regulariser return rose from 0.2 to 20-30 and the action std stayed at
-    1.00-1.02; with the action rate of the raw actions the regulariser return was 0.00 throughout and the std rose to
-    1.22. The navigation task itself needs the GPU schedule."""
-    cfg = TrainCfg(preset="cpu", env=LocalNavEnvCfg(num_envs=64, terrain="flat"), torch_threads=1)
+
+def cpu_cfg() -> TrainCfg:
+    """Skills that reach the target and spread apart on 2 CPU cores in about 15 minutes: the shipped expert's networks,
+    normaliser and v* (``SHIPPED_EXPERT``, where the repository is checked out), then 40 warm-start and 360 diversity
+    iterations of its 8 skills on 64 worlds of the environment it trained in (its saved env, so that v* and the
+    constraints mean what they meant), 24 steps per iteration. ``--expert None`` trains an expert of its own first,
+    240 iterations on the authors' terrain, which on 2 cores reach no target: the navigation task itself needs the
+    GPU schedule. The preset departs from the paper's value clipping: the intrinsic critic starts untrained and a clip
+    of 0.2 lets it move 0.2 per iteration, too slow for a few hundred iterations."""
+    env = LocalNavEnvCfg(num_envs=64, terrain="dominic")
+    expert = None
+    if SHIPPED_EXPERT.is_file():
+        from .checkpoint import Checkpoint  # here: checkpoint.py imports this module
+
+        expert = str(SHIPPED_EXPERT)
+        env = dataclasses.replace(Checkpoint.open(expert).cfg.env, num_envs=64, member_worlds=None)
+    cfg = TrainCfg(preset="cpu", env=env, torch_threads=1, expert=expert)
     cfg.schedule = ScheduleCfg(
         num_steps_per_env=24,
         expert_iterations=240,
+        expert_stop="fixed",
         warm_start_iterations=40,
-        diversity_iterations=120,
+        diversity_iterations=360,
         save_interval=40,
     )
-    cfg.dominic = DominicCfg(num_skills=4, initial_state_buffer=2048)
+    cfg.dominic = DominicCfg(initial_state_buffer=2048)
     cfg.ppo = PPOCfg(use_clipped_value_loss=False)
     return cfg
 
