@@ -20,20 +20,23 @@ PRETRAINED = ROOT / "pretrained" / "paper"
 
 
 def test_pretrained_run_is_the_paper_preset_in_compact_form():
+    """The paper preset as it stood when the run trained: a fixed 1000-iteration expert, Van der Waals with l0 = 2,
+    the mixed terrain and its curriculum (the authors' terrain, repulsive reward and plateau rule came after it)."""
     ckpt_path, ckpt, cfg = ev.load_run(PRETRAINED, device="cpu")
     assert ckpt_path == PRETRAINED / "checkpoints" / "compact.pt"
-    assert ckpt_path.stat().st_size < 10e6  # the issue's bound for a checkpoint in the repository
+    assert ckpt_path.stat().st_size < 10e6  # the bound for a checkpoint in the repository
     assert "env" not in ckpt and "rollout" not in ckpt  # the learner alone
     alg = ckpt["alg"]
     assert alg["v_star_set"] and all(v > 0 for v in alg["v_star"].tolist())  # the expert's v*, every group
     paper = paper_cfg()
-    assert cfg.dominic == paper.dominic and cfg.network == paper.network and cfg.ppo == paper.ppo
-    # the schedule's, but for how often it saved a checkpoint
-    assert dataclasses.replace(cfg.schedule, save_interval=paper.schedule.save_interval) == paper.schedule
-    assert (cfg.env.num_envs, cfg.env.terrain) == (paper.env.num_envs, paper.env.terrain)
-    assert (ckpt["iteration"], ckpt["phase"]) == (paper.schedule.total_iterations, "done")  # the whole schedule
+    assert cfg.network == paper.network and cfg.ppo == paper.ppo
+    assert cfg.dominic == dataclasses.replace(paper.dominic, intrinsic="vdw", l0=2.0)
+    then = dataclasses.replace(paper.schedule, expert_iterations=1000, expert_stop="fixed")
+    assert dataclasses.replace(cfg.schedule, save_interval=then.save_interval) == then  # but for how often it saved
+    assert (cfg.env.num_envs, cfg.env.terrain, cfg.env.curriculum_finish) == (paper.env.num_envs, "mixed", "clamp")
+    assert (ckpt["iteration"], ckpt["phase"]) == (then.total_iterations, "done")  # the whole schedule
     expert = ev.load_run(PRETRAINED / "checkpoints" / "expert.pt", device="cpu")[1]
-    assert expert["iteration"] == paper.schedule.expert_iterations
+    assert expert["iteration"] == then.expert_iterations
     assert expert["alg"]["v_star"].tolist() == alg["v_star"].tolist()  # v* is the expert's, carried on
 
 
