@@ -5,8 +5,8 @@ it) beside the learner's, so every field of the run is a flag (``--env.sigma-tor
 ``--env.sim.contact-gap``, ``--ppo.gamma``), is saved in ``config.yaml`` and in every checkpoint, and comes back on
 ``--resume`` and in ``play_skills.py``.
 
-``paper_cfg()`` is docs/method.md's schedule, ``cpu_cfg()`` a run that ends its three phases on 2 CPU cores in about
-10 minutes, ``smoke_cfg()`` a few iterations of each phase for tests. Each field declares its bounds once, on its type
+``paper_cfg()`` is docs/method.md's schedule, ``cpu_cfg()`` the shipped expert's warm start and diversity phase on 2 CPU
+cores in about 15 minutes, ``smoke_cfg()`` a few iterations of each phase for tests. Each field declares its bounds once, on its type
 (``dominic_newton.config``); ``TrainCfg.validate()`` checks the whole tree before anything is built and names the
 command-line flag in its error.
 """
@@ -192,9 +192,9 @@ class TrainCfg:
     """Train DOMiNiC skills for Solo12 local navigation (expert, warm start, diversity) in one run."""
 
     preset: Literal["paper", "cpu", "smoke"] = "paper"
-    """Base configuration the other flags edit: 'paper' (docs/method.md: 4096 envs, 48 steps, 1000 expert + 800 warm
-    start + 1200 diversity iterations), 'cpu' (about 10 min on 2 cores), 'smoke' (seconds, for tests). Default: 'paper'
-    when CUDA is available, else 'cpu'."""
+    """Base configuration the other flags edit: 'paper' (docs/method.md: 4096 envs, 48 steps, an expert to its
+    plateau, then 800 warm start + 1200 diversity iterations), 'cpu' (the shipped expert's skills, about 15 min on 2
+    cores), 'smoke' (seconds, for tests). Default: 'paper' when CUDA is available, else 'cpu'."""
     device: str | None = None
     """Torch / Warp device: 'cpu', 'cuda' or 'cuda:N'. Default: 'cuda:0' when available, else 'cpu'. Under torchrun
     'cpu' (gloo) or 'cuda' (NCCL; the default where available): rank r takes cuda:LOCAL_RANK."""
