@@ -3,6 +3,7 @@ side from one shared starting point as one population (``dominic_newton.populati
 learner, the cost of about one run).
 
   python examples/sweep.py --from runs/base/checkpoints/compact.pt --out runs/sweep --member-worlds 1024 \\
+      --diversity-iterations 1200 \\
       --member repulsive --dominic.intrinsic repulsive \\
       --member vdw_l0_1 --dominic.intrinsic vdw --dominic.l0 1 \\
       --member pid --dominic.intrinsic repulsive --dominic.lagrange-update pid
@@ -29,6 +30,7 @@ import json
 import sys
 from pathlib import Path
 
+from dominic_newton.algo.ppo import MEMBER_FIELDS
 from dominic_newton.checkpoint import Checkpoint, atomic_write
 from dominic_newton.cli import flags_cfg
 from dominic_newton.preemption import exit_status, stop_on_signals
@@ -90,10 +92,23 @@ def member_cfgs(args: argparse.Namespace, members: list[tuple[str, list[str]]], 
             cfg = flags_cfg(flags, default=dataclasses.replace(common, run_dir=None), prog=f"{PROG} --member {name}")
         except ValueError as e:
             raise ValueError(f"--member {name}: {e}") from None
+        shared = dataclasses.replace(
+            cfg, seed=common.seed, dominic=dataclasses.replace(cfg.dominic, **_member_fields(common.dominic))
+        )
+        if shared != dataclasses.replace(common, run_dir=None):
+            allowed = ", ".join(f"--dominic.{f.replace('_', '-')}" for f in MEMBER_FIELDS)
+            raise ValueError(f"--member {name}: got {' '.join(flags)}, allowed: --seed, {allowed}")
         cfg.run_dir = str(Path(args.out) / name)
-        cfg.validate()
+        try:
+            cfg.validate()
+        except ValueError as e:
+            raise ValueError(f"--member {name}: {e}") from None
         out.append(cfg)
     return out
+
+
+def _member_fields(dominic) -> dict:
+    return {f: getattr(dominic, f) for f in MEMBER_FIELDS}
 
 
 def _given(value, default):
@@ -169,6 +184,11 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as e:
             return _fail(f"--from: {e}")
     total = pop.members[0].total_iterations
+    if not all(saved) and pop.iteration >= total:
+        return _fail(
+            f"--diversity-iterations: the schedule ends at iteration {total}, where --from stands; "
+            "allowed: enough warm-start and diversity iterations to go on (e.g. --diversity-iterations 1200)"
+        )
     stop = total if args.until is None else min(args.until, total)
     print(f"{PROG}: {len(cfgs)} members x {cfgs[0].env.num_envs} worlds from iteration {pop.iteration} / {total}")
     try:

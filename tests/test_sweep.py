@@ -1,0 +1,69 @@
+"""examples/sweep.py: members that differ in what a sweep varies train from one shared checkpoint as one population,
+sweep.json summarises them, the same command resumes, and bad input is one line naming the flag (CPU, real sim)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+TIMING = ("env_steps_per_s", "collection_s", "learn_s", "elapsed_s")
+
+
+def records(run_dir: Path) -> list[dict]:
+    recs = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    return [{k: v for k, v in r.items() if k not in TIMING} for r in recs]
+
+
+def test_a_sweep_trains_its_members_from_one_expert_and_summarises_them(smoke_run, run_main, tmp_path):
+    out = tmp_path / "sweep"
+    args = (
+        "--from", str(smoke_run / "checkpoints" / "expert.pt"), "--out", str(out), "--member-worlds", "2",
+        "--device", "cpu", "--diversity-iterations", "3",
+        "--member", "base",
+        "--member", "pid", "--dominic.lagrange-update", "pid", "--dominic.pid-kp", "3",
+    )  # fmt: skip
+    res = run_main("sweep", *args)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "2 members x 2 worlds" in res.stdout and "done" in res.stdout
+
+    summary = json.loads((out / "sweep.json").read_text())
+    assert [m["name"] for m in summary["members"]] == ["base", "pid"]
+    assert summary["members"][1]["flags"] == ["--dominic.lagrange-update", "pid", "--dominic.pid-kp", "3"]
+    assert summary["member_worlds"] == 2 and summary["env_steps_per_s"] > 0
+    for member in summary["members"]:
+        result = member["result"]
+        assert result["iteration"] == records(out / member["name"])[-1]["iteration"]
+        settling = result["settling"]
+        assert settling["records"] == 3 and len(settling["met_share"]) == 2 and len(settling["worst_swing"]) == 3
+
+    base, pid = records(out / "base"), records(out / "pid")
+    warm = [r for r in base if r["phase"] == "warm_start"]
+    assert warm and warm == [r for r in pid if r["phase"] == "warm_start"]  # one start, one seed: the same warm start
+    div_base = [r["sigma_mu_per_skill"] for r in base if r["phase"] == "diversity"]
+    div_pid = [r["sigma_mu_per_skill"] for r in pid if r["phase"] == "diversity"]
+    assert len(div_base) == len(div_pid) == 3 and div_base != div_pid  # the multiplier update is the member's own
+    assert (out / "pid" / "config.yaml").read_text().count("lagrange_update: pid") == 1
+
+    again = run_main("sweep", *args)  # all done: the same command trains nothing more
+    assert again.returncode == 0 and records(out / "base") == base
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (("--member", "a", "--env.num-envs", "8"), "--member a: got --env.num-envs 8, allowed: --seed, --dominic.alpha"),
+        (("--member", "a", "--dominic.l0", "-1"), "--member a: --dominic.l0"),
+        (("--member", "a b"), "--member: got 'a b', allowed: a name of"),
+        (("--member", "a", "--member", "a"), "--member: got the names ['a', 'a'], allowed: distinct names"),
+        (("--member-worlds", "0", "--member", "a"), "--member-worlds: got 0, allowed: an integer >= 1"),
+        (("--member", "a"), "--diversity-iterations: the schedule ends at iteration"),
+    ],
+)
+def test_bad_sweeps_are_refused_in_one_line_naming_the_flag(smoke_run, run_main, tmp_path, extra, message):
+    """The smoke run's compact.pt stands at the end of its schedule: a sweep from it must be told to go on."""
+    res = run_main("sweep", "--from", str(smoke_run / "checkpoints" / "compact.pt"), "--out", str(tmp_path), *extra)
+    assert res.returncode == 2, res.stdout[-2000:] + res.stderr[-2000:]
+    line = res.stderr.strip()
+    assert "\n" not in line and line.startswith("sweep.py: error: ") and message in line, line
