@@ -53,7 +53,7 @@ def test_a_sweep_trains_its_members_from_one_expert_and_summarises_them(smoke_ru
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
-        (("--member", "a", "--env.num-envs", "8"), "--member a: got --env.num-envs 8, allowed: --seed, --dominic.alpha"),
+        (("--member", "a", "--env.num-envs", "8"), "--member a: got --env.num-envs 8, allowed: --seed"),
         (("--member", "a", "--dominic.l0", "-1"), "--member a: --dominic.l0"),
         (("--member", "a b"), "--member: got 'a b', allowed: a name of"),
         (("--member", "a", "--member", "a"), "--member: got the names ['a', 'a'], allowed: distinct names"),
