@@ -5,10 +5,10 @@ it) beside the learner's, so every field of the run is a flag (``--env.sigma-tor
 ``--env.sim.contact-gap``, ``--ppo.gamma``), is saved in ``config.yaml`` and in every checkpoint, and comes back on
 ``--resume`` and in ``play_skills.py``.
 
-``paper_cfg()`` is docs/method.md's schedule, ``cpu_cfg()`` the shipped expert's warm start and diversity phase on 2 CPU
-cores in about 15 minutes, ``smoke_cfg()`` a few iterations of each phase for tests. Each field declares its bounds once, on its type
-(``dominic_newton.config``); ``TrainCfg.validate()`` checks the whole tree before anything is built and names the
-command-line flag in its error.
+``paper_cfg()`` is docs/method.md's schedule, ``cpu_cfg()`` the shipped expert's warm start and diversity phase on 2
+CPU cores in about 15 minutes, ``smoke_cfg()`` a few iterations of each phase for tests. Each field declares its
+bounds once, on its type (``dominic_newton.config``); ``TrainCfg.validate()`` checks the whole tree before anything
+is built and names the command-line flag in its error.
 """
 
 from __future__ import annotations
@@ -306,8 +306,10 @@ def cpu_cfg() -> TrainCfg:
     iterations of its 8 skills on 64 worlds of the environment it trained in (its saved env, so that v* and the
     constraints mean what they meant), 24 steps per iteration. ``--expert None`` trains an expert of its own first,
     240 iterations on the authors' terrain, which on 2 cores reach no target: the navigation task itself needs the
-    GPU schedule. The preset departs from the paper's value clipping: the intrinsic critic starts untrained and a clip
-    of 0.2 lets it move 0.2 per iteration, too slow for a few hundred iterations."""
+    GPU schedule. The preset departs from the paper twice (docs/method.md, Departures): no value clipping, since the
+    intrinsic critic starts untrained and a clip of 0.2 lets it move 0.2 per iteration, too slow for a few hundred
+    iterations; and a learning rate of 3e-5, since at the paper's 1e-3 the updates on 1,536 samples per iteration
+    undo the expert's gait within a hundred iterations."""
     env = LocalNavEnvCfg(num_envs=64, terrain="dominic")
     expert = None
     if SHIPPED_EXPERT.is_file():
@@ -325,7 +327,7 @@ def cpu_cfg() -> TrainCfg:
         save_interval=40,
     )
     cfg.dominic = DominicCfg(initial_state_buffer=2048)
-    cfg.ppo = PPOCfg(use_clipped_value_loss=False)
+    cfg.ppo = PPOCfg(use_clipped_value_loss=False, learning_rate=3e-5)
     return cfg
 
 

@@ -85,3 +85,27 @@ def test_pretrained_skills_play_on_the_cpu_and_head_for_the_target(tmp_path):
     # policy where it started (play_skills' default distance)
     mean_final = sum(s["final_distance"] for s in skills) / len(skills)
     assert mean_final < 1.75, [round(s["final_distance"], 2) for s in skills]
+
+
+def test_the_cpu_preset_trains_the_shipped_experts_skills_in_its_environment(run_main, tmp_path):
+    """A laptop's first run: the shipped expert's networks and v*, its saved environment on 64 worlds, then the warm
+    start and the diversity phase (here one iteration of each on 4 worlds)."""
+    from dominic_newton.checkpoint import Checkpoint
+    from dominic_newton.train_cfg import SHIPPED_EXPERT, cpu_cfg
+
+    cfg = cpu_cfg()
+    expert = Checkpoint.open(SHIPPED_EXPERT)
+    assert cfg.expert == str(PRETRAINED / "checkpoints" / "expert.pt")
+    assert cfg.env == dataclasses.replace(expert.cfg.env, num_envs=64)  # the mixed terrain v* was measured on
+    assert (cfg.schedule.warm_start_iterations, cfg.schedule.diversity_iterations, cfg.dominic.num_skills) == (
+        40,
+        360,
+        8,
+    )
+    args = ("--preset", "cpu", "--run-dir", str(tmp_path / "run"), "--env.num-envs", "4")
+    res = run_main("train_solo", *args, "--schedule.warm-start-iterations", "1", "--schedule.diversity-iterations", "1")
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [(r["iteration"], r["phase"]) for r in records] == [(1000, "warm_start"), (1001, "diversity")]
+    v_star = expert.state["alg"]["v_star"].tolist()
+    assert all(math.isclose(a, b, rel_tol=1e-6) for a, b in zip(records[-1]["v_star"].values(), v_star, strict=True))
