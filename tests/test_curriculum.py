@@ -53,6 +53,38 @@ def test_dominic_terrain_is_the_authors():
     assert t.max_height == pytest.approx(0.245)
 
 
+def climb_share(kind: str, row: int, *, paths: int = 1500, seed: int = 0) -> float:
+    """The share of straight spawn-to-target paths on row ``row`` (every column) that must get onto ground at least
+    0.18 m above the spawn for at least 0.6 m: spawns +-2 m around the tile centre, targets 1-4 m away, uniform in
+    the ring's area, the terrain read every 5 cm along the path."""
+    t = build_terrain(make_terrain_cfg(kind))
+    rng = np.random.default_rng(seed)
+    start = t.tile_origins[row, rng.integers(0, t.cols, paths), :2].astype(np.float64)
+    start += rng.uniform(-2.0, 2.0, (paths, 2))
+    radius = np.sqrt(rng.uniform(1.0, 16.0, paths))
+    heading = rng.uniform(-np.pi, np.pi, paths)
+    step = 0.05
+    along = np.arange(0.0, 4.0 + step, step)
+    inside = along[None, :] <= radius[:, None]
+    direction = np.stack([np.cos(heading), np.sin(heading)], axis=1)
+    points = start[:, None, :] + np.minimum(along[None, :], radius[:, None])[..., None] * direction[:, None, :]
+    rise = t.height_at(points.reshape(-1, 2)).reshape(paths, -1) - t.height_at(start)[:, None]
+    high = (rise >= 0.18) & inside
+    run = longest = np.zeros(paths)
+    for k in range(high.shape[1]):
+        run = np.where(high[:, k], run + step, 0.0)
+        longest = np.maximum(longest, run)
+    return float(np.mean(longest >= 0.6 - 1e-9))
+
+
+def test_the_authors_hardest_row_asks_for_the_climbs_the_old_terrain_let_robots_step_over():
+    """On the authors' hardest row about a third of the straight paths must get onto a platform or box at least
+    0.18 m high for 0.6 m or more; on the old mixed terrain's hardest row, whose 0.3 m walls are stepped over, under
+    1 % (docs/method.md, Terrain)."""
+    assert climb_share("dominic", row=4) > 0.2
+    assert climb_share("mixed", row=19) < 0.02
+
+
 def spread_reference(row, col, finished, dist, rows, *, up=0.25, down=2.0):
     """The authors' rule for the worlds it moves deterministically: (row', finished'); a finished world's row and
     column are then drawn uniformly (not reproduced here)."""
