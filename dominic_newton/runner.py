@@ -387,14 +387,16 @@ class Run:
 
     def start_from(self, ckpt: Checkpoint) -> None:
         """Start from a saved learner: an expert (``expert.pt``, so that phase 1 is skipped) or any compact checkpoint
-        (a warm start that a sweep's members share, say). It takes the learner whole (networks, optimisers, mu,
-        vbar, psi, v*, normaliser; v* from its moving averages if its expert phase had not ended), its iteration and
-        where its expert ended, and, where it trained on this run's terrain, each world's curriculum state (world w
-        that of saved world w mod the saved count; on another terrain the curriculum starts afresh); the simulation
-        starts afresh. Any num_envs; ValueError as in ``load`` for other sizes."""
+        (a warm start that a sweep's members share, say). It takes the learner (networks, optimisers, mu, vbar, psi,
+        v*, normaliser; v* from its moving averages if its expert phase had not ended), its iteration and where its
+        expert ended, and, where it trained on this run's terrain, each world's curriculum state (world w that of
+        saved world w mod the saved count; on another terrain the curriculum starts afresh); the simulation starts
+        afresh. The learner's sampling generator stays this run's own, so that its draws come from its seed: members
+        of a sweep that differ in the seed alone differ in their action noise, minibatches and skills. Any num_envs;
+        ValueError as in ``load`` for other sizes."""
         ckpt.check_sizes(self.alg, None)
         state = ckpt.state_on(self.alg.device)
-        self.alg.load_state_dict(state["alg"], member=self.member)
+        self.alg.load_state_dict(state["alg"], member=self.member, generator=False)
         if not self.alg.v_star_set:
             self.alg.finish_expert()
         self.iteration = ckpt.iteration

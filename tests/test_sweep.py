@@ -23,13 +23,14 @@ def test_a_sweep_trains_its_members_from_one_expert_and_summarises_them(smoke_ru
         "--device", "cpu", "--diversity-iterations", "3",
         "--member", "base",
         "--member", "pid", "--dominic.lagrange-update", "pid", "--dominic.pid-kp", "3",
+        "--member", "seed1", "--seed", "1",
     )  # fmt: skip
     res = run_main("sweep", *args)
     assert res.returncode == 0, res.stderr[-2000:]
-    assert "2 members x 2 worlds" in res.stdout and "done" in res.stdout
+    assert "3 members x 2 worlds" in res.stdout and "done" in res.stdout
 
     summary = json.loads((out / "sweep.json").read_text())
-    assert [m["name"] for m in summary["members"]] == ["base", "pid"]
+    assert [m["name"] for m in summary["members"]] == ["base", "pid", "seed1"]
     assert summary["members"][1]["flags"] == ["--dominic.lagrange-update", "pid", "--dominic.pid-kp", "3"]
     assert summary["member_worlds"] == 2 and summary["env_steps_per_s"] > 0
     for member in summary["members"]:
@@ -45,6 +46,8 @@ def test_a_sweep_trains_its_members_from_one_expert_and_summarises_them(smoke_ru
     div_pid = [r["sigma_mu_per_skill"] for r in pid if r["phase"] == "diversity"]
     assert len(div_base) == len(div_pid) == 3 and div_base != div_pid  # the multiplier update is the member's own
     assert (out / "pid" / "config.yaml").read_text().count("lagrange_update: pid") == 1
+    seed1 = records(out / "seed1")
+    assert [r["losses"] for r in seed1] != [r["losses"] for r in base]  # its own action noise and minibatches
 
     again = run_main("sweep", *args)  # all done: the same command trains nothing more
     assert again.returncode == 0 and records(out / "base") == base

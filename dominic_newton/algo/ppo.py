@@ -672,8 +672,12 @@ class DominicPPO:
             state["initial_states"] = self.initial_states.state_dict(member)
         return state
 
-    def load_state_dict(self, state: dict, *, member: int | None = None, optimizers: bool = True) -> None:
-        """Restore a ``state_dict``; ``optimizers=False`` takes the networks and DOMiNiC state but fresh optimisers.
+    def load_state_dict(
+        self, state: dict, *, member: int | None = None, optimizers: bool = True, generator: bool = True
+    ) -> None:
+        """Restore a ``state_dict``; ``optimizers=False`` takes the networks and DOMiNiC state but fresh optimisers,
+        ``generator=False`` keeps this learner's own sampling generator (a new run from a saved learner: its draws
+        come from its own seed).
         Without an ``initial_states`` entry the buffer starts empty (psi^z is kept until it refills). With ``member``
         (a population): a single run's state (``state_dict(member=k)``) into member k's slice; the phase and the
         flags (v* set, networks reinitialised) become the population's, so every member is loaded from the same
@@ -713,9 +717,9 @@ class DominicPPO:
         into(self.psi, state["psi"])
         if "initial_states" in state:
             self.initial_states.load_state_dict(state["initial_states"], member)
-        generator, saved = self.generators[member or 0], state["generator"].cpu()  # set_state refuses a CUDA tensor
-        if optimizers and saved.numel() == generator.get_state().numel():
-            generator.set_state(saved)
+        own, saved = self.generators[member or 0], state["generator"].cpu()  # set_state refuses a CUDA tensor
+        if generator and optimizers and saved.numel() == own.get_state().numel():
+            own.set_state(saved)
         # else a learner saved on another kind of device (a CUDA generator's state is 16 bytes, a CPU one's 5056):
         # that stream cannot continue here, and the minibatch and noise draws go on from this learner's own seed
         self.phase = state["phase"]
