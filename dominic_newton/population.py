@@ -32,7 +32,7 @@ from .algo.ppo import DominicPPO, check_member_cfgs
 from .checkpoint import CHECKPOINT_VERSION, Checkpoint, atomic_save, get_rng_state, set_rng_state
 from .config import resolve_device
 from .metrics import metrics_record
-from .preemption import check_stop, stop_reason
+from .preemption import check_stop, interrupts_deferred, stop_reason
 from .runner import Rollout, Run, train_iteration
 from .train_cfg import TrainCfg
 
@@ -201,22 +201,23 @@ class Population:
                 it = first.iteration
                 phase = first.phase_at(it)
                 values, times = train_iteration(env, alg, self.rollout, phase, first.cfg.schedule, run_start=run_start)
-                records = [
-                    metrics_record(r.layout, it, phase, v, v_star_set=alg.v_star_set, times=times)
-                    for r, v in zip(members, values, strict=True)
-                ]
                 self.env_steps_per_s = steps * env.num_envs / max(time.perf_counter() - times.start, 1e-9)
-                for r, record in zip(members, records, strict=True):
-                    r.iteration = it + 1
-                    r.record(record)
-                if phase == "expert" and first.iteration == first.phase_end("expert"):
-                    alg.finish_expert()
-                    for r in members:
-                        r.expert_end = first.iteration
-                        r.save_compact("expert.pt")
-                done = first.iteration
-                if done % first.cfg.schedule.save_interval == 0 or done in (first.phase_end(phase), stop):
-                    self.save()
+                with interrupts_deferred():  # every member's counter, record and checkpoints, or none
+                    records = [
+                        metrics_record(r.layout, it, phase, v, v_star_set=alg.v_star_set, times=times)
+                        for r, v in zip(members, values, strict=True)
+                    ]
+                    for r, record in zip(members, records, strict=True):
+                        r.iteration = it + 1
+                        r.record(record)
+                    if phase == "expert" and first.iteration == first.phase_end("expert"):
+                        alg.finish_expert()
+                        for r in members:
+                            r.expert_end = first.iteration
+                            r.save_compact("expert.pt")
+                    done = first.iteration
+                    if done % first.cfg.schedule.save_interval == 0 or done in (first.phase_end(phase), stop):
+                        self.save()
                 if self.log and (it % first.cfg.log_interval == 0 or done == stop):
                     div = " ".join("-" if r["diversity"] is None else f"{r['diversity']:.2f}" for r in records)
                     print(

@@ -14,9 +14,18 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import threading
 from collections.abc import Iterator
 
-__all__ = ["STOP_SIGNALS", "StopRequested", "check_stop", "exit_status", "stop_on_signals", "stop_reason"]
+__all__ = [
+    "STOP_SIGNALS",
+    "StopRequested",
+    "check_stop",
+    "exit_status",
+    "interrupts_deferred",
+    "stop_on_signals",
+    "stop_reason",
+]
 
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGUSR1)
 
@@ -52,6 +61,27 @@ def stop_on_signals(*, between_iterations: bool = True) -> Iterator[None]:
         for s, old in previous.items():
             signal.signal(s, old)
         _requested.clear()
+
+
+@contextlib.contextmanager
+def interrupts_deferred() -> Iterator[None]:
+    """A Ctrl-C (SIGINT) that lands in the block takes effect when the block ends: for the bookkeeping that must
+    happen whole, an iteration's counters, metrics records and checkpoints (a population whose members were saved at
+    different iterations would not resume). Outside the main thread, where Python runs no signal handlers, the block
+    runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: pending.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if pending and callable(previous):
+        previous(signal.SIGINT, None)  # Python's own handler raises KeyboardInterrupt
+    elif pending and previous == signal.SIG_DFL:
+        raise KeyboardInterrupt
 
 
 def check_stop() -> None:

@@ -58,7 +58,7 @@ from .metrics import (
     iteration_values,
     metrics_record,
 )
-from .preemption import check_stop, stop_reason
+from .preemption import check_stop, interrupts_deferred, stop_reason
 from .train_cfg import ScheduleCfg, TrainCfg, cfg_to_dict
 
 if TYPE_CHECKING:
@@ -518,21 +518,24 @@ class Runner(Run):
                 (values,), times = train_iteration(
                     self.env, self.alg, self.rollout, phase, self.cfg.schedule, run_start=run_start, ranks=self.ranks
                 )
-                self.iteration = it + 1
-                metrics = metrics_record(self.layout, it, phase, values, v_star_set=self.alg.v_star_set, times=times)
-                self.record(metrics)
+                with interrupts_deferred():  # the iteration's counter, record, expert end and checkpoints, whole
+                    self.iteration = it + 1
+                    metrics = metrics_record(
+                        self.layout, it, phase, values, v_star_set=self.alg.v_star_set, times=times
+                    )
+                    self.record(metrics)
+                    if phase == "expert" and self.expert_done(metrics):
+                        self.expert_end = self.iteration
+                        self.alg.finish_expert()  # v*_j from the expert's moving averages
+                        self.save_compact("expert.pt")
+                    if self.iteration % self.cfg.schedule.save_interval == 0 or self.iteration == self.phase_end(phase):
+                        self.save()
                 if self.display is not None and (
                     it % self.cfg.log_interval == 0 or self.iteration == self.total_iterations
                 ):
                     self.display.update(metrics)
                 if self.on_iteration is not None:
                     self.on_iteration(self, it, metrics)
-                if phase == "expert" and self.expert_done(metrics):
-                    self.expert_end = self.iteration
-                    self.alg.finish_expert()  # v*_j from the expert's moving averages
-                    self.save_compact("expert.pt")
-                if self.iteration % self.cfg.schedule.save_interval == 0 or self.iteration == self.phase_end(phase):
-                    self.save()
         except KeyboardInterrupt as e:
             if self.display is not None:
                 self.display.stop()

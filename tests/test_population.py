@@ -143,6 +143,31 @@ def test_ctrl_c_saves_every_member_and_the_population_resumes_exactly(expert, si
                 assert got[:2] == singles[k][:2] and got[2] != singles[k][2]
 
 
+def test_a_ctrl_c_while_the_members_record_an_iteration_leaves_them_all_at_one_iteration(expert, singles, tmp_path):
+    """Ctrl-C (SIGINT) lands after member 0 has recorded iteration 2 and before member 1 has: the population finishes
+    the iteration's bookkeeping for every member, then saves and raises, so that its members stand at one iteration
+    and resume."""
+    pop = population(tmp_path, SPECS, expert)
+    first, real_record = pop.members[0], pop.members[0].record
+
+    def record(metrics):
+        real_record(metrics)
+        if metrics["iteration"] == 2:  # the second of the population's three (1-3, after the expert's 0)
+            os.kill(os.getpid(), signal.SIGINT)
+
+    first.record = record
+    with pytest.raises(KeyboardInterrupt):
+        pop.learn()
+    for k in range(2):
+        assert torch.load(tmp_path / f"member{k}" / "checkpoints" / "compact.pt", weights_only=True)["iteration"] == 3
+        assert [r["iteration"] for r in records(tmp_path / f"member{k}")] == [1, 2]
+    resumed = Population([member_cfg(tmp_path / f"member{k}", **spec) for k, spec in enumerate(SPECS)], log=False)
+    resumed.load()
+    resumed.learn()
+    for k in range(2):
+        assert records(tmp_path / f"member{k}") == singles[k], f"member {k}"
+
+
 def test_members_must_share_env_schedule_and_learner_settings(tmp_path):
     a = member_cfg(tmp_path / "a", **SPECS[0])
     b = member_cfg(tmp_path / "b", **SPECS[1])
