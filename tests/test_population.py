@@ -156,8 +156,12 @@ def test_a_ctrl_c_while_the_members_record_an_iteration_leaves_them_all_at_one_i
             os.kill(os.getpid(), signal.SIGINT)
 
     first.record = record
-    with pytest.raises(KeyboardInterrupt):
-        pop.learn()
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # as a command has it (a test worker may not)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            pop.learn()
+    finally:
+        signal.signal(signal.SIGINT, previous)
     for k in range(2):
         assert torch.load(tmp_path / f"member{k}" / "checkpoints" / "compact.pt", weights_only=True)["iteration"] == 3
         assert [r["iteration"] for r in records(tmp_path / f"member{k}")] == [1, 2]
