@@ -216,10 +216,14 @@ def test_configs_with_the_collision_settings_in_the_robot_read_them_as_the_simul
     assert sorted(MOVED_FIELDS) == sorted(f"env.robot.{k}" for k in dataclasses.asdict(sim))
     assert cfg_from_dict(old) == c and "contact_gap" in old["env"]["robot"]  # read, not changed
     root = Path(__file__).resolve().parents[1]
-    saved = [root / "pretrained" / "paper" / "config.yaml", *sorted((root / "docs" / "runs").glob("*/config.yaml"))]
+    shipped = root / "pretrained" / "paper" / "config.yaml"
+    saved = [shipped, *sorted((root / "docs" / "runs").glob("*/config.yaml"))]
     for path in saved:
         data = yaml.safe_load(path.read_text())
-        assert "terrain_collision" in data["env"]["robot"], path
+        if path == shipped or "sim" not in data["env"]:  # saved before the move: the settings among the robot's
+            assert "terrain_collision" in data["env"]["robot"] and "sim" not in data["env"], path
+        else:  # saved after it: in env.sim alone
+            assert not set(dataclasses.asdict(sim)) & set(data["env"]["robot"]), path
         assert cfg_from_dict(data).env.sim == SimCfg(), path  # they trained on the mesh, 2 cm
     both = copy.deepcopy(old)
     both["env"]["sim"] = {"contact_gap": 0.02}
