@@ -67,20 +67,23 @@ def stop_on_signals(*, between_iterations: bool = True) -> Iterator[None]:
 def interrupts_deferred() -> Iterator[None]:
     """A Ctrl-C (SIGINT) that lands in the block takes effect when the block ends: for the bookkeeping that must
     happen whole, an iteration's counters, metrics records and checkpoints (a population whose members were saved at
-    different iterations would not resume). Outside the main thread, where Python runs no signal handlers, the block
-    runs as it is."""
-    if threading.current_thread() is not threading.main_thread():
+    different iterations would not resume). Outside the main thread, where Python runs no signal handlers, or under a
+    handler set outside Python, the block runs as it is; an ignored SIGINT stays ignored."""
+    previous = signal.getsignal(signal.SIGINT)
+    if threading.current_thread() is not threading.main_thread() or previous is None:
         yield
         return
     pending: list[int] = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: pending.append(signum))
+    signal.signal(signal.SIGINT, lambda signum, frame: pending.append(signum))
     try:
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
-    if pending and callable(previous):
+    if not pending or previous is signal.SIG_IGN:
+        return
+    if callable(previous):
         previous(signal.SIGINT, None)  # Python's own handler raises KeyboardInterrupt
-    elif pending and previous == signal.SIG_DFL:
+    else:  # SIG_DFL
         raise KeyboardInterrupt
 
 
