@@ -12,28 +12,27 @@ for bit, the single run of its configuration on ``N`` worlds (``tests/test_popul
 
 Each member keeps a run directory of a single run: ``config.yaml``, ``metrics.jsonl`` and ``checkpoints/compact.pt``
 (with ``expert.pt`` if the expert phase ends inside the population), kept by a ``runner.Run`` of the member's slice of
-the stacked learner and its worlds. Every iteration is ``runner.train_iteration``, a single run's, and each member's
-record ``metrics.metrics_record`` of its own values. Member 0's ``checkpoints/population.pt`` holds what an exact
-resume needs on top (``Population.save``): the shared simulation, the rollout in flight and every member's full
-learner state.
+the stacked learner and its worlds. A population is a ``runner.Trainer``, as a single run is: one loop
+(``Trainer.learn``) walks the members through their one schedule, every iteration a single run's
+(``runner.train_iteration``) and each member's record ``metrics.metrics_record`` of its own values; the expert phase
+ends once every member's plateau rule holds (``ScheduleCfg.expert_stop``, docs/method.md). Member 0's
+``checkpoints/population.pt`` holds what an exact resume needs on top (``Population.save``): the shared simulation,
+the rollout in flight and every member's full learner state.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import sys
-import time
 from collections.abc import Callable
 from typing import Any
 
 import torch
 
-from .algo.ppo import DominicPPO, check_member_cfgs
+from .algo.ppo import DominicPPO, Phase, check_member_cfgs
 from .checkpoint import CHECKPOINT_VERSION, Checkpoint, atomic_save, get_rng_state, set_rng_state
 from .config import resolve_device
-from .metrics import metrics_record
-from .preemption import check_stop, interrupts_deferred, stop_reason
-from .runner import Rollout, Run, train_iteration
+from .runner import Rollout, Run, Trainer
 from .train_cfg import TrainCfg
 
 __all__ = ["Population", "population_env_cfg"]
@@ -60,8 +59,9 @@ def population_env_cfg(cfgs: list[TrainCfg]):
 OnPopulationIteration = Callable[["Population", int], None]
 
 
-class Population:
-    """P DOMiNiC runs on one shared env and one stacked learner (see the module docstring).
+class Population(Trainer):
+    """P DOMiNiC runs on one shared env and one stacked learner (see the module docstring), trained by
+    ``Trainer.learn``: every ``save_interval`` iterations, at each phase end, at ``until`` and on a stop it ``save``s.
 
     Args:
         cfgs: one resolved ``TrainCfg`` per member, each with its own ``run_dir``; the same env (``env.num_envs``
@@ -180,56 +180,21 @@ class Population:
         )
         atomic_save(state, self.checkpoint_path)
 
-    def learn(self, *, until: int | None = None) -> None:
-        """Run the remaining iterations (up to ``until`` completed ones, if given) of every member in lockstep: the
-        shared rollout (each member acting on its own worlds), the stacked update, then each member's metrics.jsonl
-        record (``dominic_newton.metrics``) and checkpoints (``save`` every ``save_interval`` iterations, at each
-        phase end and at the stop). The members share one schedule: the expert phase runs its ``expert_iterations``
-        (``ScheduleCfg.expert_stop`` is a single run's). Ctrl-C saves (``save``) and re-raises KeyboardInterrupt; as
-        for a single run, the interrupted iteration's samples are dropped. So does SIGTERM / SIGUSR1 under
-        ``preemption.stop_on_signals``, between two iterations (``StopRequested``)."""
-        env, alg, members = self.env, self.alg, self.members
-        first = members[0]
-        p, steps = len(members), first.cfg.schedule.num_steps_per_env
-        stop = first.total_iterations if until is None else min(until, first.total_iterations)
-        if self.rollout is None:
-            self.rollout = Rollout.start(env, alg)
-        run_start = time.perf_counter()
-        try:
-            while first.iteration < stop:
-                check_stop()  # SIGTERM / SIGUSR1 under preemption.stop_on_signals: stop between iterations
-                it = first.iteration
-                phase = first.phase_at(it)
-                values, times = train_iteration(env, alg, self.rollout, phase, first.cfg.schedule, run_start=run_start)
-                self.env_steps_per_s = steps * env.num_envs / max(time.perf_counter() - times.start, 1e-9)
-                with interrupts_deferred():  # every member's counter, record and checkpoints, or none
-                    records = [
-                        metrics_record(r.layout, it, phase, v, v_star_set=alg.v_star_set, times=times)
-                        for r, v in zip(members, values, strict=True)
-                    ]
-                    for r, record in zip(members, records, strict=True):
-                        r.iteration = it + 1
-                        r.record(record)
-                    if phase == "expert" and first.iteration == first.phase_end("expert"):
-                        alg.finish_expert()
-                        for r in members:
-                            r.expert_end = first.iteration
-                            r.save_compact("expert.pt")
-                    done = first.iteration
-                    if done % first.cfg.schedule.save_interval == 0 or done in (first.phase_end(phase), stop):
-                        self.save()
-                if self.log and (it % first.cfg.log_interval == 0 or done == stop):
-                    div = " ".join("-" if r["diversity"] is None else f"{r['diversity']:.2f}" for r in records)
-                    print(
-                        f"it {it:5d} {phase:<10} {p} members {self.env_steps_per_s:9.0f} steps/s | diversity {div}",
-                        flush=True,
-                    )
-                if self.on_iteration is not None:
-                    self.on_iteration(self, it)
-        except KeyboardInterrupt as e:
-            self.save()
+    # -- the loop's parts (``runner.Trainer.learn``) --------------------------------------------------------------
+    @property
+    def runs(self) -> list[Run]:
+        return self.members
+
+    def _save_on_stop(self) -> str:
+        self.save()
+        return f"{len(self.members)} members and {self.checkpoint_path}"
+
+    def _after_iteration(self, it: int, phase: Phase, records: list[dict], *, show: bool) -> None:
+        if self.log and show:
+            div = " ".join("-" if r["diversity"] is None else f"{r['diversity']:.2f}" for r in records)
             print(
-                f"{stop_reason(e)}: saved {p} members and {self.checkpoint_path} (iteration {self.iteration})",
-                file=sys.stderr,
+                f"it {it:5d} {phase:<10} {len(records)} members {self.env_steps_per_s:9.0f} steps/s | diversity {div}",
+                flush=True,
             )
-            raise
+        if self.on_iteration is not None:
+            self.on_iteration(self, it)

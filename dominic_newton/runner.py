@@ -1,6 +1,7 @@
 """The training loop (rsl_rl style): the iteration that a run (``Runner``) and a population of runs
-(``dominic_newton.population``) repeat, and a run's records: its directory, its place in the schedule and its
-checkpoints (``Run``).
+(``dominic_newton.population``) repeat, a run's records: its directory, its place in the schedule and its
+checkpoints (``Run``), and the outer loop both walk (``Trainer.learn``: the phases, the expert's end, the checkpoint
+cadence and the stop's save).
 
 One iteration (``train_iteration``): ``num_steps_per_env`` env steps in every world (``collect_rollout``: ``act`` /
 ``env.step`` / ``process_env_step``), then ``compute_returns`` and ``update``. Statistics stay on the device and are
@@ -64,7 +65,7 @@ from .train_cfg import ScheduleCfg, TrainCfg, cfg_to_dict
 if TYPE_CHECKING:
     from .distributed import Ranks
 
-__all__ = ["Rollout", "Run", "Runner", "collect_rollout", "make_env", "train_iteration"]
+__all__ = ["Rollout", "Run", "Runner", "Trainer", "collect_rollout", "make_env", "train_iteration"]
 
 OnIteration = Callable[["Runner", int, dict], None]
 
@@ -298,7 +299,9 @@ class Run:
         """Whether the expert phase ends with the iteration of ``metrics`` (its metrics.jsonl record), by
         ``ScheduleCfg.expert_stop``: at ``expert_iterations``, or once the success rate and the finished share have
         plateaued (the mean over the last ``expert_plateau_window`` iterations gained less than
-        ``expert_plateau_gain`` over the window before it). Host values only: the record was read once already."""
+        ``expert_plateau_gain`` over the window before it). Asked once per expert iteration, after ``record``: it
+        keeps the window. A population's expert ends once every member's holds (``Trainer.learn``). Host values
+        only: the record was read once already."""
         s = self.cfg.schedule
         done = self.iteration >= s.expert_iterations
         if s.expert_stop == "fixed":
@@ -416,8 +419,104 @@ class Run:
             dst.copy_(x[worlds % x.shape[0]].to(dst.device))
 
 
-class Runner(Run):
-    """Trains DOMiNiC through its three phases on one environment.
+# -- the loop ---------------------------------------------------------------------------------------------------------
+class Trainer:
+    """The outer loop of a single run (``Runner``) and of a population (``dominic_newton.population``): a population
+    is a run with a member axis. A trainer holds ``env``, the learner ``alg`` (a population's members along its
+    leading axis), the rollout in flight and the ``runs`` it trains, one per member of ``alg`` (a single run: itself),
+    and ``learn`` walks them through their one schedule in lockstep. Each kind says what its ``runs`` are, how it
+    saves (``save``; ``_save_on_stop`` says what a stop saved) and what progress it shows."""
+
+    env: Any
+    alg: DominicPPO
+    ranks: Ranks | None = None
+    rollout: Rollout | None = None
+    env_steps_per_s: float | None = None
+    """Env steps per second of all the trainer's worlds in its last iteration (rollout and update)."""
+
+    @property
+    def runs(self) -> list[Run]:
+        raise NotImplementedError
+
+    def save(self) -> Any:
+        raise NotImplementedError
+
+    def _save_on_stop(self) -> str:
+        raise NotImplementedError
+
+    def _progress_start(self) -> None:
+        pass
+
+    def _progress_stop(self) -> None:
+        pass
+
+    def _after_iteration(self, it: int, phase: Phase, records: list[dict], *, show: bool) -> None:
+        """After iteration ``it``'s records and checkpoints: progress (``show``: at the log interval and the stop)
+        and the caller's ``on_iteration``."""
+
+    def learn(self, *, until: int | None = None) -> None:
+        """Run the remaining iterations of the schedule, up to ``until`` completed ones if given, each appending
+        every run's record to its metrics.jsonl (``dominic_newton.metrics``). One iteration: ``train_iteration``
+        (one rollout of all worlds, one update of the learner), then its bookkeeping, whole or not at all
+        (``preemption.interrupts_deferred``): every run's counter and record; the expert's end, once every run's
+        ``Run.expert_done`` holds at the same iteration (v* from the moving averages, each run's ``expert.pt``); and
+        ``save`` every ``save_interval`` iterations, at each phase end and at ``until``.
+
+        Ctrl-C saves (``_save_on_stop``) and re-raises KeyboardInterrupt; so does SIGTERM / SIGUSR1 under
+        ``preemption.stop_on_signals``, between two iterations (``StopRequested``). Such a checkpoint holds the
+        completed iterations and the simulation as it stood; the interrupted iteration's samples are dropped. Data
+        parallel, a stop saves nothing (the ranks stop at different points, where no collective can run): the last
+        periodic checkpoint is the one to resume from."""
+        runs = self.runs
+        first, schedule = runs[0], runs[0].cfg.schedule
+
+        def stop() -> int:  # the expert's plateau moves the schedule's end
+            return first.total_iterations if until is None else min(until, first.total_iterations)
+
+        if self.rollout is None:
+            self.rollout = Rollout.start(self.env, self.alg)
+        run_start = time.perf_counter()
+        self._progress_start()
+        try:
+            while first.iteration < stop():
+                check_stop()  # SIGTERM / SIGUSR1 under preemption.stop_on_signals: stop between iterations
+                it = first.iteration
+                phase = first.phase_at(it)
+                values, times = train_iteration(
+                    self.env, self.alg, self.rollout, phase, schedule, run_start=run_start, ranks=self.ranks
+                )
+                steps = schedule.num_steps_per_env * self.env.num_envs
+                self.env_steps_per_s = steps / max(time.perf_counter() - times.start, 1e-9)
+                with interrupts_deferred():  # every run's counter, record, expert end and checkpoints, or none
+                    records = [
+                        metrics_record(r.layout, it, phase, v, v_star_set=self.alg.v_star_set, times=times)
+                        for r, v in zip(runs, values, strict=True)
+                    ]
+                    for r, record in zip(runs, records, strict=True):
+                        r.iteration = it + 1
+                        r.record(record)
+                    # every run's rule is asked (a list, not a short circuit): each keeps its own window of records
+                    if phase == "expert" and all([r.expert_done(m) for r, m in zip(runs, records, strict=True)]):
+                        self.alg.finish_expert()  # v*_j from the expert's moving averages
+                        for r in runs:
+                            r.expert_end = r.iteration
+                            r.save_compact("expert.pt")
+                    done = first.iteration
+                    if done % schedule.save_interval == 0 or done in (first.phase_end(phase), stop()):
+                        self.save()
+                self._after_iteration(it, phase, records, show=it % first.cfg.log_interval == 0 or done == stop())
+        except KeyboardInterrupt as e:
+            self._progress_stop()
+            if self.ranks is None:  # data parallel: the ranks stop at different points, where no collective can run
+                print(f"{stop_reason(e)}: saved {self._save_on_stop()} (iteration {first.iteration})", file=sys.stderr)
+            raise
+        finally:
+            self._progress_stop()
+
+
+class Runner(Run, Trainer):
+    """Trains DOMiNiC through its three phases on one environment: a ``Run`` that is its own ``Trainer``
+    (``learn``); ``save`` writes the full and the compact form, and a stop saves them, unless data parallel.
 
     Args:
         cfg: the resolved training configuration (``cfg.validate()`` is called).
@@ -498,50 +597,24 @@ class Runner(Run):
         self.rollout = Rollout.start(self.env, self.alg, state) if "env" in state else None
         return state
 
-    # -- the loop -----------------------------------------------------------------------------------------------
-    def learn(self) -> None:
-        """Run the remaining iterations of all phases, each appending its record to metrics.jsonl
-        (``dominic_newton.metrics``). Ctrl-C saves a checkpoint and re-raises KeyboardInterrupt; so does SIGTERM /
-        SIGUSR1 under ``preemption.stop_on_signals``, between two iterations (``StopRequested``). A Ctrl-C checkpoint
-        holds the completed iterations and the simulation as it stood; the interrupted iteration's samples are
-        dropped. Data parallel: Ctrl-C saves nothing (the last periodic checkpoint is the one to resume from)."""
-        if self.rollout is None:
-            self.rollout = Rollout.start(self.env, self.alg)
-        run_start = time.perf_counter()
+    # -- the loop's parts ---------------------------------------------------------------------------------------------
+    @property
+    def runs(self) -> list[Run]:
+        return [self]
+
+    def _save_on_stop(self) -> str:
+        return str(self.save())
+
+    def _progress_start(self) -> None:
         if self.display is not None:
             self.display.start(self.total_iterations, self.iteration)
-        try:
-            while self.iteration < self.total_iterations:
-                check_stop()  # SIGTERM / SIGUSR1 under preemption.stop_on_signals: stop between iterations
-                it = self.iteration
-                phase = self.phase_at(it)
-                (values,), times = train_iteration(
-                    self.env, self.alg, self.rollout, phase, self.cfg.schedule, run_start=run_start, ranks=self.ranks
-                )
-                with interrupts_deferred():  # the iteration's counter, record, expert end and checkpoints, whole
-                    self.iteration = it + 1
-                    metrics = metrics_record(
-                        self.layout, it, phase, values, v_star_set=self.alg.v_star_set, times=times
-                    )
-                    self.record(metrics)
-                    if phase == "expert" and self.expert_done(metrics):
-                        self.expert_end = self.iteration
-                        self.alg.finish_expert()  # v*_j from the expert's moving averages
-                        self.save_compact("expert.pt")
-                    if self.iteration % self.cfg.schedule.save_interval == 0 or self.iteration == self.phase_end(phase):
-                        self.save()
-                if self.display is not None and (
-                    it % self.cfg.log_interval == 0 or self.iteration == self.total_iterations
-                ):
-                    self.display.update(metrics)
-                if self.on_iteration is not None:
-                    self.on_iteration(self, it, metrics)
-        except KeyboardInterrupt as e:
-            if self.display is not None:
-                self.display.stop()
-            if self.ranks is None:  # data parallel: the ranks stop at different points, where no collective can run
-                path = self.save()
-                print(f"{stop_reason(e)}: saved {path} (iteration {self.iteration})", file=sys.stderr)
-            raise
+
+    def _progress_stop(self) -> None:
         if self.display is not None:
             self.display.stop()
+
+    def _after_iteration(self, it: int, phase: Phase, records: list[dict], *, show: bool) -> None:
+        if self.display is not None and show:
+            self.display.update(records[0])
+        if self.on_iteration is not None:
+            self.on_iteration(self, it, records[0])

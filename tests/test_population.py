@@ -220,3 +220,54 @@ def test_a_stop_signal_ends_the_iteration_in_flight_saves_every_member_and_the_p
     resumed.learn()
     for k in range(2):
         assert records(tmp_path / f"member{k}") == singles[k], f"member {k}"
+
+
+def plateau_iterations(recs: list[dict], *, window: int, gain: float, min_iterations: int) -> list[int]:
+    """The iterations (completed ones) at whose end a run's records say its expert has plateaued (docs/method.md,
+    Schedule): at least ``min_iterations`` done, and the mean success rate (none: 0) and finished share of the last
+    ``window`` expert iterations each within ``gain`` of the window's before."""
+    history = [(r["success_rate"] or 0.0, r["terrain_finished"]) for r in recs if r["phase"] == "expert"]
+    out = []
+    for done in range(max(min_iterations, 2 * window), len(history) + 1):
+        last = [sum(x) / window for x in zip(*history[done - window : done], strict=True)]
+        before = [sum(x) / window for x in zip(*history[done - 2 * window : done - window], strict=True)]
+        if all(a - b < gain for a, b in zip(last, before, strict=True)):
+            out.append(done)
+    return out
+
+
+def test_a_population_ends_its_expert_once_every_member_has_plateaued(tmp_path):
+    """Two members train their own experts (seeds 3 and 4, targets close to the spawn so that some episodes succeed)
+    under expert_stop="plateau": the expert phase ends, for both, at the first iteration at which each member's
+    records show a plateau, before expert_iterations; member 0's own plateau came earlier (a population that
+    followed member 0, or any member, would have stopped there)."""
+    window, gain, least, most = 1, 0.05, 8, 16
+    cfgs = []
+    for k, seed in enumerate((3, 4)):
+        cfg = smoke_cfg()
+        cfg.run_dir, cfg.seed = str(tmp_path / f"member{k}"), seed
+        cfg.env = dataclasses.replace(cfg.env, num_envs=16, target_radius=(0.2, 0.3))
+        cfg.schedule = ScheduleCfg(
+            num_steps_per_env=16,
+            expert_iterations=most,
+            expert_stop="plateau",
+            expert_min_iterations=least,
+            expert_plateau_window=window,
+            expert_plateau_gain=gain,
+            warm_start_iterations=1,
+            diversity_iterations=0,
+        )
+        cfgs.append(cfg)
+    pop = Population(cfgs, log=False)
+    pop.learn()
+    recs = [records(tmp_path / f"member{k}") for k in range(2)]
+    plateaus = [plateau_iterations(r, window=window, gain=gain, min_iterations=least) for r in recs]
+    common = sorted(set(plateaus[0]) & set(plateaus[1]))
+    assert common and common[0] < most, plateaus
+    end = common[0]
+    assert plateaus[0][0] < end, plateaus  # the scenario tells "every member" from "member 0" (or "any member")
+    for k, member in enumerate(pop.members):
+        assert member.expert_end == end
+        assert [r["phase"] for r in recs[k]] == ["expert"] * end + ["warm_start"]
+        assert torch.load(member.checkpoint_dir / "expert.pt", weights_only=True)["expert_end"] == end
+    assert pop.alg.v_star_set
