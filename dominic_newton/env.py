@@ -25,6 +25,7 @@ from dominic_newton.kernels import features as kfeatures
 from dominic_newton.kernels import observations as kobs
 from dominic_newton.kernels import resets as kresets
 from dominic_newton.kernels import rewards as krewards
+from dominic_newton.kernels.height_scan import scan_offsets
 from dominic_newton.terrains import Terrain, build_terrain
 from dominic_newton.terrains.curriculum import CURRICULUM_DOWN_DISTANCE
 
@@ -35,8 +36,6 @@ from .sim import Solo12Sim
 
 __all__ = ["FEATURE_KINDS", "LocalNavEnv", "LocalNavEnvCfg", "kernel_params"]
 
-SCAN_POINTS_PER_SIDE = 11
-SCAN_SPACING = 0.1
 _NO_DRIVER = "Could not find or load the NVIDIA CUDA driver"
 
 
@@ -186,9 +185,7 @@ class LocalNavEnv:
         self._tile_origins = wp.array(t.tile_origins.astype(np.float32), dtype=wp.vec3)
         self._default_q = wp.array(np.array(self.robot.default_q, np.float32), dtype=f32)
         self._target_clamp = wp.zeros(kcontrol.NUM_JOINTS, dtype=f32)
-        offs = (np.arange(SCAN_POINTS_PER_SIDE) - (SCAN_POINTS_PER_SIDE - 1) / 2) * SCAN_SPACING
-        gx, gy = np.meshgrid(offs, offs, indexing="ij")
-        self._scan_offsets = wp.array(np.stack([gx.ravel(), gy.ravel()], 1).astype(np.float32), dtype=wp.vec2)
+        self._scan_offsets = wp.array(scan_offsets(), dtype=wp.vec2)  # the observation's grid
         self._shape_is_foot = wp.array(np.array(self.sim.robot_shape_is_foot, np.int32), dtype=wp.int32)
         self._n_robot_shapes = len(self.sim.robot_shape_is_foot)
 

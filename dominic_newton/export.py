@@ -22,7 +22,7 @@ import torch
 from torch import nn
 
 from dominic_newton.kernels.features import FEATURE_DIMS
-from dominic_newton.kernels.height_scan import OFF_TERRAIN_HEIGHT, scan_offsets
+from dominic_newton.kernels.height_scan import OFF_TERRAIN_HEIGHT, SCAN_POINTS_PER_SIDE, SCAN_SPACING, scan_offsets
 from dominic_newton.kernels.observations import OBS_DIM, OBS_SLICES
 
 __all__ = ["SkillPolicy", "export_skills", "load_learner", "onnx_max_error", "policy_manifest", "run_env_cfg"]
@@ -139,7 +139,7 @@ def policy_manifest(env_cfg, robot, *, num_skills: int, files: list[str], source
                 training_noise=getattr(env_cfg, noise) if noise and env_cfg.observation_noise else 0.0,
             )
         )
-    offsets = scan_offsets(11, 0.1)
+    n, s, mid = SCAN_POINTS_PER_SIDE, SCAN_SPACING, (SCAN_POINTS_PER_SIDE - 1) // 2  # the env's grid
     return dict(
         version=MANIFEST_VERSION,
         skills=[dict(skill=z, file=f) for z, f in enumerate(files)],
@@ -158,10 +158,10 @@ def policy_manifest(env_cfg, robot, *, num_skills: int, files: list[str], source
             note="obs = clip(scale * value, -clip, clip) per entry; scales are 1 (the network normalises)",
         ),
         height_scan=dict(
-            points_per_side=11,
-            spacing=0.1,
-            offsets_base_yaw_frame=offsets.tolist(),
-            order="point k = 11 i + j sits at x = (i - 5) 0.1 m forward, y = (j - 5) 0.1 m left of the base, "
+            points_per_side=n,
+            spacing=s,
+            offsets_base_yaw_frame=scan_offsets().tolist(),
+            order=f"point k = {n} i + j sits at x = (i - {mid}) {s} m forward, y = (j - {mid}) {s} m left of the base, "
             "rotated by the base yaw only",
             value="height of the terrain's top surface below the point minus the base height [m]",
             off_terrain_value=OFF_TERRAIN_HEIGHT,

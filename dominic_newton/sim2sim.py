@@ -171,7 +171,7 @@ class MujocoSolo12:
         self._dadr = np.array([m.jnt_dofadr[m.joint(n).id] for n in robot.joint_names])
         self._q0 = np.array(robot.default_q)
         self._clamp = np.array(robot.target_clamp)
-        self._offsets = scan_offsets(11, 0.1).astype(np.float64)
+        self._offsets = scan_offsets().astype(np.float64)  # the env's grid
         self._z_top = float(terrain.max_height) + 10.0  # as the env's ray casts
         self._groups = np.zeros(6, np.uint8)
         self._groups[TERRAIN_GROUP] = 1

@@ -80,9 +80,17 @@ def height_scan_kernel(
     out[i, col_offset + k] = h
 
 
-def scan_offsets(n: int = 11, spacing: float = 0.1) -> np.ndarray:
+SCAN_POINTS_PER_SIDE = 11
+"""n of the observation's grid: n x n = 121 heights (the observation's ``height_scan`` block, so the networks' input
+size; docs/method.md's observation). The env, the MuJoCo comparison (``dominic_newton.sim2sim``) and the exported
+controller description (``dominic_newton.export``) all read it here."""
+SCAN_SPACING = 0.1
+"""s of the observation's grid [m]: 11 points 0.1 m apart cover 1.0 m on each side."""
+
+
+def scan_offsets(n: int = SCAN_POINTS_PER_SIDE, spacing: float = SCAN_SPACING) -> np.ndarray:
     """Scan-point offsets in the base yaw frame, float32 [n * n, 2] [m]: row k = i n + j is
-    ((i - (n - 1) / 2) spacing, (j - (n - 1) / 2) spacing), x (forward) major. Default: 11 x 11 over 1.0 x 1.0 m."""
+    ((i - (n - 1) / 2) spacing, (j - (n - 1) / 2) spacing), x (forward) major. Default: the observation's grid."""
     if not isinstance(n, int) or isinstance(n, bool) or n < 1:
         raise ValueError(f"n = {n!r} is invalid: allowed an integer >= 1")
     if not np.isfinite(spacing) or spacing <= 0.0:

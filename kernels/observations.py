@@ -18,13 +18,13 @@ stream ``rng_world[w]`` (``w`` itself, or ``w`` modulo the worlds of one populat
 
 import warp as wp
 
-from dominic_newton.kernels.height_scan import scan_point_height
+from dominic_newton.kernels.height_scan import SCAN_POINTS_PER_SIDE, scan_point_height
 
 from .common import BASE_COORDS, BASE_DOFS, NUM_JOINTS, base_pos, base_quat, wrap_to_pi, yaw_frame, yaw_of
 
 OBS_DIM = 171
 SCAN_START = 33
-SCAN_POINTS = 121
+SCAN_POINTS = SCAN_POINTS_PER_SIDE**2  # 121
 ACTIONS_START = SCAN_START + SCAN_POINTS
 TARGET_START = ACTIONS_START + NUM_JOINTS
 OBS_SLICES = {
