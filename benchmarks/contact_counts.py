@@ -34,9 +34,10 @@ import time
 import numpy as np
 import torch
 
+from dominic_newton.checkpoint import load_learner
 from dominic_newton.config import resolve_device
 from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
-from dominic_newton.evaluation import load_learner, load_run, rotate_by_quat_xyzw
+from dominic_newton.evaluation import rotate_by_quat_xyzw
 from dominic_newton.sim_cfg import TERRAIN_COLLISIONS, SimCfg
 
 
@@ -62,8 +63,8 @@ def main():
     )
     a = p.parse_args()
     device = resolve_device(a.device)
-    run = load_run(a.checkpoint, device=device)[1:] if a.checkpoint else None
-    base = run[1].env if run else LocalNavEnvCfg()  # the env every setting changes only the collision of
+    run = load_learner(a.checkpoint, device=device) if a.checkpoint else None  # (checkpoint, learner)
+    base = run[0].cfg.env if run else LocalNavEnvCfg()  # the env every setting changes only the collision of
     settings = [
         dataclasses.replace(base.sim, contact_gap=gap, terrain_collision=kind, heightfield_resolution=res)
         for gap in a.gaps
@@ -79,9 +80,8 @@ def main():
         world = dict(num_envs=a.worlds, terrain=a.terrain, terrain_rows=a.terrain_rows, seed=1)
         env = LocalNavEnv(dataclasses.replace(base, sim=sim, **world), device=device)
         if run is not None:
-            ckpt, train_cfg = run
-            algo = load_learner(ckpt, train_cfg, env)
-            skills = torch.arange(a.worlds, device=device) % train_cfg.dominic.num_skills
+            algo = run[1]
+            skills = torch.arange(a.worlds, device=device) % algo.num_skills
         obs = env.reset()
         gen = torch.Generator(device=device).manual_seed(0)
         counts, obstacle, blown, sunk, deepest = [], [], 0, 0, -np.inf

@@ -21,15 +21,16 @@ import os
 import random
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
+from .algo.ppo import DominicPPO
 from .train_cfg import TrainCfg, cfg_from_dict
 
 if TYPE_CHECKING:
-    from .algo.ppo import DominicPPO
     from .distributed import Ranks
 
 __all__ = [
@@ -38,6 +39,7 @@ __all__ = [
     "atomic_save",
     "atomic_write",
     "get_rng_state",
+    "load_learner",
     "remove_stale_tmp",
     "resolve_checkpoint",
     "set_rng_state",
@@ -164,6 +166,33 @@ class Checkpoint:
         share = state["ranks"][ranks.rank]
         alg = {**state["alg"], "initial_states": share["initial_states"]}
         return Checkpoint(self.path, {**state, "alg": alg, "env": share["env"], "rollout": share["rollout"]})
+
+
+def load_learner(path: str | os.PathLike, *, device: str | torch.device = "cpu") -> tuple[Checkpoint, DominicPPO]:
+    """The checkpoint of a run directory or checkpoint file (``Checkpoint.open``) and its learner, to act with
+    (play_skills, sim2sim, export): a ``DominicPPO`` of one world and no simulation, sized from the checkpoint's
+    configuration and tensors (observation, actions, reward groups, features), with its networks, masks, normaliser,
+    multipliers, psi and v* on ``device`` (fresh optimisers). ValueError (one line) for a missing, unreadable or
+    malformed file."""
+    try:
+        ckpt = Checkpoint.open(path)
+    except FileNotFoundError as err:
+        raise ValueError(f"{err} (pass a run directory or a .pt checkpoint file)") from None
+    cfg, alg = ckpt.cfg, ckpt.state_on(device)["alg"]
+    try:
+        sizes = SimpleNamespace(
+            num_obs=alg["normalizer"]["mean"].shape[-1],
+            num_actions=alg["nets"]["policy.log_std"].shape[-1],
+            num_reward_groups=alg["mu"].shape[0],
+            feature_dim=alg["psi"].shape[-1],
+            num_envs=1,
+            device=torch.device(device),
+        )
+    except (KeyError, IndexError, AttributeError, TypeError) as e:
+        raise ValueError(f"{ckpt.path}: malformed checkpoint (entry {e} missing or of the wrong kind)") from None
+    algo = DominicPPO.for_env(sizes, dominic=cfg.dominic, ppo=cfg.ppo, network=cfg.network, num_steps=1, seed=cfg.seed)
+    algo.load_state_dict(alg, optimizers=False)
+    return ckpt, algo
 
 
 def _to(x, device: torch.device):

@@ -45,7 +45,6 @@ __all__ = [
     "evaluation_env_cfg",
     "format_outcomes",
     "format_summary",
-    "load_learner",
     "load_run",
     "monte_carlo_psi",
     "psi_diversity",
@@ -90,16 +89,6 @@ def load_run(path, *, device: str):
     except FileNotFoundError as err:
         raise ValueError(f"checkpoint: {err} (pass a run directory or a .pt file)") from None
     return ckpt.path, ckpt.state_on(device), ckpt.cfg
-
-
-def load_learner(ckpt: dict, cfg, env):
-    """The ``DominicPPO`` of a checkpoint (its networks, normaliser, multipliers, psi and v*) sized for ``env``;
-    ``cfg`` is the run's ``TrainCfg``."""
-    from .algo.ppo import DominicPPO
-
-    algo = DominicPPO.for_env(env, dominic=cfg.dominic, ppo=cfg.ppo, network=cfg.network, num_steps=1, seed=cfg.seed)
-    algo.load_state_dict(ckpt["alg"], optimizers=False)
-    return algo
 
 
 # ---------------------------------------------------------------------------------------------------------------------

@@ -16,16 +16,14 @@ import json
 import math
 import warnings
 from pathlib import Path
-from types import SimpleNamespace
 
 import torch
 from torch import nn
 
-from dominic_newton.kernels.features import FEATURE_DIMS
 from dominic_newton.kernels.height_scan import OFF_TERRAIN_HEIGHT, SCAN_POINTS_PER_SIDE, SCAN_SPACING, scan_offsets
 from dominic_newton.kernels.observations import OBS_DIM, OBS_SLICES
 
-__all__ = ["SkillPolicy", "export_skills", "load_learner", "onnx_max_error", "policy_manifest", "run_env_cfg"]
+__all__ = ["SkillPolicy", "export_skills", "onnx_max_error", "policy_manifest", "run_env_cfg"]
 
 MANIFEST_VERSION = 1
 INPUT_NAME = "obs"
@@ -49,30 +47,6 @@ _OBS_DOC = {
 def run_env_cfg(cfg):
     """The ``LocalNavEnvCfg`` of a training run: the one saved in its ``TrainCfg`` (as play_skills evaluates it)."""
     return cfg.env
-
-
-def load_learner(path: str | Path, *, device: str = "cpu"):
-    """``(checkpoint file, TrainCfg, DominicPPO)`` of a run directory or checkpoint file: the learner sized from the
-    checkpoint's configuration (one world, no simulation) with its networks, masks and normaliser loaded."""
-    from dominic_newton.algo.ppo import DominicPPO
-    from dominic_newton.checkpoint import Checkpoint
-
-    try:
-        opened = Checkpoint.open(path)
-    except FileNotFoundError as err:
-        raise ValueError(f"RUN: {err} (pass a run directory or a .pt checkpoint file)") from None
-    ckpt_path, ckpt, cfg = opened.path, opened.state_on(device), opened.cfg
-    sizes = SimpleNamespace(
-        num_obs=OBS_DIM,
-        num_actions=12,
-        num_reward_groups=len(ckpt.get("group_names", ("task", "regularizer", "style"))),
-        feature_dim=FEATURE_DIMS[cfg.env.features],
-        num_envs=1,
-        device=torch.device(device),
-    )
-    algo = DominicPPO.for_env(sizes, dominic=cfg.dominic, ppo=cfg.ppo, network=cfg.network, num_steps=1, seed=cfg.seed)
-    algo.load_state_dict(ckpt["alg"], optimizers=False)
-    return ckpt_path, cfg, algo
 
 
 class SkillPolicy(nn.Module):

@@ -32,12 +32,17 @@ class ExportArgs:
 
 
 def main(args: ExportArgs) -> list[Path]:
-    from dominic_newton.export import export_skills, load_learner, onnx_max_error, run_env_cfg
+    from dominic_newton.checkpoint import load_learner
+    from dominic_newton.export import export_skills, onnx_max_error, run_env_cfg
     from dominic_newton.robot import Solo12
 
     if args.check_samples < 1:
         raise ValueError(f"--check-samples: got {args.check_samples}, allowed: an integer >= 1")
-    ckpt_path, cfg, algo = load_learner(args.run)
+    try:
+        ckpt, algo = load_learner(args.run)
+    except ValueError as err:
+        raise ValueError(f"RUN: {err}") from None
+    ckpt_path, cfg = ckpt.path, ckpt.cfg
     run_dir = ckpt_path.parent.parent if ckpt_path.parent.name == "checkpoints" else ckpt_path.parent
     out = Path(args.out) if args.out else run_dir / "export"
     env_cfg = run_env_cfg(cfg)

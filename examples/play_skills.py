@@ -78,6 +78,7 @@ def main(args: PlayArgs) -> dict:
 
     from dominic_newton import evaluation as ev
     from dominic_newton.algo.dominic import constraint_ratio
+    from dominic_newton.checkpoint import load_learner
     from dominic_newton.config import bad, resolve_device
     from dominic_newton.sim_cfg import TERRAIN_COLLISIONS
     from dominic_newton.terrains.geometry import box_footprints, boxes_near
@@ -91,7 +92,11 @@ def main(args: PlayArgs) -> dict:
         raise ValueError("--spawn and --web: pick one viewer")
     device = resolve_device(args.device)
     console = Console(highlight=False)
-    ckpt_path, ckpt, cfg = ev.load_run(args.checkpoint, device=device)
+    try:
+        ckpt, algo = load_learner(args.checkpoint, device=device)
+    except ValueError as err:
+        raise ValueError(f"checkpoint: {err}") from None
+    ckpt_path, cfg = ckpt.path, ckpt.cfg
     num_skills = cfg.dominic.num_skills
     num_worlds = num_skills * args.seeds
     scene = {}  # the LocalNavEnvCfg fields the flags set
@@ -123,7 +128,6 @@ def main(args: PlayArgs) -> dict:
         **scene,
     )
     env, env_cfg, scenario = evaluator.env, evaluator.cfg, evaluator.scenario
-    algo = ev.load_learner(ckpt, cfg, env)
     console.print(
         f"[bold]{ckpt_path}[/]: phase {algo.phase}, {num_skills} skills x {args.seeds} seeds on '{args.terrain}', "
         f"device {device}"

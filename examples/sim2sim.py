@@ -46,15 +46,20 @@ class Sim2SimArgs:
 
 def main(args: Sim2SimArgs) -> dict:
     from dominic_newton import evaluation as ev
+    from dominic_newton.checkpoint import load_learner
     from dominic_newton.config import bad
-    from dominic_newton.export import load_learner, run_env_cfg
+    from dominic_newton.export import run_env_cfg
     from dominic_newton.sim2sim import SIM2SIM_SCENE, MujocoSolo12, format_comparison
 
     if args.seeds < 1:
         bad("seeds", args.seeds, "an integer >= 1")
     if not args.distance > 1.4:
         bad("distance", args.distance, "a number > 1.4 (m, the box's side)")
-    ckpt_path, cfg, algo = load_learner(args.run)
+    try:
+        ckpt, algo = load_learner(args.run)
+    except ValueError as err:
+        raise ValueError(f"RUN: {err}") from None
+    ckpt_path, cfg = ckpt.path, ckpt.cfg
     num_skills = algo.num_skills
     run_env = run_env_cfg(cfg)
     if args.steps is not None and not 1 <= args.steps <= run_env.max_episode_length:
