@@ -201,7 +201,8 @@ def bench_population(worlds: int, size: int, iterations: int, device: str, terra
     import tempfile
 
     from dominic_newton.population import Population
-    from dominic_newton.train_cfg import ScheduleCfg, paper_cfg
+    from dominic_newton.presets import paper_cfg
+    from dominic_newton.train_cfg import ScheduleCfg
 
     if worlds % size:
         raise SystemExit(f"--population: {size} does not divide --worlds {worlds}")

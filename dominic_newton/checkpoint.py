@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from .algo.ppo import DominicPPO
-from .train_cfg import TrainCfg, cfg_from_dict
+from .train_cfg import TrainCfg, cfg_from_dict, resolve_checkpoint
 
 if TYPE_CHECKING:
     from .distributed import Ranks
@@ -41,26 +41,12 @@ __all__ = [
     "get_rng_state",
     "load_learner",
     "remove_stale_tmp",
-    "resolve_checkpoint",
     "set_rng_state",
 ]
 
 # 2: RNG states in plain types (loadable with weights_only=True), the compact form.
 CHECKPOINT_VERSION = 2
 REQUIRED_KEYS = ("version", "iteration", "cfg", "alg", "rng")
-
-
-def resolve_checkpoint(path: str | os.PathLike) -> Path:
-    """Where a run's checkpoint lives: a checkpoint file, or a run directory's checkpoints/latest.pt, else its
-    checkpoints/compact.pt (a run carried as its compact form only, e.g. the pretrained skills). FileNotFoundError
-    when there is none."""
-    p = Path(path)
-    if p.is_dir():
-        folder = p / "checkpoints" if (p / "checkpoints").is_dir() else p
-        p = next((folder / name for name in ("latest.pt", "compact.pt") if (folder / name).is_file()), folder)
-    if not p.is_file():
-        raise FileNotFoundError(f"no checkpoint at {p}")
-    return p
 
 
 class Checkpoint:

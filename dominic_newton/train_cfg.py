@@ -1,20 +1,18 @@
-"""Training configuration: small kw-only dataclasses composed into ``TrainCfg``, and the named presets.
+"""Training configuration: small kw-only dataclasses composed into ``TrainCfg``, and its dict form.
 
 One tree: ``TrainCfg`` holds the environment's configuration (``env``, with the robot's and the simulation's inside
 it) beside the learner's, so every field of the run is a flag (``--env.sigma-torque``, ``--env.robot.kp``,
 ``--env.sim.contact-gap``, ``--ppo.gamma``), is saved in ``config.yaml`` and in every checkpoint, and comes back on
 ``--resume`` and in ``play_skills.py``.
 
-``paper_cfg()`` is docs/method.md's schedule, ``cpu_cfg()`` the shipped expert's warm start and diversity phase on 2
-CPU cores in about 15 minutes, ``smoke_cfg()`` a few iterations of each phase for tests. Each field declares its
-bounds once, on its type (``dominic_newton.config``); ``TrainCfg.validate()`` checks the whole tree before anything
-is built and names the command-line flag in its error.
+The named presets that edit it are ``dominic_newton.presets``. Each field declares its bounds once, on its type
+(``dominic_newton.config``); ``TrainCfg.validate()`` checks the whole tree before anything is built and names the
+command-line flag in its error.
 """
 
 from __future__ import annotations
 
 import copy
-import dataclasses
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,12 +27,9 @@ __all__ = [
     "NetworkCfg",
     "ScheduleCfg",
     "TrainCfg",
-    "paper_cfg",
-    "cpu_cfg",
-    "smoke_cfg",
-    "PRESETS",
     "cfg_to_dict",
     "cfg_from_dict",
+    "resolve_checkpoint",
 ]
 
 POSITIVE = Check(gt=0.0)
@@ -276,74 +271,24 @@ def _check_run_dir(run_dir: str) -> None:
         bad("run-dir", run_dir, f"a writable directory path ({anc} is not writable)")
 
 
-def _check_resume(resume: str) -> None:
-    from .checkpoint import resolve_checkpoint  # here: checkpoint.py reads configs with this module
+def resolve_checkpoint(path: str | os.PathLike) -> Path:
+    """Where a run's checkpoint lives (what ``--resume`` takes): a checkpoint file, or a run directory's
+    checkpoints/latest.pt, else its checkpoints/compact.pt (a run carried as its compact form only, e.g. the
+    pretrained skills). FileNotFoundError when there is none."""
+    p = Path(path)
+    if p.is_dir():
+        folder = p / "checkpoints" if (p / "checkpoints").is_dir() else p
+        p = next((folder / name for name in ("latest.pt", "compact.pt") if (folder / name).is_file()), folder)
+    if not p.is_file():
+        raise FileNotFoundError(f"no checkpoint at {p}")
+    return p
 
+
+def _check_resume(resume: str) -> None:
     try:
         resolve_checkpoint(resume)
     except FileNotFoundError:
         bad("resume", resume, "a checkpoint file or a run directory with checkpoints/latest.pt (or compact.pt)")
-
-
-# ---------------------------------------------------------------------------------------------------------------------
-# Presets: functions that edit the defaults (the defaults are the paper's values).
-
-
-def paper_cfg() -> TrainCfg:
-    """docs/method.md's run: 4096 envs, mixed terrain, 48 steps per iteration, 2000 DOMiNiC iterations of which 800
-    warm start, after a 1000-iteration expert (our default: the paper trains its expert separately and does not say
-    for how long)."""
-    return TrainCfg(preset="paper", env=LocalNavEnvCfg(num_envs=4096, terrain="dominic"))
-
-
-SHIPPED_EXPERT = Path(__file__).resolve().parents[1] / "pretrained" / "paper" / "checkpoints" / "expert.pt"
-"""The expert that ships with a checkout of the repository (pretrained/paper); the cpu preset starts from it."""
-
-
-def cpu_cfg() -> TrainCfg:
-    """Skills that reach the target and spread apart on 2 CPU cores in about 15 minutes: the shipped expert's networks,
-    normaliser and v* (``SHIPPED_EXPERT``, where the repository is checked out), then 40 warm-start and 360 diversity
-    iterations of its 8 skills on 64 worlds of the environment it trained in (its saved env, so that v* and the
-    constraints mean what they meant), 24 steps per iteration. ``--expert None`` trains an expert of its own first,
-    240 iterations on the authors' terrain, which on 2 cores reach no target: the navigation task itself needs the
-    GPU schedule. The preset departs from the paper twice (docs/method.md, Departures): no value clipping, since the
-    intrinsic critic starts untrained and a clip of 0.2 lets it move 0.2 per iteration, too slow for a few hundred
-    iterations; and a learning rate of 3e-5, since at the paper's 1e-3 the updates on 1,536 samples per iteration
-    undo the expert's gait within a hundred iterations."""
-    env = LocalNavEnvCfg(num_envs=64, terrain="dominic")
-    expert = None
-    if SHIPPED_EXPERT.is_file():
-        from .checkpoint import Checkpoint  # here: checkpoint.py imports this module
-
-        expert = str(SHIPPED_EXPERT)
-        env = dataclasses.replace(Checkpoint.open(expert).cfg.env, num_envs=64, member_worlds=None)
-    cfg = TrainCfg(preset="cpu", env=env, torch_threads=1, expert=expert)
-    cfg.schedule = ScheduleCfg(
-        num_steps_per_env=24,
-        expert_iterations=240,
-        expert_stop="fixed",
-        warm_start_iterations=40,
-        diversity_iterations=360,
-        save_interval=40,
-    )
-    cfg.dominic = DominicCfg(initial_state_buffer=2048)
-    cfg.ppo = PPOCfg(use_clipped_value_loss=False, learning_rate=3e-5)
-    return cfg
-
-
-def smoke_cfg() -> TrainCfg:
-    """A couple of iterations of each phase with a handful of envs: for tests (seconds after Warp's kernel cache)."""
-    cfg = TrainCfg(preset="smoke", env=LocalNavEnvCfg(num_envs=4, terrain="flat"), torch_threads=1)
-    cfg.schedule = ScheduleCfg(
-        num_steps_per_env=8, expert_iterations=2, warm_start_iterations=1, diversity_iterations=2, save_interval=2
-    )
-    cfg.dominic = DominicCfg(num_skills=2, initial_state_buffer=64)
-    cfg.network = NetworkCfg(hidden=(32, 32))
-    cfg.ppo = PPOCfg(num_epochs=2, num_minibatches=2)
-    return cfg
-
-
-PRESETS = {"paper": paper_cfg, "cpu": cpu_cfg, "smoke": smoke_cfg}
 
 
 def cfg_to_dict(cfg: TrainCfg) -> dict:

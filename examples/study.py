@@ -34,7 +34,8 @@ import torch
 from dominic_newton.checkpoint import Checkpoint, atomic_write
 from dominic_newton.distributed import Ranks, check_device, launched_ranks, print_main
 from dominic_newton.preemption import exit_status, stop_on_signals
-from dominic_newton.train_cfg import PRESETS, TrainCfg
+from dominic_newton.presets import PRESETS
+from dominic_newton.train_cfg import TrainCfg
 
 PROG = "study.py"
 RATIOS = (0.5, 0.7, 0.9)

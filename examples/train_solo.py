@@ -28,11 +28,12 @@ from pathlib import Path
 
 import torch
 
-from dominic_newton.checkpoint import Checkpoint, resolve_checkpoint
+from dominic_newton.checkpoint import Checkpoint
 from dominic_newton.cli import flags_cfg
 from dominic_newton.distributed import Ranks, check_data_parallel, launched_ranks, print_main
 from dominic_newton.preemption import exit_status, stop_on_signals, stop_reason
-from dominic_newton.train_cfg import PRESETS, TrainCfg
+from dominic_newton.presets import PRESETS
+from dominic_newton.train_cfg import TrainCfg, resolve_checkpoint
 
 PROG = "train_solo.py"
 

@@ -19,7 +19,7 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dominic_newton.train_cfg import smoke_cfg
+from dominic_newton.presets import smoke_cfg
 
 # ---------------------------------------------------------------------------------------------------------------------
 # value kinds

@@ -11,8 +11,9 @@ import warp as wp
 
 from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
 from dominic_newton.kernels import resets as kresets
+from dominic_newton.presets import paper_cfg
 from dominic_newton.terrains import build_terrain, curriculum_update, make_terrain_cfg
-from dominic_newton.train_cfg import cfg_from_dict, cfg_to_dict, paper_cfg
+from dominic_newton.train_cfg import cfg_from_dict, cfg_to_dict
 
 SMALL_DOMINIC = dict(terrain="dominic", terrain_cols=4)  # 5 rows, 2 ring and 2 box-field columns
 
@@ -205,8 +206,8 @@ def test_a_run_takes_a_checkpoints_curriculum_only_on_the_same_terrain(tmp_path)
     """start_from (an expert, a shared warm start) puts each world on its saved row, column and finished flag, but
     only where the checkpoint trained on this run's terrain: on other tiles the saved rows mean nothing."""
     from dominic_newton.checkpoint import Checkpoint
+    from dominic_newton.presets import smoke_cfg
     from dominic_newton.runner import Runner
-    from dominic_newton.train_cfg import smoke_cfg
 
     def runner(name, **env):
         cfg = smoke_cfg()

@@ -19,8 +19,9 @@ from dp_worker import LEARNER_WORLDS, drive_learner, make_learner
 from dominic_newton.algo.ppo import DominicPPO
 from dominic_newton.checkpoint import Checkpoint
 from dominic_newton.distributed import Ranks
+from dominic_newton.presets import smoke_cfg
 from dominic_newton.runner import Runner
-from dominic_newton.train_cfg import DominicCfg, NetworkCfg, PPOCfg, ScheduleCfg, cfg_to_dict, smoke_cfg
+from dominic_newton.train_cfg import DominicCfg, NetworkCfg, PPOCfg, ScheduleCfg, cfg_to_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMINGS = ("env_steps_per_s", "collection_s", "learn_s", "elapsed_s")

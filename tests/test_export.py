@@ -27,7 +27,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def learner():
     """A 2-skill learner built in-process, with a normaliser that has seen data and O(1) actions."""
     from dominic_newton.algo.ppo import DominicPPO
-    from dominic_newton.train_cfg import DominicCfg, NetworkCfg, smoke_cfg
+    from dominic_newton.presets import smoke_cfg
+    from dominic_newton.train_cfg import DominicCfg, NetworkCfg
 
     cfg = smoke_cfg()
     sizes = SimpleNamespace(

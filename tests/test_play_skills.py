@@ -36,7 +36,7 @@ def eval_env():
 
 def _algo(env):
     from dominic_newton.algo.ppo import DominicPPO
-    from dominic_newton.train_cfg import smoke_cfg
+    from dominic_newton.presets import smoke_cfg
 
     cfg = smoke_cfg()
     algo = DominicPPO.for_env(env, dominic=cfg.dominic, ppo=cfg.ppo, network=cfg.network, num_steps=1)

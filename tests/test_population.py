@@ -18,8 +18,9 @@ import torch
 from dominic_newton.checkpoint import Checkpoint
 from dominic_newton.population import Population, population_env_cfg
 from dominic_newton.preemption import StopRequested, exit_status, stop_on_signals
+from dominic_newton.presets import smoke_cfg
 from dominic_newton.runner import Runner
-from dominic_newton.train_cfg import DominicCfg, ScheduleCfg, smoke_cfg
+from dominic_newton.train_cfg import DominicCfg, ScheduleCfg
 
 TIMING = ("env_steps_per_s", "collection_s", "learn_s", "elapsed_s")
 SPECS = [dict(seed=3, alpha=(0.9, 0.8, 0.7), l0=1.0), dict(seed=4, alpha=(0.5, 0.7, 0.9), l0=0.5)]

@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 
 from dominic_newton import evaluation as ev
-from dominic_newton.train_cfg import paper_cfg
+from dominic_newton.presets import paper_cfg
 
 ROOT = Path(__file__).resolve().parents[1]
 PRETRAINED = ROOT / "pretrained" / "paper"
@@ -91,7 +91,7 @@ def test_the_cpu_preset_trains_the_shipped_experts_skills_in_its_environment(run
     """A laptop's first run: the shipped expert's networks and v*, its saved environment on 64 worlds, then the warm
     start and the diversity phase (here one iteration of each on 4 worlds)."""
     from dominic_newton.checkpoint import Checkpoint
-    from dominic_newton.train_cfg import SHIPPED_EXPERT, cpu_cfg
+    from dominic_newton.presets import SHIPPED_EXPERT, cpu_cfg
 
     cfg = cpu_cfg()
     expert = Checkpoint.open(SHIPPED_EXPERT)

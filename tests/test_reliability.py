@@ -19,8 +19,8 @@ import torch
 
 from dominic_newton.checkpoint import Checkpoint
 from dominic_newton.metrics import constraint_summary
+from dominic_newton.presets import smoke_cfg
 from dominic_newton.runner import Runner, make_env
-from dominic_newton.train_cfg import smoke_cfg
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "examples" / "train_solo.py"

@@ -14,8 +14,8 @@ import pytest
 import torch
 
 from dominic_newton.checkpoint import Checkpoint
+from dominic_newton.presets import smoke_cfg
 from dominic_newton.runner import Runner
-from dominic_newton.train_cfg import smoke_cfg
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "examples" / "train_solo.py"
@@ -166,7 +166,8 @@ def test_ctrl_c_saves_a_checkpoint(tmp_path):
 
 
 def test_paper_preset_is_spec_and_configs_round_trip():
-    from dominic_newton.train_cfg import PRESETS, cfg_from_dict, cfg_to_dict, paper_cfg
+    from dominic_newton.presets import PRESETS, paper_cfg
+    from dominic_newton.train_cfg import cfg_from_dict, cfg_to_dict
 
     c = paper_cfg()
     s, p, d = c.schedule, c.ppo, c.dominic
@@ -205,8 +206,9 @@ def test_configs_with_the_collision_settings_in_the_robot_read_them_as_the_simul
 
     import yaml
 
+    from dominic_newton.presets import paper_cfg
     from dominic_newton.sim_cfg import SimCfg
-    from dominic_newton.train_cfg import MOVED_FIELDS, cfg_from_dict, cfg_to_dict, paper_cfg
+    from dominic_newton.train_cfg import MOVED_FIELDS, cfg_from_dict, cfg_to_dict
 
     sim = SimCfg(contact_gap=0.03, terrain_collision="boxes", box_pair_columns=1, heightfield_resolution=0.1)
     c = paper_cfg()
