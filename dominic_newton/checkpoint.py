@@ -44,8 +44,9 @@ __all__ = [
     "set_rng_state",
 ]
 
-# 2: RNG states in plain types (loadable with weights_only=True), the compact form.
 CHECKPOINT_VERSION = 2
+"""The layout written and read here: RNG states in plain types (loadable with ``weights_only=True``), a full and a
+compact form (the module docstring)."""
 REQUIRED_KEYS = ("version", "iteration", "cfg", "alg", "rng")
 
 

@@ -142,9 +142,9 @@ class LocalNavEnvCfg:
     """Regulariser: what the action rate measures. 'joint_targets': x = |q*_t - q*_(t-1)| = robot.action_scale
     |a_t - a_(t-1)| [rad], the change of the joint targets the policy commands (before the joint clamps). 'actions':
     x = |a_t - a_(t-1)| of the raw policy outputs, 4x larger: at the initial action std of 1, x ~ sqrt(24) and
-    r = exp(-24) ~ 0, so the regulariser group (a product) is 0 whatever the policy does and has no gradient; in the
-    paper preset's expert phase (H100) it stays exactly 0 for 633 iterations while the action std grows from
-    1 to 15 (docs/results.md). The paper does not define the scale; the authors' sigma is 1.0 (docs/method.md)."""
+    r = exp(-24) ~ 0, so the regulariser group (a product) is 0 whatever the policy does and has no gradient to
+    leave 0 by (docs/results.md measures it). The paper does not define the scale; the authors' sigma is 1.0
+    (docs/method.md)."""
     sigma_action_rate: Annotated[float, SIGMA] = 1.0
     """Regulariser: sigma of the action rate x (see action_rate_of)."""
     sigma_contact: Annotated[float, SIGMA] = 1.0
