@@ -45,7 +45,6 @@ __all__ = [
     "evaluation_env_cfg",
     "format_outcomes",
     "format_summary",
-    "load_run",
     "monte_carlo_psi",
     "psi_diversity",
     "random_tile_scenario",
@@ -77,18 +76,6 @@ def evaluation_env_cfg(
     if seed is not None:
         overrides["seed"] = seed
     return dataclasses.replace(run_env_cfg, **{**overrides, **fields})
-
-
-def load_run(path, *, device: str):
-    """(checkpoint file, checkpoint dict, TrainCfg) of a run directory (its checkpoints/latest.pt, else compact.pt) or
-    a checkpoint file; a missing one is a one-line ValueError."""
-    from .checkpoint import Checkpoint
-
-    try:
-        ckpt = Checkpoint.open(path)
-    except FileNotFoundError as err:
-        raise ValueError(f"checkpoint: {err} (pass a run directory or a .pt file)") from None
-    return ckpt.path, ckpt.state_on(device), ckpt.cfg
 
 
 # ---------------------------------------------------------------------------------------------------------------------

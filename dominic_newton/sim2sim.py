@@ -25,12 +25,12 @@ import mujoco
 import numpy as np
 import torch
 
-from dominic_newton.evaluation import text_table, yaw_from_quat_xyzw
+from dominic_newton.evaluation import text_table
 from dominic_newton.kernels.height_scan import OFF_TERRAIN_HEIGHT, scan_offsets
 from dominic_newton.kernels.observations import OBS_DIM, OBS_SLICES
 from dominic_newton.terrains.geometry import BOX_SIDES, side_counts
 
-__all__ = ["SIM2SIM_SCENE", "SIMULATORS", "MujocoSolo12", "base_trajectory", "format_comparison", "solo12_mjspec"]
+__all__ = ["SIM2SIM_SCENE", "SIMULATORS", "MujocoSolo12", "format_comparison", "solo12_mjspec"]
 
 TERRAIN_GROUP = 2
 """MuJoCo geom group of the terrain (the height scan's rays see this group only)."""
@@ -280,20 +280,6 @@ class MujocoSolo12:
             o[slice(*s["yaw_error"])] = math.atan2(math.sin(err), math.cos(err))
             o[slice(*s["remaining_time"])] = (T - self._episode_step[w]) / T
         return torch.tensor(np.clip(out, -self.cfg.obs_clip, self.cfg.obs_clip), dtype=torch.float32)
-
-
-def base_trajectory(env, actions: torch.Tensor, placement: tuple) -> tuple[np.ndarray, np.ndarray]:
-    """Open loop: place every world (``placement`` = ``reset_to``'s four arguments), apply ``actions [T, N, 12]``
-    and return the base positions [T + 1, N, 3] [m] and yaws [T + 1, N] [rad] (the placement first). Works on a
-    ``LocalNavEnv`` and on a ``MujocoSolo12`` alike."""
-    env.reset_to(*placement)
-    pos, quat = [env.base_pos_w.clone()], [env.base_quat_w.clone()]
-    for a in actions:
-        env.step(a)
-        pos.append(env.base_pos_w.clone())
-        quat.append(env.base_quat_w.clone())
-    pos_np = torch.stack(pos).cpu().numpy().astype(np.float64)
-    return pos_np, yaw_from_quat_xyzw(torch.stack(quat).cpu().numpy().astype(np.float64))
 
 
 def format_comparison(skills: list[dict]) -> str:

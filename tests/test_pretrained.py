@@ -12,7 +12,7 @@ from pathlib import Path
 
 import torch
 
-from dominic_newton import evaluation as ev
+from dominic_newton.checkpoint import Checkpoint
 from dominic_newton.presets import paper_cfg
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -22,7 +22,8 @@ PRETRAINED = ROOT / "pretrained" / "paper"
 def test_pretrained_run_is_the_paper_preset_in_compact_form():
     """The paper preset as it stood when the run trained: a fixed 1000-iteration expert, Van der Waals with l0 = 2,
     the mixed terrain and its curriculum (the authors' terrain, repulsive reward and plateau rule came after it)."""
-    ckpt_path, ckpt, cfg = ev.load_run(PRETRAINED, device="cpu")
+    opened = Checkpoint.open(PRETRAINED)
+    ckpt_path, ckpt, cfg = opened.path, opened.state, opened.cfg
     assert ckpt_path == PRETRAINED / "checkpoints" / "compact.pt"
     assert ckpt_path.stat().st_size < 10e6  # the bound for a checkpoint in the repository
     assert "env" not in ckpt and "rollout" not in ckpt  # the learner alone
@@ -35,7 +36,7 @@ def test_pretrained_run_is_the_paper_preset_in_compact_form():
     assert dataclasses.replace(cfg.schedule, save_interval=then.save_interval) == then  # but for how often it saved
     assert (cfg.env.num_envs, cfg.env.terrain, cfg.env.curriculum_finish) == (paper.env.num_envs, "mixed", "clamp")
     assert (ckpt["iteration"], ckpt["phase"]) == (then.total_iterations, "done")  # the whole schedule
-    expert = ev.load_run(PRETRAINED / "checkpoints" / "expert.pt", device="cpu")[1]
+    expert = Checkpoint.open(PRETRAINED / "checkpoints" / "expert.pt").state
     assert expert["iteration"] == then.expert_iterations
     assert expert["alg"]["v_star"].tolist() == alg["v_star"].tolist()  # v* is the expert's, carried on
 
@@ -46,7 +47,8 @@ def test_the_gpu_runs_learner_resumes_whole_on_the_cpu():
     CPU generator cannot take, goes on from this learner's own seed."""
     from dominic_newton.algo.ppo import DominicPPO
 
-    _, ckpt, cfg = ev.load_run(PRETRAINED / "checkpoints" / "expert.pt", device="cpu")
+    opened = Checkpoint.open(PRETRAINED / "checkpoints" / "expert.pt")
+    ckpt, cfg = opened.state, opened.cfg
     saved = ckpt["alg"]
     assert saved["generator"].numel() == 16  # a CUDA generator's state (a CPU one's is 5056 bytes)
     sizes = dict(num_obs=171, num_actions=12, num_groups=3, feature_dim=3)  # docs/method.md's observation and groups
@@ -90,7 +92,6 @@ def test_pretrained_skills_play_on_the_cpu_and_head_for_the_target(tmp_path):
 def test_the_cpu_preset_trains_the_shipped_experts_skills_in_its_environment(run_main, tmp_path):
     """A laptop's first run: the shipped expert's networks and v*, its saved environment on 64 worlds, then the warm
     start and the diversity phase (here one iteration of each on 4 worlds)."""
-    from dominic_newton.checkpoint import Checkpoint
     from dominic_newton.presets import SHIPPED_EXPERT, cpu_cfg
 
     cfg = cpu_cfg()

@@ -15,9 +15,9 @@ import pytest
 import torch
 
 from dominic_newton.env import LocalNavEnvCfg
-from dominic_newton.evaluation import evaluation_env_cfg
+from dominic_newton.evaluation import evaluation_env_cfg, yaw_from_quat_xyzw
 from dominic_newton.kernels.observations import OBS_SLICES
-from dominic_newton.sim2sim import SIM2SIM_SCENE, MujocoSolo12, base_trajectory, format_comparison
+from dominic_newton.sim2sim import SIM2SIM_SCENE, MujocoSolo12, format_comparison
 from dominic_newton.terrains.geometry import BOX_SIDES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -121,6 +121,20 @@ def trot(steps: int, dt: float) -> torch.Tensor:
         a[:, 3 * leg + 1] = torch.sin(phase)
         a[:, 3 * leg + 2] = 1.5 * torch.cos(phase).clamp(min=0.0) * (1.0 if leg < 2 else -1.0)
     return a
+
+
+def base_trajectory(env, actions: torch.Tensor, placement: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """Open loop: place every world (``placement`` = ``reset_to``'s four arguments), apply ``actions [T, N, 12]``
+    and return the base positions [T + 1, N, 3] [m] and yaws [T + 1, N] [rad] (the placement first). Works on a
+    ``LocalNavEnv`` and on a ``MujocoSolo12`` alike."""
+    env.reset_to(*placement)
+    pos, quat = [env.base_pos_w.clone()], [env.base_quat_w.clone()]
+    for a in actions:
+        env.step(a)
+        pos.append(env.base_pos_w.clone())
+        quat.append(env.base_quat_w.clone())
+    pos_np = torch.stack(pos).cpu().numpy().astype(np.float64)
+    return pos_np, yaw_from_quat_xyzw(torch.stack(quat).cpu().numpy().astype(np.float64))
 
 
 def test_open_loop_base_trajectory_matches_newton(sims):
