@@ -114,13 +114,23 @@ class LocalNavEnv:
     (``dominic_newton.distributed``): its world w is the run's world ``rank * cfg.num_envs + w``, with that world's
     random streams, tile column, friction and added mass, so the ranks' envs together simulate the worlds of the one
     env of all of them. ``(0, 1)``: the whole run.
+
+    ``streams`` [N] (int, >= 0): world w draws its resets, noise and pushes from random stream ``streams[w]``, and
+    its friction and added mass from that stream's own generator (``numpy.random.default_rng((cfg.seed, stream))``),
+    so that what a world draws depends on its stream alone, not on the number of worlds (the evaluation's nested
+    episodes, ``dominic_newton.evaluation.SkillEvaluator``). None: the streams above.
     """
 
     reward_group_names = krewards.GROUP_NAMES
     reward_term_names = krewards.TERM_NAMES
 
     def __init__(
-        self, cfg: LocalNavEnvCfg, device: str | torch.device | None = None, *, shard: tuple[int, int] = (0, 1)
+        self,
+        cfg: LocalNavEnvCfg,
+        device: str | torch.device | None = None,
+        *,
+        shard: tuple[int, int] = (0, 1),
+        streams: np.ndarray | None = None,
     ):
         if not isinstance(cfg, LocalNavEnvCfg):
             raise TypeError(f"cfg: expected LocalNavEnvCfg, got {type(cfg).__name__}")
@@ -150,10 +160,19 @@ class LocalNavEnv:
         # World w is world rank N + w of the run (a data-parallel rank's share, ``shard``) and takes the random stream
         # of that world modulo member_worlds (a population member's slice replays a single run of member_worlds
         # worlds; cfg.member_worlds): resets, noise, pushes, tile column, friction and added mass.
-        period = cfg.member_worlds or N * ranks
-        rng_world = (rank * N + np.arange(N)) % period
-        rng = np.random.default_rng(cfg.seed)
-        friction, added_mass = rng.uniform(*cfg.friction_range, period), rng.uniform(*cfg.added_mass_range, period)
+        if streams is None:
+            period = cfg.member_worlds or N * ranks
+            rng_world = (rank * N + np.arange(N)) % period
+            rng = np.random.default_rng(cfg.seed)
+            friction = rng.uniform(*cfg.friction_range, period)[rng_world]
+            added_mass = rng.uniform(*cfg.added_mass_range, period)[rng_world]
+        else:
+            rng_world = np.asarray(streams, dtype=np.int64)
+            if rng_world.shape != (N,) or (rng_world < 0).any() or (rng_world >= 2**24).any():
+                raise ValueError(f"streams: got shape {rng_world.shape}, allowed: [{N}] integers in [0, 2**24)")
+            own = [np.random.default_rng((cfg.seed, int(k))) for k in rng_world]
+            friction = np.array([g.uniform(*cfg.friction_range) for g in own])
+            added_mass = np.array([g.uniform(*cfg.added_mass_range) for g in own])
         columns = rng_world % self.terrain.start_columns  # each world's first tile column
         with wp.ScopedDevice(self.wp_device):
             self.sim = Solo12Sim(
@@ -163,8 +182,8 @@ class LocalNavEnv:
                 world_count=N,
                 device=device,
                 sim_dt=cfg.sim_dt,
-                friction=friction[rng_world],
-                added_base_mass=added_mass[rng_world],
+                friction=friction,
+                added_base_mass=added_mass,
                 world_columns=columns,
             )
             self._allocate(rng_world, columns)

@@ -160,7 +160,8 @@ def eval_box_scenario(
     The box is the terrain's obstacle nearest the origin (the ``eval_box`` terrain has one, centred at the origin).
     Travel is along +x: start ``(cx - distance / 2, cy + dy)``, target ``(cx + distance / 2, cy)``, target yaw 0.
     Seed 0 of every skill starts exactly on the axis facing the target; other seeds add ``dy ~ U(+-lateral_jitter)``
-    and a yaw offset ``U(+-yaw_jitter)`` drawn from ``seed`` (the same offsets for every skill).
+    and a yaw offset ``U(+-yaw_jitter)`` drawn from ``seed`` (the same offsets for every skill; seed e's are the same
+    whatever ``num_seeds``: more seeds add episodes).
 
     Args:
         terrain: a ``dominic_newton.terrains.Terrain`` (``boxes``, ``height_at``).
@@ -182,9 +183,8 @@ def eval_box_scenario(
         raise ValueError(f"distance must exceed the box side {max(box[3], box[4]):.2f} m, got {distance}")
     if lateral_jitter < 0 or yaw_jitter < 0:
         raise ValueError(f"jitters must be >= 0, got lateral_jitter={lateral_jitter}, yaw_jitter={yaw_jitter}")
-    rng = np.random.default_rng(seed)
-    dy = rng.uniform(-lateral_jitter, lateral_jitter, num_seeds)
-    dyaw = rng.uniform(-yaw_jitter, yaw_jitter, num_seeds)
+    u = np.random.default_rng(seed).uniform(-1.0, 1.0, (num_seeds, 2))  # row e: seed e's draws, whatever num_seeds
+    dy, dyaw = lateral_jitter * u[:, 0], yaw_jitter * u[:, 1]
     dy[0], dyaw[0] = 0.0, 0.0
     n = num_skills * num_seeds
     start = np.zeros((n, 3))
@@ -210,17 +210,18 @@ def random_tile_scenario(
 ) -> EvalScenario:
     """Start at random tile centres, target ``distance`` away in a random direction, facing the target.
 
-    Seed ``e`` uses the same tile, direction and target for every skill, so skills are compared on equal terms.
+    Seed ``e`` uses the same tile, direction and target for every skill, so skills are compared on equal terms, and
+    the same whatever ``num_seeds``.
     ``spawn_height`` and ``target_height``: base and target heights above the terrain (m; the env's
     ``robot.spawn_height`` and ``target_height``).
     """
     _check_counts(num_skills, num_seeds)
     if not distance > 0:
         raise ValueError(f"distance must be > 0, got {distance}")
-    rng = np.random.default_rng(seed)
     origins = np.asarray(terrain.tile_origins, dtype=np.float64).reshape(-1, 3)
-    tiles = rng.integers(0, len(origins), num_seeds)
-    heading = rng.uniform(-np.pi, np.pi, num_seeds)
+    u = np.random.default_rng(seed).random((num_seeds, 2))  # row e: seed e's draws, whatever num_seeds
+    tiles = np.minimum((u[:, 0] * len(origins)).astype(np.int64), len(origins) - 1)
+    heading = np.pi * (2.0 * u[:, 1] - 1.0)
     start_e = origins[tiles] - 0.5 * distance * np.stack([np.cos(heading), np.sin(heading), 0 * heading], axis=1)
     target_e = start_e + distance * np.stack([np.cos(heading), np.sin(heading), 0 * heading], axis=1)
     start = np.tile(start_e, (num_skills, 1))
@@ -777,6 +778,8 @@ class SkillEvaluation:
 class SkillEvaluator:
     """Every skill of a run, ``num_seeds`` episodes each, in one evaluation scene: the run's env configuration moved
     there (:func:`evaluation_env_cfg`), its ``LocalNavEnv`` and the start placements of its scenario, built once.
+    Episode e of skill z (its start, noise and domain randomisation) is the same whatever ``num_seeds``: an
+    evaluation of 8 seeds holds the 4 of one of 4 seeds.
     :meth:`evaluate` plays a policy there, as often as wanted (``reset_to`` restarts every episode at t = 0), also in
     another simulator behind the same interface (sim2sim's MuJoCo worlds).
 
@@ -817,7 +820,9 @@ class SkillEvaluator:
         self.cfg = evaluation_env_cfg(
             run_env_cfg, num_skills * num_seeds, terrain=terrain, pushes=pushes, seed=seed, **fields
         )
-        self.env = LocalNavEnv(self.cfg, device=device)
+        # World z E + e (skill z, seed e) draws from stream e S + z: episode e of skill z is the same whatever E.
+        z, e = np.divmod(np.arange(num_skills * num_seeds), num_seeds)
+        self.env = LocalNavEnv(self.cfg, device=device, streams=e * num_skills + z)
         make_scenario = eval_box_scenario if terrain == "eval_box" else random_tile_scenario
         self.scenario = make_scenario(
             self.env.terrain,

@@ -41,7 +41,9 @@ class PlayArgs:
     checkpoint: tyro.conf.Positional[str]
     """A run directory (its checkpoints/latest.pt) or a checkpoint file."""
     seeds: int = 4
-    """Episodes per skill (>= 1): seed 0 starts on the axis, the others with small lateral / yaw offsets."""
+    """Episodes per skill (>= 1): seed 0 starts on the axis, the others with small lateral / yaw offsets. Episode e
+    starts, and draws its noise and domain randomisation, the same whatever --seeds: --seeds 8 adds 4 episodes to
+    --seeds 4's (their paths agree to the simulator's rounding, which depends on the number of worlds)."""
     terrain: Literal["eval_box", "boxes"] = "eval_box"
     """'eval_box': the 1.4 m x 1.4 m evaluation box (0.2 m high) between spawn and target; 'boxes': random tiles of the
     box terrain."""

@@ -286,3 +286,26 @@ def test_a_checkpoint_of_the_old_layout_is_evaluated_in_the_env_it_trained_in(
         _play_module().PlayArgs(checkpoint=str(tmp_path / "old.pt"), seeds=1, steps=20, robot=False)
     )
     assert len(report["skills"]) == 2 and all(np.isfinite(s["final_distance"]) for s in report["skills"])
+
+
+def test_more_seeds_add_episodes_and_keep_the_ones_before():
+    """Episode e of skill z is the same whatever the number of seeds: the pretrained skills evaluated with 3 seeds
+    start their first 2 episodes per skill as an evaluation with 2 seeds does (start, target, the observation with
+    its noise, exactly) and follow the same paths, on the evaluation box and on random box tiles, with the run's
+    noise and domain randomisation (real simulation, 30 policy steps). The paths agree to the simulator's rounding,
+    not bit for bit: MuJoCo Warp's batched solve rounds a world's contacts differently with the number of worlds."""
+    pretrained = ROOT / "pretrained" / "paper"
+    _, ckpt, cfg = ev.load_run(pretrained, device="cpu")
+    for terrain in ("eval_box", "boxes"):
+        runs = {}
+        for seeds in (2, 3):
+            evaluator = ev.SkillEvaluator(cfg.env, num_skills=cfg.dominic.num_skills, num_seeds=seeds, terrain=terrain)
+            algo = ev.load_learner(ckpt, cfg, evaluator.env)
+            runs[seeds] = evaluator.evaluate(algo.act_inference, num_steps=30, record_bodies=False).rollouts
+        small, big = runs[2], runs[3]
+        for name in ("start_xy", "target_xy", "initial_obs"):
+            np.testing.assert_array_equal(getattr(big, name)[:, :2], getattr(small, name), err_msg=f"{terrain} {name}")
+        np.testing.assert_allclose(big.xy[:, :2], small.xy, atol=1e-4, err_msg=terrain)  # 0.1 mm in 0.6 s
+        np.testing.assert_allclose(big.yaw[:, :2], small.yaw, atol=1e-3, err_msg=terrain)
+        assert not np.array_equal(big.initial_obs[:, 2], big.initial_obs[:, 1])  # the third seed: an episode of its own
+        assert np.abs(big.xy[:, :, -1] - big.xy[:, :, 0]).max() > 0.1  # and the robots walked
