@@ -48,6 +48,9 @@ __all__ = [
     "constraint_summary",
     "iteration_values",
     "metrics_record",
+    "phase_end_line",
+    "progress_line",
+    "run_summary",
 ]
 
 
@@ -289,18 +292,88 @@ class MetricsLog:
             )
 
 
-class ProgressDisplay:
-    """Rich progress: a bar over all iterations and a table of the latest metrics record (a plain line per update
-    when the output is not a terminal, e.g. in CI logs)."""
+def _labelled(d: dict | None, digits: int = 2) -> str:
+    """``{group: value}`` as ``task 0.93 regularizer 1.01 style 1.30`` ("-" for a missing value or dict)."""
+    if d is None:
+        return "-"
+    return " ".join(f"{k} {'-' if v is None else f'{v:.{digits}f}'}" for k, v in d.items())
 
-    def __init__(self):
+
+def _clock(seconds: float) -> str:
+    """Seconds as ``h:mm:ss``."""
+    s = max(int(round(seconds)), 0)
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+def progress_line(m: dict, *, total: int, eta_s: float | None) -> str:
+    """One plain progress line of a metrics.jsonl record ``m``: the phase, the iteration of ``total``, the time left,
+    the training success and final distance of the episodes that ended, the labelled constraint ratios v / (alpha v*)
+    and sigma(mu) (before v* exists: the returns per group, or the rewards per step while no episode ends), the
+    diversity and the speed."""
+    success = "-" if m["success_rate"] is None else f"{m['success_rate']:.2f}"
+    dist = "-" if m["final_distance"] is None else f"{m['final_distance']:.2f} m"
+    groups = (
+        f"v/(a v*) {_labelled(m['constraint'])} | sigma(mu) {_labelled(m['sigma_mu'])}"
+        if m["constraint"] is not None
+        else f"return {_labelled(m['mean_return'])}"
+        if m["mean_return"] is not None
+        else f"reward/step {_labelled(m['mean_reward'], 3)}"
+    )
+    div = "-" if m["diversity"] is None else f"{m['diversity']:.3f}"
+    eta = "-" if eta_s is None else _clock(eta_s)
+    return (
+        f"{m['phase']:<10} it {m['iteration'] + 1}/{total} eta {eta} | success {success} dist {dist} "
+        f"({m['episodes']} episodes) | {groups} | diversity {div} | {m['env_steps_per_s']:.0f} steps/s"
+        + (f" | blow-ups {m['nonfinite_resets']}" if m.get("nonfinite_resets") else "")
+    )
+
+
+def phase_end_line(phase: str, last: dict, run, *, v_star: dict | None) -> str:
+    """The line that marks the end of ``phase`` at the record ``last`` (its last iteration shown): the expert's rule
+    (its plateau's windows or its fixed length) and v*; a later phase's success, diversity and constraint ratios."""
+    it = last["iteration"] + 1
+    if phase == "expert":
+        s = run.cfg.schedule
+        h, w = run.expert_history, s.expert_plateau_window
+        if s.expert_stop == "plateau" and len(h) >= 2 * w and it < s.expert_iterations:
+            before, after = (
+                [sum(x[k] for x in h[-2 * w : -w]) / w for k in (0, 1)],
+                [sum(x[k] for x in h[-w:]) / w for k in (0, 1)],
+            )
+            rule = (
+                f"plateau: over the last two {w}-iteration windows success {before[0]:.2f} -> {after[0]:.2f}, "
+                f"curriculum finished {before[1]:.2f} -> {after[1]:.2f}, each gain < {s.expert_plateau_gain:g}"
+            )
+        else:
+            rule = f"after its {it} iterations" + (
+                ", no plateau before --schedule.expert-iterations" if s.expert_stop == "plateau" else ""
+            )
+        return f"expert ends at iteration {it} ({rule}) | v* {_labelled(v_star, 3)}"
+    success = "-" if last["success_rate"] is None else f"{last['success_rate']:.2f}"
+    div = "-" if last["diversity"] is None else f"{last['diversity']:.3f}"
+    return (
+        f"{phase} ends at iteration {it} | success {success} | diversity {div} | "
+        f"v/(a v*) {_labelled(last['constraint'])} (worst skill {_labelled(last['constraint_min'])})"
+    )
+
+
+class ProgressDisplay:
+    """Progress of a ``runner.Run``: in a terminal a live bar over all iterations and a table of the latest metrics
+    record; otherwise (a log: nohup, CI, SLURM) one plain line per update (``progress_line``). Either way, one line
+    at each phase's end (``phase_end_line``), printed with the first record of the next phase."""
+
+    def __init__(self, run=None):
         from rich.console import Console
 
         self.console = Console(stderr=False)
         self.live = None
+        self.run = run
+        self.first = 0  # the iteration this process started at: the time left is from this process's pace
+        self.last: dict | None = None
 
     def start(self, total: int, completed: int) -> None:
         """Show the bar of ``total`` iterations, ``completed`` of them done."""
+        self.first = completed
         if not self.console.is_terminal:
             return
         from rich.live import Live
@@ -329,23 +402,22 @@ class ProgressDisplay:
             self.live.stop()
             self.live = None
 
-    @staticmethod
-    def _fmt(d: dict | None, digits: int = 2) -> str:
-        if d is None:
-            return "-"
-        return " ".join("-" if v is None else f"{v:.{digits}f}" for v in d.values())
+    def _total(self, m: dict) -> int:
+        return self.run.total_iterations if self.run is not None else m["iteration"] + 1
 
     def update(self, m: dict) -> None:
-        div = "-" if m["diversity"] is None else f"{m['diversity']:.3f}"
-        if self.live is None:
+        total = self._total(m)
+        if self.last is not None and self.last["phase"] != m["phase"]:  # the previous phase has ended
             self.console.print(
-                f"it {m['iteration']:5d} {m['phase']:<10} {m['env_steps_per_s']:9.0f} steps/s | return "
-                f"{self._fmt(m['mean_return'])} | v/(a v*) {self._fmt(m['constraint'])} | sigma(mu) "
-                f"{self._fmt(m['sigma_mu'])} | diversity {div}"
-                + (f" | blow-ups {m['nonfinite_resets']}" if m.get("nonfinite_resets") else ""),
+                phase_end_line(self.last["phase"], self.last, self.run, v_star=m["v_star"]),
                 highlight=False,
                 soft_wrap=True,
             )
+        self.last = m
+        done = m["iteration"] + 1 - self.first
+        eta = m["elapsed_s"] / done * (total - m["iteration"] - 1) if done > 0 else None
+        if self.live is None:
+            self.console.print(progress_line(m, total=total, eta_s=eta), highlight=False, soft_wrap=True)
             return
         from rich.console import Group
         from rich.table import Table
@@ -363,10 +435,55 @@ class ProgressDisplay:
 
             table.add_row(*row0, g, get("mean_return"), get("mean_reward"), get("constraint"), get("sigma_mu"))
         success = "-" if m["success_rate"] is None else f"{m['success_rate']:.2f}"
+        dist = "-" if m["final_distance"] is None else f"{m['final_distance']:.2f} m"
+        div = "-" if m["diversity"] is None else f"{m['diversity']:.3f}"
         extra = (
-            f"diversity {div}   episodes {m['episodes']}   success {success}   "
+            f"diversity {div}   episodes {m['episodes']}   success {success}   final distance {dist}   "
             f"entropy {m['losses']['entropy']:.2f}   sf loss {m['losses']['sf']:.4f}"
             + (f"   blow-ups {m['nonfinite_resets']}" if m.get("nonfinite_resets") else "")
         )
-        self.progress.update(self.task, completed=m["iteration"] + 1)
+        self.progress.update(self.task, total=total, completed=m["iteration"] + 1)
         self.live.update(Group(self.progress, table, extra))
+
+
+def run_summary(records: list[dict], *, alpha: tuple[float, ...], window: int = 50) -> list[str]:
+    """How a run's skills are doing, from its metrics.jsonl ``records`` (host values, read after training): over the
+    last ``window`` iterations of its last phase, the training success and final distance (means over the
+    iterations in which episodes ended) and the diversity of psi (beside the warm start's last); at the last
+    iteration, per group, how many skills meet their constraint vbar >= alpha v*. Lines without a leading label."""
+    if not records:
+        return ["no iteration recorded"]
+    last = records[-1]
+    tail = [r for r in records if r["phase"] == last["phase"]][-window:]
+
+    def mean(key: str) -> float | None:
+        xs = [r[key] for r in tail if r[key] is not None]
+        return sum(xs) / len(xs) if xs else None
+
+    success, dist, div = mean("success_rate"), mean("final_distance"), mean("diversity")
+    lines = [
+        f"training success {'-' if success is None else f'{100 * success:.0f} %'}, final distance "
+        f"{'-' if dist is None else f'{dist:.2f} m'}: means over iterations {tail[0]['iteration'] + 1}-"
+        f"{last['iteration'] + 1} ({last['phase']}, {sum(r['episodes'] for r in tail)} episodes)"
+    ]
+    if div is not None:
+        warm = [r for r in records if r["phase"] == "warm_start" and r["diversity"] is not None]
+        since = (
+            f" (the warm start's last iteration: {warm[-1]['diversity']:.2f})"
+            if warm and last["phase"] != "warm_start"
+            else ""
+        )
+        lines.append(f"diversity of psi {div:.2f}{since}")
+    if last["v_star"] is None:
+        lines.append("constraints: none yet (the expert's v* comes at the expert's end)")
+    else:
+        n = len(next(iter(last["vbar_per_skill"].values())))
+        met = {}
+        for j, (g, vbar) in enumerate(last["vbar_per_skill"].items()):
+            ratios = [constraint_ratio(v, last["v_star"][g], alpha[j]) if v is not None else None for v in vbar]
+            met[g] = sum(r is not None and r >= 1.0 for r in ratios)
+        lines.append(
+            f"skills meeting vbar >= alpha v* at iteration {last['iteration'] + 1}, of {n}: "
+            + ", ".join(f"{g} {k}" for g, k in met.items())
+        )
+    return lines

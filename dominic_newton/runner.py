@@ -6,10 +6,11 @@ One iteration (``train_iteration``): ``num_steps_per_env`` env steps in every wo
 ``env.step`` / ``process_env_step``), then ``compute_returns`` and ``update``. Statistics stay on the device and are
 read once per iteration (``dominic_newton.metrics``, which documents the metrics.jsonl record).
 
-Run directory:
-  - ``config.yaml``: the resolved ``TrainCfg``.
+Run directory (default ``runs/<UTC date-time>``, then linked as ``runs/latest``):
+  - ``config.yaml``: the resolved ``TrainCfg`` (its run directory and device included).
   - ``metrics.jsonl``: one JSON object per iteration (``dominic_newton.metrics``).
-  - ``checkpoints/``: ``model_<iteration>.pt`` every ``save_interval`` iterations and at each phase end,
+  - ``checkpoints/``: ``model_<iteration>.pt`` every ``save_interval`` iterations (the newest ``keep_checkpoints``
+    of them are kept) and at each phase end (all kept),
     ``latest.pt`` always the newest (full form: learner and simulation), ``compact.pt`` the newest in compact form
     (no simulation: a few MB, resumable on any machine) and ``expert.pt`` the expert in compact form. Each is written
     to a temporary file and renamed (atomic); ``dominic_newton.checkpoint`` describes both forms. A checkpoint's
@@ -225,6 +226,24 @@ def _expert_end(ckpt: dict) -> int | None:
     return fixed if int(ckpt["iteration"]) >= fixed else None
 
 
+LATEST_RUN = Path("runs") / "latest"
+"""The link to the newest run of the default directory, ``runs/<UTC date-time>``: what the README's follow-up
+commands name."""
+
+
+def link_latest(run_dir: Path) -> None:
+    """Point ``LATEST_RUN`` at ``run_dir`` (a sibling of it), replacing the link atomically; a file or directory of
+    that name is left alone, with a note."""
+    link = run_dir.parent / LATEST_RUN.name
+    if link.exists() and not link.is_symlink():
+        print(f"{link} is not a link: left as it is (this run is {run_dir})", file=sys.stderr)
+        return
+    tmp = link.with_name(f".{link.name}.{run_dir.name}.tmp")
+    tmp.unlink(missing_ok=True)
+    tmp.symlink_to(run_dir.name, target_is_directory=True)
+    tmp.replace(link)
+
+
 class Run:
     """One training run's records: its directory (``config.yaml``, ``metrics.jsonl``, ``checkpoints/``), where it
     stands in its schedule (the iteration, where the expert phase ended) and its compact checkpoints.
@@ -238,7 +257,7 @@ class Run:
     def __init__(
         self, cfg: TrainCfg, *, env: Any, alg: DominicPPO, member: int | None = None, ranks: Ranks | None = None
     ):
-        self.cfg, self.env, self.alg, self.member, self.ranks = cfg, env, alg, member, ranks
+        self.env, self.alg, self.member, self.ranks = env, alg, member, ranks
         self.is_main = ranks is None or ranks.is_main  # the process that writes the run directory
         self.num_envs = env.num_envs if member is None else cfg.env.num_envs  # the run's worlds in this process
         self.worlds = slice(None) if member is None else slice(member * self.num_envs, (member + 1) * self.num_envs)
@@ -254,12 +273,19 @@ class Run:
             worlds=self.run_envs,
         )
         stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
-        self.run_dir = Path(cfg.run_dir) if cfg.run_dir else Path("runs") / stamp
+        stamped = not cfg.run_dir
+        self.run_dir = Path("runs") / stamp if stamped else Path(cfg.run_dir)
+        # The tree as this run resolved it (config.yaml and every checkpoint): its directory and device. Data
+        # parallel, 'cuda' or 'cpu': each rank takes cuda:LOCAL_RANK.
+        device = alg.device.type if ranks is not None else str(alg.device)
+        self.cfg = cfg = dataclasses.replace(cfg, run_dir=str(self.run_dir), device=device)
         self.checkpoint_dir = self.run_dir / "checkpoints"
         self.metrics_log = MetricsLog(self.run_dir / "metrics.jsonl")
         if self.is_main:
             self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
             remove_stale_tmp(self.checkpoint_dir)
+            if stamped:
+                link_latest(self.run_dir)
             atomic_write(self.run_dir / "config.yaml", yaml.safe_dump(cfg_to_dict(cfg), sort_keys=False).encode())
             self.metrics_log.repair()
         self.iteration = 0
@@ -459,7 +485,7 @@ class Runner(Run):
         )
         super().__init__(cfg, env=env, alg=alg, ranks=ranks)
         self.on_iteration = on_iteration
-        self.display = ProgressDisplay() if display and self.is_main else None
+        self.display = ProgressDisplay(self) if display and self.is_main else None
         self.rollout: Rollout | None = None  # None until the simulation starts (learn) or a full checkpoint's loads
 
     # -- checkpoints ------------------------------------------------------------------------------------------------
@@ -487,8 +513,24 @@ class Runner(Run):
         state = self.full_state()
         if self.is_main:
             atomic_save(state, path, self.checkpoint_dir / "latest.pt")
+            self.prune_checkpoints(keep=path)
         self.save_compact("compact.pt")
         return path
+
+    def prune_checkpoints(self, *, keep: Path) -> None:
+        """Delete the periodic ``model_<iteration>.pt`` but the newest ``schedule.keep_checkpoints`` of them; the phase
+        ends' and ``keep`` (the one just written) stay."""
+        ends = {self.phase_end(phase) for phase in ("expert", "warm_start", "diversity")}
+        periodic = []
+        for p in self.checkpoint_dir.glob("model_*.pt"):
+            digits = p.stem.removeprefix("model_")
+            if digits.isdigit() and int(digits) not in ends:
+                periodic.append((int(digits), p))
+        periodic.sort()
+        stale = periodic[: max(len(periodic) - self.cfg.schedule.keep_checkpoints, 0)]
+        for _, p in stale:
+            if p != keep:
+                p.unlink(missing_ok=True)
 
     def load(self, ckpt: Checkpoint) -> dict:
         """Resume from ``ckpt`` (``Run.load``), and from a full checkpoint the simulation state and the rollout in

@@ -180,6 +180,10 @@ class ScheduleCfg:
     from the expert's weights (cheaper; the warm start then mainly trains the SFs and the moving averages)."""
     save_interval: Annotated[int, Check(ge=1)] = 100
     """Write a checkpoint every this many iterations (and at each phase end, at the end and on Ctrl-C)."""
+    keep_checkpoints: Annotated[int, Check(ge=0, le=10**6)] = 3
+    """How many of the periodic ``checkpoints/model_<iteration>.pt`` to keep, the newest; each phase end's (the
+    expert's, the warm start's, the last) is kept besides them, and ``latest.pt``, ``compact.pt`` and ``expert.pt``
+    always. 0 keeps the phase ends' alone."""
 
     @property
     def total_iterations(self) -> int:

@@ -22,7 +22,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import os
 import re
+import shlex
 import sys
 from pathlib import Path
 
@@ -58,7 +61,9 @@ def parse_cfg(argv: list[str]) -> tuple[TrainCfg, Checkpoint | None]:
             base = resumed.cfg
         except (FileNotFoundError, ValueError) as e:
             raise ValueError(f"--resume: {e}") from None
-        base.run_dir = base.run_dir if resumed.run_dir is None else str(resumed.run_dir)
+        if resumed.run_dir is not None:  # the run's own directory, also when named through runs/latest
+            run_dir = resumed.run_dir
+            base.run_dir = str(run_dir.parent / os.readlink(run_dir) if run_dir.is_symlink() else run_dir)
     else:
         preset = known.preset if known.preset in PRESETS else ("paper" if torch.cuda.is_available() else "cpu")
         base = PRESETS[preset]()
@@ -147,7 +152,7 @@ def _train(cfg: TrainCfg, ckpt: Checkpoint | None, ranks: Ranks | None) -> int:
     shards = "" if ranks is None else f" on {ranks.size} ranks ({cfg.env.num_envs // ranks.size} each)"
     print_main(
         f"{PROG}: run dir {runner.run_dir} | device {runner.device} | preset {cfg.preset} | {cfg.env.num_envs} envs"
-        f"{shards} | iteration {runner.iteration} / {runner.total_iterations}",
+        f"{shards} | {_start_point(cfg, runner)}",
         flush=True,
     )
     # A single process stops between iterations; data parallel at once, as after Ctrl-C (the ranks could not agree
@@ -160,8 +165,40 @@ def _train(cfg: TrainCfg, ckpt: Checkpoint | None, ranks: Ranks | None) -> int:
                 msg = f"{PROG}: {stop_reason(e)}: nothing saved under torchrun, resume from the last checkpoint"
                 print_main(msg, file=sys.stderr)
             return exit_status(e)
-    print_main(f"{PROG}: done, checkpoints in {runner.checkpoint_dir}", flush=True)
+    if runner.is_main:
+        print(_closing_summary(runner), flush=True)
     return 0
+
+
+def _start_point(cfg: TrainCfg, runner) -> str:
+    """Where the run starts in its schedule, and whose the iterations before are."""
+    it, total = runner.iteration, runner.total_iterations
+    if it == 0:
+        return f"iterations 1-{total} to run"
+    if cfg.resume is not None:
+        return f"iterations {it + 1}-{total} to run, resumed from {cfg.resume}"
+    return f"iterations {it + 1}-{total} to run; the first {it} were trained by the run of --expert {cfg.expert}"
+
+
+def _closing_summary(runner) -> str:
+    """The run's end: how the skills are doing (``metrics.run_summary``), where the run is, what to run next."""
+    from dominic_newton.metrics import run_summary
+
+    lines = runner.metrics_log.path.read_text().splitlines() if runner.metrics_log.path.is_file() else []
+    records = [json.loads(line) for line in lines if line.strip()]
+    run_dir = runner.run_dir
+    latest = run_dir.parent / "latest"
+    link = f" (also {latest})" if latest.is_symlink() and os.readlink(latest) == run_dir.name else ""
+    q = shlex.quote(str(run_dir))
+    out = [f"{PROG}: done, {runner.iteration} iterations, run dir {run_dir}{link}"]
+    out += [f"  {line}" for line in run_summary(records, alpha=tuple(runner.cfg.dominic.alpha))]
+    out += [
+        "next:",
+        f"  look at the skills  python examples/play_skills.py {q}",
+        f"  plot the run        python examples/plot_run.py {q}",
+        f"  export (ONNX)       python examples/export_skills.py {q} --out {shlex.quote(str(run_dir / 'exported'))}",
+    ]
+    return "\n".join(out)
 
 
 if __name__ == "__main__":

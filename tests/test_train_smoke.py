@@ -61,6 +61,61 @@ def test_smoke_runs_all_three_phases_and_writes_the_run_dir(smoke_training):
     assert "Could not find or load the NVIDIA CUDA driver" not in proc.stderr  # Warp's line on GPU-less machines
 
 
+def test_the_log_says_how_the_skills_are_doing_and_what_to_run_next(smoke_training):
+    """Redirected to a file, the output has one line per iteration (phase, iteration of the total, time left,
+    success, final distance, the groups by name), one at each phase end (the expert's with v*), and a closing
+    summary: the constraints met per group, the run directory and the commands that show, plot and export it."""
+    import re
+
+    from dominic_newton.algo.dominic import constraint_ratio
+
+    run_dir, proc = smoke_training
+    cfg, lines = smoke_cfg(), proc.stdout.splitlines()
+    total = cfg.schedule.total_iterations
+    recs = records(run_dir)
+    progress = [
+        line for line in lines if re.match(r"(expert|warm_start|diversity) +it \d+/\d+ eta \d+:\d\d:\d\d ", line)
+    ]
+    assert [line.split()[0] for line in progress] == [r["phase"] for r in recs]
+    assert [line.split()[2] for line in progress] == [f"{k}/{total}" for k in range(1, total + 1)]
+    for line, r in zip(progress, recs, strict=True):
+        assert " | success " in line and " dist " in line and f"({r['episodes']} episodes)" in line
+        groups = (
+            "v/(a v*) task "
+            if r["constraint"] is not None
+            else "return task "
+            if r["episodes"]
+            else "reward/step task "
+        )
+        assert groups in line and " regularizer " in line and " style " in line, line
+    v_star = Checkpoint.open(run_dir / "checkpoints" / "expert.pt").state["alg"]["v_star"].tolist()
+    ends = [line for line in lines if " ends at iteration " in line]
+    assert ends[0].startswith(f"expert ends at iteration {cfg.schedule.expert_iterations} (")
+    assert ends[0].endswith("v* " + " ".join(f"{g} {v:.3f}" for g, v in zip(recs[-1]["v_star"], v_star, strict=True)))
+    assert ends[1].startswith(f"warm_start ends at iteration {cfg.schedule.expert_iterations + 1} |")
+    summary = lines[lines.index(next(line for line in lines if line.startswith("train_solo.py: done"))) :]
+    assert summary[0] == f"train_solo.py: done, {total} iterations, run dir {run_dir}"
+    assert f"diversity of psi {sum(r['diversity'] for r in recs[-2:]) / 2:.2f}" in summary[2]
+    last = Checkpoint.open(run_dir / "checkpoints" / "latest.pt").state["alg"]
+    ratio = constraint_ratio(last["vbar"], last["v_star"], cfg.dominic.alpha)  # [m, n]
+    met = ", ".join(f"{g} {int((ratio[j] >= 1).sum())}" for j, g in enumerate(recs[-1]["v_star"]))
+    assert summary[3] == f"  skills meeting vbar >= alpha v* at iteration {total}, of 2: {met}"
+    for script in ("play_skills.py", "plot_run.py", "export_skills.py"):
+        assert any(
+            line.split()[-2:] == [f"examples/{script}", str(run_dir)] or f"examples/{script} {run_dir} " in line
+            for line in summary
+        ), script
+
+
+def test_config_yaml_holds_the_resolved_run_dir_device_and_preset(smoke_training):
+    import yaml
+
+    run_dir, _ = smoke_training
+    saved = yaml.safe_load((run_dir / "config.yaml").read_text())
+    assert (saved["run_dir"], saved["device"], saved["preset"]) == (str(run_dir), "cpu", "smoke")
+    assert Checkpoint.open(run_dir / "checkpoints" / "latest.pt").cfg.device == "cpu"
+
+
 def test_checkpoint_loads_with_everything(smoke_training):
     run_dir, _ = smoke_training
     ckpt_dir = run_dir / "checkpoints"
@@ -136,6 +191,7 @@ def test_a_new_run_into_a_finished_runs_dir_is_refused_and_leaves_it_as_it_was(r
         (["--env.sim.terrain-collision", "boxes", "--env.sim.box-pair-columns", "1"], "--env.sim.box-pair-columns"),
         (["--env.decimation", "3"], "--env.decimation"),
         (["--device", "tpu"], "--device"),
+        (["--schedule.keep-checkpoints", "-1"], "--schedule.keep-checkpoints"),
     ],
 )
 def test_invalid_values_exit_2_with_one_line_before_building(run_main, args, flag):
