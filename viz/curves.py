@@ -55,8 +55,10 @@ def _figure(records, rows: int, title: str, *, height: float = 2.6):
 
 
 def _smooth(y: np.ndarray, window: int) -> np.ndarray:
-    """Moving average over ``window`` iterations that skips NaN (episodes end only in some iterations)."""
-    if window <= 1 or len(y) == 0:
+    """Moving average over ``window`` iterations (at most all of them) that skips NaN (episodes end only in some
+    iterations); as long as ``y``."""
+    window = min(window, len(y))
+    if window <= 1:
         return y
     ok = np.isfinite(y)
     kernel = np.ones(window)

@@ -1,0 +1,157 @@
+"""The README as a newcomer runs it: its main command, then every follow-up command that names the run it wrote
+(``runs/latest``), on a smoke run; and its cpu-preset figures against the committed run (docs/runs/)."""
+
+from __future__ import annotations
+
+import gzip
+import importlib.util
+import json
+import os
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README = (ROOT / "README.md").read_text()
+CPU_RUN = ROOT / "docs" / "runs" / "2026-12-18_cpu"
+
+SMOKE = ("--preset", "smoke", "--schedule.save-interval", "1", "--schedule.keep-checkpoints", "1")
+"""What the test adds to the main command: seconds instead of minutes, and a checkpoint every iteration."""
+FAST = {
+    "play_skills.py": ("--steps", "2", "--no-robot"),
+    "sim2sim.py": ("--steps", "2", "--seeds", "1"),
+    "export_skills.py": ("--check-samples", "8"),
+}
+"""What the test adds to a follow-up command of a script: a few steps of each episode."""
+ARGS = {
+    "play_skills.py": "PlayArgs",
+    "plot_run.py": "PlotArgs",
+    "export_skills.py": "ExportArgs",
+    "sim2sim.py": "Sim2SimArgs",
+}
+
+
+def readme_commands() -> list[str]:
+    """Every command line of the README's bash blocks (continuations joined, comments dropped)."""
+    out = []
+    for block in re.findall(r"```bash\n(.*?)```", README, flags=re.S):
+        for line in block.replace("\\\n", " ").splitlines():
+            line = line.split("  #")[0].strip()
+            if line:
+                out.append(line)
+    return out
+
+
+def follow_ups() -> list[str]:
+    """The commands that name the main command's run, but for the viewers' (they wait for a person) and torchrun's."""
+    return [
+        c
+        for c in readme_commands()
+        if "runs/latest" in c and not c.startswith("torchrun") and not re.search(r"--(spawn|web)\b", c)
+    ]
+
+
+def _example(script: str):
+    name = f"readme_{script.removesuffix('.py')}"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, ROOT / "examples" / script)
+        sys.modules[name] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(sys.modules[name])
+    return sys.modules[name]
+
+
+@pytest.fixture(scope="module")
+def newcomer(tmp_path_factory):
+    """A fresh directory in which the README's main command has run (with ``SMOKE``): ``(cwd, stdout)``."""
+    cwd = tmp_path_factory.mktemp("newcomer")
+    main = next(c for c in readme_commands() if c == "python examples/train_solo.py")
+    argv = shlex.split(main)[1:]
+    res = subprocess.run(
+        [sys.executable, str(ROOT / argv[0]), *argv[1:], *SMOKE], cwd=cwd, capture_output=True, text=True
+    )
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    return cwd, res.stdout
+
+
+def test_the_main_command_names_its_run_as_runs_latest_and_keeps_the_checkpoints_it_should(newcomer):
+    import yaml
+
+    cwd, out = newcomer
+    latest = cwd / "runs" / "latest"
+    assert latest.is_symlink() and re.fullmatch(r"\d{8}-\d{6}", os.readlink(latest))
+    run_dir = f"runs/{os.readlink(latest)}"
+    saved = yaml.safe_load((latest / "config.yaml").read_text())
+    assert (saved["run_dir"], saved["device"], saved["preset"]) == (run_dir, "cpu", "smoke")
+    assert f"run dir {run_dir} (also runs/latest)" in out
+    assert f"python examples/play_skills.py {run_dir}" in out
+    # every iteration saved; the phase ends (2: expert, 3: warm start, 5: the end) and the newest other one kept
+    models = sorted(p.name for p in (latest / "checkpoints").glob("model_*.pt"))
+    assert models == ["model_000002.pt", "model_000003.pt", "model_000004.pt", "model_000005.pt"]
+
+
+@pytest.mark.parametrize("command", follow_ups())
+def test_every_readme_follow_up_command_works_after_the_main_command(newcomer, command, monkeypatch, capsys):
+    import tyro
+
+    cwd, _ = newcomer
+    monkeypatch.chdir(cwd)
+    argv = shlex.split(command)
+    script = Path(argv[1]).name
+    module = _example(script)
+    args = [*argv[2:], *FAST.get(script, ())]
+    if script == "train_solo.py":
+        assert module.main(args) == 0
+        assert "train_solo.py: done" in capsys.readouterr().out
+    else:
+        assert module.main(tyro.cli(getattr(module, ARGS[script]), args=args)) is not None
+
+
+def test_the_follow_up_commands_cover_what_a_newcomer_runs_next():
+    scripts = {Path(shlex.split(c)[1]).name for c in follow_ups()}
+    assert scripts >= {"train_solo.py", "play_skills.py", "plot_run.py", "export_skills.py", "sim2sim.py"}
+    assert not any("runs/cpu" in c and "--run-dir runs/cpu" not in c for c in readme_commands())
+
+
+def _cpu_run() -> tuple[list[dict], dict, dict]:
+    with gzip.open(CPU_RUN / "metrics.jsonl.gz", "rt") as f:
+        records = [json.loads(line) for line in f]
+    evals = [json.loads((CPU_RUN / f"eval_{name}.json").read_text()) for name in ("box", "tiles")]
+    return records, *evals
+
+
+def _mean(records: list[dict], key: str) -> float:
+    xs = [r[key] for r in records if r[key] is not None]
+    return sum(xs) / len(xs)
+
+
+def _reached(report: dict) -> tuple[int, int]:
+    episodes = [e for s in report["skills"] for e in s["episodes"]]
+    return sum(e["outcome"] == "reached" for e in episodes), len(episodes)
+
+
+def test_the_readmes_cpu_preset_figures_are_the_committed_runs():
+    """README's "On a laptop" paragraph against docs/runs/2026-12-18_cpu: the training success over the last 50
+    iterations and over the warm start (means over the iterations in which episodes ended), the diversity of psi
+    over the same spans, and the episodes that reached the target in the committed evaluations."""
+    text = " ".join(README.split())
+    m = re.search(
+        r"they reach the target in (\d+) % of their training episodes \(the expert's warm start: (\d+) %\) and in "
+        r"(\d+) of (\d+) episodes on random box tiles, with a diversity of psi of ([\d.]+) against ([\d.]+) at the "
+        r"start\. At the evaluation box they lose the climb \((\d+) of (\d+),",
+        text,
+    )
+    assert m, "the README's cpu-preset sentence changed: update this test's pattern with it"
+    records, box, tiles = _cpu_run()
+    warm = [r for r in records if r["phase"] == "warm_start"]
+    last = [r for r in records if r["phase"] == "diversity"][-50:]
+    assert int(m[1]) == round(100 * _mean(last, "success_rate"))
+    assert int(m[2]) == round(100 * _mean(warm, "success_rate"))
+    assert (int(m[3]), int(m[4])) == _reached(tiles)
+    assert float(m[5]) == round(_mean(last, "diversity"), 2)
+    assert float(m[6]) == round(_mean(warm, "diversity"), 2)
+    assert (int(m[7]), int(m[8])) == _reached(box)
+    assert box["seeds"] == tiles["seeds"] == 4 and box["terrain"] == "eval_box" and tiles["terrain"] == "boxes"
