@@ -17,6 +17,7 @@ skill ``z`` from seed ``e``. Torch and the env are imported inside the functions
 from __future__ import annotations
 
 import dataclasses
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +44,7 @@ __all__ = [
     "episode_outcomes",
     "eval_box_scenario",
     "evaluation_env_cfg",
+    "fit_lines",
     "format_outcomes",
     "format_summary",
     "load_learner",
@@ -521,6 +523,23 @@ def format_outcomes(o: EpisodeOutcomes, *, radius: float) -> str:
     verb = "was" if short.size == 1 else "were"
     parts.append(f"{short.size} {verb} short at the time-out" + (f", {span(short, 'm')} away" if short.size else ""))
     return "episodes: " + "; ".join(parts)
+
+
+def fit_lines(text: str, width: int = 80, indent: str = "  ") -> str:
+    """``text`` in lines of at most ``width`` characters, broken after a "; " or ", " and never inside a phrase (a
+    phrase longer than a line keeps its own line); continuation lines start with ``indent``. Plain text that reads
+    the same in a terminal, a file or a CI log, where a terminal's own wrapping would cut phrases."""
+    lines: list[str] = []
+    for para in text.split("\n"):
+        line = ""
+        for phrase in re.split(r"(?<=[;,]) ", para):
+            room = line + (" " if line else "") + phrase
+            if line and len(room) > width:
+                lines.append(line)
+                room = indent + phrase
+            line = room
+        lines.append(line)
+    return "\n".join(lines)
 
 
 def discounted_return_to_go(rewards, gamma: float) -> np.ndarray:

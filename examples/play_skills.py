@@ -15,8 +15,9 @@ success rate (final distance within the run's reach radius), final distance, the
 percentage of the expert's v*, the side it passed the box on (over / left / right / none) and its psi's distance to
 the nearest other skill, then how the episodes ended (reached the target and when; fell, over a box or elsewhere;
 short at the time-out, by how much; every episode's in eval.json), the diversity of psi and, from training, each
-group's constraint ratio vbar / (alpha v*) (``dominic_newton.algo.dominic.constraint_ratio``). The table is plain text
-of about 80 columns. ``--min-base-height 0`` evaluates without the fall termination, ``--terrain-collision boxes`` on
+group's constraint ratio vbar / (alpha v*) (``dominic_newton.algo.dominic.constraint_ratio``). The output is plain
+text of at most 80 columns, broken between phrases; an expert checkpoint is named as the expert (its skill masks
+trained alike). ``--min-base-height 0`` evaluates without the fall termination, ``--terrain-collision boxes`` on
 the terrain's box primitives instead of the trimesh it trained on.
 """
 
@@ -126,10 +127,13 @@ def main(args: PlayArgs) -> dict:
     )
     env, env_cfg, scenario = evaluator.env, evaluator.cfg, evaluator.scenario
     algo = ev.load_learner(ckpt, cfg, env)
-    console.print(
-        f"[bold]{ckpt_path}[/]: phase {algo.phase}, {num_skills} skills x {args.seeds} seeds on '{args.terrain}', "
-        f"device {device}"
-    )
+    out = lambda text: console.print(ev.fit_lines(text), soft_wrap=True, markup=False)  # noqa: E731  (phrases kept)
+    if algo.phase == "expert":  # phase 1's policy: every skill mask trained alike, on the extrinsic rewards alone
+        what = f"the expert (iteration {ckpt['iteration']}) under each of its {num_skills} skill masks"
+    else:
+        what = f"{num_skills} skills at iteration {ckpt['iteration']} ({algo.phase})"
+    title = f"{what}, {args.seeds} seeds each, on '{args.terrain}', device {device}"
+    out(f"{ckpt_path}: {title}" if len(f"{ckpt_path}: {what},") <= 80 else f"{ckpt_path}:\n  {title}")
     evaluation = evaluator.evaluate(algo.act_inference, num_steps=args.steps, record_bodies=args.robot)
     r, sides, outcomes = evaluation.rollouts, evaluation.sides, evaluation.outcomes
 
@@ -189,18 +193,20 @@ def main(args: PlayArgs) -> dict:
     else:
         console.print("[yellow]rerun-sdk is not installed: no eval.rrd[/]")
 
-    values = "% of the expert's v*" if v_star is not None else "values (no expert v* in this checkpoint)"
-    print(
-        f"\nskills on '{args.terrain}': success = final distance < {env_cfg.reach_radius:g} m, dist = mean final "
-        f"distance [m],\n{', '.join(group_names)} = discounted return-to-go over visited states, {values},\n"
-        "over / left / right / none = episodes per side of the box, psi nn = distance to the nearest other psi\n"
+    values = "in % of the expert's v*" if v_star is not None else "as values (no expert v* in this checkpoint)"
+    print()
+    out(
+        f"success: final distance < {env_cfg.reach_radius:g} m; dist: mean final distance [m]; "
+        f"{' / '.join(group_names)}: discounted return-to-go over the visited states, {values}; "
+        "over / left / right / none: episodes per side of the box; psi nn: distance to the nearest other psi"
     )
+    print()
     print(ev.format_summary(rows, group_names), flush=True)
-    console.print(ev.format_outcomes(outcomes, radius=env_cfg.reach_radius))
+    out(ev.format_outcomes(outcomes, radius=env_cfg.reach_radius))
     if r.xy.shape[2] < env.max_episode_length:
-        console.print(
-            f"[yellow]--steps {r.xy.shape[2]} < the episode's {env.max_episode_length}: returns are truncated (and the "
-            f"task reward only comes in the last {env.cfg.task_window_s:g} s), so the % of v* reads low[/]"
+        out(
+            f"--steps {r.xy.shape[2]} < the episode's {env.max_episode_length}: returns are truncated, "
+            f"and the task reward only comes in the last {env.cfg.task_window_s:g} s, so the % of v* reads low"
         )
     report = {
         "checkpoint": str(ckpt_path),
@@ -236,12 +242,12 @@ def main(args: PlayArgs) -> dict:
         for name, psi in (("psi_train", psi_train), ("psi_sf_eval", psi_sf), ("psi_mc_eval", psi_mc)):
             if psi is not None:
                 report[f"diversity_{name}"] = ev.psi_diversity(psi)[0]
-        console.print(
-            "diversity (mean distance to the nearest other psi): "
+        out(
+            "diversity of psi (mean nearest-other distance): "
             + ", ".join(
                 f"{label} {report[key]:.3f}"
                 for key, label in (
-                    ("diversity_psi_train", "learner psi (training s0)"),
+                    ("diversity_psi_train", "learner (training s0)"),
                     ("diversity_psi_sf_eval", "SF net at eval starts"),
                     ("diversity_psi_mc_eval", "measured sum gamma_sf^t phi"),
                 )
@@ -255,13 +261,13 @@ def main(args: PlayArgs) -> dict:
         def pct(x: float) -> str:
             return f"{100 * x:.0f}%" if np.isfinite(x) else "-"
 
-        console.print(
-            "training: vbar / (alpha v*) per group (mean over skills; >= 100%: the constraint is met): "
+        out(
+            "training: vbar / (alpha v*) per group, mean over skills (>= 100 %: met): "
             + ", ".join(f"{g} {pct(ratio[j].mean())}" for j, g in enumerate(group_names))
         )
     (out_dir / "eval.json").write_text(json.dumps(report, indent=2))
     written.append(out_dir / "eval.json")
-    console.print("wrote " + ", ".join(str(w) for w in written))
+    out("wrote " + ", ".join(str(w) for w in written))
     if args.web:
         console.print("the web viewer keeps serving the recording (Ctrl-C to stop)")
         try:

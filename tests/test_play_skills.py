@@ -206,6 +206,8 @@ def test_play_skills_on_a_smoke_checkpoint(smoke_run_with_env_flags):
     table = out[out.index(header) : out.index(header) + 2 + 2 + 1]  # header, 2 skills, the rule, "all"
     assert [line.split()[0] for line in table] == ["skill", "0", "1", "-" * len(header), "all"]
     assert max(len(line) for line in table) <= 80
+    assert max(len(line) for line in out) <= 80, max(out, key=len)  # the legend and the notes too, none wrapped
+    assert "2 skills at iteration 5 (diversity)" in res.stdout and "mean final distance [m];" in res.stdout
     assert "Could not find or load the NVIDIA CUDA driver" not in res.stderr
     assert any(line.startswith("episodes: ") and " of 4 reached the target" in line for line in out)
     eval_dir = run_dir / "eval"
@@ -215,6 +217,17 @@ def test_play_skills_on_a_smoke_checkpoint(smoke_run_with_env_flags):
     for skill in report["skills"]:  # every episode's ending, two per skill
         assert [e["outcome"] in ("reached", "fell", "short") for e in skill["episodes"]] == [True, True]
         assert sum(e["outcome"] == "fell" for e in skill["episodes"]) == skill["terminated"]
+    expert = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "play_skills.py"), str(run_dir / "checkpoints" / "expert.pt")]
+        + ["--seeds", "1", "--steps", "2", "--no-robot", "--out-dir", str(run_dir / "eval_expert")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    assert expert.returncode == 0, expert.stdout[-3000:] + expert.stderr[-3000:]
+    title = " ".join(expert.stdout.split("\n\n")[0].split())  # an expert checkpoint is named the expert
+    assert title.startswith(f"{run_dir / 'checkpoints' / 'expert.pt'}: the expert (iteration 2) under each"), title
     bad_flags = (("--min-base-height", "2"), ("--terrain-collision", "spheres"), ("--box-height", "0"))
     for flag, value in bad_flags:  # one line, naming the flag
         bad = subprocess.run(
