@@ -98,13 +98,46 @@ def member_cfgs(args: argparse.Namespace, members: list[tuple[str, list[str]]], 
         )
         if shared != dataclasses.replace(common, run_dir=None):
             allowed = ", ".join(f"--dominic.{f.replace('_', '-')}" for f in MEMBER_FIELDS)
-            raise ValueError(f"--member {name}: got {' '.join(flags)}, allowed: --seed, {allowed}")
+            flag = _changed_flags(shared, dataclasses.replace(common, run_dir=None))[0]
+            given = next((k for k, tok in enumerate(flags) if tok.replace("_", "-").split("=")[0] == flag), None)
+            if given is not None:  # the flag with its values, as given
+                end = next((k for k in range(given + 1, len(flags)) if flags[k].startswith("--")), len(flags))
+                flag = " ".join(flags[given:end])
+            own = SWEEP_FLAGS.get(flag.split()[0].split("=")[0])
+            where = (
+                f"the members share it: give the sweep's own {own} before the first --member"
+                if own
+                else "the members share it, from the --from checkpoint"
+            )
+            raise ValueError(f"--member {name}: got {flag}, allowed: --seed, {allowed} ({where})")
         cfg.run_dir = str(Path(args.out) / name)
         try:
             cfg.validate()
         except ValueError as e:
             raise ValueError(f"--member {name}: {e}") from None
         out.append(cfg)
+    return out
+
+
+SWEEP_FLAGS = {
+    "--device": "--device",
+    "--env.num-envs": "--member-worlds",
+    "--schedule.warm-start-iterations": "--warm-start-iterations",
+    "--schedule.diversity-iterations": "--diversity-iterations",
+    "--schedule.save-interval": "--save-interval",
+}
+"""The member flags whose fields the sweep sets with a flag of its own (before the first --member): that flag."""
+
+
+def _changed_flags(cfg, base, prefix: str = "") -> list[str]:
+    """The flags (``--env.sigma-torque``) of the fields in which the configuration ``cfg`` differs from ``base``."""
+    out = []
+    for f in dataclasses.fields(cfg):
+        a, b = getattr(cfg, f.name), getattr(base, f.name)
+        if dataclasses.is_dataclass(a) and dataclasses.is_dataclass(b):
+            out += _changed_flags(a, b, f"{prefix}{f.name}.")
+        elif a != b:
+            out.append(f"--{prefix}{f.name}".replace("_", "-"))
     return out
 
 

@@ -58,6 +58,12 @@ def test_a_sweep_trains_its_members_from_one_expert_and_summarises_them(smoke_ru
     [
         (("--member", "a", "--env.num-envs", "8"), "--member a: got --env.num-envs 8, allowed: --seed"),
         (("--member", "a", "--dominic.l0", "-1"), "--member a: --dominic.l0"),
+        (
+            ("--member", "a", "--dominic.l0", "3", "--device", "cpu"),
+            "--member a: got --device cpu, allowed: --seed, --dominic.alpha, --dominic.l0, --dominic.intrinsic, ",
+        ),
+        (("--member", "a", "--device", "cpu"), "give the sweep's own --device before the first --member)"),
+        (("--member", "a", "--env.sigma-torque", "200"), "got --env.sigma-torque 200, allowed: --seed, "),
         (("--member", "a b"), "--member: got 'a b', allowed: a name of"),
         (("--member", "a", "--member", "a"), "--member: got the names ['a', 'a'], allowed: distinct names"),
         (("--member-worlds", "0", "--member", "a"), "--member-worlds: got 0, allowed: an integer >= 1"),
