@@ -18,6 +18,7 @@ import torch
 import yaml
 
 from dominic_newton import evaluation as ev
+from dominic_newton.checkpoint import load_learner
 from dominic_newton.terrains.geometry import BOX_SIDES
 from dominic_newton.viz.training import make_training_logger
 
@@ -206,6 +207,8 @@ def test_play_skills_on_a_smoke_checkpoint(smoke_run_with_env_flags):
     table = out[out.index(header) : out.index(header) + 2 + 2 + 1]  # header, 2 skills, the rule, "all"
     assert [line.split()[0] for line in table] == ["skill", "0", "1", "-" * len(header), "all"]
     assert max(len(line) for line in table) <= 80
+    assert max(len(line) for line in out) <= 80, max(out, key=len)  # the legend and the notes too, none wrapped
+    assert "2 skills at iteration 5 (diversity)" in res.stdout and "mean final distance [m];" in res.stdout
     assert "Could not find or load the NVIDIA CUDA driver" not in res.stderr
     assert any(line.startswith("episodes: ") and " of 4 reached the target" in line for line in out)
     eval_dir = run_dir / "eval"
@@ -215,6 +218,17 @@ def test_play_skills_on_a_smoke_checkpoint(smoke_run_with_env_flags):
     for skill in report["skills"]:  # every episode's ending, two per skill
         assert [e["outcome"] in ("reached", "fell", "short") for e in skill["episodes"]] == [True, True]
         assert sum(e["outcome"] == "fell" for e in skill["episodes"]) == skill["terminated"]
+    expert = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "play_skills.py"), str(run_dir / "checkpoints" / "expert.pt")]
+        + ["--seeds", "1", "--steps", "2", "--no-robot", "--out-dir", str(run_dir / "eval_expert")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    assert expert.returncode == 0, expert.stdout[-3000:] + expert.stderr[-3000:]
+    title = " ".join(expert.stdout.split("\n\n")[0].split())  # an expert checkpoint is named the expert
+    assert title.startswith(f"{run_dir / 'checkpoints' / 'expert.pt'}: the expert (iteration 2) under each"), title
     bad_flags = (("--min-base-height", "2"), ("--terrain-collision", "spheres"), ("--box-height", "0"))
     for flag, value in bad_flags:  # one line, naming the flag
         bad = subprocess.run(
@@ -286,3 +300,26 @@ def test_a_checkpoint_of_the_old_layout_is_evaluated_in_the_env_it_trained_in(
         _play_module().PlayArgs(checkpoint=str(tmp_path / "old.pt"), seeds=1, steps=20, robot=False)
     )
     assert len(report["skills"]) == 2 and all(np.isfinite(s["final_distance"]) for s in report["skills"])
+
+
+def test_more_seeds_add_episodes_and_keep_the_ones_before():
+    """Episode e of skill z is the same whatever the number of seeds: the pretrained skills evaluated with 3 seeds
+    start their first 2 episodes per skill as an evaluation with 2 seeds does (start, target, the observation with
+    its noise, exactly) and follow the same paths, on the evaluation box and on random box tiles, with the run's
+    noise and domain randomisation (real simulation, 30 policy steps). The paths agree to the simulator's rounding,
+    not bit for bit: MuJoCo Warp's batched solve rounds a world's contacts differently with the number of worlds."""
+    pretrained = ROOT / "pretrained" / "paper"
+    ckpt, algo = load_learner(pretrained, device="cpu")
+    cfg = ckpt.cfg
+    for terrain in ("eval_box", "boxes"):
+        runs = {}
+        for seeds in (2, 3):
+            evaluator = ev.SkillEvaluator(cfg.env, num_skills=cfg.dominic.num_skills, num_seeds=seeds, terrain=terrain)
+            runs[seeds] = evaluator.evaluate(algo.act_inference, num_steps=30, record_bodies=False).rollouts
+        small, big = runs[2], runs[3]
+        for name in ("start_xy", "target_xy", "initial_obs"):
+            np.testing.assert_array_equal(getattr(big, name)[:, :2], getattr(small, name), err_msg=f"{terrain} {name}")
+        np.testing.assert_allclose(big.xy[:, :2], small.xy, atol=1e-4, err_msg=terrain)  # 0.1 mm in 0.6 s
+        np.testing.assert_allclose(big.yaw[:, :2], small.yaw, atol=1e-3, err_msg=terrain)
+        assert not np.array_equal(big.initial_obs[:, 2], big.initial_obs[:, 1])  # the third seed: an episode of its own
+        assert np.abs(big.xy[:, :, -1] - big.xy[:, :, 0]).max() > 0.1  # and the robots walked
