@@ -25,7 +25,7 @@ from dominic_newton.kernels import features as kfeatures
 from dominic_newton.kernels import observations as kobs
 from dominic_newton.kernels import resets as kresets
 from dominic_newton.kernels import rewards as krewards
-from dominic_newton.kernels.height_scan import scan_offsets
+from dominic_newton.kernels.height_scan import scan_offsets, terrain_wp_mesh
 from dominic_newton.terrains import Terrain, build_terrain
 from dominic_newton.terrains.curriculum import CURRICULUM_DOWN_DISTANCE
 
@@ -194,9 +194,7 @@ class LocalNavEnv:
     def _allocate(self, rng_world: np.ndarray, columns: np.ndarray):
         cfg, N, t = self.cfg, self.num_envs, self.terrain
         f32 = wp.float32
-        self._mesh = wp.Mesh(
-            points=wp.array(t.vertices, dtype=wp.vec3), indices=wp.array(t.faces.flatten(), dtype=wp.int32)
-        )
+        self._mesh = terrain_wp_mesh(t.vertices, t.faces)  # the height scan's and the resets' ray casts
         self._z_top = float(t.max_height) + 10.0
         (xmin, ymin), (xmax, ymax) = t.bounds
         self._bounds_lo = wp.vec2(xmin, ymin)

@@ -9,11 +9,11 @@ Each value is a ray cast straight down from ``z_top`` (world frame) onto the ter
 
     h_k = terrain_height(p_k) - z_base + noise,  p_k = p_base,xy + R_z(yaw) (x_i, y_j)
 
-with noise ~ U[-noise_scale, noise_scale] (default 0.02 m) when noise_scale > 0. A ray that misses the mesh (a point
-beyond the terrain's extent) reads :data:`OFF_TERRAIN_HEIGHT` = 0 (the ground level), never NaN or inf.
+with noise ~ U[-noise_heights, noise_heights] (``LocalNavEnvCfg.noise_heights``, 0.02 m). A ray that misses the
+mesh (a point beyond the terrain's extent) reads :data:`OFF_TERRAIN_HEIGHT` = 0 (the ground level), never NaN or inf.
 
-Everything runs on the device without host synchronisation, so the launch can be recorded in a CUDA graph; the noise
-seed lives in a device array that the caller advances (in a kernel) between steps.
+The observation's scan is ``kernels.observations.scan_kernel``, which calls :func:`scan_point_height` for every
+world and point, adds the noise from the observation's seed and clips; the resets read :func:`terrain_height`.
 """
 
 from __future__ import annotations
@@ -39,13 +39,6 @@ def terrain_height(mesh_id: wp.uint64, x: float, y: float, z_top: float) -> floa
 
 
 @wp.func
-def heading_yaw(q: wp.quat) -> float:
-    """Heading (yaw about world z) [rad] of the body orientation ``q`` (Warp order x, y, z, w):
-    yaw = atan2(2 (w z + x y), 1 - 2 (y^2 + z^2))."""
-    return wp.atan2(2.0 * (q[3] * q[2] + q[0] * q[1]), 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]))
-
-
-@wp.func
 def scan_point_height(mesh_id: wp.uint64, base_pos: wp.vec3, yaw: float, offset_b: wp.vec2, z_top: float) -> float:
     """Terrain height relative to the base [m] at the yaw-frame offset ``offset_b`` [m] from the base:
     terrain_height(p_xy + R_z(yaw) offset) - p_z."""
@@ -54,30 +47,6 @@ def scan_point_height(mesh_id: wp.uint64, base_pos: wp.vec3, yaw: float, offset_
     x = base_pos[0] + c * offset_b[0] - s * offset_b[1]
     y = base_pos[1] + s * offset_b[0] + c * offset_b[1]
     return terrain_height(mesh_id, x, y, z_top) - base_pos[2]
-
-
-@wp.kernel
-def height_scan_kernel(
-    mesh_id: wp.uint64,
-    base_pos_w: wp.array[wp.vec3],
-    base_quat_w: wp.array[wp.quat],
-    offsets_b: wp.array[wp.vec2],
-    z_top: float,
-    noise_scale: float,
-    noise_seed: wp.array[wp.int32],
-    out: wp.array2d[float],
-    col_offset: int,
-):
-    """Launch with dim (world_count, point_count). Writes out[i, col_offset + k] = height of scan point k of world i
-    relative to its base [m] (+ U[-noise_scale, noise_scale] noise drawn from seed noise_seed[0] when noise_scale > 0;
-    noise_seed: int32 [>= 1], not read (may be None) when noise_scale = 0)."""
-    i, k = wp.tid()
-    yaw = heading_yaw(base_quat_w[i])
-    h = scan_point_height(mesh_id, base_pos_w[i], yaw, offsets_b[k], z_top)
-    if noise_scale > 0.0:
-        state = wp.rand_init(noise_seed[0], i * offsets_b.shape[0] + k)
-        h += wp.randf(state, -noise_scale, noise_scale)
-    out[i, col_offset + k] = h
 
 
 SCAN_POINTS_PER_SIDE = 11
@@ -106,42 +75,4 @@ def terrain_wp_mesh(vertices: np.ndarray, faces: np.ndarray, device: wp.DeviceLi
     return wp.Mesh(
         points=wp.array(np.asarray(vertices, np.float32), dtype=wp.vec3, device=device),
         indices=wp.array(np.asarray(faces, np.int32).ravel(), dtype=wp.int32, device=device),
-    )
-
-
-def launch_height_scan(
-    mesh: wp.Mesh,
-    base_pos_w: wp.array,
-    base_quat_w: wp.array,
-    offsets_b: wp.array,
-    out: wp.array,
-    *,
-    z_top: float,
-    col_offset: int = 0,
-    noise_scale: float = 0.0,
-    noise_seed: wp.array | None = None,
-) -> None:
-    """Launch :func:`height_scan_kernel` over all worlds and points on ``out``'s device (no host sync; capturable).
-
-    Args:
-        mesh: terrain ``wp.Mesh`` (see :func:`terrain_wp_mesh`).
-        base_pos_w: wp.vec3 [N] base positions [m]; base_quat_w: wp.quat [N] base orientations (x, y, z, w).
-        offsets_b: wp.vec2 [K] scan offsets [m] (see :func:`scan_offsets`).
-        out: float [N, >= col_offset + K]; columns col_offset .. col_offset + K - 1 are written, the rest untouched.
-        z_top: ray start height [m], above the terrain's highest point (e.g. ``Terrain.max_height + 1``).
-        noise_scale: half width of the uniform noise [m] (0: none); noise_seed: int32 [>= 1] device array, required
-            when noise_scale > 0 (the caller advances it between steps to draw new noise).
-    """
-    if out.shape[1] < col_offset + offsets_b.shape[0]:
-        raise ValueError(
-            f"out.shape = {out.shape} is invalid: allowed at least col_offset + K = {col_offset + offsets_b.shape[0]} "
-            "columns"
-        )
-    if noise_scale > 0.0 and noise_seed is None:
-        raise ValueError("noise_seed = None is invalid: allowed an int32 device array when noise_scale > 0")
-    wp.launch(
-        height_scan_kernel,
-        dim=(base_pos_w.shape[0], offsets_b.shape[0]),
-        inputs=[mesh.id, base_pos_w, base_quat_w, offsets_b, z_top, noise_scale, noise_seed, out, col_offset],
-        device=out.device,
     )

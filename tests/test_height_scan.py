@@ -1,4 +1,5 @@
-"""Warp height scan against trimesh's own ray queries on the same terrain mesh (Warp CPU device)."""
+"""The env's height scan (``kernels.observations.scan_kernel``, the observation's 121 heights) against trimesh's own
+ray queries on the same terrain mesh (Warp CPU device)."""
 
 from __future__ import annotations
 
@@ -8,12 +9,9 @@ import warp as wp
 from numpy_refs import quat_from_rpy
 from trimesh.ray.ray_triangle import RayMeshIntersector
 
-from dominic_newton.kernels.height_scan import (
-    OFF_TERRAIN_HEIGHT,
-    launch_height_scan,
-    scan_offsets,
-    terrain_wp_mesh,
-)
+from dominic_newton.kernels import observations as kobs
+from dominic_newton.kernels.common import BASE_COORDS, NUM_JOINTS
+from dominic_newton.kernels.height_scan import OFF_TERRAIN_HEIGHT, scan_offsets, terrain_wp_mesh
 from dominic_newton.terrains import TerrainCfg, build_terrain
 
 DEVICE = "cpu"
@@ -45,21 +43,38 @@ def reference_scan(terrain, base_pos: np.ndarray, yaw: np.ndarray, offsets: np.n
     return top.reshape(px.shape) - base_pos[:, 2:3], xy
 
 
-def run_scan(wp_mesh, base_pos, quat, offsets, *, cols=None, col_offset=0, noise_scale=0.0, seed=None, fill=0.0):
-    n, k = len(base_pos), len(offsets)
-    out = wp.array(np.full((n, cols or k), fill, np.float32), dtype=float, device=DEVICE)
-    launch_height_scan(
-        wp_mesh,
-        wp.array(base_pos.astype(np.float32), dtype=wp.vec3, device=DEVICE),
-        wp.array(quat.astype(np.float32), dtype=wp.quat, device=DEVICE),
-        wp.array(offsets, dtype=wp.vec2, device=DEVICE),
-        out,
-        z_top=5.0,
-        col_offset=col_offset,
-        noise_scale=noise_scale,
-        noise_seed=None if seed is None else wp.array([seed], dtype=wp.int32, device=DEVICE),
+def run_scan(wp_mesh, base_pos, quat, *, noise_scale=0.0, seed=1, clip=100.0, fill=0.0):
+    """``scan_kernel`` as the env launches it, on bases at ``base_pos`` [N, 3] with orientations ``quat`` [N, 4]
+    (x, y, z, w): the whole observation [N, 171], every entry but the scan's left at ``fill``."""
+    n = len(base_pos)
+    joint_q = np.zeros((n, BASE_COORDS + NUM_JOINTS), np.float32)
+    joint_q[:, :3], joint_q[:, 3:7] = base_pos, quat
+    params = kobs.ObsParams()
+    for name in kobs.ObsParams.vars:
+        setattr(params, name, 0.0)
+    params.noise_heights, params.obs_clip = noise_scale, clip
+    obs = wp.array(np.full((n, kobs.OBS_DIM), fill, np.float32), dtype=float, device=DEVICE)
+    wp.launch(
+        kobs.scan_kernel,
+        dim=(n, kobs.SCAN_POINTS),
+        inputs=[
+            wp_mesh.id,
+            wp.array(joint_q, dtype=float, device=DEVICE),
+            wp.array(scan_offsets(), dtype=wp.vec2, device=DEVICE),
+            5.0,
+            wp.array([params], dtype=kobs.ObsParams, device=DEVICE),
+            wp.array([seed], dtype=wp.int32, device=DEVICE),
+            wp.array(np.arange(n, dtype=np.int32), device=DEVICE),
+        ],
+        outputs=[obs],
+        device=DEVICE,
     )
-    return out.numpy()
+    return obs.numpy()
+
+
+def scan_of(obs):
+    """The height-scan block [N, 121] of observations [N, 171]."""
+    return obs[:, slice(*kobs.OBS_SLICES["height_scan"])]
 
 
 def test_scan_offsets_grid():
@@ -88,7 +103,7 @@ def test_scan_matches_trimesh_rays(terrain, wp_mesh):
     base_pos[:3, 0] = rng.uniform(0.0, 12.0, 3)
     yaw, roll, pitch = rng.uniform(-np.pi, np.pi, n), rng.uniform(-0.4, 0.4, n), rng.uniform(-0.4, 0.4, n)
     offsets = scan_offsets()
-    got = run_scan(wp_mesh, base_pos, quat_from_rpy(roll, pitch, yaw), offsets)
+    got = scan_of(run_scan(wp_mesh, base_pos, quat_from_rpy(roll, pitch, yaw)))
     expected, xy = reference_scan(terrain, base_pos, yaw, offsets)
     np.testing.assert_allclose(got, expected, atol=1e-4)
     # the scan actually crossed obstacles (the test would pass on a flat terrain otherwise)
@@ -102,7 +117,7 @@ def test_scan_off_terrain_fallback_is_finite(terrain, wp_mesh):
     base_pos = np.array([[xmax + 10.0, 0.0, 0.3], [xmin - 0.3, ymax + 0.2, 0.4], [1e4, -1e4, -2.0]])
     quat = quat_from_rpy(np.zeros(3), np.zeros(3), np.array([0.3, -2.0, 1.0]))
     offsets = scan_offsets()
-    got = run_scan(wp_mesh, base_pos, quat, offsets)
+    got = scan_of(run_scan(wp_mesh, base_pos, quat))
     assert np.all(np.isfinite(got))
     np.testing.assert_allclose(got[0], OFF_TERRAIN_HEIGHT - 0.3, atol=1e-6)
     np.testing.assert_allclose(got[2], OFF_TERRAIN_HEIGHT + 2.0, atol=1e-6)
@@ -110,17 +125,20 @@ def test_scan_off_terrain_fallback_is_finite(terrain, wp_mesh):
     np.testing.assert_allclose(got[1], expected[0], atol=1e-4)
 
 
-def test_scan_writes_only_its_columns(wp_mesh):
-    offsets = scan_offsets(3, 0.1)
+def test_scan_writes_only_its_block_and_clips_it(terrain, wp_mesh):
     base_pos = np.array([[0.0, 0.0, 0.4], [1.0, 2.0, 0.3]])
-    quat = quat_from_rpy(np.zeros(2), np.zeros(2), np.zeros(2))
-    out = run_scan(wp_mesh, base_pos, quat, offsets, cols=15, col_offset=4, fill=-7.0)
-    np.testing.assert_array_equal(out[:, :4], -7.0)
-    np.testing.assert_array_equal(out[:, 13:], -7.0)
-    plain = run_scan(wp_mesh, base_pos, quat, offsets)
-    np.testing.assert_array_equal(out[:, 4:13], plain)
-    with pytest.raises(ValueError, match="out.shape"):
-        run_scan(wp_mesh, base_pos, quat, offsets, cols=12, col_offset=4)
+    quat = quat_from_rpy(np.zeros(2), np.zeros(2), np.array([0.0, 1.0]))
+    obs = run_scan(wp_mesh, base_pos, quat, fill=-7.0)
+    lo, hi = kobs.OBS_SLICES["height_scan"]
+    assert (lo, hi) == (33, 154)
+    np.testing.assert_array_equal(obs[:, :lo], -7.0)
+    np.testing.assert_array_equal(obs[:, hi:], -7.0)
+    expected, _ = reference_scan(terrain, base_pos, np.array([0.0, 1.0]), scan_offsets())
+    np.testing.assert_allclose(obs[:, lo:hi], expected, atol=1e-4)
+    # every entry is clipped to +-obs_clip, the scan's included
+    clipped = scan_of(run_scan(wp_mesh, base_pos, quat, clip=0.35))
+    np.testing.assert_allclose(clipped, np.clip(expected, -0.35, 0.35), atol=1e-4)
+    assert np.any(expected < -0.35)
 
 
 def test_scan_noise_uniform_and_seeded(wp_mesh):
@@ -128,16 +146,14 @@ def test_scan_noise_uniform_and_seeded(wp_mesh):
     n = 40
     base_pos = np.column_stack([rng.uniform(-10, 10, n), rng.uniform(-7, 7, n), np.full(n, 0.35)])
     quat = quat_from_rpy(np.zeros(n), np.zeros(n), rng.uniform(-np.pi, np.pi, n))
-    offsets = scan_offsets()
-    clean = run_scan(wp_mesh, base_pos, quat, offsets)
-    a = run_scan(wp_mesh, base_pos, quat, offsets, noise_scale=0.02, seed=11)
-    b = run_scan(wp_mesh, base_pos, quat, offsets, noise_scale=0.02, seed=11)
-    c = run_scan(wp_mesh, base_pos, quat, offsets, noise_scale=0.02, seed=12)
+    clean = scan_of(run_scan(wp_mesh, base_pos, quat))
+    a = scan_of(run_scan(wp_mesh, base_pos, quat, noise_scale=0.02, seed=11))
+    b = scan_of(run_scan(wp_mesh, base_pos, quat, noise_scale=0.02, seed=11))
+    c = scan_of(run_scan(wp_mesh, base_pos, quat, noise_scale=0.02, seed=12))
     np.testing.assert_array_equal(a, b)  # same seed, same noise
-    noise = (a - clean).ravel()
+    noise = a - clean
     assert np.all(np.abs(noise) <= 0.02 + 1e-6)
     # U[-0.02, 0.02]: mean 0, std 0.02 / sqrt(3) = 0.01155 (4840 samples)
     assert abs(noise.mean()) < 1e-3 and abs(noise.std() - 0.02 / np.sqrt(3)) < 1e-3
     assert np.mean(np.abs(c - a) > 1e-5) > 0.9  # a new seed draws new noise
-    with pytest.raises(ValueError, match="noise_seed"):
-        run_scan(wp_mesh, base_pos, quat, offsets, noise_scale=0.02)
+    assert np.mean(np.abs(noise[1:] - noise[:1]) > 1e-5) > 0.9  # each world its own, from its random stream
