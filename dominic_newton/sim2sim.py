@@ -25,7 +25,7 @@ import mujoco
 import numpy as np
 import torch
 
-from dominic_newton.evaluation import text_table
+from dominic_newton.evaluation.reports import text_table
 from dominic_newton.kernels.height_scan import OFF_TERRAIN_HEIGHT, scan_offsets
 from dominic_newton.kernels.observations import OBS_DIM, OBS_SLICES
 from dominic_newton.terrains.geometry import BOX_SIDES, side_counts
