@@ -17,6 +17,12 @@ goal: 12 x 512 at >= 70 % of one run at 6144).
     python benchmarks/bench_throughput.py --worlds 4096 --terrain-collision mesh boxes heightfield   # all, same call
     python benchmarks/bench_throughput.py --worlds 4096 --terrain-collision boxes --box-pair-columns all  # every box
     python benchmarks/bench_throughput.py --population 1 4 12 36 --worlds 6144 --out population.json
+
+With ``--update-only`` it times the learner's update alone (no env: a synthetic rollout of random observations, rewards,
+features and dones), for each world count and each ``--population`` size (1: a single run, without the member axis),
+as the median over ``--iterations`` updates in the diversity phase:
+
+    python benchmarks/bench_throughput.py --update-only --device cpu --worlds 32 --population 1 4 --iterations 7
 """
 
 from __future__ import annotations
@@ -223,6 +229,49 @@ def bench_population(worlds: int, size: int, iterations: int, device: str, terra
         return statistics.median(rates[2:] or rates[-1:])
 
 
+def bench_update(worlds: int, size: int, repeats: int, device: str, num_steps: int) -> float:
+    """Median seconds of one update (the diversity phase: every stream, the SFs and the multipliers) of a learner of
+    ``size`` members (1: a single run, no member axis) on ``worlds // size`` worlds each, the paper preset's PPO and
+    network settings, over a synthetic rollout (drawn from a generator of its own, so every learner sees the same
+    data); ``repeats`` timed updates after one warm-up."""
+    from dominic_newton.algo.ppo import DominicPPO
+    from dominic_newton.kernels.observations import OBS_DIM
+    from dominic_newton.train_cfg import DominicCfg, NetworkCfg, PPOCfg
+
+    if worlds % size:
+        raise SystemExit(f"--population: {size} does not divide --worlds {worlds}")
+    n, one, m, d = worlds // size, size == 1, 3, 3
+    alg = DominicPPO(
+        num_obs=OBS_DIM, num_actions=12, num_groups=m, feature_dim=d, num_envs=n, num_steps=num_steps,
+        dominic=DominicCfg() if one else [DominicCfg()] * size, ppo=PPOCfg(), network=NetworkCfg(), device=device,
+        seed=0 if one else list(range(size)),
+    )  # fmt: skip
+    gen = torch.Generator(device=device).manual_seed(0)
+    lead = alg.members
+
+    def draw(*shape):
+        return torch.randn(*lead, n, *shape, generator=gen, device=device)
+
+    def rollout():
+        for _ in range(num_steps):
+            alg.act(draw(OBS_DIM))
+            dones = torch.rand(*lead, n, generator=gen, device=device) < 0.02
+            alg.process_env_step(draw(m).abs(), dones, {"features": draw(d)})
+        alg.compute_returns(draw(OBS_DIM))
+
+    alg.finish_expert()
+    alg.phase = "diversity"
+    times = []
+    for _ in range(repeats + 1):
+        rollout()
+        sync(device)
+        t0 = time.perf_counter()
+        alg.update()
+        sync(device)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times[1:])
+
+
 def profile_iteration(alg, rollout, obs, device: str, path: str) -> str:
     """One more iteration under torch.profiler; the kernels by total GPU (CPU) time go to a text table at ``path``."""
     from torch.profiler import ProfilerActivity, profile
@@ -275,6 +324,7 @@ def main():
         help="SimCfg.box_pair_columns (default: its default): an integer, or 'all' (every collider with every box)",
     )
     p.add_argument("--skip-training", action="store_true")
+    p.add_argument("--update-only", action="store_true", help="time the learner's update alone, on synthetic data")
     p.add_argument("--population", type=int, nargs="+", default=None, help="population sizes P over --worlds")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     p.add_argument(
@@ -295,6 +345,19 @@ def main():
     if a.box_pair_columns is not None:
         sim_overrides["box_pair_columns"] = None if a.box_pair_columns == "all" else int(a.box_pair_columns)
     rows = []
+    if a.update_only:
+        repeats = a.iterations or 7
+        for n, size in itertools.product(worlds, a.population or [1]):
+            r = {"worlds": n, "population": size, "member_worlds": n // size, "repeats": repeats}
+            r["update_s"] = bench_update(n, size, repeats, device, a.num_steps_per_env)
+            rows.append(r)
+            print(json.dumps(r), flush=True)
+            write_json(a.out, device, name, rows)
+        print(f"\n{name} ({device}), torch {torch.__version__}: one update (diversity phase), median of {repeats}")
+        print(f"{'worlds':>7} {'P':>4} {'worlds/P':>9} {'update s':>9}")
+        for r in rows:
+            print(f"{r['worlds']:>7} {r['population']:>4} {r['member_worlds']:>9} {r['update_s']:>9.3f}")
+        return
     if a.population:
         for n in worlds:
             for size in a.population:
