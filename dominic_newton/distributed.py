@@ -25,6 +25,11 @@ rank 0 alone writes files and shows the progress. All exchanges are collectives 
 back to the host for them. On CUDA the minibatch step, all-reduces included, is recorded as one CUDA graph (NCCL
 collectives can be captured); ``--ppo.cuda-graph False`` runs it eagerly.
 
+The learner (``DominicPPO``) reaches the ranks through ``shard``, ``size`` and four reductions, each called in one
+named place: ``average_gradients`` (every optimiser step), ``sum_`` (the per-skill sums), ``combine_moments`` (the
+normaliser and the advantages) and ``mean_`` (the logged losses). A learner of one process holds
+``algo.ppo.OneProcess`` instead, whose reductions leave everything as it is.
+
 A study (``examples/study.py``) uses the ranks only to place its members (member k on rank k mod G) and to gather
 their results.
 """

@@ -29,7 +29,8 @@ from typing import Any
 
 import torch
 
-from .algo.ppo import DominicPPO, Phase, check_member_cfgs
+from .algo.members import check_member_cfgs
+from .algo.ppo import DominicPPO, Phase
 from .checkpoint import CHECKPOINT_VERSION, Checkpoint, atomic_save, get_rng_state, set_rng_state
 from .config import resolve_device
 from .runner import Rollout, Run, Trainer
@@ -45,7 +46,7 @@ def population_env_cfg(cfgs: list[TrainCfg]):
     """The shared env's configuration: the members' common env with ``P x N`` worlds, ``N`` per member.
 
     ValueError (one line) unless every member has the same env, schedule, device, PPO and network settings and
-    DOMiNiC settings that differ only where the stacked learner allows (``algo.ppo.MEMBER_FIELDS``): they run in
+    DOMiNiC settings that differ only where the stacked learner allows (``algo.members.MEMBER_FIELDS``): they run in
     lockstep in one learner."""
     first = cfgs[0]
     for k, cfg in enumerate(cfgs[1:], start=1):

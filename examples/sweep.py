@@ -11,7 +11,7 @@ learner, the cost of about one run).
 --from is any compact checkpoint: an expert (expert.pt: every member then runs its own warm start, the same for all
 of them unless their seeds differ) or, to spend the sweep on the diversity phase alone, a run's compact.pt at the end
 of its warm start (e.g. train_solo.py --schedule.diversity-iterations 0). Every member takes its configuration from
-that checkpoint, with its own flags (``--dominic.*`` of ``algo.ppo.MEMBER_FIELDS`` and ``--seed``, which seeds the
+that checkpoint, with its own flags (``--dominic.*`` of ``algo.members.MEMBER_FIELDS`` and ``--seed``, which seeds the
 member's action noise, minibatches and skills, while the members share the simulation's seed; anything else the
 members must share) and the sweep's --member-worlds and schedule flags on top. A member's first flag list may be
 empty: the checkpoint's own configuration, the baseline.
@@ -31,7 +31,7 @@ import json
 import sys
 from pathlib import Path
 
-from dominic_newton.algo.ppo import MEMBER_FIELDS
+from dominic_newton.algo.members import MEMBER_FIELDS
 from dominic_newton.checkpoint import Checkpoint, atomic_write
 from dominic_newton.cli import flags_cfg
 from dominic_newton.preemption import exit_status, stop_on_signals

@@ -6,10 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from dominic_newton.algo.members import clip_grad_norm_
+from dominic_newton.algo.members import check_member_cfgs, clip_grad_norm_
 from dominic_newton.algo.ppo import (
     DominicPPO,
-    check_member_cfgs,
     clipped_surrogate_loss,
     clipped_value_loss,
     normalize_advantages,

@@ -7,5 +7,6 @@
 - ``storage``: [T, N, ...] rollout buffers and the initial-state ring buffer.
 - ``ppo``: the learner ``DominicPPO`` (act / process_env_step / compute_returns / update), of one run or of a
   population's members stacked along a leading axis.
-- ``members``: what stays per member where one tensor holds them all (draws, gradient clips, optimiser slices).
+- ``members``: what stays per member where one tensor holds them all (configs and the settings members may differ
+  in, draws, gradient clips, state slices).
 """

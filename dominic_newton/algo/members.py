@@ -2,23 +2,113 @@
 
 Every tensor of the learner has an optional leading member axis, written ``...`` in the shapes of the docstrings:
 empty for one run (``[n, d]``, today's shapes and checkpoints), ``[P]`` for a population of P members (``[P, n, d]``).
-The code is the same for both: reductions name their dimension from the end (``dim=-2``), per-sample lookups go
-through ``gather_rows``. What must stay per member where one tensor holds them all is here: random draws from each
-member's own generator, gradient-norm clipping by each member's own norm, and a member's slice of an optimiser's
-state in a single run's form (so that a member's checkpoint is a single run's checkpoint).
+The learner's code is the same for both: reductions name their dimension from the end (``dim=-2``), per-sample lookups
+go through ``gather_rows``. What must stay per member where one tensor holds them all is here: each member's config
+and seed (``member_configs``) and the settings in which members may differ (``MEMBER_FIELDS``, as per-member tensors:
+``MemberSettings``), random draws from each member's own generator (``per_member``), gradient-norm clipping by each
+member's own norm, and a member's slice of an optimiser's state in a single run's form (so that a member's checkpoint
+is a single run's checkpoint).
 
 Nothing couples two members: their parameters are disjoint slices, their losses are summed (so each gets the gradient
 of its own loss) and Adam is elementwise (one optimiser over the stacked parameters is P optimisers, stepping in
-lockstep).
+lockstep). One forward pass and one update step per minibatch serve all members, each on its own N worlds, with its
+own advantage normalisation, minibatches, losses, gradient-norm clips, multipliers, moving averages, psi, alpha, l0,
+normaliser and generator. The members share the phase, the PPO and network settings and every ``DominicCfg`` field
+but ``MEMBER_FIELDS``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Iterable, Sequence
 
 import torch
 
-__all__ = ["clip_grad_norm_", "gather_rows", "load_optimizer_state", "optimizer_state", "per_member"]
+from ..train_cfg import DominicCfg
+
+__all__ = [
+    "MEMBER_FIELDS",
+    "MemberSettings",
+    "check_member_cfgs",
+    "clip_grad_norm_",
+    "gather_rows",
+    "load_optimizer_state",
+    "member_configs",
+    "optimizer_state",
+    "per_member",
+]
+
+MEMBER_FIELDS: tuple[str, ...] = (
+    "alpha",
+    "l0",
+    "intrinsic",
+    "lagrange_update",
+    "lagrange_lr",
+    "pid_kp",
+    "pid_ki",
+    "pid_kd",
+)
+"""The ``DominicCfg`` fields in which the members of one learner may differ (``MemberSettings``); every other field is
+one value for the whole population (it shapes the stacked tensors, branches the update or sets an optimiser)."""
+
+
+def check_member_cfgs(cfgs: Sequence[DominicCfg]) -> None:
+    """ValueError (one line, naming the flag) unless the members' configs differ in ``MEMBER_FIELDS`` only."""
+    for k, cfg in enumerate(cfgs[1:], start=1):
+        for f in dataclasses.fields(DominicCfg):
+            if f.name not in MEMBER_FIELDS and getattr(cfg, f.name) != getattr(cfgs[0], f.name):
+                raise ValueError(
+                    f"population: member {k} has another --dominic.{f.name.replace('_', '-')} than member 0 (members "
+                    f"may differ in {', '.join(MEMBER_FIELDS)} only)"
+                )
+
+
+def member_configs(
+    dominic: DominicCfg | Sequence[DominicCfg], seed: int | Sequence[int]
+) -> tuple[tuple[int, ...], list[DominicCfg], list[int]]:
+    """The member axis of a learner built with ``dominic`` and ``seed``: one config and an int seed give a single run
+    (shape ``()``), sequences of P of each a population (shape ``(P,)``). Returns (shape, the configs, the seeds).
+    ValueError (one line) for a count mismatch or configs that differ outside ``MEMBER_FIELDS``."""
+    one = isinstance(dominic, DominicCfg)
+    cfgs = [dominic] if one else list(dominic)
+    seeds = [seed] if one else list(seed)
+    if one != isinstance(seed, int) or len(seeds) != len(cfgs):
+        raise ValueError(f"DominicPPO: {len(cfgs)} configs for {len(seeds)} seeds (one per member)")
+    check_member_cfgs(cfgs)
+    return (() if one else (len(cfgs),)), cfgs, seeds
+
+
+@dataclasses.dataclass(frozen=True)
+class MemberSettings:
+    """The ``MEMBER_FIELDS`` of each member as device tensors of the member shape ``[...]`` (``alpha`` [..., m]).
+
+    The repulsive reward is VdW with l0 = inf (1 - (l / inf)^3 = 1), so that members of either intrinsic reward share
+    one computation; ``vdw`` says whether any member needs it."""
+
+    alpha: torch.Tensor  # optimality ratios alpha^j [..., m]
+    l0: torch.Tensor  # VdW equilibrium distance [...], inf for the repulsive reward
+    vdw: bool
+    lagrange_lr: torch.Tensor  # [...]
+    pid: torch.Tensor  # bool [...]: the PID Lagrangian, else the gradient step
+    kp: torch.Tensor  # [...]
+    ki: torch.Tensor  # [...]
+    kd: torch.Tensor  # [...]
+
+    @classmethod
+    def of(cls, cfgs: Sequence[DominicCfg], shape: tuple[int, ...], device: torch.device) -> MemberSettings:
+        def each(value) -> torch.Tensor:
+            return torch.tensor([value(c) for c in cfgs], device=device).reshape(shape)
+
+        return cls(
+            alpha=torch.tensor([c.alpha for c in cfgs], dtype=torch.float32, device=device).reshape(*shape, -1),
+            l0=each(lambda c: c.l0 if c.intrinsic == "vdw" else float("inf")).float(),
+            vdw=any(c.intrinsic == "vdw" for c in cfgs),
+            lagrange_lr=each(lambda c: c.lagrange_lr).float(),
+            pid=each(lambda c: c.lagrange_update == "pid"),
+            kp=each(lambda c: c.pid_kp).float(),
+            ki=each(lambda c: c.pid_ki).float(),
+            kd=each(lambda c: c.pid_kd).float(),
+        )
 
 
 def per_member(

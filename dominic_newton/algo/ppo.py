@@ -1,7 +1,17 @@
 """DOMiNiC on PPO: the learner of Algorithm 1 (rsl_rl-style ``act / process_env_step / compute_returns / update``).
 
-Streams: m = 3 extrinsic reward groups (task, regulariser, style) and one intrinsic reward, each with its own critic
-head, GAE and advantage normalisation; the policy step uses the aggregate advantage (``dominic.aggregate_advantage``).
+One iteration, in docs/method.md's equations:
+
+  - ``act``, ``process_env_step``: a ~ pi^z(.|s) for each world's skill z; the transition and phi(s') are stored, and
+    the episodes' first states s_0 fill the initial-state buffer rho(s_0).
+  - ``compute_returns``: the intrinsic reward r_i^z(s') = (1 - (l_z / l0)^3) <phi(s'), psi^z - psi^{z*}> [vdw_rew;
+    rep_rew with l0 = inf]; GAE of each of the m + 1 streams (m = 3 extrinsic reward groups: task, regulariser,
+    style; then r_i), each with its own critic head; the SF bootstrap psi^z(s').
+  - ``update``, per minibatch of every epoch (Algorithm 1): PPO's clipped surrogate of the aggregate advantage
+    a^z = c (1 - max_j sigma(mu^{j,z})) a_i^z + sum_j w_j sigma(mu^{j,z}) a_e^j [multi_advantage_combination] (each
+    stream's advantage normalised on its own), with each stream's value loss and the entropy bonus; the SF TD step
+    [sf_loss]; the moving averages vbar^{j,z} [moving_avg]; one step of mu ascending L_mu [lm_loss]. Then, once,
+    psi^z = E_{rho(s_0)}[psi^z(s_0)] [FE_SFs] (only its final value reaches the next rollout).
 
 Phases (``PHASES``):
   - ``expert``: sigma(mu) = 1, extrinsic only; SFs, intrinsic critic and mu untouched. At its end the moving averages
@@ -13,27 +23,26 @@ Extrinsic value of a skill, v_e^{j,z} (the quantity in the constraint and in v*,
 over the skill's samples in a minibatch of the GAE value target R_t^j (the lambda-return of group j, discounted by
 gamma), i.e. an estimate of E_{s ~ d^z}[V_j^z(s)] over the rollout's state distribution. In scale it matches the
 authors' v* of about [28, 36, 52] (discounted sums of per-step rewards over states along the episode); the value of the
-*initial* states would be far smaller for the task group, whose reward comes only in the last second.
-vbar^{j,z} follows eq. (moving_avg) once per minibatch, as in Algorithm 1 (the first estimate initialises it), and so
-does the multiplier step; psi^z is recomputed once after the epochs (only its final value reaches the next rollout).
+*initial* states would be far smaller for the task group, whose reward comes only in the last second. The first
+estimate of a skill initialises vbar^{j,z}.
 
 Skills: each env runs one skill, ``skills [N]``; ``dominic.skill_assignment`` is 'fixed' (env i -> i % n) or
 'resample' (uniform at each episode reset). Gradient norms are clipped separately for the policy, the critics and
 the SF network.
 
-Population: built with one ``DominicCfg`` and seed per member, the learner is P independent runs in one, every tensor
-with a leading member axis ([P, ...]; ``dominic_newton.algo.members``): one forward pass and one update step per
-minibatch for all members, each on its own N worlds, with its own advantage normalisation, minibatches, losses,
-gradient-norm clips, multipliers, moving averages, psi, alpha, l0, normaliser and generator. The members share the
-phase, the PPO and network settings and every ``DominicCfg`` field but ``MEMBER_FIELDS``. Built with one config and
-seed, nothing has the member axis: a single run, whose checkpoints are also a member's (``state_dict(member=k)``).
+The same code is a single run, a population and one rank of a data-parallel run. A population's members are stacked
+along a leading axis of every tensor (``...`` in the shapes, ``[P]``; built with one ``DominicCfg`` and seed per
+member): what stays per member is in ``dominic_newton.algo.members``. The ranks are reached through the named
+reductions of ``dominic_newton.distributed.Ranks`` (``OneProcess``, whose reductions do nothing, for a learner of one
+process). Built with one config and seed, nothing has the member axis: a single run, whose checkpoints are also a
+member's (``state_dict(member=k)``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Literal
 
 import torch
@@ -52,7 +61,15 @@ from .dominic import (
     skill_mean,
     vdw_reward,
 )
-from .members import clip_grad_norm_, gather_rows, load_optimizer_state, optimizer_state, per_member
+from .members import (
+    MemberSettings,
+    clip_grad_norm_,
+    gather_rows,
+    load_optimizer_state,
+    member_configs,
+    optimizer_state,
+    per_member,
+)
 from .networks import DominicNetworks
 from .normalizer import EmpiricalNormalizer, MomentsFn
 from .storage import InitialStateBuffer, RolloutStorage
@@ -62,10 +79,9 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DominicPPO",
-    "MEMBER_FIELDS",
+    "OneProcess",
     "PHASES",
     "Phase",
-    "check_member_cfgs",
     "clipped_surrogate_loss",
     "clipped_value_loss",
     "normalize_advantages",
@@ -73,30 +89,6 @@ __all__ = [
 
 Phase = Literal["expert", "warm_start", "diversity"]
 PHASES: tuple[Phase, ...] = ("expert", "warm_start", "diversity")
-
-MEMBER_FIELDS: tuple[str, ...] = (
-    "alpha",
-    "l0",
-    "intrinsic",
-    "lagrange_update",
-    "lagrange_lr",
-    "pid_kp",
-    "pid_ki",
-    "pid_kd",
-)
-"""The ``DominicCfg`` fields in which the members of one learner may differ (per-member tensors); every other field is
-one value for the whole population (it shapes the stacked tensors, branches the update or sets an optimiser)."""
-
-
-def check_member_cfgs(cfgs: Sequence[DominicCfg]) -> None:
-    """ValueError (one line, naming the flag) unless the members' configs differ in ``MEMBER_FIELDS`` only."""
-    for k, cfg in enumerate(cfgs[1:], start=1):
-        for f in dataclasses.fields(DominicCfg):
-            if f.name not in MEMBER_FIELDS and getattr(cfg, f.name) != getattr(cfgs[0], f.name):
-                raise ValueError(
-                    f"population: member {k} has another --dominic.{f.name.replace('_', '-')} than member 0 (members "
-                    f"may differ in {', '.join(MEMBER_FIELDS)} only)"
-                )
 
 
 def _mu_update_state(state: dict) -> dict[str, torch.Tensor]:
@@ -156,6 +148,27 @@ def normalize_advantages(
     return (adv - mean.unsqueeze(-2)) / (std.unsqueeze(-2) + eps)
 
 
+class OneProcess:
+    """The learner's ranks when it is not data parallel (``distributed.Ranks`` when it is): one process, whose
+    reductions change nothing and compute nothing. ``combine_moments`` is None: the normaliser and the advantages take
+    the moments of their batch alone."""
+
+    rank, size = 0, 1
+    combine_moments = None
+
+    def shard(self, n: int) -> slice:
+        return slice(0, n)
+
+    def sum_(self, *tensors: torch.Tensor) -> None:
+        pass
+
+    def mean_(self, *tensors: torch.Tensor) -> None:
+        pass
+
+    def average_gradients(self, optimizer: torch.optim.Optimizer) -> None:
+        pass
+
+
 class DominicPPO:
     """The DOMiNiC learner.
 
@@ -164,17 +177,15 @@ class DominicPPO:
         num_envs: N (per member).
         num_steps: rollout length T.
         dominic: configuration; or one per member, a sequence of P: then every tensor of the learner, its inputs and
-            its outputs get a leading member axis [P] (see the module docstring; ``check_member_cfgs``).
+            its outputs get a leading member axis [P] (``dominic_newton.algo.members``).
         ppo, network: configuration (of every member).
         device: torch device.
         seed: seeds the initial weights and the algorithm's own device generator (action noise, skill resampling,
             minibatches); one per member (a sequence of P) with a sequence of configs.
-        ranks: data parallel (``dominic_newton.distributed``): this learner is one rank's, its ``num_envs`` worlds
-            that rank's share of the run's ``ranks.size * num_envs``; gradients, the normaliser's and the advantages'
-            moments and the sums behind vbar and psi are combined over the ranks, action noise and skill draws are
-            the rank's rows of draws for the whole run, and the initial-state buffer holds the rank's share
-            (ceil(capacity / G)) of ``dominic.initial_state_buffer``. Every rank then holds the same learner. A
-            single run only (ValueError with a member axis): a study over ranks gives each rank whole members.
+        ranks: data parallel (``dominic_newton.distributed``, which says what is exchanged): this learner is one
+            rank's, its ``num_envs`` worlds that rank's share of the run's ``ranks.size * num_envs``, and every rank
+            holds the same learner. A single run only (ValueError with a member axis): a study over ranks gives each
+            rank whole members.
     """
 
     def __init__(
@@ -193,34 +204,26 @@ class DominicPPO:
         seed: int | Sequence[int] = 0,
         ranks: Ranks | None = None,
     ):
-        one = isinstance(dominic, DominicCfg)
-        cfgs = [dominic] if one else list(dominic)
-        seeds = [seed] if one else list(seed)
-        if one != isinstance(seed, int) or len(seeds) != len(cfgs):
-            raise ValueError(f"DominicPPO: {len(cfgs)} configs for {len(seeds)} seeds (one per member)")
-        check_member_cfgs(cfgs)
-        if ranks is not None and not one:
+        members, cfgs, seeds = member_configs(dominic, seed)
+        if ranks is not None and members:
             raise ValueError(f"DominicPPO: {len(cfgs)} members on {ranks.size} ranks (data parallel is for one run)")
-        self.members: tuple[int, ...] = () if one else (len(cfgs),)  # the member axis, before every shape
-        self.lead = len(self.members)
+        self.members: tuple[int, ...] = members  # the member axis, before every shape: () or (P,)
+        self.lead = len(members)
+        self.ranks: Ranks | OneProcess = OneProcess() if ranks is None else ranks
         self.device = torch.device(device)
         self.dcfg, self.pcfg, self.ncfg = cfgs[0], ppo, network  # dcfg: the fields the members share
         self.num_envs, self.num_steps = num_envs, num_steps
-        self.ranks = ranks
-        size = 1 if ranks is None else ranks.size
-        self.run_envs = size * num_envs  # the run's worlds; this learner's are rows self._rows of them
-        self._rows = slice(0, num_envs) if ranks is None else ranks.shard(num_envs)
-        self._combine_moments = None if ranks is None else ranks.combine_moments
-        self._sum_over_ranks = None if ranks is None else ranks.sum_
+        self.run_envs = self.ranks.size * num_envs  # the run's worlds; this learner's are rows self._rows of them
+        self._rows = self.ranks.shard(num_envs)
         self.num_skills, self.num_groups, self.feature_dim = self.dcfg.num_skills, num_groups, feature_dim
         self.num_obs, self.num_actions = num_obs, num_actions
         self.seeds = seeds
         self.phase: Phase = "expert"
-        n, m, members = self.num_skills, num_groups, self.members
-        dev = self.device
+        n, m, dev = self.num_skills, num_groups, self.device
 
         self.nets = self._build_networks(weight_offset=0)
-        self.normalizer = EmpiricalNormalizer(num_obs, members=members, combine_moments=self._combine_moments).to(dev)
+        self.normalizer = EmpiricalNormalizer(num_obs, members=members, combine_moments=self.ranks.combine_moments)
+        self.normalizer.to(dev)
         self._build_optimizers()
 
         # Lagrange multipliers mu [..., m, n]; sigma(mu) weighs the extrinsic advantage of group j for skill z. Their
@@ -234,18 +237,7 @@ class DominicPPO:
         self.v_star_set = False
         self.reinit_done = False
         self.psi = torch.zeros(*members, n, feature_dim, device=dev)  # feature expectations psi^z
-
-        # The per-member settings (MEMBER_FIELDS): alpha [..., m], the rest [...]. The repulsive reward is VdW with
-        # l0 = inf (1 - (l / inf)^3 = 1), so that members of either intrinsic reward share one computation.
-        def each(value) -> torch.Tensor:
-            return torch.tensor([value(c) for c in cfgs], device=dev).reshape(members)
-
-        self.alpha = torch.tensor([c.alpha for c in cfgs], dtype=torch.float32, device=dev).reshape(*members, m)
-        self.l0 = each(lambda c: c.l0 if c.intrinsic == "vdw" else float("inf")).float()
-        self._vdw = any(c.intrinsic == "vdw" for c in cfgs)
-        self.lagrange_lr = each(lambda c: c.lagrange_lr).float()
-        self.pid_use = each(lambda c: c.lagrange_update == "pid")
-        self.pid_gains = {k: each(lambda c, k=k: getattr(c, f"pid_{k}")).float() for k in ("kp", "ki", "kd")}
+        self.settings = MemberSettings.of(cfgs, members, dev)  # alpha, l0 and the multiplier update, per member
         self.group_weights = torch.tensor(self.dcfg.group_weights, dtype=torch.float32, device=dev)
 
         self.storage = RolloutStorage(
@@ -258,7 +250,7 @@ class DominicPPO:
             device=dev,
             members=members,
         )
-        capacity = -(-self.dcfg.initial_state_buffer // size)  # this rank's share
+        capacity = -(-self.dcfg.initial_state_buffer // self.ranks.size)  # this rank's share
         self.initial_states = InitialStateBuffer(capacity, num_obs, dev, members=members)
         self.generators = [torch.Generator(device=dev).manual_seed(s + 1) for s in seeds]  # one per member
         self.reset_skills()
@@ -347,13 +339,16 @@ class DominicPPO:
             self.skills = self._draw_skills()
         self.initial = torch.ones(*self.members, self.num_envs, dtype=torch.bool, device=self.device)
 
+    def _draw(self, sample: Callable[[torch.Generator], torch.Tensor]) -> torch.Tensor:
+        """``sample(generator)`` [the run's worlds, ...] from each member's own generator, and this learner's rows of
+        it: [..., N, ...]. Drawn for the whole run, so a member draws what its single run draws and each world of a
+        rank what it gets in the single run (the generator stays the same on every rank)."""
+        return per_member(self.members, self.generators, lambda g: sample(g)[self._rows])
+
     def _draw_skills(self) -> torch.Tensor:
-        """A uniform skill for every env [..., N], from each member's generator (this learner's rows of a draw for
-        the run's worlds)."""
-        n, shape, dev, rows = self.num_skills, (self.run_envs,), self.device, self._rows
-        return per_member(
-            self.members, self.generators, lambda g: torch.randint(n, shape, generator=g, device=dev)[rows]
-        )
+        """A uniform skill for every env [..., N]."""
+        n, shape, dev = self.num_skills, (self.run_envs,), self.device
+        return self._draw(lambda g: torch.randint(n, shape, generator=g, device=dev))
 
     # -- the interface the runner drives --------------------------------------------------------------------------
     def sigma_mu(self) -> torch.Tensor:
@@ -369,12 +364,9 @@ class DominicPPO:
         self.initial_states.add(obs, self.skills, self.initial)
         x = self.normalizer(obs)
         dist = self.nets.policy.distribution(x, self.skills)
-        # a = mean + std * eps: torch.normal(mean, std) checks std >= 0 on the host (a sync per call on CUDA). eps from
-        # each member's own generator, so a member draws what its single run would draw; drawn for the whole run, of
-        # which this learner's worlds are rows (data parallel: the generator stays the same on every rank, and each
-        # world gets the noise it gets in a single run).
-        shape, dev, rows = (self.run_envs, self.num_actions), self.device, self._rows
-        eps = per_member(self.members, self.generators, lambda g: torch.randn(shape, generator=g, device=dev)[rows])
+        # a = mean + std * eps: torch.normal(mean, std) checks std >= 0 on the host (a sync per call on CUDA)
+        shape, dev = (self.run_envs, self.num_actions), self.device
+        eps = self._draw(lambda g: torch.randn(shape, generator=g, device=dev))
         actions = dist.loc + dist.scale * eps
         self._step = dict(
             obs=x,
@@ -410,8 +402,8 @@ class DominicPPO:
     def intrinsic_reward(self, features: torch.Tensor, skills: torch.Tensor) -> torch.Tensor:
         """r_i [..., B] of features phi(s') [..., B, d] under the current psi^z (repulsive or VdW,
         ``dominic.intrinsic``; each member with its own reward and l0)."""
-        if self._vdw:
-            return vdw_reward(features, self.psi, skills, self.l0)
+        if self.settings.vdw:
+            return vdw_reward(features, self.psi, skills, self.settings.l0)
         return repulsive_reward(features, self.psi, skills)
 
     @torch.no_grad()
@@ -419,28 +411,23 @@ class DominicPPO:
         """Intrinsic rewards, GAE of the four streams and SF targets for the stored rollout; last_obs [..., N, D]
         raw."""
         s = self.storage
-        t, d = self.num_steps, s.time_dim
         x_last = self.normalizer(last_obs)
         last_values = self.nets.values(x_last, self.skills)
+        # r_i^z(s') = (1 - (l_z / l0)^3) <phi(s'), psi^z - psi^{z*}>   [vdw_rew; rep_rew: l0 = inf]
         if self.phase == "expert" or self.num_skills < 2:
             s.intrinsic.zero_()
         else:
             s.intrinsic.copy_(self.intrinsic_reward(s.flat("features"), s.flat("skills")).reshape(s.intrinsic.shape))
+        # GAE of each stream, along time (T first): the m extrinsic groups, then r_i
         rewards = torch.cat([s.rewards, s.intrinsic[..., None]], dim=-1)  # [..., T, N, m + 1]
-        # GAE runs along time: T first, the member axis (if any) becomes one of the batch dims.
+        time, p = s.time_major, self.pcfg
         adv, ret = compute_gae(
-            rewards.movedim(d, 0),
-            s.values.movedim(d, 0),
-            s.dones.movedim(d, 0),
-            last_values,
-            gamma=self.pcfg.gamma,
-            gae_lambda=self.pcfg.gae_lambda,
+            time(rewards), time(s.values), time(s.dones), last_values, gamma=p.gamma, gae_lambda=p.gae_lambda
         )
-        s.advantages.copy_(adv.movedim(0, d))
-        s.returns.copy_(ret.movedim(0, d))
-        # SF bootstrap psi^z(s_{t+1}) with the skill of transition t (done cuts it where the skill may change).
-        s.next_obs.narrow(d, 0, t - 1).copy_(s.obs.narrow(d, 1, t - 1))
-        s.at("next_obs", t - 1).copy_(x_last)
+        time(s.advantages).copy_(adv)
+        time(s.returns).copy_(ret)
+        # SF bootstrap psi^z(s') with the skill of the transition (done cuts it where the skill may change)
+        s.set_next_obs(x_last)
         if self.phase != "expert":
             psi_next = self.nets.successor_features(s.flat("next_obs"), s.flat("skills"))
             s.sf_targets.copy_(psi_next.reshape(s.sf_targets.shape))
@@ -458,7 +445,7 @@ class DominicPPO:
         s = self.storage
         self._stream_weight.fill_(1.0)
         self._stream_weight[m:].fill_(1.0 if self.phase == "diversity" else 0.0)  # intrinsic critic: diversity only
-        self._adv.copy_(normalize_advantages(s.flat("advantages"), combine_moments=self._combine_moments))
+        self._adv.copy_(normalize_advantages(s.flat("advantages"), combine_moments=self.ranks.combine_moments))
         for v in self._stats.values():
             v.zero_()
         use_graph = p.cuda_graph and self.device.type == "cuda"
@@ -476,22 +463,24 @@ class DominicPPO:
         s.clear()
         out = {k: v / num_updates for k, v in self._stats.items()}
         out.update(self.statistics())
-        if self.ranks is not None:  # the run's losses and r_i: means over the ranks (the rest is the same on each)
-            self.ranks.mean_(*(out[k] for k in (*self._stats, "intrinsic_reward")))
+        # the run's losses and r_i: means over the ranks (the rest is the same on every rank)
+        self.ranks.mean_(*(out[k] for k in (*self._stats, "intrinsic_reward")))
         return out
 
     def _minibatch_step(self, idx: torch.Tensor) -> None:
         """One minibatch of Algorithm 1: the PPO step (policy + critics), the SF TD step, the moving averages and the
         multiplier step; the losses are added to ``self._stats``. Reads the storage and ``self._adv`` at ``idx``
-        [..., B] (each member its own samples). Members' losses are summed, so each member's parameters get the
-        gradient of its own loss; the gradient norms are clipped per member."""
-        p, d, m, s, lead = self.pcfg, self.dcfg, self.num_groups, self.storage, self.lead
+        [..., B] (each member its own samples)."""
+        p, d, m, s = self.pcfg, self.dcfg, self.num_groups, self.storage
         x, z = s.gather("obs", idx), s.gather("skills", idx)
+        # a^z = c (1 - max_j sigma(mu^{j,z})) a_i^z + sum_j w_j sigma(mu^{j,z}) a_e^j   [multi_advantage_combination]
         adv = gather_rows(self._adv, idx)
         sigma = gather_rows(self.sigma_mu().transpose(-1, -2), z)  # [..., B, m]: sigma(mu^{j, z(b)})
         agg = aggregate_advantage(
             adv[..., m], adv[..., :m], sigma, group_weights=self.group_weights, intrinsic_weight=d.intrinsic_weight
         )
+        # PPO: the clipped surrogate of a^z, each stream's value loss (the intrinsic one in the diversity phase only)
+        # and the entropy bonus
         dist = self.nets.policy.distribution(x, z)
         log_prob = dist.log_prob(s.gather("actions", idx)).sum(dim=-1)
         entropy = dist.entropy().sum(dim=-1).mean(dim=-1)
@@ -502,33 +491,35 @@ class DominicPPO:
             values, s.gather("values", idx), returns, p.clip_coef if p.use_clipped_value_loss else None
         )
         loss = surrogate + p.value_coef * (value_losses * self._stream_weight).sum(dim=-1) - p.entropy_coef * entropy
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.sum().backward()
-        if self.ranks is not None:  # the run's gradient, before the clipping measures it
-            self.ranks.average_gradients(self.optimizer)
-        clip_grad_norm_(self.nets.policy.parameters(), p.max_grad_norm, lead)
-        clip_grad_norm_(self.nets.critics.parameters(), p.max_grad_norm, lead)
-        self.optimizer.step()
+        self._descend(self.optimizer, loss, self.nets.policy, self.nets.critics)
 
-        if self.phase != "expert":  # SFs train in the warm start and the diversity phase
+        # L_psi = ||phi(s') + gamma_sf psi^z(s') - psi^z(s)||^2   [sf_loss]: in the warm start and the diversity phase
+        if self.phase != "expert":
             psi_s = self.nets.successor_features(x, z)
             sf_loss = sf_td_loss(
                 psi_s, s.gather("features", idx), s.gather("sf_targets", idx), s.gather("dones", idx), gamma=d.gamma_sf
             )
-            self.sf_optimizer.zero_grad(set_to_none=True)
-            sf_loss.sum().backward()
-            if self.ranks is not None:
-                self.ranks.average_gradients(self.sf_optimizer)
-            clip_grad_norm_(self.nets.sf.parameters(), p.max_grad_norm, lead)
-            self.sf_optimizer.step()
+            self._descend(self.sf_optimizer, sf_loss, self.nets.sf)
             self._stats["sf"].add_(sf_loss.detach())
 
+        # vbar^{j,z} <- a vbar^{j,z} + (1 - a) v_e^{j,z} [moving_avg]; then mu ascends L_mu [lm_loss]
         self._update_value_averages(returns[..., :m], z)
         if self.phase == "diversity":
             self._stats["lagrange"].add_(self._update_multipliers())
         self._stats["surrogate"].add_(surrogate.detach())
         self._stats["entropy"].add_(entropy.detach())
         self._stats["value"].add_(value_losses.detach())
+
+    def _descend(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor, *nets: torch.nn.Module) -> None:
+        """One step of ``optimizer`` down ``loss`` [...]: the gradient of the run's loss (the ranks' average, before
+        the clip measures it), its norm clipped per network (and per member), then Adam. Members' losses are summed,
+        so each member's parameters get the gradient of its own loss."""
+        optimizer.zero_grad(set_to_none=True)
+        loss.sum().backward()
+        self.ranks.average_gradients(optimizer)
+        for net in nets:
+            clip_grad_norm_(net.parameters(), self.pcfg.max_grad_norm, self.lead)
+        optimizer.step()
 
     _GRAPH_WARMUP = 3  # eager minibatch steps (on a side stream) before a capture, as CUDA graph capture requires
 
@@ -583,9 +574,9 @@ class DominicPPO:
     # -- DOMiNiC state -----------------------------------------------------------------------------------------
     @torch.no_grad()
     def _update_value_averages(self, returns_ext: torch.Tensor, skills: torch.Tensor) -> None:
-        """vbar^{j,z} <- a vbar^{j,z} + (1 - a) v^{j,z}, v^{j,z} the mean value target of skill z's samples
-        [..., B, m]."""
-        v, count = skill_mean(returns_ext, skills, self.num_skills, reduce=self._sum_over_ranks)  # [..., n, m]
+        """vbar^{j,z} <- a vbar^{j,z} + (1 - a) v_e^{j,z} [moving_avg], v_e^{j,z} the mean value target of skill z's
+        samples returns_ext [..., B, m] (over every rank's)."""
+        v, count = skill_mean(returns_ext, skills, self.num_skills, reduce=self.ranks.sum_)  # [..., n, m]
         v = v.transpose(-1, -2)
         has = count > 0
         a = self.dcfg.value_avg_decay
@@ -595,28 +586,25 @@ class DominicPPO:
 
     @torch.no_grad()
     def _update_multipliers(self) -> torch.Tensor:
-        """One step of mu on L_mu = sum mu (alpha v* - vbar) (per member, by its lagrange_update), clamped to [-c, c];
-        returns L_mu before the step [...]."""
-        loss = lagrange_loss(self.mu, self.vbar, self.v_star, self.alpha)
-        target = self.alpha * self.v_star  # alpha^j v*_j [..., m]
+        """One step of mu ascending L_mu = sum_z sum_j mu^{j,z} (alpha^j v*_j - vbar^{j,z}) [lm_loss] (per member, by
+        its lagrange_update), clamped to [-c, c]; returns L_mu before the step [...]."""
+        st = self.settings
+        loss = lagrange_loss(self.mu, self.vbar, self.v_star, st.alpha)
+        target = st.alpha * self.v_star  # alpha^j v*_j [..., m]
+        gap = target.unsqueeze(-1) - self.vbar  # d L_mu / d mu^{j,z}
         multiplier_step(
-            self.mu,
-            target.unsqueeze(-1) - self.vbar,
-            target,
-            self.mu_state,
-            lr=self.lagrange_lr,
-            pid=self.pid_use,
+            self.mu, gap, target, self.mu_state, lr=st.lagrange_lr, pid=st.pid, kp=st.kp, ki=st.ki, kd=st.kd,
             clamp=self.dcfg.mu_clamp,
-            **self.pid_gains,
-        )
+        )  # fmt: skip
         return loss
 
     @torch.no_grad()
     def update_feature_expectations(self) -> None:
-        """psi^z = mean over the stored initial states of skill z of psi^z(s_0) (eq. FE_SFs), current SF network."""
+        """psi^z = mean over the stored initial states of skill z of psi^z(s_0) [FE_SFs] (over every rank's), with the
+        current SF network."""
         buf = self.initial_states
         psi_s0 = self.nets.successor_features(self.normalizer(buf.obs), buf.skills)
-        mean, count = skill_mean(psi_s0, buf.skills, self.num_skills, weights=buf.valid, reduce=self._sum_over_ranks)
+        mean, count = skill_mean(psi_s0, buf.skills, self.num_skills, weights=buf.valid, reduce=self.ranks.sum_)
         self.psi.copy_(torch.where((count > 0).unsqueeze(-1), mean, self.psi))
 
     @torch.no_grad()

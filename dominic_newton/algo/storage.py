@@ -107,6 +107,17 @@ class RolloutStorage:
         d = self.time_dim
         return x.reshape(*x.shape[:d], self.num_steps * self.num_envs, *x.shape[d + 2 :])
 
+    def time_major(self, x: torch.Tensor) -> torch.Tensor:
+        """A tensor shaped as the buffers, [..., T, N, ...], with T first: [T, ..., N, ...] (a view)."""
+        return x.movedim(self.time_dim, 0)
+
+    def set_next_obs(self, last_obs: torch.Tensor) -> None:
+        """``next_obs``: s_{t+1} = obs[t + 1], and for the last step the (normalised) observation after the rollout
+        ``last_obs`` [..., N, D]."""
+        t, d = self.num_steps, self.time_dim
+        self.next_obs.narrow(d, 0, t - 1).copy_(self.obs.narrow(d, 1, t - 1))
+        self.at("next_obs", t - 1).copy_(last_obs)
+
     def gather(self, name: str, idx: torch.Tensor) -> torch.Tensor:
         """The samples ``idx [..., B]`` (each member's own) of a buffer: [..., B, ...]."""
         return gather_rows(self.flat(name), idx)
