@@ -20,7 +20,7 @@ goal: 12 x 512 at >= 70 % of one run at 6144).
 
 With ``--update-only`` it times the learner's update alone (no env: a synthetic rollout of random observations, rewards,
 features and dones), for each world count and each ``--population`` size (1: a single run, without the member axis),
-as the median over ``--iterations`` updates in the diversity phase:
+as the median over ``--iterations`` updates in the diversity phase, in wall-clock and in the process's CPU seconds:
 
     python benchmarks/bench_throughput.py --update-only --device cpu --worlds 32 --population 1 4 --iterations 7
 """
@@ -229,11 +229,12 @@ def bench_population(worlds: int, size: int, iterations: int, device: str, terra
         return statistics.median(rates[2:] or rates[-1:])
 
 
-def bench_update(worlds: int, size: int, repeats: int, device: str, num_steps: int) -> float:
-    """Median seconds of one update (the diversity phase: every stream, the SFs and the multipliers) of a learner of
-    ``size`` members (1: a single run, no member axis) on ``worlds // size`` worlds each, the paper preset's PPO and
-    network settings, over a synthetic rollout (drawn from a generator of its own, so every learner sees the same
-    data); ``repeats`` timed updates after one warm-up."""
+def bench_update(worlds: int, size: int, repeats: int, device: str, num_steps: int) -> tuple[float, float]:
+    """Median seconds of one update, wall-clock and this process's CPU time (on a shared CPU the steadier of the
+    two), in the diversity phase (every stream, the SFs and the multipliers), of a learner of ``size`` members (1: a
+    single run, no member axis) on ``worlds // size`` worlds each, the paper preset's PPO and network settings, over a
+    synthetic rollout (drawn from a generator of its own, so every learner sees the same data); ``repeats`` timed
+    updates after one warm-up."""
     from dominic_newton.algo.ppo import DominicPPO
     from dominic_newton.kernels.observations import OBS_DIM
     from dominic_newton.train_cfg import DominicCfg, NetworkCfg, PPOCfg
@@ -261,15 +262,16 @@ def bench_update(worlds: int, size: int, repeats: int, device: str, num_steps: i
 
     alg.finish_expert()
     alg.phase = "diversity"
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats + 1):
         rollout()
         sync(device)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         alg.update()
         sync(device)
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times[1:])
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return statistics.median(wall[1:]), statistics.median(cpu[1:])
 
 
 def profile_iteration(alg, rollout, obs, device: str, path: str) -> str:
@@ -349,14 +351,15 @@ def main():
         repeats = a.iterations or 7
         for n, size in itertools.product(worlds, a.population or [1]):
             r = {"worlds": n, "population": size, "member_worlds": n // size, "repeats": repeats}
-            r["update_s"] = bench_update(n, size, repeats, device, a.num_steps_per_env)
+            r["update_s"], r["update_cpu_s"] = bench_update(n, size, repeats, device, a.num_steps_per_env)
             rows.append(r)
             print(json.dumps(r), flush=True)
             write_json(a.out, device, name, rows)
         print(f"\n{name} ({device}), torch {torch.__version__}: one update (diversity phase), median of {repeats}")
-        print(f"{'worlds':>7} {'P':>4} {'worlds/P':>9} {'update s':>9}")
+        print(f"{'worlds':>7} {'P':>4} {'worlds/P':>9} {'update s':>9} {'CPU s':>7}")
         for r in rows:
-            print(f"{r['worlds']:>7} {r['population']:>4} {r['member_worlds']:>9} {r['update_s']:>9.3f}")
+            line = f"{r['worlds']:>7} {r['population']:>4} {r['member_worlds']:>9} {r['update_s']:>9.3f}"
+            print(f"{line} {r['update_cpu_s']:>7.3f}")
         return
     if a.population:
         for n in worlds:
