@@ -17,7 +17,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
-CPU_RUN = ROOT / "docs" / "runs" / "2026-12-18_cpu"
+CPU_RUN = ROOT / "docs" / "runs" / "2026-12-21_cpu"
 
 SMOKE = ("--preset", "smoke", "--schedule.save-interval", "1", "--schedule.keep-checkpoints", "1")
 """What the test adds to the main command: seconds instead of minutes, and a checkpoint every iteration."""
@@ -134,14 +134,14 @@ def _reached(report: dict) -> tuple[int, int]:
 
 
 def test_the_readmes_cpu_preset_figures_are_the_committed_runs():
-    """README's "On a laptop" paragraph against docs/runs/2026-12-18_cpu: the training success over the last 50
+    """README's "On a laptop" paragraph against docs/runs/2026-12-21_cpu: the training success over the last 50
     iterations and over the warm start (means over the iterations in which episodes ended), the diversity of psi
     over the same spans, and the episodes that reached the target in the committed evaluations."""
     text = " ".join(README.split())
     m = re.search(
         r"they reach the target in (\d+) % of their training episodes \(the expert's warm start: (\d+) %\) and in "
         r"(\d+) of (\d+) episodes on random box tiles, with a diversity of psi of ([\d.]+) against ([\d.]+) at the "
-        r"start\. At the evaluation box they lose the climb \((\d+) of (\d+),",
+        r"start\. At the evaluation box they lose part of the climb \((\d+) of (\d+),",
         text,
     )
     assert m, "the README's cpu-preset sentence changed: update this test's pattern with it"

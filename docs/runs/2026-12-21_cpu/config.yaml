@@ -1,9 +1,9 @@
 preset: cpu
-device: null
+device: cpu
 seed: 0
-run_dir: runs/cpu
+run_dir: /tmp/cpu_run
 resume: null
-expert: pretrained/paper/checkpoints/expert.pt
+expert: /work/main/pretrained/paper/checkpoints/expert.pt
 viz: none
 torch_threads: 1
 log_interval: 1
@@ -147,3 +147,4 @@ schedule:
   diversity_iterations: 360
   reinit_after_expert: false
   save_interval: 40
+  keep_checkpoints: 3
