@@ -277,6 +277,12 @@ class MetricsLog:
                 f.truncate(keep)
             print(f"{self.path}: dropped a partial last record ({len(data) - keep} bytes)", file=sys.stderr)
 
+    def records(self) -> list[dict]:
+        """Every record written so far (none while the file does not exist)."""
+        if not self.path.is_file():
+            return []
+        return [json.loads(line) for line in self.path.read_text().splitlines() if line.strip()]
+
     def truncate(self, iteration: int) -> None:
         """Keep the records of the iterations before ``iteration``: a run resumed from a checkpoint of that iteration
         writes the later ones again (a compact checkpoint is saved every save_interval iterations, the records every
@@ -334,12 +340,9 @@ def phase_end_line(phase: str, last: dict, run, *, v_star: dict | None) -> str:
     it = last["iteration"] + 1
     if phase == "expert":
         s = run.cfg.schedule
-        h, w = run.expert_history, s.expert_plateau_window
-        if s.expert_stop == "plateau" and len(h) >= 2 * w and it < s.expert_iterations:
-            before, after = (
-                [sum(x[k] for x in h[-2 * w : -w]) / w for k in (0, 1)],
-                [sum(x[k] for x in h[-w:]) / w for k in (0, 1)],
-            )
+        w, windows = s.expert_plateau_window, run.expert_plateau_windows()
+        if s.expert_stop == "plateau" and windows is not None and it < s.expert_iterations:
+            before, after = windows
             rule = (
                 f"plateau: over the last two {w}-iteration windows success {before[0]:.2f} -> {after[0]:.2f}, "
                 f"curriculum finished {before[1]:.2f} -> {after[1]:.2f}, each gain < {s.expert_plateau_gain:g}"

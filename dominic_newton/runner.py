@@ -336,10 +336,19 @@ class Run:
         w = s.expert_plateau_window
         self.expert_history = [*self.expert_history, (metrics["success_rate"] or 0.0, metrics["terrain_finished"])]
         self.expert_history = self.expert_history[-2 * w :]
-        if done or self.iteration < s.expert_min_iterations or len(self.expert_history) < 2 * w:
+        windows = self.expert_plateau_windows()
+        if done or self.iteration < s.expert_min_iterations or windows is None:
             return done
-        before, last = np.mean(self.expert_history[:w], axis=0), np.mean(self.expert_history[w:], axis=0)
+        before, last = windows
         return bool(np.all(last - before < s.expert_plateau_gain))
+
+    def expert_plateau_windows(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The plateau rule's two windows: the mean (success rate, finished share) over the ``expert_plateau_window``
+        iterations before the last window and over the last one; None until both are full."""
+        w = self.cfg.schedule.expert_plateau_window
+        if len(self.expert_history) < 2 * w:
+            return None
+        return np.mean(self.expert_history[:w], axis=0), np.mean(self.expert_history[w:], axis=0)
 
     def record(self, metrics: dict) -> None:
         """Append an iteration's metrics.jsonl record (the main process) and keep it as ``last_metrics``."""

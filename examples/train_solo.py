@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import re
 import shlex
@@ -184,11 +183,11 @@ def _start_point(cfg: TrainCfg, runner) -> str:
 def _closing_summary(runner) -> str:
     """The run's end: how the skills are doing (``metrics.run_summary``), where the run is, what to run next."""
     from dominic_newton.metrics import run_summary
+    from dominic_newton.runner import LATEST_RUN
 
-    lines = runner.metrics_log.path.read_text().splitlines() if runner.metrics_log.path.is_file() else []
-    records = [json.loads(line) for line in lines if line.strip()]
+    records = runner.metrics_log.records()
     run_dir = runner.run_dir
-    latest = run_dir.parent / "latest"
+    latest = run_dir.parent / LATEST_RUN.name
     link = f" (also {latest})" if latest.is_symlink() and os.readlink(latest) == run_dir.name else ""
     q = shlex.quote(str(run_dir))
     out = [f"{PROG}: done, {runner.iteration} iterations, run dir {run_dir}{link}"]
