@@ -32,7 +32,7 @@ from dominic_newton.terrains.curriculum import CURRICULUM_DOWN_DISTANCE
 from .config import bad, changed_fixed_fields, resolve_device
 from .env_cfg import FEATURE_KINDS, LocalNavEnvCfg
 from .robot import Solo12
-from .sim import Solo12Sim
+from .sim import SOLVER_LIMIT_BITS, Solo12Sim
 
 __all__ = ["FEATURE_KINDS", "LocalNavEnv", "LocalNavEnvCfg", "kernel_params"]
 
@@ -106,7 +106,9 @@ class LocalNavEnv:
     ``step(actions [N, 12]) -> (obs [N, 171], rewards [N, 3], dones [N], info)``; observations are those after the
     automatic reset of the worlds that are done. ``info`` holds ``time_outs [N]`` (bool), ``features [N, d]``
     (phi of the state each transition ended in, before any reset), ``reward_terms`` (name -> [N]),
-    ``target_distance [N]`` [m] and ``nonfinite [N]`` (worlds reset after a physics blow-up). Returned tensors
+    ``target_distance [N]`` [m], ``nonfinite [N]`` (worlds reset after a physics blow-up) and ``contact_overflow [N]``
+    (worlds whose step dropped a contact or a constraint row: ``SimCfg.contacts_per_world``) and ``solver_limit [N]``
+    (worlds whose solver or line search stopped at its iteration limit in the step). Returned tensors
     are fresh copies; the read-only views (``base_pos_w``, ...) follow the simulation.
 
     ``shard=(rank, ranks)``: this env is one data-parallel rank's share of a run of ``ranks * cfg.num_envs`` worlds
@@ -251,6 +253,7 @@ class LocalNavEnv:
         self._dones_t = tt(self._dones)
         self._time_outs_t = tt(self._time_outs)
         self._nonfinite_t = tt(self._nonfinite)
+        self._overflow_t = tt(self.sim.overflow)
         self._target_distance_t = tt(self._target_distance)
         self._reset_mask_t = tt(self._reset_mask)
         self._env_row_t = tt(self._env_row)
@@ -416,6 +419,7 @@ class LocalNavEnv:
             outputs=[self._qd2()],
         )
         self._torque_sq.zero_()
+        self.sim.overflow.zero_()
         for s in range(cfg.decimation):
             wp.launch(
                 kcontrol.pd_torque_kernel,
@@ -630,6 +634,8 @@ class LocalNavEnv:
             "reward_terms": {name: terms[:, k] for k, name in enumerate(krewards.TERM_NAMES)},
             "target_distance": self._target_distance_t.clone(),
             "nonfinite": self._nonfinite_t.clone(),
+            "contact_overflow": (self._overflow_t & ~SOLVER_LIMIT_BITS) != 0,
+            "solver_limit": (self._overflow_t & SOLVER_LIMIT_BITS) != 0,
         }
         return self._obs_t.clone(), self._groups_t.clone(), self._dones_t.clone(), info
 

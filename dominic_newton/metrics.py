@@ -11,7 +11,9 @@ worlds the curriculum has finished with), ``success_rate`` (final distance below
 ``final_distance`` [m] of ended episodes, ``nonfinite_resets`` (worlds reset after a physics blow-up this iteration,
 ``info["nonfinite"]``; such a reset ends no episode in these statistics), ``nonfinite_inputs`` (worlds whose
 observation, rewards or features were still non-finite after ``env.step``: zeroed before the learner and treated as
-a termination; 0 unless the env misses a blow-up), ``constraint`` = mean over skills of vbar / (alpha v*) (>= 1:
+a termination; 0 unless the env misses a blow-up), ``contact_overflows`` (world-steps that dropped a contact or a
+constraint row, ``info["contact_overflow"]``: 0 unless ``--env.sim.contacts-per-world`` is too small), ``solver_limits`` (world-steps whose solver or line search
+stopped at its iteration limit, ``info["solver_limit"]``), ``constraint`` = mean over skills of vbar / (alpha v*) (>= 1:
 met; ``None`` for a group whose alpha v* <= 0), ``constraint_min`` (worst skill), ``sigma_mu`` (mean over skills),
 ``vbar``, ``sigma_mu_per_skill`` and ``vbar_per_skill`` ({group: [n]}), ``v_star``, ``diversity`` (mean
 nearest-other distance of psi), ``intrinsic_reward`` (mean r_i per step), ``psi`` [n][d], ``action_std`` and
@@ -59,8 +61,9 @@ class EpisodeStats:
 
     Returns of the episodes that ended (termination or time-out), their final distance to the target and success
     (final distance < ``reach_radius``), the mean reward per env step of each group and of each reward term, and the
-    counts of worlds reset after a physics blow-up (``info["nonfinite"]``: such a reset ends no episode here) and of
-    non-finite values the env let through (``leak``). With ``members`` (a population, ``DominicPPO.members``) every
+    counts of worlds reset after a physics blow-up (``info["nonfinite"]``: such a reset ends no episode here), of
+    non-finite values the env let through (``leak``) and of world-steps that dropped contacts
+    (``info["contact_overflow"]``) or stopped a solve at its iteration limit (``info["solver_limit"]``). With ``members`` (a population, ``DominicPPO.members``) every
     input has the leading member axis ([P, N, ...]) and every statistic is per member.
     """
 
@@ -77,6 +80,7 @@ class EpisodeStats:
         self.reach_radius = reach_radius
         self.ep_sum, self.ep_count, self.final_dist, self.successes = z(num_groups), z(), z(), z()
         self.reward_sum, self.term_sum, self.nonfinite, self.leaked = z(num_groups), z(num_terms), z(), z()
+        self.overflows, self.solver_limits = z(), z()
 
     def add(
         self, ep_return: torch.Tensor, rewards: torch.Tensor, dones: torch.Tensor, leak: torch.Tensor, info: dict
@@ -89,6 +93,9 @@ class EpisodeStats:
             self.nonfinite += info["nonfinite"].sum(dim=-1)
             blown = info["nonfinite"] | leak
         self.leaked += leak.sum(dim=-1)
+        if info.get("contact_overflow") is not None:
+            self.overflows += info["contact_overflow"].sum(dim=-1)
+            self.solver_limits += info["solver_limit"].sum(dim=-1)
         done_f = (dones & ~blown).float()
         self.ep_sum += (ep_return * done_f[..., None]).sum(dim=-2)
         self.ep_count += done_f.sum(dim=-1)
@@ -101,7 +108,7 @@ class EpisodeStats:
             self.term_sum += torch.stack(list(terms.values()), dim=-1).mean(dim=-2)
         ep_return *= 1.0 - dones.float()[..., None]
 
-    _FIELDS = ("ep_sum", "ep_count", "final_dist", "successes", "reward_sum", "term_sum", "nonfinite", "leaked")
+    _FIELDS = ("ep_sum", "ep_count", "final_dist", "successes", "reward_sum", "term_sum", "nonfinite", "leaked", "overflows", "solver_limits")
 
     def reduce(self, ranks: Ranks) -> None:
         """The run's statistics from every data-parallel rank's, in place: counts and sums over worlds add up, the
@@ -214,6 +221,8 @@ def metrics_record(
         "final_distance": values["final_dist"][0] / count if count > 0 else None,
         "nonfinite_resets": int(values["nonfinite"][0]),
         "nonfinite_inputs": int(values["leaked"][0]),
+        "contact_overflows": int(values["overflows"][0]),
+        "solver_limits": int(values["solver_limits"][0]),
         "constraint": constraint,
         "constraint_min": constraint_min,
         "sigma_mu": per_group(values["sigma_mu"]),
@@ -331,6 +340,7 @@ def progress_line(m: dict, *, total: int, eta_s: float | None) -> str:
         f"{m['phase']:<10} it {m['iteration'] + 1}/{total} eta {eta} | success {success} dist {dist} "
         f"({m['episodes']} episodes) | {groups} | diversity {div} | {m['env_steps_per_s']:.0f} steps/s"
         + (f" | blow-ups {m['nonfinite_resets']}" if m.get("nonfinite_resets") else "")
+        + (f" | contacts dropped in {m['contact_overflows']} world-steps" if m.get("contact_overflows") else "")
     )
 
 

@@ -10,6 +10,7 @@ actuator delay and the torque penalty explicit); MuJoCo's own actuators are off.
 
 from __future__ import annotations
 
+import mujoco_warp
 import newton
 import numpy as np
 import warp as wp
@@ -19,19 +20,21 @@ from dominic_newton.terrains import Terrain
 from .robot import Solo12
 from .sim_cfg import SimCfg
 
-__all__ = ["Solo12Sim"]
+__all__ = ["SOLVER_LIMIT_BITS", "Solo12Sim"]
 
-# MuJoCo Warp's (nconmax, njmax) per world for each terrain representation. A foot sphere on the mesh meets one or two
-# large triangles and keeps 1-2 contacts; on a height field it overlaps several small cells and Newton's per-pair
-# reduction keeps 6-14 (eval box, standing, 0.1-0.02 m cells: 24-74 contacts per world against 9 on the mesh; box
-# terrain, random actions: 27-93 against 7.5, benchmarks/contact_counts.py), which overflowed 32 / 64 and let the
-# solver drop contacts.
-# The boxes give about the mesh's contacts (box terrain, hardest row, random actions, 256 worlds: 8.1 per world against
-# 7.8, at most 23 in one world and 28 of its 64 constraint rows; benchmarks/contact_counts.py): the mesh's capacity.
-_SOLVER_CAPACITY = {"mesh": (32, 64), "heightfield": (128, 512), "boxes": (32, 64)}
+SOLVER_LIMIT_BITS = int(mujoco_warp.OverflowType.ITERATIONS | mujoco_warp.OverflowType.LS_ITERATIONS)
+"""The bits of ``Solo12Sim.overflow`` that say the solver or its line search stopped at its iteration limit
+(``SimCfg.solver_iterations``, ``ls_iterations``): that substep's solve is less converged. Every other bit is a
+buffer that did not fit (``SolverMuJoCo.OverflowBits``: a contact or a constraint row dropped)."""
 
 # The fields of MuJoCo Warp's data that outlive a step (Solo12Sim.solver_state_arrays)
 _SOLVER_STATE = ("qacc_warmstart", "cqacc_warmstart", "qacc", "qpos", "qvel", "act", "time")
+
+
+@wp.kernel
+def _accumulate_overflow_kernel(step_overflow: wp.array[wp.int32], overflow: wp.array[wp.int32]):
+    w = wp.tid()
+    overflow[w] = overflow[w] | step_overflow[w]
 
 
 @wp.kernel
@@ -274,7 +277,7 @@ class Solo12Sim:
         self.control = m.control()
         newton.eval_fk(m, self.state_0.joint_q, self.state_0.joint_qd, self.state_0)
         kind = self.cfg.terrain_collision
-        nconmax, njmax = _SOLVER_CAPACITY[kind]
+        nconmax, njmax = self.cfg.capacity
         # The explicit broad phase (Newton's default, named here because the boxes depend on it) tests a fixed list of
         # pairs, every robot collider with every static terrain shape: 13 (K + 1) per world for K boxes (mixed
         # terrain, 4096 worlds: 68.5 M AABB tests per substep in one launch with no sort; the pair lists and, on CUDA,
@@ -285,7 +288,8 @@ class Solo12Sim:
         # axis before discarding it (27 k visits per world on the mixed terrain against 16.7 k explicit tests; Warp
         # CPU, 64 worlds: 58.5 ms per collide against 12.6 ms), and NxN tests (13 + K + 1)^2 / 2 pairs per world.
         # The capacity: the height field's contacts overflow the pipeline's own estimate (65 per world here), and the
-        # boxes' estimate is thousands per world (5 per candidate pair): give both the solver's.
+        # boxes' estimate is thousands per world (5 per candidate pair): give both the solver's. The mesh keeps
+        # Newton's estimate unless the flag names one.
         reach = self.cfg.box_pair_columns
         self.collision = newton.CollisionPipeline(
             m,
@@ -293,7 +297,10 @@ class Solo12Sim:
             shape_pairs_filtered=self._nearby_box_pairs(terrain, world_columns, reach)
             if kind == "boxes" and reach is not None
             else None,
-            rigid_contact_max=None if kind == "mesh" else nconmax * self.world_count,
+            rigid_contact_max=None
+            if kind == "mesh" and self.cfg.contacts_per_world is None
+            else nconmax * self.world_count,
+            max_triangle_pairs=self.cfg.max_triangle_pairs,
         )
         self.contacts = self.collision.contacts()
         self.solver = newton.solvers.SolverMuJoCo(
@@ -301,8 +308,8 @@ class Solo12Sim:
             use_mujoco_contacts=False,
             solver="newton",
             integrator="implicitfast",
-            iterations=10,
-            ls_iterations=10,
+            iterations=self.cfg.solver_iterations,
+            ls_iterations=self.cfg.ls_iterations,
             njmax=njmax,
             nconmax=nconmax,
             cone="pyramidal",
@@ -310,7 +317,10 @@ class Solo12Sim:
         self.solver.notify_model_changed(
             newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES
         )
-        self.observables = self.solver.observables({self.solver.ObservableKind.CONTACT_F}, contacts=self.contacts)
+        kinds = self.solver.ObservableKind
+        self._observe = self.solver.observables({kinds.OVERFLOW})
+        self._observe_and_sense = self.solver.observables({kinds.OVERFLOW, kinds.CONTACT_F}, contacts=self.contacts)
+        self.overflow = wp.zeros(self.world_count, dtype=wp.int32)
         self.shape_force = wp.zeros(self.world_count * len(self._robot_shapes), dtype=wp.vec3)
         self.articulation_mask = wp.zeros(m.articulation_count, dtype=wp.bool)
 
@@ -320,8 +330,11 @@ class Solo12Sim:
 
         With ``sense_contacts`` the solver exports contact forces and ``shape_force`` receives the total contact
         force [N] on every robot collider, world frame, shape [world_count * robot_shape_count], in the order of
-        ``robot_shape_labels`` (base, then per leg thigh, shank, foot).
+        ``robot_shape_labels`` (base, then per leg thigh, shank, foot). ``overflow`` [world_count] gathers (bitwise or,
+        until the caller clears it) each world's ``SolverMuJoCo.OverflowBits`` of the step: a buffer that did not fit
+        (a contact or a constraint row dropped) or, in ``SOLVER_LIMIT_BITS``, a solve stopped at its iteration limit.
         """
+        observed = self._observe_and_sense if sense_contacts else self._observe
         self.state_0.clear_forces()
         self.collision.collide(self.state_0, self.contacts)
         self.solver.step(
@@ -330,9 +343,10 @@ class Solo12Sim:
             self.control,
             self.contacts,
             self.sim_dt,
-            observables=self.observables if sense_contacts else None,
+            observables=observed,
         )
         self.state_0, self.state_1 = self.state_1, self.state_0
+        wp.launch(_accumulate_overflow_kernel, dim=self.world_count, inputs=[observed.overflow], outputs=[self.overflow])
         if sense_contacts:
             self.shape_force.zero_()
             c = self.contacts
@@ -343,7 +357,7 @@ class Solo12Sim:
                     c.rigid_contact_count,
                     c.rigid_contact_shape0,
                     c.rigid_contact_shape1,
-                    self.observables.contact_f,
+                    observed.contact_f,
                     self.shape_slot,
                 ],
                 outputs=[self.shape_force],

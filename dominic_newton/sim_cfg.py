@@ -16,10 +16,20 @@ from typing import Annotated, Literal
 
 from .config import FIXED, Check, check_fields
 
-__all__ = ["TERRAIN_COLLISIONS", "SimCfg"]
+__all__ = ["CONTACT_CAPACITY", "TERRAIN_COLLISIONS", "SimCfg"]
 
 TERRAIN_COLLISIONS = ("mesh", "heightfield", "boxes")
 """Allowed values of :attr:`SimCfg.terrain_collision`."""
+
+# MuJoCo Warp's (nconmax, njmax) per world for each terrain representation. A foot sphere on the mesh meets one or two
+# large triangles and keeps 1-2 contacts; on a height field it overlaps several small cells and Newton's per-pair
+# reduction keeps 6-14 (eval box, standing, 0.1-0.02 m cells: 24-74 contacts per world against 9 on the mesh; box
+# terrain, random actions: 27-93 against 7.5, benchmarks/contact_counts.py), which overflowed 32 / 64 and let the
+# solver drop contacts.
+# The boxes give about the mesh's contacts (box terrain, hardest row, random actions, 256 worlds: 8.1 per world against
+# 7.8, at most 23 in one world and 28 of its 64 constraint rows; benchmarks/contact_counts.py): the mesh's capacity.
+CONTACT_CAPACITY = {"mesh": (32, 64), "heightfield": (128, 512), "boxes": (32, 64)}
+"""(contacts, constraint rows) per world of each terrain representation, where ``SimCfg`` leaves them None."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -50,5 +60,32 @@ class SimCfg:
     """Grid spacing of the ``"heightfield"`` terrain [m]: box edges are this sharp, and a finer grid
     gives each foot more contacts (box terrain: 27, 49, 93 per world at 0.1, 0.05, 0.02 m against 7.5 on the mesh)."""
 
+    contacts_per_world: Annotated[int | None, Check(ge=1, le=4096), FIXED] = None
+    """Rigid contacts each world may hold in one substep, in [1, 4096], or None for the terrain representation's
+    capacity (``CONTACT_CAPACITY``: 32 on the mesh and the boxes, 128 on the height field). It sizes both Newton's
+    contact buffer (``CollisionPipeline(rigid_contact_max=)``, this times the worlds) and MuJoCo Warp's
+    (``SolverMuJoCo(nconmax=)``). A contact beyond it is dropped and counted in the metrics' ``contact_overflows``."""
+    constraints_per_world: Annotated[int | None, Check(ge=1, le=16384), FIXED] = None
+    """MuJoCo Warp's constraint rows per world (``SolverMuJoCo(njmax=)``), in [1, 16384], or None for the terrain
+    representation's capacity (``CONTACT_CAPACITY``: 64 on the mesh and the boxes, 512 on the height field); a
+    pyramidal contact takes 4 rows, a joint limit 1. An overflow is counted in ``contact_overflows``."""
+    max_triangle_pairs: Annotated[int | None, Check(ge=1, le=100_000_000), FIXED] = None
+    """Triangle pairs Newton's narrow phase may keep for the mesh and the height field in one substep, all worlds
+    together (``CollisionPipeline(max_triangle_pairs=)``), in [1, 1e8], or None for Newton's estimate (128 per
+    collider and world, at least 1 M; 6.8 M and 474 MiB at 4096 worlds). An overflow makes Newton print "Triangle
+    pair buffer overflowed"; the boxes use none."""
+    solver_iterations: Annotated[int, Check(ge=1, le=1000), FIXED] = 10
+    """Iterations of MuJoCo Warp's Newton solver per substep (``SolverMuJoCo(iterations=)``), in [1, 1000]."""
+    ls_iterations: Annotated[int, Check(ge=1, le=1000), FIXED] = 10
+    """Line-search iterations per solver iteration (``SolverMuJoCo(ls_iterations=)``), in [1, 1000]. When a world
+    needs more, MuJoCo Warp prints "linesearch iterations limit reached" and that step's solve stops early (MuJoCo's
+    default is 50)."""
+
     def __post_init__(self):
         check_fields(self, "env.sim.")
+
+    @property
+    def capacity(self) -> tuple[int, int]:
+        """(contacts, constraint rows) per world: the flags, or the terrain representation's capacity."""
+        contacts, rows = CONTACT_CAPACITY[self.terrain_collision]
+        return (self.contacts_per_world or contacts, self.constraints_per_world or rows)

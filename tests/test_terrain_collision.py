@@ -35,8 +35,9 @@ def stand(terrain_collision: str):
     env.reset_to(pos, torch.zeros(n), torch.tensor([[3.0, 0.0, 0.25]]).repeat(n, 1), torch.zeros(n))
     ended = torch.zeros(n, dtype=torch.bool)
     for _ in range(50):
-        _, _, dones, _ = env.step(torch.zeros(n, 12))
+        _, _, dones, info = env.step(torch.zeros(n, 12))
         ended |= dones
+        assert not info["contact_overflow"].any(), f"{terrain_collision}: a standing robot's contacts overflowed"
     assert not ended.any(), f"{terrain_collision}: a standing robot fell"
     return env, env.base_pos_w[:, 2].numpy().copy()
 
@@ -144,7 +145,8 @@ def random_steps(sim: SimCfg, terrain_cols: int):
     gen = torch.Generator().manual_seed(0)
     steps = []
     for _ in range(40):
-        _, rewards, _, _ = env.step(0.5 * torch.randn(8, 12, generator=gen))
+        _, rewards, _, info = env.step(0.5 * torch.randn(8, 12, generator=gen))
+        assert not info["contact_overflow"].any(), f"{sim}: contacts dropped at the default capacity"
         contacts = int(env.sim.contacts.rigid_contact_count.numpy()[0])
         steps.append((contacts, rewards.numpy().copy(), env.base_pos_w.numpy().copy()))
     return env, steps
@@ -208,8 +210,48 @@ def test_box_pairs_near_the_world_column_give_every_box_pairs_contacts():
 
 
 @pytest.mark.parametrize(
+    ("sim", "bit"),
+    [
+        # 4 worlds of 4 feet on the ground: 16 contacts against 4 x 2 in both buffers
+        (SimCfg(contacts_per_world=2), newton.solvers.SolverMuJoCo.OverflowBits.SOLVER_NCONMAX),
+        # 4 feet x 4 pyramid rows against 8 rows (MuJoCo Warp's NEFC bit)
+        (SimCfg(constraints_per_world=8), 1),
+    ],
+)
+def test_a_capacity_too_small_is_reported_not_silent(sim, bit):
+    """Robots standing on flat ground with a buffer too small for their feet: every world says so
+    (``info["contact_overflow"]``, ``Solo12Sim.overflow``'s bit) and the metrics count it (``contact_overflows``)."""
+    from dominic_newton.metrics import EpisodeStats
+
+    cfg = LocalNavEnvCfg(
+        num_envs=4, terrain="flat", sim=sim, observation_noise=False, push_interval_s=0.0, random_episode_start=False
+    )
+    env = LocalNavEnv(cfg, device="cpu")
+    env.reset()
+    stats = EpisodeStats(3, len(env.reward_term_names), reach_radius=cfg.reach_radius, device=torch.device("cpu"))
+    ep_return = torch.zeros(4, 3)
+    flagged, bits, world_steps = torch.zeros(4, dtype=torch.bool), np.zeros(4, np.int32), 0
+    for _ in range(25):
+        _, rewards, dones, info = env.step(torch.zeros(4, 12))
+        stats.add(ep_return, rewards, dones, torch.zeros(4, dtype=torch.bool), info)
+        flagged |= info["contact_overflow"]
+        world_steps += int(info["contact_overflow"].sum())
+        bits |= env.sim.overflow.numpy()
+    assert flagged.all() and np.all(bits & int(bit))
+    assert stats.overflows.item() == world_steps
+
+
+@pytest.mark.parametrize(
     ("value", "message"),
     [
+        (
+            dict(contacts_per_world=0),
+            "--env.sim.contacts-per-world: got 0, allowed: an integer in [1, 4096] (or None)",
+        ),
+        (
+            dict(ls_iterations=0),
+            "--env.sim.ls-iterations: got 0, allowed: an integer in [1, 1000]",
+        ),
         (
             dict(box_pair_columns=-1),
             "--env.sim.box-pair-columns: got -1, allowed: an integer in [0, 1000] (or None)",

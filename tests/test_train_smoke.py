@@ -270,8 +270,9 @@ def test_configs_with_the_collision_settings_in_the_robot_read_them_as_the_simul
     c = paper_cfg()
     c.env = dataclasses.replace(c.env, sim=sim, curriculum_finish="clamp")
     old = cfg_to_dict(c)
-    old["env"]["robot"].update(old["env"].pop("sim"))
-    assert sorted(MOVED_FIELDS) == sorted(f"env.robot.{k}" for k in dataclasses.asdict(sim))
+    moved = [path.removeprefix("env.robot.") for path in MOVED_FIELDS]
+    assert all(MOVED_FIELDS[f"env.robot.{k}"] == f"env.sim.{k}" for k in moved)
+    old["env"]["robot"].update({k: old["env"]["sim"].pop(k) for k in moved})
     assert cfg_from_dict(old) == c and "contact_gap" in old["env"]["robot"]  # read, not changed
     root = Path(__file__).resolve().parents[1]
     shipped = root / "pretrained" / "paper" / "config.yaml"
