@@ -463,7 +463,9 @@ def run_summary(records: list[dict], *, alpha: tuple[float, ...], window: int = 
     """How a run's skills are doing, from its metrics.jsonl ``records`` (host values, read after training): over the
     last ``window`` iterations of its last phase, the training success and final distance (means over the
     iterations in which episodes ended) and the diversity of psi (beside the warm start's last); at the last
-    iteration, per group, how many skills meet their constraint vbar >= alpha v*. Lines without a leading label."""
+    iteration, per group, how many skills meet their constraint vbar >= alpha v*; over the whole run, the world-steps
+    that dropped contacts or stopped the solver at its iteration limit, and the blow-ups. Lines without a leading
+    label."""
     if not records:
         return ["no iteration recorded"]
     last = records[-1]
@@ -498,5 +500,14 @@ def run_summary(records: list[dict], *, alpha: tuple[float, ...], window: int = 
         lines.append(
             f"skills meeting vbar >= alpha v* at iteration {last['iteration'] + 1}, of {n}: "
             + ", ".join(f"{g} {k}" for g, k in met.items())
+        )
+    if "solver_limits" in last:
+        steps = max(last["env_steps"], 1)
+        dropped = sum(r.get("contact_overflows", 0) for r in records)
+        limited = sum(r.get("solver_limits", 0) for r in records)
+        lines.append(
+            f"physics: contacts dropped in {dropped} world-steps, the solver at its iteration limit in "
+            f"{100 * limited / steps:.2g} % of {steps:.3g} world-steps, "
+            f"{sum(r['nonfinite_resets'] for r in records)} blow-ups"
         )
     return lines

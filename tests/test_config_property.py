@@ -654,6 +654,16 @@ def sim_fields() -> list:
         ("terrain_collision", st.sampled_from(TERRAIN_COLLISIONS), WIDE_STR, one_of(*TERRAIN_COLLISIONS)),
         ("heightfield_resolution", f(0.005, 0.5), WIDE_FLOAT, num_in(0.005, 0.5)),
         ("box_pair_columns", st.one_of(st.none(), st.integers(0, 1000)), WIDE_INT, optional(int_in(0, 1000))),
+        ("contacts_per_world", st.one_of(st.none(), st.integers(1, 4096)), WIDE_INT, optional(int_in(1, 4096))),
+        ("constraints_per_world", st.one_of(st.none(), st.integers(1, 16384)), WIDE_INT, optional(int_in(1, 16384))),
+        (
+            "max_triangle_pairs",
+            st.one_of(st.none(), st.integers(1, 100_000_000)),
+            WIDE_INT,
+            optional(int_in(1, 100_000_000)),
+        ),
+        ("solver_iterations", st.integers(1, 1000), WIDE_INT, int_in(1, 1000)),
+        ("ls_iterations", st.integers(1, 1000), WIDE_INT, int_in(1, 1000)),
     ]
 
 
