@@ -17,6 +17,11 @@ goal: 12 x 512 at >= 70 % of one run at 6144).
     python benchmarks/bench_throughput.py --worlds 4096 --terrain-collision mesh boxes heightfield   # all, same call
     python benchmarks/bench_throughput.py --worlds 4096 --terrain-collision boxes --box-pair-columns all  # every box
     python benchmarks/bench_throughput.py --population 1 4 12 36 --worlds 6144 --out population.json
+    python benchmarks/bench_throughput.py --worlds 4096 --terrain-collision boxes --ls-iterations 10 20 50
+
+Beside the rates, each row gives the share of env.step's world-steps in which the solver or its line search stopped at
+its iteration limit (``limit %``, MuJoCo Warp's "iterations limit reached" warnings) and that dropped a contact or a
+constraint row (``dropped %``: 0 unless a buffer is too small).
 
 With ``--update-only`` it times the learner's update alone (no env: a synthetic rollout of random observations, rewards,
 features and dones), for each world count and each ``--population`` size (1: a single run, without the member axis),
@@ -114,17 +119,25 @@ def bench_ceiling(env: LocalNavEnv, steps: int) -> float:
         return N * steps / (time.perf_counter() - t0)
 
 
-def bench_env_step(env: LocalNavEnv, steps: int, device: str) -> float:
+def bench_env_step(env: LocalNavEnv, steps: int, device: str) -> dict:
+    """env.step with random actions: env-steps/s, and the shares of the timed world-steps that stopped the solver at
+    its iteration limit (``solver_limit``) and that dropped contacts (``contact_overflow``), counted on the device."""
     env.reset()
     gen = torch.Generator(device=device).manual_seed(0)
     for _ in range(3):  # warm-up: the first step runs eagerly, the second records the graph
         env.step(torch.randn(env.num_envs, 12, device=device, generator=gen))
+    limited = torch.zeros((), device=device)
+    dropped = torch.zeros((), device=device)
     sync(device)
     t0 = time.perf_counter()
     for _ in range(steps):
-        env.step(torch.randn(env.num_envs, 12, device=device, generator=gen))
+        _, _, _, info = env.step(torch.randn(env.num_envs, 12, device=device, generator=gen))
+        limited += info["solver_limit"].sum()
+        dropped += info["contact_overflow"].sum()
     sync(device)
-    return env.num_envs * steps / (time.perf_counter() - t0)
+    rate = env.num_envs * steps / (time.perf_counter() - t0)
+    world_steps = env.num_envs * steps
+    return {"env_step": rate, "solver_limit_share": limited.item() / world_steps, "dropped_share": dropped.item() / world_steps}
 
 
 def bench_training(env: LocalNavEnv, iterations: int, device: str, num_steps: int, profile: str | None = None):
@@ -321,6 +334,14 @@ def main():
     )
     p.add_argument("--heightfield-resolution", type=float, default=None, help="SimCfg.heightfield_resolution [m]")
     p.add_argument(
+        "--ls-iterations",
+        type=int,
+        nargs="+",
+        default=[SimCfg.ls_iterations],
+        help="SimCfg.ls_iterations values (line-search iterations of the solver), each timed at every world count",
+    )
+    p.add_argument("--solver-iterations", type=int, default=None, help="SimCfg.solver_iterations (default: its default)")
+    p.add_argument(
         "--box-pair-columns",
         default=None,
         help="SimCfg.box_pair_columns (default: its default): an integer, or 'all' (every collider with every box)",
@@ -341,7 +362,11 @@ def main():
     name = torch.cuda.get_device_name(device) if cuda else cpu_name()
     sim_overrides = {
         k: v
-        for k, v in (("contact_gap", a.contact_gap), ("heightfield_resolution", a.heightfield_resolution))
+        for k, v in (
+            ("contact_gap", a.contact_gap),
+            ("heightfield_resolution", a.heightfield_resolution),
+            ("solver_iterations", a.solver_iterations),
+        )
         if v is not None
     }
     if a.box_pair_columns is not None:
@@ -376,24 +401,25 @@ def main():
             ratio = f"({r['training'] / base:4.0%})" if base else ""
             print(f"{r['worlds']:>7} {r['population']:>4} {r['member_worlds']:>9} {r['training']:>10.0f} {ratio}")
         return
-    for n, collision in itertools.product(worlds, a.terrain_collision):
+    for n, collision, ls in itertools.product(worlds, a.terrain_collision, a.ls_iterations):
         t0 = time.perf_counter()
-        sim = SimCfg(terrain_collision=collision, **sim_overrides)
+        sim = SimCfg(terrain_collision=collision, ls_iterations=ls, **sim_overrides)
         env = LocalNavEnv(LocalNavEnvCfg(num_envs=n, terrain=a.terrain, sim=sim), device=device)
         build_s = time.perf_counter() - t0
         if cuda:
             torch.cuda.reset_peak_memory_stats(device)
         r = {"worlds": n, "terrain": a.terrain, "contact_gap": sim.contact_gap, "build_s": round(build_s, 1)}
         r["terrain_collision"] = collision
+        r["solver_iterations"], r["ls_iterations"] = sim.solver_iterations, ls
         if collision == "heightfield":
             r["heightfield_resolution"] = sim.heightfield_resolution
         if collision == "boxes":
             r["box_pair_columns"] = sim.box_pair_columns
             r["shape_pairs"] = env.sim.collision.shape_pairs_max
-        r["env_step"] = bench_env_step(env, steps, device)
+        r.update(bench_env_step(env, steps, device))
         r["ceiling"] = bench_ceiling(env, steps)
         if not a.skip_training:
-            prof = f"{a.profile}.{n}.{collision}.txt" if a.profile else None
+            prof = f"{a.profile}.{n}.{collision}.ls{ls}.txt" if a.profile else None
             r.update(bench_training(env, iterations, device, a.num_steps_per_env, prof))
         if cuda:
             r["peak_torch_mem_gb"] = torch.cuda.max_memory_allocated(device) / 1e9
@@ -413,8 +439,10 @@ def main():
         ("training", 18),
         ("mem GB", 8),
         ("rollout s", 10),
+        ("update s", 9),
+        ("ls", 4),
     )
-    print(" ".join(f"{h:>{w}}" for h, w in (*head, ("update s", 9))))
+    print(" ".join(f"{h:>{w}}" for h, w in (*head, ("limit %", 8), ("dropped %", 9))))
     for r in rows:
         c = r["ceiling"]
         tr = f"{r['training']:>10.0f} ({r['training'] / c:4.0%})" if "training" in r else f"{'-':>18}"
@@ -424,7 +452,9 @@ def main():
         if "box_pair_columns" in r:  # the boxes: how many columns either side the pairs reach
             kind += f" {'all' if r['box_pair_columns'] is None else r['box_pair_columns']}"
         step = f"{r['env_step']:>10.0f} ({r['env_step'] / c:4.0%})"
-        print(f"{r['worlds']:>7} {kind:>17} {c:>12.0f} {step} {tr} {mem} {split}")
+        split = split or f"{'-':>10} {'-':>9}"
+        physics = f"{r['ls_iterations']:>4} {100 * r['solver_limit_share']:8.3f} {100 * r['dropped_share']:9.3f}"
+        print(f"{r['worlds']:>7} {kind:>17} {c:>12.0f} {step} {tr} {mem} {split} {physics}")
 
 
 def write_json(path: str | None, device: str, name: str, rows: list[dict]) -> None:
