@@ -502,7 +502,7 @@ def run_summary(records: list[dict], *, alpha: tuple[float, ...], window: int = 
             + ", ".join(f"{g} {k}" for g, k in met.items())
         )
     if "solver_limits" in last:
-        steps = max(last["env_steps"], 1)
+        steps = max(sum(r["env_steps"] / (r["iteration"] + 1) for r in records), 1)  # this file's iterations
         dropped = sum(r.get("contact_overflows", 0) for r in records)
         limited = sum(r.get("solver_limits", 0) for r in records)
         lines.append(
