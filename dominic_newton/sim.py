@@ -300,7 +300,9 @@ class Solo12Sim:
             rigid_contact_max=None
             if kind == "mesh" and self.cfg.contacts_per_world is None
             else nconmax * self.world_count,
-            max_triangle_pairs=self.cfg.max_triangle_pairs,
+            max_triangle_pairs=None
+            if self.cfg.triangle_pairs_per_collider is None
+            else self.cfg.triangle_pairs_per_collider * len(self._robot_shapes) * self.world_count,
         )
         self.contacts = self.collision.contacts()
         self.solver = newton.solvers.SolverMuJoCo(

@@ -69,11 +69,13 @@ class SimCfg:
     """MuJoCo Warp's constraint rows per world (``SolverMuJoCo(njmax=)``), in [1, 16384], or None for the terrain
     representation's capacity (``CONTACT_CAPACITY``: 64 on the mesh and the boxes, 512 on the height field); a
     pyramidal contact takes 4 rows, a joint limit 1. An overflow is counted in ``contact_overflows``."""
-    max_triangle_pairs: Annotated[int | None, Check(ge=1, le=100_000_000), FIXED] = None
-    """Triangle pairs Newton's narrow phase may keep for the mesh and the height field in one substep, all worlds
-    together (``CollisionPipeline(max_triangle_pairs=)``), in [1, 1e8], or None for Newton's estimate (128 per
-    collider and world, at least 1 M; 6.8 M and 474 MiB at 4096 worlds). An overflow makes Newton print "Triangle
-    pair buffer overflowed"; the boxes use none."""
+    triangle_pairs_per_collider: Annotated[int | None, Check(ge=1, le=4096), FIXED] = None
+    """Triangle pairs Newton's narrow phase may keep per robot collider and world in one substep on the mesh and the
+    height field, in [1, 4096] (``CollisionPipeline(max_triangle_pairs=)`` is this times the colliders and worlds), or
+    None for Newton's estimate (128, and at least 1 M pairs in all: 6.8 M and 474 MiB at 4096 worlds). On the
+    hardest box tiles under random actions the 104 colliders of 8 worlds used at most 1.4 each, and 2 gave Newton's
+    estimate's contacts to the bit (1 did not). An overflow makes Newton print "Triangle pair buffer overflowed"; the
+    boxes use none."""
     solver_iterations: Annotated[int, Check(ge=1, le=1000), FIXED] = 10
     """Iterations of MuJoCo Warp's Newton solver per substep (``SolverMuJoCo(iterations=)``), in [1, 1000]."""
     ls_iterations: Annotated[int, Check(ge=1, le=1000), FIXED] = 10

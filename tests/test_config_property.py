@@ -657,10 +657,10 @@ def sim_fields() -> list:
         ("contacts_per_world", st.one_of(st.none(), st.integers(1, 4096)), WIDE_INT, optional(int_in(1, 4096))),
         ("constraints_per_world", st.one_of(st.none(), st.integers(1, 16384)), WIDE_INT, optional(int_in(1, 16384))),
         (
-            "max_triangle_pairs",
-            st.one_of(st.none(), st.integers(1, 100_000_000)),
+            "triangle_pairs_per_collider",
+            st.one_of(st.none(), st.integers(1, 4096)),
             WIDE_INT,
-            optional(int_in(1, 100_000_000)),
+            optional(int_in(1, 4096)),
         ),
         ("solver_iterations", st.integers(1, 1000), WIDE_INT, int_in(1, 1000)),
         ("ls_iterations", st.integers(1, 1000), WIDE_INT, int_in(1, 1000)),

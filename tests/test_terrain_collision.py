@@ -209,6 +209,20 @@ def test_box_pairs_near_the_world_column_give_every_box_pairs_contacts():
         np.testing.assert_array_equal(x_near, x_every)
 
 
+def test_the_triangle_pair_buffer_sized_per_collider_keeps_newtons_contacts():
+    """--env.sim.triangle-pairs-per-collider 2 (208 pairs for 8 worlds, where Newton's estimate keeps 1 M) gives
+    the contacts, rewards and base positions of Newton's estimate to the bit on the hardest box tiles; 1 is too
+    few and loses contacts, so the flag is what sizes the buffer."""
+    _, estimate = random_steps(SimCfg(terrain_collision="mesh"), terrain_cols=2)
+    _, two = random_steps(SimCfg(terrain_collision="mesh", triangle_pairs_per_collider=2), terrain_cols=2)
+    _, one = random_steps(SimCfg(terrain_collision="mesh", triangle_pairs_per_collider=1), terrain_cols=2)
+    for (c_two, r_two, x_two), (c_est, r_est, x_est) in zip(two, estimate, strict=True):
+        assert c_two == c_est
+        np.testing.assert_array_equal(r_two, r_est)
+        np.testing.assert_array_equal(x_two, x_est)
+    assert sum(c for c, _, _ in one) < sum(c for c, _, _ in estimate)
+
+
 @pytest.mark.parametrize(
     ("sim", "bit"),
     [
