@@ -108,7 +108,8 @@ class LocalNavEnv:
     (phi of the state each transition ended in, before any reset), ``reward_terms`` (name -> [N]),
     ``target_distance [N]`` [m], ``nonfinite [N]`` (worlds reset after a physics blow-up) and ``contact_overflow [N]``
     (worlds whose step dropped a contact or a constraint row: ``SimCfg.contacts_per_world``) and ``solver_limit [N]``
-    (worlds whose solver or line search stopped at its iteration limit in the step). Returned tensors
+    (worlds whose solver or line search stopped at its iteration limit), both of the step's last substep. Returned
+    tensors
     are fresh copies; the read-only views (``base_pos_w``, ...) follow the simulation.
 
     ``shard=(rank, ranks)``: this env is one data-parallel rank's share of a run of ``ranks * cfg.num_envs`` worlds
@@ -419,7 +420,6 @@ class LocalNavEnv:
             outputs=[self._qd2()],
         )
         self._torque_sq.zero_()
-        self.sim.overflow.zero_()
         for s in range(cfg.decimation):
             wp.launch(
                 kcontrol.pd_torque_kernel,

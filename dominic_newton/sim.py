@@ -32,12 +32,6 @@ _SOLVER_STATE = ("qacc_warmstart", "cqacc_warmstart", "qacc", "qpos", "qvel", "a
 
 
 @wp.kernel
-def _accumulate_overflow_kernel(step_overflow: wp.array[wp.int32], overflow: wp.array[wp.int32]):
-    w = wp.tid()
-    overflow[w] = overflow[w] | step_overflow[w]
-
-
-@wp.kernel
 def _contact_force_per_shape_kernel(
     contact_count: wp.array[wp.int32],
     shape0: wp.array[wp.int32],
@@ -320,9 +314,8 @@ class Solo12Sim:
             newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES
         )
         kinds = self.solver.ObservableKind
-        self._observe = self.solver.observables({kinds.OVERFLOW})
-        self._observe_and_sense = self.solver.observables({kinds.OVERFLOW, kinds.CONTACT_F}, contacts=self.contacts)
-        self.overflow = wp.zeros(self.world_count, dtype=wp.int32)
+        self.observables = self.solver.observables({kinds.CONTACT_F, kinds.OVERFLOW}, contacts=self.contacts)
+        self.overflow = self.observables.overflow
         self.shape_force = wp.zeros(self.world_count * len(self._robot_shapes), dtype=wp.vec3)
         self.articulation_mask = wp.zeros(m.articulation_count, dtype=wp.bool)
 
@@ -332,11 +325,13 @@ class Solo12Sim:
 
         With ``sense_contacts`` the solver exports contact forces and ``shape_force`` receives the total contact
         force [N] on every robot collider, world frame, shape [world_count * robot_shape_count], in the order of
-        ``robot_shape_labels`` (base, then per leg thigh, shank, foot). ``overflow`` [world_count] gathers (bitwise or,
-        until the caller clears it) each world's ``SolverMuJoCo.OverflowBits`` of the step: a buffer that did not fit
-        (a contact or a constraint row dropped) or, in ``SOLVER_LIMIT_BITS``, a solve stopped at its iteration limit.
+        ``robot_shape_labels`` (base, then per leg thigh, shank, foot). It also
+        receives ``overflow`` [world_count], each world's ``SolverMuJoCo.OverflowBits`` of the step: a buffer that did
+        not fit (a contact or a constraint row dropped) or, in ``SOLVER_LIMIT_BITS``, a solve stopped at its iteration
+        limit. Asking for them costs Newton a few launches per step (on Warp's CPU about 0.65 ms against a solver step
+        of 3.9 ms at 16 worlds), so the env asks once per policy step, on its last substep: a buffer too small for the
+        contacts overflows on consecutive substeps, so the sample finds it.
         """
-        observed = self._observe_and_sense if sense_contacts else self._observe
         self.state_0.clear_forces()
         self.collision.collide(self.state_0, self.contacts)
         self.solver.step(
@@ -345,10 +340,9 @@ class Solo12Sim:
             self.control,
             self.contacts,
             self.sim_dt,
-            observables=observed,
+            observables=self.observables if sense_contacts else None,
         )
         self.state_0, self.state_1 = self.state_1, self.state_0
-        wp.launch(_accumulate_overflow_kernel, dim=self.world_count, inputs=[observed.overflow], outputs=[self.overflow])
         if sense_contacts:
             self.shape_force.zero_()
             c = self.contacts
@@ -359,7 +353,7 @@ class Solo12Sim:
                     c.rigid_contact_count,
                     c.rigid_contact_shape0,
                     c.rigid_contact_shape1,
-                    observed.contact_f,
+                    self.observables.contact_f,
                     self.shape_slot,
                 ],
                 outputs=[self.shape_force],
