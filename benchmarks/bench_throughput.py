@@ -137,7 +137,11 @@ def bench_env_step(env: LocalNavEnv, steps: int, device: str) -> dict:
     sync(device)
     rate = env.num_envs * steps / (time.perf_counter() - t0)
     world_steps = env.num_envs * steps
-    return {"env_step": rate, "solver_limit_share": limited.item() / world_steps, "dropped_share": dropped.item() / world_steps}
+    return {
+        "env_step": rate,
+        "solver_limit_share": limited.item() / world_steps,
+        "dropped_share": dropped.item() / world_steps,
+    }
 
 
 def bench_training(env: LocalNavEnv, iterations: int, device: str, num_steps: int, profile: str | None = None):
@@ -340,7 +344,15 @@ def main():
         default=[SimCfg.ls_iterations],
         help="SimCfg.ls_iterations values (line-search iterations of the solver), each timed at every world count",
     )
-    p.add_argument("--solver-iterations", type=int, default=None, help="SimCfg.solver_iterations (default: its default)")
+    p.add_argument(
+        "--solver-iterations", type=int, default=None, help="SimCfg.solver_iterations (default: its default)"
+    )
+    p.add_argument(
+        "--contacts-per-world", type=int, default=None, help="SimCfg.contacts_per_world (default: its default)"
+    )
+    p.add_argument(
+        "--constraints-per-world", type=int, default=None, help="SimCfg.constraints_per_world (default: its default)"
+    )
     p.add_argument(
         "--box-pair-columns",
         default=None,
@@ -366,6 +378,8 @@ def main():
             ("contact_gap", a.contact_gap),
             ("heightfield_resolution", a.heightfield_resolution),
             ("solver_iterations", a.solver_iterations),
+            ("contacts_per_world", a.contacts_per_world),
+            ("constraints_per_world", a.constraints_per_world),
         )
         if v is not None
     }
@@ -411,6 +425,7 @@ def main():
         r = {"worlds": n, "terrain": a.terrain, "contact_gap": sim.contact_gap, "build_s": round(build_s, 1)}
         r["terrain_collision"] = collision
         r["solver_iterations"], r["ls_iterations"] = sim.solver_iterations, ls
+        r["contacts_per_world"], r["constraints_per_world"] = sim.capacity
         if collision == "heightfield":
             r["heightfield_resolution"] = sim.heightfield_resolution
         if collision == "boxes":

@@ -12,8 +12,9 @@ worlds the curriculum has finished with), ``success_rate`` (final distance below
 ``info["nonfinite"]``; such a reset ends no episode in these statistics), ``nonfinite_inputs`` (worlds whose
 observation, rewards or features were still non-finite after ``env.step``: zeroed before the learner and treated as
 a termination; 0 unless the env misses a blow-up), ``contact_overflows`` (world-steps that dropped a contact or a
-constraint row, ``info["contact_overflow"]``: 0 unless ``--env.sim.contacts-per-world`` is too small), ``solver_limits`` (world-steps whose solver or line search
-stopped at its iteration limit, ``info["solver_limit"]``), ``constraint`` = mean over skills of vbar / (alpha v*) (>= 1:
+constraint row, ``info["contact_overflow"]``: 0 unless ``--env.sim.contacts-per-world`` or
+``--env.sim.constraints-per-world`` is too small), ``solver_limits`` (world-steps whose solver or line search stopped
+at its iteration limit, ``info["solver_limit"]``), ``constraint`` = mean over skills of vbar / (alpha v*) (>= 1:
 met; ``None`` for a group whose alpha v* <= 0), ``constraint_min`` (worst skill), ``sigma_mu`` (mean over skills),
 ``vbar``, ``sigma_mu_per_skill`` and ``vbar_per_skill`` ({group: [n]}), ``v_star``, ``diversity`` (mean
 nearest-other distance of psi), ``intrinsic_reward`` (mean r_i per step), ``psi`` [n][d], ``action_std`` and
@@ -63,8 +64,9 @@ class EpisodeStats:
     (final distance < ``reach_radius``), the mean reward per env step of each group and of each reward term, and the
     counts of worlds reset after a physics blow-up (``info["nonfinite"]``: such a reset ends no episode here), of
     non-finite values the env let through (``leak``) and of world-steps that dropped contacts
-    (``info["contact_overflow"]``) or stopped a solve at its iteration limit (``info["solver_limit"]``). With ``members`` (a population, ``DominicPPO.members``) every
-    input has the leading member axis ([P, N, ...]) and every statistic is per member.
+    (``info["contact_overflow"]``) or stopped a solve at its iteration limit (``info["solver_limit"]``). With
+    ``members`` (a population, ``DominicPPO.members``) every input has the leading member axis ([P, N, ...]) and every
+    statistic is per member.
     """
 
     def __init__(
@@ -108,7 +110,18 @@ class EpisodeStats:
             self.term_sum += torch.stack(list(terms.values()), dim=-1).mean(dim=-2)
         ep_return *= 1.0 - dones.float()[..., None]
 
-    _FIELDS = ("ep_sum", "ep_count", "final_dist", "successes", "reward_sum", "term_sum", "nonfinite", "leaked", "overflows", "solver_limits")
+    _FIELDS = (
+        "ep_sum",
+        "ep_count",
+        "final_dist",
+        "successes",
+        "reward_sum",
+        "term_sum",
+        "nonfinite",
+        "leaked",
+        "overflows",
+        "solver_limits",
+    )
 
     def reduce(self, ranks: Ranks) -> None:
         """The run's statistics from every data-parallel rank's, in place: counts and sums over worlds add up, the
