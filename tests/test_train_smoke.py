@@ -283,7 +283,9 @@ def test_configs_with_the_collision_settings_in_the_robot_read_them_as_the_simul
             assert "terrain_collision" in data["env"]["robot"] and "sim" not in data["env"], path
         else:  # saved after it: in env.sim alone
             assert not set(dataclasses.asdict(sim)) & set(data["env"]["robot"]), path
-        assert cfg_from_dict(data).env.sim == SimCfg(), path  # they trained on the mesh, 2 cm
+        saved_sim = data["env"].get("sim", data["env"]["robot"])
+        # each trained with a 2 cm gap on the collision it names, every other setting the default
+        assert cfg_from_dict(data).env.sim == SimCfg(terrain_collision=saved_sim["terrain_collision"]), path
     both = copy.deepcopy(old)
     both["env"]["sim"] = {"contact_gap": 0.02}
     with pytest.raises(ValueError, match=r"^config: both env.robot.contact_gap and env.sim.contact_gap are given"):
