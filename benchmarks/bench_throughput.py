@@ -135,10 +135,9 @@ def bench_env_step(env: LocalNavEnv, steps: int, device: str) -> dict:
         limited += info["solver_limit"].sum()
         dropped += info["contact_overflow"].sum()
     sync(device)
-    rate = env.num_envs * steps / (time.perf_counter() - t0)
     world_steps = env.num_envs * steps
     return {
-        "env_step": rate,
+        "env_step": world_steps / (time.perf_counter() - t0),
         "solver_limit_share": limited.item() / world_steps,
         "dropped_share": dropped.item() / world_steps,
     }
@@ -386,14 +385,19 @@ def main():
     if a.box_pair_columns is not None:
         sim_overrides["box_pair_columns"] = None if a.box_pair_columns == "all" else int(a.box_pair_columns)
     rows = []
+
+    def keep(r: dict) -> None:
+        """A measured row: printed, and the JSON rewritten (a setting that fails later keeps the rows before it)."""
+        rows.append(r)
+        print(json.dumps(r), flush=True)
+        write_json(a.out, device, name, rows)
+
     if a.update_only:
         repeats = a.iterations or 7
         for n, size in itertools.product(worlds, a.population or [1]):
             r = {"worlds": n, "population": size, "member_worlds": n // size, "repeats": repeats}
             r["update_s"], r["update_cpu_s"] = bench_update(n, size, repeats, device, a.num_steps_per_env)
-            rows.append(r)
-            print(json.dumps(r), flush=True)
-            write_json(a.out, device, name, rows)
+            keep(r)
         print(f"\n{name} ({device}), torch {torch.__version__}: one update (diversity phase), median of {repeats}")
         print(f"{'worlds':>7} {'P':>4} {'worlds/P':>9} {'update s':>9} {'CPU s':>7}")
         for r in rows:
@@ -405,9 +409,7 @@ def main():
             for size in a.population:
                 r = {"worlds": n, "population": size, "member_worlds": n // size, "terrain": a.terrain}
                 r["training"] = bench_population(n, size, iterations, device, a.terrain, a.num_steps_per_env)
-                rows.append(r)
-                print(json.dumps(r), flush=True)
-                write_json(a.out, device, name, rows)
+                keep(r)
         print(f"\n{name} ({device}), terrain {a.terrain}: DOMiNiC populations, env-steps/s (ratio to P = 1)")
         print(f"{'worlds':>7} {'P':>4} {'worlds/P':>9} {'training':>18}")
         for r in rows:
@@ -440,9 +442,7 @@ def main():
             r["peak_torch_mem_gb"] = torch.cuda.max_memory_allocated(device) / 1e9
             free, total = torch.cuda.mem_get_info(device)
             r["device_mem_used_gb"] = (total - free) / 1e9
-        rows.append(r)
-        print(json.dumps(r), flush=True)
-        write_json(a.out, device, name, rows)  # after every row: a setting that fails later keeps those before it
+        keep(r)
         del env
     gap = rows[0]["contact_gap"] if rows else None
     print(f"\n{name} ({device}), terrain {a.terrain}, contact gap {gap} m, env-steps/s (ratio to the raw ceiling)")
