@@ -106,11 +106,10 @@ class LocalNavEnv:
     ``step(actions [N, 12]) -> (obs [N, 171], rewards [N, 3], dones [N], info)``; observations are those after the
     automatic reset of the worlds that are done. ``info`` holds ``time_outs [N]`` (bool), ``features [N, d]``
     (phi of the state each transition ended in, before any reset), ``reward_terms`` (name -> [N]),
-    ``target_distance [N]`` [m], ``nonfinite [N]`` (worlds reset after a physics blow-up) and ``contact_overflow [N]``
+    ``target_distance [N]`` [m], ``nonfinite [N]`` (worlds reset after a physics blow-up), ``contact_overflow [N]``
     (worlds whose step dropped a contact or a constraint row: ``SimCfg.contacts_per_world``) and ``solver_limit [N]``
     (worlds whose solver or line search stopped at its iteration limit), both of the step's last substep. Returned
-    tensors
-    are fresh copies; the read-only views (``base_pos_w``, ...) follow the simulation.
+    tensors are fresh copies; the read-only views (``base_pos_w``, ...) follow the simulation.
 
     ``shard=(rank, ranks)``: this env is one data-parallel rank's share of a run of ``ranks * cfg.num_envs`` worlds
     (``dominic_newton.distributed``): its world w is the run's world ``rank * cfg.num_envs + w``, with that world's

@@ -325,12 +325,11 @@ class Solo12Sim:
 
         With ``sense_contacts`` the solver exports contact forces and ``shape_force`` receives the total contact
         force [N] on every robot collider, world frame, shape [world_count * robot_shape_count], in the order of
-        ``robot_shape_labels`` (base, then per leg thigh, shank, foot). It also
-        receives ``overflow`` [world_count], each world's ``SolverMuJoCo.OverflowBits`` of the step: a buffer that did
-        not fit (a contact or a constraint row dropped) or, in ``SOLVER_LIMIT_BITS``, a solve stopped at its iteration
-        limit. Asking for them costs Newton a few launches per step (on Warp's CPU about 0.65 ms against a solver step
-        of 3.9 ms at 16 worlds), so the env asks once per policy step, on its last substep: a buffer too small for the
-        contacts overflows on consecutive substeps, so the sample finds it.
+        ``robot_shape_labels`` (base, then per leg thigh, shank, foot), and
+        ``overflow`` [world_count] each world's ``SolverMuJoCo.OverflowBits`` of the step: a buffer that did not fit
+        (a contact or a constraint row dropped) or, in ``SOLVER_LIMIT_BITS``, a solve stopped at its iteration limit.
+        Asking for them adds Newton's own launches to the solver step, so the env asks once per policy step, on its
+        last substep: a buffer too small for the contacts overflows on consecutive substeps, so the sample finds it.
         """
         self.state_0.clear_forces()
         self.collision.collide(self.state_0, self.contacts)

@@ -2,6 +2,7 @@
 from, against the trimesh itself, on Warp's CPU device with the real simulation (the evaluation box: one 1.4 m x 1.4 m
 x 0.2 m box on flat ground; the box and barrier tiles at their hardest)."""
 
+import mujoco_warp
 import newton
 import numpy as np
 import pytest
@@ -9,6 +10,7 @@ import torch
 
 from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
 from dominic_newton.evaluation import rotate_by_quat_xyzw
+from dominic_newton.metrics import EpisodeStats
 from dominic_newton.sim_cfg import SimCfg
 from dominic_newton.terrains import box_geometry
 
@@ -228,15 +230,13 @@ def test_the_triangle_pair_buffer_sized_per_collider_keeps_newtons_contacts():
     [
         # 4 worlds of 4 feet on the ground: 16 contacts against 4 x 2 in both buffers
         (SimCfg(contacts_per_world=2), newton.solvers.SolverMuJoCo.OverflowBits.SOLVER_NCONMAX),
-        # 4 feet x 4 pyramid rows against 8 rows (MuJoCo Warp's NEFC bit)
-        (SimCfg(constraints_per_world=8), 1),
+        # 4 feet x 4 pyramid rows against 8 rows
+        (SimCfg(constraints_per_world=8), mujoco_warp.OverflowType.NEFC),
     ],
 )
 def test_a_capacity_too_small_is_reported_not_silent(sim, bit):
     """Robots standing on flat ground with a buffer too small for their feet: every world says so
     (``info["contact_overflow"]``, ``Solo12Sim.overflow``'s bit) and the metrics count it (``contact_overflows``)."""
-    from dominic_newton.metrics import EpisodeStats
-
     cfg = LocalNavEnvCfg(
         num_envs=4, terrain="flat", sim=sim, observation_noise=False, push_interval_s=0.0, random_episode_start=False
     )
