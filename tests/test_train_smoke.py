@@ -469,7 +469,7 @@ def test_plot_run_compares_runs_and_their_worst_constraint(smoke_training, tmp_p
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr
     assert f"2 runs ({run_dir}, {other})" in proc.stdout
-    names = {"compare_navigation.png", "compare_returns.png", "compare_constraints.png"}
+    names = {"compare_navigation.png", "compare_returns.png", "compare_policy.png", "compare_constraints.png"}
     assert {p.name for p in out.iterdir()} == names
     for name in names:
         img = mpimg.imread(out / name)

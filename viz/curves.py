@@ -205,8 +205,9 @@ def plot_run_comparison(runs: dict[str, tuple[list[dict], list[float]]], out_dir
         smooth: moving-average window (iterations) of the noisy episode statistics.
 
     Figures: ``compare_navigation.png`` (success rate, final distance, diversity of psi), ``compare_returns.png``
-    (episode return per group) and, where a run has per-skill values, ``compare_constraints.png`` (the worst skill's
-    vbar / (alpha v*) per group, each run against its own alpha: >= 1 is met).
+    (episode return per group), ``compare_policy.png`` (the policy's action std and, where a run has multipliers,
+    sigma(mu) per group averaged over the skills) and, where a run has per-skill values, ``compare_constraints.png``
+    (the worst skill's vbar / (alpha v*) per group, each run against its own alpha: >= 1 is met).
     """
     import matplotlib.pyplot as plt
 
@@ -233,6 +234,10 @@ def plot_run_comparison(runs: dict[str, tuple[list[dict], list[float]]], out_dir
             "compare_returns.png": [
                 _smooth(_series(records, lambda r, g=g: r["mean_return"][g]), smooth) for g in groups
             ],
+            "compare_policy.png": [
+                _series(records, lambda r: r["action_std"]),
+                *(_series(records, lambda r, g=g: r["sigma_mu"][g]) for g in groups),
+            ],
             "compare_constraints.png": None if ratios is None else list(worst.T),
         }
 
@@ -242,6 +247,7 @@ def plot_run_comparison(runs: dict[str, tuple[list[dict], list[float]]], out_dir
     figures = [
         ("compare_navigation.png", "Navigation and diversity", ["success rate", "final distance [m]", "diversity"]),
         ("compare_returns.png", "Episode return per group (undiscounted)", groups),
+        ("compare_policy.png", "Action noise and multipliers", ["action std", *(f"sigma(mu) {g}" for g in groups)]),
         ("compare_constraints.png", "The worst skill's vbar / (alpha v*) per group (>= 1: met)", groups),
     ]
     written = []

@@ -1,0 +1,45 @@
+"""A sweep's members side by side, as the markdown table of docs/results.md: the training summary of sweep.py's
+sweep.json and each member's CPU evaluation, read from ``MEMBER/eval_eval_box.json`` and ``MEMBER/eval_boxes.json``
+(play_skills.py's eval.json at the evaluation box and on random tiles; a missing one leaves its cells empty).
+
+    for m in rep pid; do
+      python examples/play_skills.py runs/sweep/$m/checkpoints/compact.pt --seeds 16 --out-dir /tmp/e
+      cp /tmp/e/eval.json runs/sweep/$m/eval_eval_box.json
+      python examples/play_skills.py runs/sweep/$m/checkpoints/compact.pt --seeds 16 --terrain boxes --out-dir /tmp/e
+      cp /tmp/e/eval.json runs/sweep/$m/eval_boxes.json
+    done
+    python examples/sweep_report.py runs/sweep
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from dominic_newton.evaluation.reports import sweep_table
+
+TERRAINS = ("eval_box", "boxes")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else list(argv)
+    if len(args) != 1 or args[0].startswith("-"):
+        print(__doc__)
+        return 0 if args and args[0] in ("-h", "--help") else 2
+    sweep_dir = Path(args[0])
+    try:
+        sweep = json.loads((sweep_dir / "sweep.json").read_text())
+    except (OSError, ValueError) as e:
+        print(f"sweep_report.py: SWEEP_DIR: {sweep_dir} has no readable sweep.json ({e})", file=sys.stderr)
+        return 2
+    evaluations = {}
+    for member in sweep["members"]:
+        found = {t: sweep_dir / member["name"] / f"eval_{t}.json" for t in TERRAINS}
+        evaluations[member["name"]] = {t: json.loads(p.read_text()) for t, p in found.items() if p.is_file()}
+    print(sweep_table(sweep, evaluations))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
