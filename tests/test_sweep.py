@@ -76,3 +76,31 @@ def test_bad_sweeps_are_refused_in_one_line_naming_the_flag(smoke_run, run_main,
     assert res.returncode == 2, res.stdout[-2000:] + res.stderr[-2000:]
     line = res.stderr.strip()
     assert "\n" not in line and line.startswith("sweep.py: error: ") and message in line, line
+
+
+def test_the_report_of_the_committed_sweep_reads_its_evaluations_and_summary(run_main, tmp_path):
+    """sweep_report.py on docs/runs/2026-12-21_sweep: one row per member, in sweep.json's order; each cell what a
+    reader would count in the member's eval.json files (success over all episodes and of the worst skill, skills
+    passing the box left or right in most episodes) and sweep.json's summary; a folder without sweep.json is one line."""
+    sweep_dir = Path(__file__).resolve().parents[1] / "docs" / "runs" / "2026-12-21_sweep"
+    sweep = json.loads((sweep_dir / "sweep.json").read_text())
+    res = run_main("sweep_report", str(sweep_dir))
+    assert res.returncode == 0, res.stderr
+    rows = [line.split(" | ") for line in res.stdout.splitlines()[2:]]
+    assert [r[0].strip("| `") for r in rows] == [m["name"] for m in sweep["members"]] and len(rows) == 5
+    for row, member in zip(rows, sweep["members"]):
+        box = json.loads((sweep_dir / member["name"] / "eval_eval_box.json").read_text())
+        tiles = json.loads((sweep_dir / member["name"] / "eval_boxes.json").read_text())
+        reached = [[e["outcome"] == "reached" for e in s["episodes"]] for s in box["skills"]]
+        worst = min(sum(r) / len(r) for r in reached)
+        assert row[2] == f"{100 * sum(map(sum, reached)) / 128:.0f} % ({100 * worst:.0f} %)"
+        sides = [max(("left", "right", "over", "none"), key=s["sides"].get) for s in box["skills"]]
+        assert row[3] == f"{sides.count('left')} / {sides.count('right')}"
+        on_tiles = [e["outcome"] == "reached" for s in tiles["skills"] for e in s["episodes"]]
+        assert row[5] == f"{100 * sum(on_tiles) / len(on_tiles):.0f} %"
+        met = member["result"]["settling"]["met_share"]
+        assert row[8] == f"{100 * min(met):.0f} % / {100 * max(met):.0f} % of 300"
+    rep = rows[0]  # the released configuration: one skill left of the box in all 16 episodes, one right in 10
+    assert rep[3] == "1 / 1" and rep[1] == "(the released configuration)"
+    bad = run_main("sweep_report", str(tmp_path))
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "sweep.json" in bad.stderr

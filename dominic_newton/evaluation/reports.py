@@ -137,3 +137,65 @@ def text_table(
     if footer:
         text += ["-" * len(join(header)), *map(join, footer)]
     return "\n".join(text)
+
+
+def sweep_table(sweep: dict, evaluations: dict[str, dict[str, dict]]) -> str:
+    """A sweep's members in one markdown table: their flags; from each member's ``play_skills`` evaluations
+    (``evaluations[member][terrain]``, the eval.json of 'eval_box' and 'boxes' where given) the success over every
+    episode and of the worst skill, the skills that pass the box left or right in most of their episodes and the
+    discounted returns in % of v*; and from ``sweep.json``'s summary the training success, the diversity, the share of
+    the last iterations in which the worst and the best skill met all their constraints, and the worst skill's swing
+    of each group's ratio vbar / (alpha v*)."""
+
+    def pct(x) -> str:
+        return "-" if x is None else f"{100 * x:.0f} %"
+
+    header = (
+        "member",
+        "flags",
+        "box: success (worst skill)",
+        "box: skills left / right",
+        "box: return % (task / reg. / style)",
+        "tiles: success",
+        "training success",
+        "diversity",
+        "all constraints met: worst / best skill",
+        "worst swing (task / reg. / style)",
+    )
+    rows = []
+    for member in sweep["members"]:
+        name, result = member["name"], member.get("result") or {}
+        box, tiles = evaluations.get(name, {}).get("eval_box"), evaluations.get(name, {}).get("boxes")
+        cells = [f"`{name}`", f"`{' '.join(member['flags'])}`" if member["flags"] else "(the released configuration)"]
+        if box:
+            skills = box["skills"]
+            rates = [s["success_rate"] for s in skills]
+            cells.append(f"{pct(_mean_over_episodes(skills))} ({pct(min(rates))})")
+            cells.append(" / ".join(str(sum(_most_pass(s, side) for s in skills)) for side in ("left", "right")))
+            cells.append(" / ".join(f"{np.mean([s['value_pct'][j] for s in skills]):.0f}" for j in range(3)))
+        else:
+            cells += ["-", "-", "-"]
+        cells.append(pct(_mean_over_episodes(tiles["skills"])) if tiles else "-")
+        cells.append(pct(result.get("success_rate_last_50")))
+        cells.append("-" if result.get("diversity") is None else f"{result['diversity']:.2f}")
+        settling = result.get("settling")
+        if settling:
+            met = settling["met_share"]
+            cells.append(f"{pct(min(met))} / {pct(max(met))} of {settling['records']}")
+            cells.append(" / ".join(f"{s:.2f}" for s in settling["worst_swing"]))
+        else:
+            cells += ["-", "-"]
+        rows.append(cells)
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    return "\n".join([*lines, *("| " + " | ".join(r) + " |" for r in rows)])
+
+
+def _mean_over_episodes(skills: list[dict]) -> float:
+    """The success rate over every episode of the skills (each skill's rate weighted by its episodes)."""
+    episodes = [len(s["episodes"]) for s in skills]
+    return sum(s["success_rate"] * n for s, n in zip(skills, episodes)) / sum(episodes)
+
+
+def _most_pass(skill: dict, side: str) -> bool:
+    """Whether more than half of the skill's episodes pass the box on ``side``."""
+    return skill["sides"] is not None and 2 * skill["sides"][side] > len(skill["episodes"])
