@@ -75,6 +75,10 @@ class DominicCfg:
     """lagrange_update 'pid': integral gain, per multiplier step (20 a PPO iteration)."""
     pid_kd: Annotated[float, NONNEGATIVE] = 0.0
     """lagrange_update 'pid': derivative gain, on the change of e over one multiplier step."""
+    diversity_entropy_coef: Annotated[float | None, NONNEGATIVE] = None
+    """Entropy bonus coefficient of the diversity phase, >= 0, or None for ``ppo.entropy_coef`` in every phase (the
+    paper's 0.03). In the sweep of docs/results.md the action std rose from 0.61 to 0.85-0.93 once the multipliers let
+    go of the extrinsic groups at the diversity phase's start; this flag measures the entropy bonus's part in it."""
     mu_clamp: Annotated[float, POSITIVE] = 3.0
     """mu is clamped to [-mu_clamp, mu_clamp] after each step, so sigma(mu) stays in [0.047, 0.953] at 3."""
     mu_init: float = 0.0

@@ -254,6 +254,13 @@ def train_own_fields(p: dict) -> list:
         ("dominic.mu_clamp", "dominic.mu-clamp", f(min_value=1.0, max_value=10.0), WIDE_FLOAT, num_in(0, lo_open=True)),  # noqa: E501
         ("dominic.mu_init", "dominic.mu-init", f(min_value=-1.0, max_value=1.0), WIDE_FLOAT, mu_init_ok),
         (
+            "dominic.diversity_entropy_coef",
+            "dominic.diversity-entropy-coef",
+            st.one_of(st.none(), f(min_value=0.0, max_value=0.1)),
+            WIDE_FLOAT,
+            optional(num_in(0)),
+        ),
+        (
             "dominic.value_avg_decay",
             "dominic.value-avg-decay",
             f(min_value=0.0, max_value=0.999),

@@ -186,6 +186,30 @@ def test_phases_train_the_right_parts():
     assert torch.all(stats["sigma_mu"] < 1)
 
 
+def test_the_diversity_entropy_coefficient_replaces_the_entropy_bonus_in_the_diversity_phase_only():
+    """--dominic.diversity-entropy-coef c: the expert and the warm start train with ppo.entropy_coef, as without it;
+    the diversity phase trains as a learner whose ppo.entropy_coef is c (two iterations of each phase from one seed,
+    bit for bit), and otherwise than without the flag."""
+
+    def trained(phase, entropy_coef, diversity_entropy_coef):
+        ppo = PPOCfg(num_epochs=2, num_minibatches=2, entropy_coef=entropy_coef)
+        alg = make_alg(num_envs=4, num_steps=5, ppo=ppo, diversity_entropy_coef=diversity_entropy_coef)
+        alg.phase, env = phase, Chain(num_envs=4, reward_seed=1)
+        obs = env.obs()
+        for _ in range(2):
+            obs, _ = run_iteration(alg, env, obs)
+        return [w.detach() for w in alg.nets.policy.parameters()]
+
+    def same(a, b) -> bool:
+        return all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+
+    for phase in ("expert", "warm_start"):
+        assert same(trained(phase, 0.03, 0.0), trained(phase, 0.03, None)), phase
+        assert not same(trained(phase, 0.03, 0.0), trained(phase, 0.0, None)), phase
+    assert same(trained("diversity", 0.03, 0.0), trained("diversity", 0.0, None))
+    assert not same(trained("diversity", 0.03, 0.0), trained("diversity", 0.03, None))
+
+
 def test_state_dict_round_trip():
     env = Chain(num_envs=4)
     a = make_alg()

@@ -47,6 +47,7 @@ MEMBER_FIELDS: tuple[str, ...] = (
     "pid_kp",
     "pid_ki",
     "pid_kd",
+    "diversity_entropy_coef",
 )
 """The ``DominicCfg`` fields in which the members of one learner may differ (``MemberSettings``); every other field is
 one value for the whole population (it shapes the stacked tensors, branches the update or sets an optimiser)."""
@@ -93,9 +94,14 @@ class MemberSettings:
     kp: torch.Tensor  # [...]
     ki: torch.Tensor  # [...]
     kd: torch.Tensor  # [...]
+    diversity_entropy_coef: torch.Tensor  # [...]: the entropy bonus's coefficient in the diversity phase
 
     @classmethod
-    def of(cls, cfgs: Sequence[DominicCfg], shape: tuple[int, ...], device: torch.device) -> MemberSettings:
+    def of(
+        cls, cfgs: Sequence[DominicCfg], shape: tuple[int, ...], device: torch.device, *, entropy_coef: float
+    ) -> MemberSettings:
+        """``entropy_coef``: the PPO entropy coefficient, a member's diversity-phase one where it gives none."""
+
         def each(value) -> torch.Tensor:
             return torch.tensor([value(c) for c in cfgs], device=device).reshape(shape)
 
@@ -108,6 +114,9 @@ class MemberSettings:
             kp=each(lambda c: c.pid_kp).float(),
             ki=each(lambda c: c.pid_ki).float(),
             kd=each(lambda c: c.pid_kd).float(),
+            diversity_entropy_coef=each(
+                lambda c: entropy_coef if c.diversity_entropy_coef is None else c.diversity_entropy_coef
+            ).float(),
         )
 
 

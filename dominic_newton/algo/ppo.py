@@ -237,7 +237,8 @@ class DominicPPO:
         self.v_star_set = False
         self.reinit_done = False
         self.psi = torch.zeros(*members, n, feature_dim, device=dev)  # feature expectations psi^z
-        self.settings = MemberSettings.of(cfgs, members, dev)  # alpha, l0 and the multiplier update, per member
+        # alpha, l0, the multiplier update and the diversity phase's entropy coefficient, per member
+        self.settings = MemberSettings.of(cfgs, members, dev, entropy_coef=self.pcfg.entropy_coef)
         self.group_weights = torch.tensor(self.dcfg.group_weights, dtype=torch.float32, device=dev)
 
         self.storage = RolloutStorage(
@@ -257,6 +258,7 @@ class DominicPPO:
         # Buffers the update's minibatch step reads and writes in place (so a recorded CUDA graph can replay it).
         self._adv = torch.zeros(*members, num_steps * num_envs, m + 1, device=dev)
         self._stream_weight = torch.ones(m + 1, device=dev)
+        self._entropy_coef = torch.full(members, self.pcfg.entropy_coef, device=dev)  # [...], set per phase
         self._stats = dict(
             surrogate=torch.zeros(members, device=dev),
             entropy=torch.zeros(members, device=dev),
@@ -445,6 +447,10 @@ class DominicPPO:
         s = self.storage
         self._stream_weight.fill_(1.0)
         self._stream_weight[m:].fill_(1.0 if self.phase == "diversity" else 0.0)  # intrinsic critic: diversity only
+        if self.phase == "diversity":
+            self._entropy_coef.copy_(self.settings.diversity_entropy_coef)
+        else:
+            self._entropy_coef.fill_(self.pcfg.entropy_coef)
         self._adv.copy_(normalize_advantages(s.flat("advantages"), combine_moments=self.ranks.combine_moments))
         for v in self._stats.values():
             v.zero_()
@@ -490,7 +496,7 @@ class DominicPPO:
         value_losses = clipped_value_loss(
             values, s.gather("values", idx), returns, p.clip_coef if p.use_clipped_value_loss else None
         )
-        loss = surrogate + p.value_coef * (value_losses * self._stream_weight).sum(dim=-1) - p.entropy_coef * entropy
+        loss = surrogate + p.value_coef * (value_losses * self._stream_weight).sum(dim=-1) - self._entropy_coef * entropy
         self._descend(self.optimizer, loss, self.nets.policy, self.nets.critics)
 
         # L_psi = ||phi(s') + gamma_sf psi^z(s') - psi^z(s)||^2   [sf_loss]: in the warm start and the diversity phase
