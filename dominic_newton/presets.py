@@ -12,6 +12,7 @@ from pathlib import Path
 
 from .checkpoint import Checkpoint
 from .env_cfg import LocalNavEnvCfg
+from .sim_cfg import SimCfg
 from .train_cfg import DominicCfg, NetworkCfg, PPOCfg, ScheduleCfg, TrainCfg
 
 __all__ = ["PRESETS", "SHIPPED_EXPERT", "cpu_cfg", "paper_cfg", "smoke_cfg"]
@@ -20,8 +21,10 @@ __all__ = ["PRESETS", "SHIPPED_EXPERT", "cpu_cfg", "paper_cfg", "smoke_cfg"]
 def paper_cfg() -> TrainCfg:
     """docs/method.md's run: 4096 envs on the authors' terrain, 48 steps per iteration, an expert until its success
     rate plateaus (at most 3000 iterations; the paper trains its expert separately and does not say for how long),
-    then 800 warm-start and 1200 diversity iterations."""
-    return TrainCfg(preset="paper", env=LocalNavEnvCfg(num_envs=4096, terrain="dominic"))
+    then 800 warm-start and 1200 diversity iterations. The terrain collides as its box primitives, which trained 27 %
+    faster than its trimesh in less memory (docs/performance.md, Terrain collision paths)."""
+    env = LocalNavEnvCfg(num_envs=4096, terrain="dominic", sim=SimCfg(terrain_collision="boxes"))
+    return TrainCfg(preset="paper", env=env)
 
 
 SHIPPED_EXPERT = Path(__file__).resolve().parents[1] / "pretrained" / "paper" / "checkpoints" / "expert.pt"

@@ -181,6 +181,7 @@ def test_paper_preset_trains_on_the_authors_terrain_and_old_configs_keep_theirs(
         "3x3",
     )
     assert (env.joint_vel_noise, env.base_vel_noise) == (0.0, 0.5)
+    assert env.sim.terrain_collision == "boxes"  # the trimesh's box primitives: faster, in less memory
     assert cfg.schedule.expert_stop == "plateau"
     # a config saved before these fields existed reads as the run it was
     saved = cfg_to_dict(cfg)
