@@ -215,8 +215,8 @@ CURRICULUM_STATE = {
     "curriculum_finished": "terrain_finished",
 }
 """What a compact checkpoint keeps of the simulation: each world's curriculum row, column and finished flag (checkpoint
-key -> the env's tensor [N]), in the run's world order. An entry a checkpoint does not hold (the compact checkpoints
-under pretrained/paper hold the rows alone) leaves that tensor as the fresh simulation set it."""
+key -> the env's tensor [N]), in the run's world order. An entry a checkpoint does not hold leaves that tensor as the
+fresh simulation set it."""
 
 
 def _expert_end(ckpt: dict) -> int | None:

@@ -1,15 +1,18 @@
-"""The skills that ship in ``pretrained/paper``: the paper run's compact checkpoint loads on a laptop's CPU and
-``python examples/play_skills.py pretrained/paper`` plays its skills in front of the evaluation box."""
+"""The skills that ship in ``pretrained/``: today's paper preset's best sweep member (``paper``, with its expert) and
+the member whose skills detour (``detours``). Their compact checkpoints load on a laptop's CPU and
+``python examples/play_skills.py pretrained/paper`` plays the skills in front of the evaluation box."""
 
 from __future__ import annotations
 
 import dataclasses
+import gzip
 import json
 import math
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 from dominic_newton.checkpoint import Checkpoint
@@ -19,32 +22,33 @@ ROOT = Path(__file__).resolve().parents[1]
 PRETRAINED = ROOT / "pretrained" / "paper"
 
 
-def test_pretrained_run_is_the_paper_preset_in_compact_form():
-    """The paper preset as it stood when the run trained: a fixed 1000-iteration expert, Van der Waals with l0 = 2,
-    the mixed terrain and its curriculum (the authors' terrain, repulsive reward and plateau rule came after it)."""
-    opened = Checkpoint.open(PRETRAINED)
+@pytest.mark.parametrize(
+    ("run", "member"), [("paper", dict(intrinsic="vdw", l0=1.0)), ("detours", dict())], ids=["paper", "detours"]
+)
+def test_pretrained_runs_are_the_paper_preset_in_compact_form(run, member):
+    """Each shipped run is today's paper preset (its expert to the plateau, its warm start, 1200 diversity iterations
+    on 1024 worlds a sweep member) but for its member flags, and its skills carry the shipped expert's v*."""
+    opened = Checkpoint.open(ROOT / "pretrained" / run)
     ckpt_path, ckpt, cfg = opened.path, opened.state, opened.cfg
-    assert ckpt_path == PRETRAINED / "checkpoints" / "compact.pt"
+    assert ckpt_path == ROOT / "pretrained" / run / "checkpoints" / "compact.pt"
     assert ckpt_path.stat().st_size < 10e6  # the bound for a checkpoint in the repository
     assert "env" not in ckpt and "rollout" not in ckpt  # the learner alone
-    alg = ckpt["alg"]
-    assert alg["v_star_set"] and all(v > 0 for v in alg["v_star"].tolist())  # the expert's v*, every group
     paper = paper_cfg()
     assert cfg.network == paper.network and cfg.ppo == paper.ppo
-    assert cfg.dominic == dataclasses.replace(paper.dominic, intrinsic="vdw", l0=2.0)
-    then = dataclasses.replace(paper.schedule, expert_iterations=1000, expert_stop="fixed")
-    assert dataclasses.replace(cfg.schedule, save_interval=then.save_interval) == then  # but for how often it saved
-    assert (cfg.env.num_envs, cfg.env.terrain, cfg.env.curriculum_finish) == (paper.env.num_envs, "mixed", "clamp")
-    assert (ckpt["iteration"], ckpt["phase"]) == (then.total_iterations, "done")  # the whole schedule
-    expert = Checkpoint.open(PRETRAINED / "checkpoints" / "expert.pt").state
-    assert expert["iteration"] == then.expert_iterations
-    assert expert["alg"]["v_star"].tolist() == alg["v_star"].tolist()  # v* is the expert's, carried on
+    assert cfg.dominic == dataclasses.replace(paper.dominic, **member)
+    assert cfg.schedule == dataclasses.replace(paper.schedule, diversity_iterations=1200, save_interval=50)
+    assert cfg.env == dataclasses.replace(paper.env, num_envs=1024)  # the authors' terrain, box collision
+    expert = Checkpoint.open(PRETRAINED / "checkpoints" / "expert.pt")
+    assert (ckpt["iteration"], ckpt["phase"], expert.iteration) == (2904, "done", 904)  # the plateau's end + 2000
+    alg = ckpt["alg"]
+    assert alg["v_star_set"] and alg["v_star"].tolist() == expert.state["alg"]["v_star"].tolist()
+    records = [json.loads(line) for line in gzip.open(ROOT / "pretrained" / run / "metrics.jsonl.gz", "rt")]
+    assert [r["iteration"] for r in records] == list(range(2904))  # the whole schedule, one record an iteration
 
 
 def test_the_gpu_runs_learner_resumes_whole_on_the_cpu():
-    """expert.pt was written on a GPU (the run's last 25 iterations, and so compact.pt, ran on a CPU). Its learner,
-    optimisers included, loads into a CPU learner and steps there; only the sampling generator, whose CUDA state a
-    CPU generator cannot take, goes on from this learner's own seed."""
+    """expert.pt was written on a GPU. Its learner, optimisers included, loads into a CPU learner and steps there; only
+    the sampling generator, whose CUDA state a CPU generator cannot take, goes on from this learner's own seed."""
     from dominic_newton.algo.ppo import DominicPPO
 
     opened = Checkpoint.open(PRETRAINED / "checkpoints" / "expert.pt")
@@ -97,7 +101,7 @@ def test_the_cpu_preset_trains_the_shipped_experts_skills_in_its_environment(run
     cfg = cpu_cfg()
     expert = Checkpoint.open(SHIPPED_EXPERT)
     assert cfg.expert == str(PRETRAINED / "checkpoints" / "expert.pt")
-    assert cfg.env == dataclasses.replace(expert.cfg.env, num_envs=64)  # the mixed terrain v* was measured on
+    assert cfg.env == dataclasses.replace(expert.cfg.env, num_envs=64)  # the terrain v* was measured on
     assert (cfg.schedule.warm_start_iterations, cfg.schedule.diversity_iterations, cfg.dominic.num_skills) == (
         40,
         360,
@@ -107,6 +111,6 @@ def test_the_cpu_preset_trains_the_shipped_experts_skills_in_its_environment(run
     res = run_main("train_solo", *args, "--schedule.warm-start-iterations", "1", "--schedule.diversity-iterations", "1")
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
     records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
-    assert [(r["iteration"], r["phase"]) for r in records] == [(1000, "warm_start"), (1001, "diversity")]
+    assert [(r["iteration"], r["phase"]) for r in records] == [(904, "warm_start"), (905, "diversity")]
     v_star = expert.state["alg"]["v_star"].tolist()
     assert all(math.isclose(a, b, rel_tol=1e-6) for a, b in zip(records[-1]["v_star"].values(), v_star, strict=True))

@@ -141,7 +141,7 @@ def test_the_readmes_cpu_preset_figures_are_the_committed_runs():
     m = re.search(
         r"they reach the target in (\d+) % of their training episodes \(the expert's warm start: (\d+) %\) and in "
         r"(\d+) of (\d+) episodes on random box tiles, with a diversity of psi of ([\d.]+) against ([\d.]+) at the "
-        r"start\. At the evaluation box they lose part of the climb \((\d+) of (\d+),",
+        r"start\. At the evaluation box they reach it in (\d+) of (\d+) episodes,",
         text,
     )
     assert m, "the README's cpu-preset sentence changed: update this test's pattern with it"
@@ -154,4 +154,4 @@ def test_the_readmes_cpu_preset_figures_are_the_committed_runs():
     assert float(m[5]) == round(_mean(last, "diversity"), 2)
     assert float(m[6]) == round(_mean(warm, "diversity"), 2)
     assert (int(m[7]), int(m[8])) == _reached(box)
-    assert box["seeds"] == tiles["seeds"] == 4 and box["terrain"] == "eval_box" and tiles["terrain"] == "boxes"
+    assert box["seeds"] == tiles["seeds"] == 8 and box["terrain"] == "eval_box" and tiles["terrain"] == "boxes"

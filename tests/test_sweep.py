@@ -100,7 +100,7 @@ def test_the_report_of_the_committed_sweep_reads_its_evaluations_and_summary(run
         assert row[5] == f"{100 * sum(on_tiles) / len(on_tiles):.0f} %"
         met = member["result"]["settling"]["met_share"]
         assert row[8] == f"{100 * min(met):.0f} % / {100 * max(met):.0f} % of 300"
-    rep = rows[0]  # the released configuration: one skill left of the box in all 16 episodes, one right in 10
-    assert rep[3] == "1 / 1" and rep[1] == "(the released configuration)"
+    rep = rows[0]  # the base's own configuration: one skill left of the box in all 16 episodes, one right in 10
+    assert rep[3] == "1 / 1" and rep[1] == "(the start's configuration)"
     bad = run_main("sweep_report", str(tmp_path))
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "sweep.json" in bad.stderr

@@ -256,7 +256,7 @@ def test_paper_preset_is_spec_and_configs_round_trip():
 
 
 def test_configs_with_the_collision_settings_in_the_robot_read_them_as_the_simulations():
-    """Configs saved with the collision settings among the robot's (pretrained/paper, docs/runs, their checkpoints)
+    """Configs saved with the collision settings among the robot's (docs/runs' of 2026-12-14 and 2026-12-15)
     read them as ``env.sim``'s (``MOVED_FIELDS``); both places at once is refused."""
     import copy
 
@@ -275,11 +275,11 @@ def test_configs_with_the_collision_settings_in_the_robot_read_them_as_the_simul
     old["env"]["robot"].update({k: old["env"]["sim"].pop(k) for k in moved})
     assert cfg_from_dict(old) == c and "contact_gap" in old["env"]["robot"]  # read, not changed
     root = Path(__file__).resolve().parents[1]
-    shipped = root / "pretrained" / "paper" / "config.yaml"
-    saved = [shipped, *sorted((root / "docs" / "runs").glob("*/config.yaml"))]
+    saved = sorted((root / "docs" / "runs").glob("*/config.yaml")) + sorted((root / "pretrained").glob("*/config.yaml"))
+    assert any("sim" not in yaml.safe_load(path.read_text())["env"] for path in saved)  # the paper run of 2026-12-15
     for path in saved:
         data = yaml.safe_load(path.read_text())
-        if path == shipped or "sim" not in data["env"]:  # saved before the move: the settings among the robot's
+        if "sim" not in data["env"]:  # saved before the move: the settings among the robot's
             assert "terrain_collision" in data["env"]["robot"] and "sim" not in data["env"], path
         else:  # saved after it: in env.sim alone
             assert not set(dataclasses.asdict(sim)) & set(data["env"]["robot"]), path

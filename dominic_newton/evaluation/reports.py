@@ -166,7 +166,7 @@ def sweep_table(sweep: dict, evaluations: dict[str, dict[str, dict]]) -> str:
     for member in sweep["members"]:
         name, result = member["name"], member.get("result") or {}
         box, tiles = evaluations.get(name, {}).get("eval_box"), evaluations.get(name, {}).get("boxes")
-        cells = [f"`{name}`", f"`{' '.join(member['flags'])}`" if member["flags"] else "(the released configuration)"]
+        cells = [f"`{name}`", f"`{' '.join(member['flags'])}`" if member["flags"] else "(the start's configuration)"]
         if box:
             skills = box["skills"]
             rates = [s["success_rate"] for s in skills]

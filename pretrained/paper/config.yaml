@@ -1,18 +1,20 @@
 preset: paper
-device: null
+device: cuda:0
 seed: 0
-run_dir: /tmp/run
+run_dir: /tmp/sweep/vdw_l0_1
 resume: null
 expert: null
 viz: none
 torch_threads: null
 log_interval: 1
 env:
-  num_envs: 4096
-  terrain: mixed
+  num_envs: 1024
+  terrain: dominic
   terrain_rows: null
   terrain_cols: null
   terrain_seed: 0
+  terrain_box_height_max: null
+  terrain_eval_box_height: null
   features: velocity_direction
   seed: 0
   member_worlds: null
@@ -40,9 +42,16 @@ env:
     foot_radius: 0.0175
     foot_offset_z: -0.16
     leg_capsule_radius: 0.012
+  sim:
     contact_gap: 0.02
-    terrain_collision: mesh
+    terrain_collision: boxes
+    box_pair_columns: null
     heightfield_resolution: 0.05
+    contacts_per_world: null
+    constraints_per_world: null
+    triangle_pairs_per_collider: null
+    solver_iterations: 10
+    ls_iterations: 10
   observation_noise: true
   noise_lin_vel: 0.2
   noise_ang_vel: 0.2
@@ -64,14 +73,18 @@ env:
   push_ang_vel: 0.5
   spawn_xy: 2.0
   joint_pos_noise: 0.5
-  joint_vel_noise: 0.5
+  joint_vel_noise: 0.0
+  base_vel_noise: 0.5
   target_radius:
   - 1.0
   - 4.0
+  target_sampling: area
+  terrain_probe: 3x3
   target_height: 0.25
   min_base_height: 0.1
   max_base_speed: 50.0
   curriculum: true
+  curriculum_finish: spread
   action_rate_of: joint_targets
   sigma_action_rate: 1.0
   sigma_contact: 1.0
@@ -90,12 +103,16 @@ dominic:
   - 0.9
   - 0.8
   - 0.7
-  l0: 2.0
+  l0: 1.0
   intrinsic: vdw
   mask_keep_prob: 0.9
   mask_seed: 0
   skill_assignment: fixed
+  lagrange_update: adam
   lagrange_lr: 0.005
+  pid_kp: 10.0
+  pid_ki: 0.005
+  pid_kd: 0.0
   mu_clamp: 3.0
   mu_init: 0.0
   value_avg_decay: 0.99
@@ -126,8 +143,13 @@ network:
   init_log_std: 0.0
 schedule:
   num_steps_per_env: 48
-  expert_iterations: 1000
+  expert_iterations: 3000
+  expert_stop: plateau
+  expert_min_iterations: 500
+  expert_plateau_window: 100
+  expert_plateau_gain: 0.01
   warm_start_iterations: 800
   diversity_iterations: 1200
   reinit_after_expert: false
   save_interval: 50
+  keep_checkpoints: 3

@@ -9,7 +9,7 @@ torch_threads: 1
 log_interval: 1
 env:
   num_envs: 64
-  terrain: mixed
+  terrain: dominic
   terrain_rows: null
   terrain_cols: null
   terrain_seed: 0
@@ -44,9 +44,14 @@ env:
     leg_capsule_radius: 0.012
   sim:
     contact_gap: 0.02
-    terrain_collision: mesh
+    terrain_collision: boxes
     box_pair_columns: null
     heightfield_resolution: 0.05
+    contacts_per_world: null
+    constraints_per_world: null
+    triangle_pairs_per_collider: null
+    solver_iterations: 10
+    ls_iterations: 10
   observation_noise: true
   noise_lin_vel: 0.2
   noise_ang_vel: 0.2
@@ -68,18 +73,18 @@ env:
   push_ang_vel: 0.5
   spawn_xy: 2.0
   joint_pos_noise: 0.5
-  joint_vel_noise: 0.5
-  base_vel_noise: 0.0
+  joint_vel_noise: 0.0
+  base_vel_noise: 0.5
   target_radius:
   - 1.0
   - 4.0
-  target_sampling: radius
-  terrain_probe: centre
+  target_sampling: area
+  terrain_probe: 3x3
   target_height: 0.25
   min_base_height: 0.1
   max_base_speed: 50.0
   curriculum: true
-  curriculum_finish: clamp
+  curriculum_finish: spread
   action_rate_of: joint_targets
   sigma_action_rate: 1.0
   sigma_contact: 1.0
@@ -108,6 +113,7 @@ dominic:
   pid_kp: 10.0
   pid_ki: 0.005
   pid_kd: 0.0
+  diversity_entropy_coef: null
   mu_clamp: 3.0
   mu_init: 0.0
   value_avg_decay: 0.99
