@@ -228,6 +228,23 @@ def test_state_dict_round_trip():
     assert torch.equal(a.normalizer.mean, b.normalizer.mean)
 
 
+def test_a_learner_loaded_from_a_state_dict_trains_on_as_the_learner_it_came_from():
+    """state_dict() is a copy: a learner given another's state (both alive, as a sweep's members given one start)
+    takes the same next iteration bit for bit, and neither one's step changes the other's optimiser state."""
+    a, b = make_alg(num_envs=4, num_steps=5), make_alg(num_envs=4, num_steps=5, mask_seed=9)
+    chains = {alg: Chain(num_envs=4, reward_seed=1) for alg in (a, b)}
+    obs = {alg: chain.obs() for alg, chain in chains.items()}
+    obs[a], _ = run_iteration(a, chains[a], obs[a])
+    obs[b], _ = run_iteration(b, chains[b], obs[b])
+    a.finish_expert()
+    b.load_state_dict(a.state_dict())
+    for alg in (a, b):
+        alg.phase = "diversity"
+        obs[alg], _ = run_iteration(alg, chains[alg], obs[alg])
+    for (name, x), y in zip(a.nets.state_dict().items(), b.nets.state_dict().values(), strict=True):
+        assert torch.equal(x, y), name
+
+
 def test_act_inference_is_the_policy_mean_of_each_skill_and_leaves_the_learner_alone():
     alg = make_alg(num_envs=4, num_obs=6)
     obs = torch.randn(4, 6, generator=torch.Generator().manual_seed(1)) * 3 + 1

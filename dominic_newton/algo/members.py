@@ -159,15 +159,16 @@ def _param_list(opt: torch.optim.Optimizer) -> list[torch.Tensor]:
 
 
 def optimizer_state(opt: torch.optim.Optimizer, member: int | None) -> dict:
-    """``opt.state_dict()``, or for ``member`` k a copy of its slice in the form a single run's optimiser has: every
-    parameter-shaped state tensor (Adam's moments) indexed at k, scalar ones (Adam's step, shared by the members)
-    whole."""
+    """A copy of ``opt.state_dict()`` (its tensors cloned, not the optimiser's live ones, which its next step changes
+    in place), or for ``member`` k of its slice in the form a single run's optimiser has: every parameter-shaped state
+    tensor (Adam's moments) indexed at k, scalar ones (Adam's step, shared by the members) whole."""
     state = opt.state_dict()
-    if member is None:
-        return state
+
+    def own(v):
+        return (v if member is None or v.ndim == 0 else v[member]).clone()
+
     per_param = {
-        i: {key: (v[member] if v.ndim > 0 else v).clone() if torch.is_tensor(v) else v for key, v in entry.items()}
-        for i, entry in state["state"].items()
+        i: {key: own(v) if torch.is_tensor(v) else v for key, v in entry.items()} for i, entry in state["state"].items()
     }
     return {"state": per_param, "param_groups": state["param_groups"]}
 
