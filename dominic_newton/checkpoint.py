@@ -103,6 +103,38 @@ class Checkpoint:
         """The run directory the file lies in (``<run>/checkpoints/<name>``); None for a file elsewhere."""
         return self.path.parent.parent if self.path.parent.name == "checkpoints" else None
 
+    def check_features(self, features: str) -> bool:
+        """Whether a run of the feature map ``features`` starting from this checkpoint needs fresh successor features
+        (``for_features``): False for the saved run's own, True for others where this is an expert at its end;
+        ValueError (one line naming the file and both maps) for other features from any other checkpoint."""
+        saved = self.cfg.env.features
+        if saved == features:
+            return False
+        end = self.state.get("expert_end")
+        if "env" not in self.state["cfg"] or end is None or self.iteration != int(end):
+            raise ValueError(
+                f"{self.path}: checkpoint has --env.features {saved!r}, this run {features!r}: only an expert at its "
+                f"end (expert.pt, its successor features not yet trained) starts a run of other features"
+            )
+        return True
+
+    def for_features(self, features: str, alg: DominicPPO, member: int | None = None) -> Checkpoint:
+        """This checkpoint as the start of a run whose feature map is ``features`` (``--env.features``): itself where
+        the saved run's is the same. Else, for an expert at its end (``expert.pt``: the successor features train from
+        the warm start on, so an expert's are still their initialisation), a copy whose successor-feature network,
+        their optimiser's state and psi are ``alg``'s own fresh ones (member ``member``'s of a stacked learner) and
+        whose config names ``features``: a study of the 15-d features from an expert of the 3-d ones. ValueError (one
+        line naming the file) for any other checkpoint, whose successor features have trained."""
+        if not self.check_features(features):
+            return self
+        saved_cfg = self.state["cfg"]
+        own = alg.state_dict(member=member, initial_states=False)
+        saved_alg = self.state["alg"]
+        nets = {k: own["nets"][k] if k.startswith("sf.") else v for k, v in saved_alg["nets"].items()}
+        alg_state = {**saved_alg, "nets": nets, "sf_optimizer": own["sf_optimizer"], "psi": own["psi"]}
+        cfg = {**saved_cfg, "env": {**saved_cfg["env"], "features": features}}
+        return Checkpoint(self.path, {**self.state, "alg": alg_state, "cfg": cfg})
+
     def state_on(self, device: str | torch.device) -> dict:
         """A copy of ``state`` with every tensor on ``device``."""
         return _to(self.state, torch.device(device))

@@ -431,8 +431,10 @@ class Run:
         expert ended, and, where it trained on this run's terrain, each world's curriculum state (world w that of
         saved world w mod the saved count; on another terrain the curriculum starts afresh); the simulation starts
         afresh. The learner's sampling generator stays this run's own, so that its draws come from its seed: members
-        of a sweep that differ in the seed alone differ in their action noise, minibatches and skills. Any num_envs;
-        ValueError as in ``load`` for other sizes."""
+        of a sweep that differ in the seed alone differ in their action noise, minibatches and skills. An expert at
+        its end may start a run of other features (``Checkpoint.for_features``). Any num_envs; ValueError as in
+        ``load`` for other sizes."""
+        ckpt = ckpt.for_features(self.cfg.env.features, self.alg, self.member)
         ckpt.check_sizes(self.alg, None)
         state = ckpt.state_on(self.alg.device)
         self.alg.load_state_dict(state["alg"], member=self.member, generator=False)

@@ -3,7 +3,10 @@
 Each panel fixes two optimality ratios and varies the third over {0.5, 0.7, 0.9}: alpha_t [*, 0.7, 0.9], alpha_r
 [0.5, *, 0.7], alpha_s [0.5, 0.7, *]; every alpha runs at each l0 (VdW intrinsic reward). All members start from one
 shared expert (its networks, normaliser and v*) and run on one shared simulation, N worlds each
-(``dominic_newton.population``); ``--population-size`` splits the grid into populations run back to back.
+(``dominic_newton.population``); ``--population-size`` splits the grid into populations run back to back. The
+members' diversity features are the paper's for the study, base velocity and joint angles (``--features
+velocity_joints``, 15-d), whatever the expert's: an expert's successor features are still untrained, so they start
+afresh for the members' feature map (``Checkpoint.for_features``).
 
   python examples/study.py --expert runs/paper/checkpoints/expert.pt --out runs/study
   python examples/study.py --expert EXPERT.pt --out runs/study --panel alpha_t --l0 10 40 --preset smoke --device cpu
@@ -33,6 +36,7 @@ import torch
 
 from dominic_newton.checkpoint import Checkpoint, atomic_write
 from dominic_newton.distributed import Ranks, check_device, launched_ranks, print_main
+from dominic_newton.env_cfg import FEATURE_KINDS
 from dominic_newton.preemption import exit_status, stop_on_signals
 from dominic_newton.presets import PRESETS
 from dominic_newton.train_cfg import TrainCfg
@@ -53,6 +57,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--out", required=True, help="the study directory")
     p.add_argument("--panel", choices=(*PANELS, "all"), default="all", help="which ratio to vary (default: all)")
     p.add_argument("--l0", type=float, nargs="+", default=[10.0, 20.0, 30.0, 40.0], help="VdW distances l0 > 0")
+    p.add_argument(
+        "--features", choices=FEATURE_KINDS, default="velocity_joints", help="diversity features (default: the paper's)"
+    )
     p.add_argument("--preset", choices=tuple(PRESETS), default=None, help="schedule (default: paper on CUDA, else cpu)")
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda:0 when available)")
     p.add_argument("--population-size", type=int, default=None, help="members per population (default: all)")
@@ -76,8 +83,11 @@ def grid(panel: str, l0s: list[float]) -> list[dict]:
     return list(members.values())
 
 
-def member_cfg(expert: TrainCfg, preset: str, device: str | None, alpha: list[float], l0: float, run_dir: Path):
-    """A member's configuration: the expert's env, networks and PPO, the preset's schedule, the member's alpha, l0."""
+def member_cfg(
+    expert: TrainCfg, preset: str, device: str | None, alpha: list[float], l0: float, run_dir: Path, features: str
+):
+    """A member's configuration: the expert's env with the study's features, the expert's networks and PPO, the
+    preset's schedule, the member's alpha and l0."""
     base = PRESETS[preset]()
     cfg = dataclasses.replace(
         expert,
@@ -88,7 +98,7 @@ def member_cfg(expert: TrainCfg, preset: str, device: str | None, alpha: list[fl
         expert=None,
         viz="none",
         torch_threads=base.torch_threads,
-        env=dataclasses.replace(expert.env, num_envs=MEMBER_WORLDS[preset]),
+        env=dataclasses.replace(expert.env, num_envs=MEMBER_WORLDS[preset], features=features),
         dominic=dataclasses.replace(expert.dominic, alpha=tuple(alpha), l0=l0, intrinsic="vdw"),
         schedule=base.schedule,
     )
@@ -124,6 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         expert = Checkpoint.open(args.expert)
         expert_cfg = expert.cfg
+        expert.check_features(args.features)
     except (FileNotFoundError, ValueError) as e:
         return _fail(f"--expert: {e}")
     ranks = Ranks.start(args.device) if launched_ranks() > 1 else None
@@ -139,7 +150,10 @@ def _run(args: argparse.Namespace, preset: str, expert: Checkpoint, expert_cfg: 
     out.mkdir(parents=True, exist_ok=True)
     members = grid(args.panel, args.l0)
     try:
-        cfgs = [member_cfg(expert_cfg, preset, device, m["alpha"], m["l0"], out / m["name"]) for m in members]
+        cfgs = [
+            member_cfg(expert_cfg, preset, device, m["alpha"], m["l0"], out / m["name"], args.features)
+            for m in members
+        ]
     except ValueError as e:
         return _fail(str(e))
     study = dict(expert=str(args.expert), preset=preset, panels=list(PANELS), members=members)

@@ -8,6 +8,9 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
+
+from dominic_newton.checkpoint import Checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMING = ("env_steps_per_s", "collection_s", "learn_s", "elapsed_s")
@@ -68,6 +71,12 @@ def test_study_runs_a_smoke_panel_resumes_and_plots(smoke_run, study):
         assert m["result"]["diversity"] is not None and m["result"]["return_percent"]["task"] is not None
         assert m["panels"] == {"alpha_t": 0}
     assert len({m["result"]["diversity"] for m in study_json["members"]}) > 1  # members are distinct runs
+    # the paper's 15-d features from an expert of the 3-d ones: its successor features start afresh, the rest is its
+    expert = Checkpoint.open(smoke_run / "checkpoints" / "expert.pt")
+    member = Checkpoint.open(out / study_json["members"][0]["name"] / "checkpoints" / "compact.pt")
+    assert (expert.cfg.env.features, member.cfg.env.features) == ("velocity_direction", "velocity_joints")
+    assert expert.state["alg"]["psi"].shape[-1] == 3 and member.state["alg"]["psi"].shape[-1] == 15
+    assert torch.equal(member.state["alg"]["v_star"], expert.state["alg"]["v_star"])
 
     again = run("study.py", *study_args(smoke_run, out))  # every member done: nothing reruns, nothing is appended
     assert again.returncode == 0, again.stderr[-3000:]
@@ -116,6 +125,16 @@ def test_study_stopped_with_until_resumes_to_the_uninterrupted_study(smoke_run, 
     assert second.returncode == 0, second.stdout[-3000:] + second.stderr[-3000:]
     assert "4 members from iteration 3 / 5" in second.stdout and "a fresh simulation" not in second.stderr
     assert member_records(out) == member_records(study[0])
+
+
+def test_only_an_expert_at_its_end_starts_members_of_other_features(run_main, smoke_run, tmp_path):
+    """A checkpoint whose successor features have trained (the smoke run's end) cannot start the 15-d study: one line
+    naming the file and both feature maps; with its own features it would."""
+    compact = smoke_run / "checkpoints" / "compact.pt"
+    args = ("--expert", str(compact), "--out", str(tmp_path / "s"), "--panel", "alpha_t", "--l0", "1")
+    proc = run_main("study", *args, "--preset", "smoke", "--device", "cpu", "--until", "1")
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0, proc.stderr[-2000:]
+    assert str(compact) in proc.stderr and "'velocity_direction', this run 'velocity_joints'" in proc.stderr
 
 
 def test_study_rejects_a_bad_l0_in_one_line(run_main, smoke_run, tmp_path):
