@@ -151,8 +151,7 @@ def _run(args: argparse.Namespace, preset: str, expert: Checkpoint, expert_cfg: 
     members = grid(args.panel, args.l0)
     try:
         cfgs = [
-            member_cfg(expert_cfg, preset, device, m["alpha"], m["l0"], out / m["name"], args.features)
-            for m in members
+            member_cfg(expert_cfg, preset, device, m["alpha"], m["l0"], out / m["name"], args.features) for m in members
         ]
     except ValueError as e:
         return _fail(str(e))

@@ -81,14 +81,15 @@ def test_bad_sweeps_are_refused_in_one_line_naming_the_flag(smoke_run, run_main,
 def test_the_report_of_the_committed_sweep_reads_its_evaluations_and_summary(run_main, tmp_path):
     """sweep_report.py on docs/runs/2026-12-21_sweep: one row per member, in sweep.json's order; each cell what a
     reader would count in the member's eval.json files (success over all episodes and of the worst skill, skills
-    passing the box left or right in most episodes) and sweep.json's summary; a folder without sweep.json is one line."""
+    passing the box left or right in most episodes) and sweep.json's summary; a folder without sweep.json is one
+    line."""
     sweep_dir = Path(__file__).resolve().parents[1] / "docs" / "runs" / "2026-12-21_sweep"
     sweep = json.loads((sweep_dir / "sweep.json").read_text())
     res = run_main("sweep_report", str(sweep_dir))
     assert res.returncode == 0, res.stderr
     rows = [line.split(" | ") for line in res.stdout.splitlines()[2:]]
     assert [r[0].strip("| `") for r in rows] == [m["name"] for m in sweep["members"]] and len(rows) == 5
-    for row, member in zip(rows, sweep["members"]):
+    for row, member in zip(rows, sweep["members"], strict=True):
         box = json.loads((sweep_dir / member["name"] / "eval_eval_box.json").read_text())
         tiles = json.loads((sweep_dir / member["name"] / "eval_boxes.json").read_text())
         reached = [[e["outcome"] == "reached" for e in s["episodes"]] for s in box["skills"]]

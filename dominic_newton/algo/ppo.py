@@ -496,7 +496,8 @@ class DominicPPO:
         value_losses = clipped_value_loss(
             values, s.gather("values", idx), returns, p.clip_coef if p.use_clipped_value_loss else None
         )
-        loss = surrogate + p.value_coef * (value_losses * self._stream_weight).sum(dim=-1) - self._entropy_coef * entropy
+        value_loss = (value_losses * self._stream_weight).sum(dim=-1)
+        loss = surrogate + p.value_coef * value_loss - self._entropy_coef * entropy
         self._descend(self.optimizer, loss, self.nets.policy, self.nets.critics)
 
         # L_psi = ||phi(s') + gamma_sf psi^z(s') - psi^z(s)||^2   [sf_loss]: in the warm start and the diversity phase

@@ -193,7 +193,7 @@ def sweep_table(sweep: dict, evaluations: dict[str, dict[str, dict]]) -> str:
 def _mean_over_episodes(skills: list[dict]) -> float:
     """The success rate over every episode of the skills (each skill's rate weighted by its episodes)."""
     episodes = [len(s["episodes"]) for s in skills]
-    return sum(s["success_rate"] * n for s, n in zip(skills, episodes)) / sum(episodes)
+    return sum(s["success_rate"] * n for s, n in zip(skills, episodes, strict=True)) / sum(episodes)
 
 
 def _most_pass(skill: dict, side: str) -> bool:
