@@ -317,6 +317,10 @@ ADDED_FIELDS = {
 """Fields added after runs had been saved, each with the value that reproduces how such a run trained (the behaviour
 before the field existed): a saved config without one of them takes it from here, not from today's default."""
 
+LAST_LEGACY = "commit a098c57"
+"""The last commit of this repository that reads configs of the layout before ``TrainCfg.env`` (checkpoint version
+2)."""
+
 MOVED_FIELDS = {
     "env.robot.contact_gap": "env.sim.contact_gap",
     "env.robot.terrain_collision": "env.sim.terrain_collision",
@@ -332,15 +336,17 @@ robot is."""
 def cfg_from_dict(data: dict) -> TrainCfg:
     """Inverse of ``cfg_to_dict``; unknown keys are an error (a config from another version), a missing key takes
     the field's default, or for a field added since (``ADDED_FIELDS``) the value the run trained with, and a field
-    saved at its old place (``MOVED_FIELDS``) is read at its new one. A config saved
-    before the environment joined the tree (no ``env`` entry: top-level ``num_envs``, ``terrain``, ``seed`` and
-    ``dominic.features``) is read as the environment it trained in: the environment defaults of that version
-    (``LEGACY_ENV``, pinned here, so later default changes do not move it) with its worlds, terrain, features and
-    seed."""
+    saved at its old place (``MOVED_FIELDS``) is read at its new one. A config saved before the environment joined
+    the tree (no ``env`` entry; checkpoint version 2 and older) is refused: ValueError (one line) saying which commit
+    still reads it."""
     if not isinstance(data, dict):
         raise ValueError(f"config: expected a mapping, got {type(data).__name__}")
     if "env" not in data:
-        data = _from_legacy_layout(data)
+        raise ValueError(
+            "config: of the layout before the environment joined the tree (top-level num_envs and terrain; "
+            f"checkpoint version 2 and older), which this version does not read: play or resume it with a checkout "
+            f"of {LAST_LEGACY}"
+        )
     data = _move_fields(data)
     for section, added in ADDED_FIELDS.items():
         if isinstance(data.get(section), dict):
@@ -367,44 +373,3 @@ def _move_fields(data: dict) -> dict:
             raise ValueError(f"config: both {old} and {new} are given ({old} is read as {new})")
         section[key] = value
     return data
-
-
-def _from_legacy_layout(data: dict) -> dict:
-    data = dict(data)
-    dominic = dict(data.get("dominic", {}))
-    env = {**LEGACY_ENV, "robot": dict(LEGACY_ENV["robot"])}
-    for key in ("num_envs", "terrain"):
-        if key in data:
-            env[key] = data.pop(key)
-    if "features" in dominic:
-        env["features"] = dominic.pop("features")
-    env["seed"] = data.get("seed", 0)
-    return {**data, "dominic": dominic, "env": env}
-
-
-# fmt: off
-LEGACY_ENV = {
-    "num_envs": 4096, "terrain": "mixed", "terrain_rows": None, "terrain_cols": None, "terrain_seed": 0,
-    "features": "velocity_direction", "seed": 0, "sim_dt": 0.005, "decimation": 4, "episode_length_s": 6.0,
-    "task_window_s": 1.0, "random_episode_start": True,
-    "robot": {
-        "urdf": None, "kp": 2.5, "kd": 0.1, "torque_limit": 2.5, "action_scale": 0.25, "actuator_delay_substeps": 3,
-        "armature": 0.01, "hip_clamp": 0.9, "thigh_clamp": 1.5707963267948966, "knee_clamp": 3.141592653589793,
-        "spawn_height": 0.4, "base_box": [0.45, 0.1, 0.04], "foot_radius": 0.0175, "foot_offset_z": -0.16,
-        "leg_capsule_radius": 0.012, "contact_gap": 0.02,
-    },
-    "observation_noise": True, "noise_lin_vel": 0.2, "noise_ang_vel": 0.2, "noise_joint_pos": 0.05,
-    "noise_joint_vel": 0.5, "noise_gravity": 0.1, "noise_heights": 0.02, "noise_command": 0.05, "obs_clip": 100.0,
-    "action_clip": 100.0, "friction_range": [0.5, 1.5], "added_mass_range": [-0.5, 0.5], "push_interval_s": 2.0,
-    "push_lin_vel": 0.5, "push_ang_vel": 0.5, "spawn_xy": 2.0, "joint_pos_noise": 0.5, "joint_vel_noise": 0.5,
-    "target_radius": [1.0, 4.0], "target_height": 0.25, "min_base_height": 0.1, "max_base_speed": 50.0,
-    "base_vel_noise": 0.0, "target_sampling": "radius", "terrain_probe": "centre", "curriculum_finish": "clamp",
-    "curriculum": True, "action_rate_of": "actions", "sigma_action_rate": 1.0, "sigma_contact": 1.0,
-    "sigma_foot_force": 1.0, "sigma_gravity": 1.0,
-    "sigma_torque": 300.0, "sigma_stall": 0.1, "stall_speed": 0.3, "sigma_joint_default": 5.0,
-    "joint_default_cap": 0.9, "reach_radius": 0.25, "contact_threshold": 0.1,
-}
-# fmt: on
-"""The environment every run written before ``TrainCfg.env`` existed trained in (checkpoint version 2 and
-older: ``make_env`` built ``LocalNavEnvCfg`` defaults with the run's num_envs, terrain, features and
-seed). A literal, not today's defaults, so that such a run is evaluated the same after a default changes."""

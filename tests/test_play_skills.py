@@ -279,27 +279,20 @@ def test_an_old_run_is_evaluated_in_its_own_env_after_a_default_changes(
     np.testing.assert_array_equal(other[:, [0, 2]], values[:, [0, 2]])
 
 
-def test_a_checkpoint_of_the_old_layout_is_evaluated_in_the_env_it_trained_in(
-    smoke_run_with_env_flags, tmp_path, monkeypatch, legacy_layout
-):
+def test_a_checkpoint_of_the_old_layout_is_refused_in_one_line(smoke_run_with_env_flags, tmp_path, legacy_layout):
     """A checkpoint written before the env joined the config tree (top-level num_envs / terrain / seed,
-    dominic.features, no env entry) is evaluated in that version's defaults, pinned, not in today's."""
-    from dominic_newton.checkpoint import Checkpoint
-    from dominic_newton.env_cfg import LocalNavEnvCfg
-    from dominic_newton.train_cfg import cfg_from_dict
-
-    ckpt = Checkpoint.open(smoke_run_with_env_flags / "checkpoints" / "compact.pt").state
-    old = legacy_layout(ckpt["cfg"])
-    assert "env" not in old and old["num_envs"] == 4
-    ckpt["cfg"] = old
+    dominic.features, no env entry) is not evaluated in today's defaults: one line saying which commit reads it."""
+    ckpt = torch.load(smoke_run_with_env_flags / "checkpoints" / "compact.pt", weights_only=True)
+    ckpt["cfg"] = legacy_layout(ckpt["cfg"])
     torch.save(ckpt, tmp_path / "old.pt")
-    monkeypatch.setitem(LocalNavEnvCfg.__init__.__kwdefaults__, "sigma_torque", 1.0)
-    cfg = cfg_from_dict(old)
-    assert cfg.env.sigma_torque == 300.0 and (cfg.env.num_envs, cfg.env.terrain, cfg.env.seed) == (4, "flat", 0)
-    report = _play_module().main(
-        _play_module().PlayArgs(checkpoint=str(tmp_path / "old.pt"), seeds=1, steps=20, robot=False)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "play_skills.py"), str(tmp_path / "old.pt"), "--seeds", "1"],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
-    assert len(report["skills"]) == 2 and all(np.isfinite(s["final_distance"]) for s in report["skills"])
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0, proc.stderr[-3000:]
+    assert "old.pt" in proc.stderr and "checkpoint version 2" in proc.stderr
 
 
 def test_more_seeds_add_episodes_and_keep_the_ones_before():

@@ -333,47 +333,24 @@ def test_compact_checkpoint_is_small_and_resumes_on_a_fresh_simulation(smoke_tra
     assert Checkpoint.open(copy / "checkpoints" / "latest.pt").state["iteration"] == total
 
 
-def test_a_checkpoint_of_the_old_config_layout_resumes(smoke_training, tmp_path, legacy_layout, monkeypatch):
-    """A checkpoint written before the env joined the config tree resumes with
-    --resume: its env is that version's defaults with its num_envs / terrain / features / seed, pinned, and the
-    resumed run's config.yaml and checkpoints carry the whole tree from then on."""
+def test_a_checkpoint_of_the_old_config_layout_is_refused_in_one_line(smoke_training, tmp_path, legacy_layout):
+    """A checkpoint written before the env joined the config tree (checkpoint version 2) does not resume: one line
+    naming the file, the layout and the commit that still reads it; nothing is written."""
     import shutil
 
-    import yaml
-
-    from dominic_newton.env_cfg import LocalNavEnvCfg
-    from dominic_newton.train_cfg import LEGACY_ENV, cfg_from_dict
+    from dominic_newton.train_cfg import LAST_LEGACY
 
     run_dir, _ = smoke_training
-    old = legacy_layout(Checkpoint.open(run_dir / "checkpoints" / "compact.pt").state["cfg"])
-    assert "env" not in old and "features" in old["dominic"]
-    cfg = cfg_from_dict(old)
-    assert cfg.env == LocalNavEnvCfg(
-        num_envs=4,
-        terrain="flat",
-        features="velocity_direction",
-        seed=0,
-        action_rate_of="actions",
-        joint_vel_noise=0.5,
-        base_vel_noise=0.0,
-        target_sampling="radius",
-        terrain_probe="centre",
-        curriculum_finish="clamp",
-    )  # that version's action rate (of the raw actions), resets and curriculum, LEGACY_ENV
-    monkeypatch.setitem(LocalNavEnvCfg.__init__.__kwdefaults__, "sigma_torque", 1.0)  # a default changes later:
-    assert cfg_from_dict(old).env.sigma_torque == LEGACY_ENV["sigma_torque"] == 300.0  # the old run's env does not
-    monkeypatch.undo()
-
     copy = tmp_path / "run"
     shutil.copytree(run_dir / "checkpoints", copy / "checkpoints")
     ckpt = Checkpoint.open(copy / "checkpoints" / "expert.pt").state
-    ckpt["cfg"] = old
+    ckpt["cfg"] = legacy_layout(ckpt["cfg"])
+    assert "env" not in ckpt["cfg"] and "features" in ckpt["cfg"]["dominic"]
     torch.save(ckpt, copy / "checkpoints" / "expert.pt")
     proc = train("--resume", str(copy / "checkpoints" / "expert.pt"))
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    saved = yaml.safe_load((copy / "config.yaml").read_text())
-    assert saved["env"]["num_envs"] == 4 and saved["env"]["sigma_torque"] == 300.0 and "num_envs" not in saved
-    assert Checkpoint.open(copy / "checkpoints" / "latest.pt").state["cfg"]["env"] == saved["env"]
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0, proc.stderr[-3000:]
+    assert "expert.pt" in proc.stderr and "checkpoint version 2" in proc.stderr and LAST_LEGACY in proc.stderr
+    assert not (copy / "config.yaml").exists() and not (copy / "metrics.jsonl").exists()
 
 
 def test_compact_resume_restores_the_curriculum_rows(tmp_path):
