@@ -111,7 +111,7 @@ class Checkpoint:
         if saved == features:
             return False
         end = self.state.get("expert_end")
-        if "env" not in self.state["cfg"] or end is None or self.iteration != int(end):
+        if end is None or self.iteration != int(end):
             raise ValueError(
                 f"{self.path}: checkpoint has --env.features {saved!r}, this run {features!r}: only an expert at its "
                 f"end (expert.pt, its successor features not yet trained) starts a run of other features"
