@@ -86,6 +86,15 @@ def test_aggregate_advantage_matches_numpy(weights, c):
     np.testing.assert_allclose(got.numpy(), np_aggregate(ai, ae, sig, weights, c), rtol=1e-5, atol=1e-5)
 
 
+def test_aggregate_advantage_per_member_weights_are_each_members_own():
+    """Members [P] with their own w_j [P, m] and c [P]: member k's aggregate is the one-run equation with its own."""
+    ai, ae, sig = RNG.normal(size=(2, 16)), RNG.normal(size=(2, 16, 3)), RNG.uniform(size=(2, 16, 3))
+    w, c = np.array([[3.0, 1.5, 1.0], [1.0, 1.0, 1.0]]), np.array([10.0, 1.0])
+    got = aggregate_advantage(t(ai), t(ae), t(sig), group_weights=t(w), intrinsic_weight=t(c))
+    for k in range(2):
+        np.testing.assert_allclose(got[k].numpy(), np_aggregate(ai[k], ae[k], sig[k], w[k], c[k]), rtol=1e-5, atol=1e-5)
+
+
 def test_aggregate_advantage_all_constraints_met_is_intrinsic():
     ai, ae = RNG.normal(size=16), RNG.normal(size=(16, 3))
     got = aggregate_advantage(t(ai), t(ae), torch.zeros(16, 3))
@@ -216,6 +225,20 @@ def test_multiplier_step_chooses_the_update_per_member():
         multiplier_step(alone, gap[k], target[k], s_k, lr=float(lr[k]), kp=float(kp[k]), ki=0.0, kd=0.0, pid=pid,
                         clamp=3.0)  # fmt: skip
         torch.testing.assert_close(mu[k], alone, rtol=1e-6, atol=1e-7)
+
+
+def test_multiplier_step_clamps_each_member_to_its_own_bound():
+    """mu_clamp per member [P]: a large gradient step drives mu (Adam) and the PID's integral to each member's bound."""
+    target = t([[25.2, 28.8, 36.4], [25.2, 28.8, 36.4]])
+    gap = t(np.full((2, 3, 4), 5.0))
+    clamp = t([3.0, 5.0])
+    for pid in (False, True):
+        mu, state = torch.zeros(2, 3, 4), fresh_multiplier_state((2, 3, 4))
+        for _ in range(20):
+            multiplier_step(mu, gap, target, state, lr=1.0, kp=100.0, ki=10.0, kd=0.0, pid=pid, clamp=clamp)
+        np.testing.assert_array_equal(mu.numpy(), np.broadcast_to(clamp.numpy()[:, None, None], (2, 3, 4)))
+        if pid:
+            np.testing.assert_array_equal(state["integral"].numpy(), mu.numpy())
 
 
 def test_lagrange_loss_bad_shapes():

@@ -23,7 +23,10 @@ from dominic_newton.runner import Runner
 from dominic_newton.train_cfg import DominicCfg, ScheduleCfg
 
 TIMING = ("env_steps_per_s", "collection_s", "learn_s", "elapsed_s")
-SPECS = [dict(seed=3, alpha=(0.9, 0.8, 0.7), l0=1.0), dict(seed=4, alpha=(0.5, 0.7, 0.9), l0=0.5)]
+SPECS = [
+    dict(seed=3, alpha=(0.9, 0.8, 0.7), l0=1.0),
+    dict(seed=4, alpha=(0.5, 0.7, 0.9), l0=0.5, mu_clamp=2.0, group_weights=(1.0, 1.0, 1.0), intrinsic_weight=1.0),
+]
 
 
 def records(run_dir: Path) -> list[dict]:
@@ -31,14 +34,15 @@ def records(run_dir: Path) -> list[dict]:
     return [{k: v for k, v in r.items() if k not in TIMING} for r in recs]
 
 
-def member_cfg(run_dir: Path, *, seed: int, alpha: tuple[float, float, float], l0: float):
+def member_cfg(run_dir: Path, *, seed: int, **dominic):
+    """The smoke preset with the VdW reward and ``dominic``'s member fields (alpha, l0, ...)."""
     cfg = smoke_cfg()
     cfg.run_dir = str(run_dir)
     cfg.seed = seed
     cfg.schedule = ScheduleCfg(
         num_steps_per_env=8, expert_iterations=1, warm_start_iterations=1, diversity_iterations=2, save_interval=2
     )
-    cfg.dominic = dataclasses.replace(cfg.dominic, alpha=alpha, intrinsic="vdw", l0=l0)
+    cfg.dominic = dataclasses.replace(cfg.dominic, intrinsic="vdw", **dominic)
     return cfg
 
 

@@ -42,7 +42,7 @@ def aggregate_advantage(
     sigma_mu: torch.Tensor,
     *,
     group_weights: torch.Tensor | tuple[float, ...] | None = None,
-    intrinsic_weight: float = 1.0,
+    intrinsic_weight: torch.Tensor | float = 1.0,
 ) -> torch.Tensor:
     """The paper's aggregate advantage, eq. (multi_advantage_combination).
 
@@ -55,10 +55,11 @@ def aggregate_advantage(
         adv_int: intrinsic advantage a_i [..., B].
         adv_ext: extrinsic advantage of each reward group a_e^j [..., B, m].
         sigma_mu: bounded multipliers of each sample's skill, sigma(mu^{j,z(b)}) [..., B, m], in [0, 1].
-        group_weights: optional fixed weights w_j [m] of the extrinsic groups, a = ... + sum_j w_j sigma_j a_e^j.
-            ``None`` is the paper's equation (all 1); the authors' implementation used [3.0, 1.5, 1.0] (docs/method.md).
-        intrinsic_weight: optional fixed weight c of the intrinsic term, a = c (1 - max_j sigma_j) a_i + ...
-            1 is the paper's equation; the authors' implementation used 10 (docs/method.md).
+        group_weights: optional fixed weights w_j of the extrinsic groups, a = ... + sum_j w_j sigma_j a_e^j: [m], or
+            [..., m] per member. ``None`` is the paper's equation (all 1); the authors' implementation used
+            [3.0, 1.5, 1.0] (docs/method.md).
+        intrinsic_weight: optional fixed weight c of the intrinsic term, a = c (1 - max_j sigma_j) a_i + ...: one
+            value or [...] per member. 1 is the paper's equation; the authors' implementation used 10.
 
     Returns:
         The aggregate advantage a [..., B].
@@ -71,9 +72,10 @@ def aggregate_advantage(
     weighted_ext = sigma_mu * adv_ext
     if group_weights is not None:
         w = torch.as_tensor(group_weights, dtype=adv_ext.dtype, device=adv_ext.device)
-        weighted_ext = weighted_ext * w
+        weighted_ext = weighted_ext * (w if w.ndim == 1 else w.unsqueeze(-2))  # [m] or [..., 1, m]
+    c = intrinsic_weight.unsqueeze(-1) if torch.is_tensor(intrinsic_weight) else intrinsic_weight  # [..., 1]
     # a = c (1 - max_j sigma_j) a_i + sum_j w_j sigma_j a_e^j
-    return intrinsic_weight * (1.0 - sigma_mu.amax(dim=-1)) * adv_int + weighted_ext.sum(dim=-1)
+    return c * (1.0 - sigma_mu.amax(dim=-1)) * adv_int + weighted_ext.sum(dim=-1)
 
 
 def lagrange_loss(mu: torch.Tensor, v_avg: torch.Tensor, v_star: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
@@ -113,6 +115,11 @@ def _per_member(x: torch.Tensor | float) -> torch.Tensor | float:
     return x[..., None, None] if torch.is_tensor(x) else x
 
 
+def _clamp(x: torch.Tensor, c: torch.Tensor | float) -> torch.Tensor:
+    """x clamped to [-c, c], c one value or a tensor that broadcasts against x."""
+    return torch.minimum(torch.maximum(x, -c), c) if torch.is_tensor(c) else x.clamp(-c, c)
+
+
 def multiplier_step(
     mu: torch.Tensor,
     gap: torch.Tensor,
@@ -124,7 +131,7 @@ def multiplier_step(
     ki: torch.Tensor | float,
     kd: torch.Tensor | float,
     pid: torch.Tensor | bool,
-    clamp: float,
+    clamp: torch.Tensor | float,
 ) -> None:
     """One step of the Lagrange multipliers, in place (``mu`` and ``state``), then mu clamped to [-clamp, clamp].
 
@@ -142,7 +149,7 @@ def multiplier_step(
         state: ``exp_avg``, ``exp_avg_sq``, ``integral``, ``prev_error`` [..., m, n] and ``step`` (0-d, the number of
             steps so far, shared by the members), all updated in place.
         lr, kp, ki, kd: per member [...] (tensors) or one value; pid: bool [...] or one value.
-        clamp: |mu| bound.
+        clamp: |mu| bound, per member [...] or one value.
     No host sync (``step`` stays on the device), so the step can be recorded in a CUDA graph.
     """
     b1, b2 = ADAM_BETAS
@@ -154,13 +161,14 @@ def multiplier_step(
     adam = mu + _per_member(lr) / (1.0 - b1**t) * m / ((v / (1.0 - b2**t)).sqrt() + ADAM_EPS)
     # PID on the relative violation e = (alpha v* - vbar) / |alpha v*|
     e = gap / target.abs().clamp_min(1e-8).unsqueeze(-1)
+    c = _per_member(clamp)
     integral = state["integral"]
-    integral.add_(_per_member(ki) * e).clamp_(-clamp, clamp)
+    integral.add_(_per_member(ki) * e).copy_(_clamp(integral, c))
     derivative = torch.where(t > 1.0, e - state["prev_error"], torch.zeros_like(e))
     state["prev_error"].copy_(e)
     pid_mu = _per_member(kp) * e + integral + _per_member(kd) * derivative
     use_pid = pid[..., None, None] if torch.is_tensor(pid) else torch.tensor(pid, device=mu.device)
-    mu.copy_(torch.where(use_pid, pid_mu, adam).clamp(-clamp, clamp))
+    mu.copy_(_clamp(torch.where(use_pid, pid_mu, adam), c))
 
 
 def _check_psi(psi: torch.Tensor, name: str) -> None:

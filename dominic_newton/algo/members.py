@@ -12,8 +12,8 @@ is a single run's checkpoint).
 Nothing couples two members: their parameters are disjoint slices, their losses are summed (so each gets the gradient
 of its own loss) and Adam is elementwise (one optimiser over the stacked parameters is P optimisers, stepping in
 lockstep). One forward pass and one update step per minibatch serve all members, each on its own N worlds, with its
-own advantage normalisation, minibatches, losses, gradient-norm clips, multipliers, moving averages, psi, alpha, l0,
-normaliser and generator. The members share the phase, the PPO and network settings and every ``DominicCfg`` field
+own advantage normalisation, minibatches, losses, gradient-norm clips, multipliers and their clamp, aggregate
+weights, moving averages, psi, alpha, l0, normaliser and generator. The members share the phase, the PPO and network settings and every ``DominicCfg`` field
 but ``MEMBER_FIELDS``.
 """
 
@@ -48,6 +48,9 @@ MEMBER_FIELDS: tuple[str, ...] = (
     "pid_ki",
     "pid_kd",
     "diversity_entropy_coef",
+    "mu_clamp",
+    "group_weights",
+    "intrinsic_weight",
 )
 """The ``DominicCfg`` fields in which the members of one learner may differ (``MemberSettings``); every other field is
 one value for the whole population (it shapes the stacked tensors, branches the update or sets an optimiser)."""
@@ -95,6 +98,9 @@ class MemberSettings:
     ki: torch.Tensor  # [...]
     kd: torch.Tensor  # [...]
     diversity_entropy_coef: torch.Tensor  # [...]: the entropy bonus's coefficient in the diversity phase
+    mu_clamp: torch.Tensor  # [...]: |mu| bound
+    group_weights: torch.Tensor  # [..., m]: w_j of the aggregate advantage
+    intrinsic_weight: torch.Tensor  # [...]: c of the aggregate advantage
 
     @classmethod
     def of(
@@ -117,6 +123,11 @@ class MemberSettings:
             diversity_entropy_coef=each(
                 lambda c: entropy_coef if c.diversity_entropy_coef is None else c.diversity_entropy_coef
             ).float(),
+            mu_clamp=each(lambda c: c.mu_clamp).float(),
+            group_weights=torch.tensor([c.group_weights for c in cfgs], dtype=torch.float32, device=device).reshape(
+                *shape, -1
+            ),
+            intrinsic_weight=each(lambda c: c.intrinsic_weight).float(),
         )
 
 

@@ -237,9 +237,9 @@ class DominicPPO:
         self.v_star_set = False
         self.reinit_done = False
         self.psi = torch.zeros(*members, n, feature_dim, device=dev)  # feature expectations psi^z
-        # alpha, l0, the multiplier update and the diversity phase's entropy coefficient, per member
+        # alpha, l0, the multiplier update, its clamp, the aggregate's weights and the diversity phase's entropy
+        # coefficient, per member
         self.settings = MemberSettings.of(cfgs, members, dev, entropy_coef=self.pcfg.entropy_coef)
-        self.group_weights = torch.tensor(self.dcfg.group_weights, dtype=torch.float32, device=dev)
 
         self.storage = RolloutStorage(
             num_steps=num_steps,
@@ -482,8 +482,9 @@ class DominicPPO:
         # a^z = c (1 - max_j sigma(mu^{j,z})) a_i^z + sum_j w_j sigma(mu^{j,z}) a_e^j   [multi_advantage_combination]
         adv = gather_rows(self._adv, idx)
         sigma = gather_rows(self.sigma_mu().transpose(-1, -2), z)  # [..., B, m]: sigma(mu^{j, z(b)})
+        st = self.settings
         agg = aggregate_advantage(
-            adv[..., m], adv[..., :m], sigma, group_weights=self.group_weights, intrinsic_weight=d.intrinsic_weight
+            adv[..., m], adv[..., :m], sigma, group_weights=st.group_weights, intrinsic_weight=st.intrinsic_weight
         )
         # PPO: the clipped surrogate of a^z, each stream's value loss (the intrinsic one in the diversity phase only)
         # and the entropy bonus
@@ -601,7 +602,7 @@ class DominicPPO:
         gap = target.unsqueeze(-1) - self.vbar  # d L_mu / d mu^{j,z}
         multiplier_step(
             self.mu, gap, target, self.mu_state, lr=st.lagrange_lr, pid=st.pid, kp=st.kp, ki=st.ki, kd=st.kd,
-            clamp=self.dcfg.mu_clamp,
+            clamp=st.mu_clamp,
         )  # fmt: skip
         return loss
 
