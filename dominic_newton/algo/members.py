@@ -13,8 +13,8 @@ Nothing couples two members: their parameters are disjoint slices, their losses 
 of its own loss) and Adam is elementwise (one optimiser over the stacked parameters is P optimisers, stepping in
 lockstep). One forward pass and one update step per minibatch serve all members, each on its own N worlds, with its
 own advantage normalisation, minibatches, losses, gradient-norm clips, multipliers and their clamp, aggregate
-weights, moving averages, psi, alpha, l0, normaliser and generator. The members share the phase, the PPO and network settings and every ``DominicCfg`` field
-but ``MEMBER_FIELDS``.
+weights, moving averages, psi, alpha, l0, normaliser and generator. The members share the phase, the PPO and network
+settings and every ``DominicCfg`` field but ``MEMBER_FIELDS``.
 """
 
 from __future__ import annotations
