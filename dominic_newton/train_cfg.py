@@ -12,7 +12,6 @@ command-line flag in its error.
 
 from __future__ import annotations
 
-import copy
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -304,72 +303,51 @@ def cfg_to_dict(cfg: TrainCfg) -> dict:
     return to_dict(cfg)
 
 
-ADDED_FIELDS = {
-    "env": {
-        "action_rate_of": "actions",
-        "base_vel_noise": 0.0,
-        "target_sampling": "radius",
-        "terrain_probe": "centre",
-        "curriculum_finish": "clamp",
-    },
-    "schedule": {"expert_stop": "fixed"},
-}
-"""Fields added after runs had been saved, each with the value that reproduces how such a run trained (the behaviour
-before the field existed): a saved config without one of them takes it from here, not from today's default."""
+LAYOUT_FIELDS = (
+    "env.sim",
+    "env.action_rate_of",
+    "env.base_vel_noise",
+    "env.target_sampling",
+    "env.terrain_probe",
+    "env.curriculum_finish",
+    "schedule.expert_stop",
+)
+"""Entries every config of this layout holds: a saved config without one of them (the runs of 2026-12-15 and older)
+trained before it existed, with rules this version no longer replays."""
 
-LAST_LEGACY = "commit a098c57"
+LAST_READER_NO_ENV = "commit a098c57"
 """The last commit of this repository that reads configs of the layout before ``TrainCfg.env`` (checkpoint version
 2)."""
-
-MOVED_FIELDS = {
-    "env.robot.contact_gap": "env.sim.contact_gap",
-    "env.robot.terrain_collision": "env.sim.terrain_collision",
-    "env.robot.box_pair_columns": "env.sim.box_pair_columns",
-    "env.robot.heightfield_resolution": "env.sim.heightfield_resolution",
-}
-"""Fields that saved configs hold at another place of the tree than this one, saved path -> path here: a config with
-one at the saved path is read with it at this tree's. The collision settings: saved within the robot's description
-(``Solo12Cfg``), kept here in the simulation's (``SimCfg``): they say how contacts are computed, not what the
-robot is."""
+LAST_READER_NO_LAYOUT_FIELDS = "commit 7d4d6bb"
+"""The last commit of this repository that reads configs without ``LAYOUT_FIELDS`` (it fills them with the values
+such a run trained with)."""
 
 
 def cfg_from_dict(data: dict) -> TrainCfg:
-    """Inverse of ``cfg_to_dict``; unknown keys are an error (a config from another version), a missing key takes
-    the field's default, or for a field added since (``ADDED_FIELDS``) the value the run trained with, and a field
-    saved at its old place (``MOVED_FIELDS``) is read at its new one. A config saved before the environment joined
-    the tree (no ``env`` entry; checkpoint version 2 and older) is refused: ValueError (one line) saying which commit
-    still reads it."""
+    """Inverse of ``cfg_to_dict``; unknown keys are an error (a config from another version) and a missing key takes
+    the field's default. A config of an older layout (no ``env`` entry, or one of ``LAYOUT_FIELDS`` missing) is
+    refused: ValueError (one line) saying which layout it is and which commit still reads it."""
     if not isinstance(data, dict):
         raise ValueError(f"config: expected a mapping, got {type(data).__name__}")
     if "env" not in data:
         raise ValueError(
             "config: of the layout before the environment joined the tree (top-level num_envs and terrain; "
             f"checkpoint version 2 and older), which this version does not read: play or resume it with a checkout "
-            f"of {LAST_LEGACY}"
+            f"of {LAST_READER_NO_ENV}"
         )
-    data = _move_fields(data)
-    for section, added in ADDED_FIELDS.items():
-        if isinstance(data.get(section), dict):
-            data[section] = {**added, **data[section]}
+    missing = [path for path in LAYOUT_FIELDS if not _holds(data, path)]
+    if missing:
+        raise ValueError(
+            f"config: of a layout without {', '.join(missing)} (saved on 2026-12-15 or before), which this version "
+            f"does not read: play or resume it with a checkout of {LAST_READER_NO_LAYOUT_FIELDS}"
+        )
     return from_dict(TrainCfg, data)
 
 
-def _move_fields(data: dict) -> dict:
-    """``data`` (not changed) with each field of ``MOVED_FIELDS`` that it has at its old path at its new path."""
-    data = copy.deepcopy(data)
-    for old, new in MOVED_FIELDS.items():
-        *path, key = old.split(".")
-        section = data
-        for name in path:
-            section = section.get(name) if isinstance(section, dict) else None
-        if not isinstance(section, dict) or key not in section:
-            continue
-        value = section.pop(key)
-        *path, key = new.split(".")
-        section = data
-        for name in path:
-            section = section.setdefault(name, {})
-        if key in section:
-            raise ValueError(f"config: both {old} and {new} are given ({old} is read as {new})")
-        section[key] = value
-    return data
+def _holds(data: dict, path: str) -> bool:
+    """Whether the nested mapping ``data`` has an entry at the dotted ``path``."""
+    for key in path.split("."):
+        if not isinstance(data, dict) or key not in data:
+            return False
+        data = data[key]
+    return True

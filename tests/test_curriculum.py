@@ -13,7 +13,6 @@ from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
 from dominic_newton.kernels import resets as kresets
 from dominic_newton.presets import paper_cfg
 from dominic_newton.terrains import build_terrain, curriculum_update, make_terrain_cfg
-from dominic_newton.train_cfg import cfg_from_dict, cfg_to_dict
 
 SMALL_DOMINIC = dict(terrain="dominic", terrain_cols=4)  # 5 rows, 2 ring and 2 box-field columns
 
@@ -171,7 +170,7 @@ def test_fall_test_reads_the_lowest_probe_point(probe, falls):
     assert bool(dones[0]) == falls and not bool(info["time_outs"][0])
 
 
-def test_paper_preset_trains_on_the_authors_terrain_and_old_configs_keep_theirs():
+def test_paper_preset_trains_on_the_authors_terrain():
     cfg = paper_cfg()
     env = cfg.env
     assert (env.terrain, env.curriculum_finish, env.target_sampling, env.terrain_probe) == (
@@ -183,14 +182,6 @@ def test_paper_preset_trains_on_the_authors_terrain_and_old_configs_keep_theirs(
     assert (env.joint_vel_noise, env.base_vel_noise) == (0.0, 0.5)
     assert env.sim.terrain_collision == "boxes"  # the trimesh's box primitives: faster, in less memory
     assert cfg.schedule.expert_stop == "plateau"
-    # a config saved before these fields existed reads as the run it was
-    saved = cfg_to_dict(cfg)
-    for field in ("curriculum_finish", "target_sampling", "terrain_probe", "base_vel_noise"):
-        del saved["env"][field]
-    del saved["schedule"]["expert_stop"]
-    old = cfg_from_dict(saved)
-    assert (old.env.curriculum_finish, old.env.target_sampling, old.env.terrain_probe) == ("clamp", "radius", "centre")
-    assert old.env.base_vel_noise == 0.0 and old.schedule.expert_stop == "fixed"
 
 
 def test_box_pair_culling_needs_worlds_that_keep_their_column():

@@ -246,50 +246,51 @@ def test_paper_preset_is_spec_and_configs_round_trip():
         cfg = make()
         cfg.validate()
         assert cfg_from_dict(cfg_to_dict(cfg)) == cfg
+    saved = cfg_to_dict(c)
     with pytest.raises(ValueError, match="unknown field env.sigma_torq "):
-        cfg_from_dict({**cfg_to_dict(c), "env": {"sigma_torq": 1.0}})
-    # the action rate is of the joint targets; a config saved before the field existed trained on the raw actions
-    assert c.env.action_rate_of == "joint_targets"
-    saved_before = cfg_to_dict(c)
-    del saved_before["env"]["action_rate_of"]
-    assert cfg_from_dict(saved_before).env == dataclasses.replace(c.env, action_rate_of="actions")
+        cfg_from_dict({**saved, "env": {**saved["env"], "sigma_torq": 1.0}})
+    assert c.env.action_rate_of == "joint_targets"  # the action rate is of the joint targets
 
 
-def test_configs_with_the_collision_settings_in_the_robot_read_them_as_the_simulations():
-    """Configs saved with the collision settings among the robot's (docs/runs' of 2026-12-14 and 2026-12-15)
-    read them as ``env.sim``'s (``MOVED_FIELDS``); both places at once is refused."""
-    import copy
-
+def test_configs_of_an_older_layout_are_refused_in_one_line_naming_the_commit_that_reads_them():
+    """A config without one of LAYOUT_FIELDS (saved before the field existed or moved, as docs/runs' of 2026-12-14
+    and 2026-12-15) is refused in one line naming the fields and the commit; every config the repository ships of
+    today's layout reads as it was saved."""
     import yaml
 
     from dominic_newton.presets import paper_cfg
-    from dominic_newton.sim_cfg import SimCfg
-    from dominic_newton.train_cfg import MOVED_FIELDS, cfg_from_dict, cfg_to_dict
+    from dominic_newton.train_cfg import LAST_READER_NO_LAYOUT_FIELDS, LAYOUT_FIELDS, cfg_from_dict, cfg_to_dict
 
-    sim = SimCfg(contact_gap=0.03, terrain_collision="boxes", box_pair_columns=1, heightfield_resolution=0.1)
-    c = paper_cfg()
-    c.env = dataclasses.replace(c.env, sim=sim, curriculum_finish="clamp")
-    old = cfg_to_dict(c)
-    moved = [path.removeprefix("env.robot.") for path in MOVED_FIELDS]
-    assert all(MOVED_FIELDS[f"env.robot.{k}"] == f"env.sim.{k}" for k in moved)
-    old["env"]["robot"].update({k: old["env"]["sim"].pop(k) for k in moved})
-    assert cfg_from_dict(old) == c and "contact_gap" in old["env"]["robot"]  # read, not changed
+    for path in LAYOUT_FIELDS:
+        saved = cfg_to_dict(paper_cfg())
+        *parents, key = path.split(".")
+        section = saved
+        for name in parents:
+            section = section[name]
+        del section[key]
+        with pytest.raises(ValueError) as err:
+            cfg_from_dict(saved)
+        line = str(err.value)
+        assert "\n" not in line and f"without {path} " in line and LAST_READER_NO_LAYOUT_FIELDS in line, line
     root = Path(__file__).resolve().parents[1]
-    saved = sorted((root / "docs" / "runs").glob("*/config.yaml")) + sorted((root / "pretrained").glob("*/config.yaml"))
-    assert any("sim" not in yaml.safe_load(path.read_text())["env"] for path in saved)  # the paper run of 2026-12-15
-    for path in saved:
+    shipped = sorted(root.glob("docs/runs/*/config.yaml")) + sorted(root.glob("pretrained/*/config.yaml"))
+    old = [p for p in shipped if "sim" not in yaml.safe_load(p.read_text())["env"]]
+    assert len(old) == 3  # the runs of 2026-12-14 and 2026-12-15
+    for path in shipped:
         data = yaml.safe_load(path.read_text())
-        if "sim" not in data["env"]:  # saved before the move: the settings among the robot's
-            assert "terrain_collision" in data["env"]["robot"] and "sim" not in data["env"], path
-        else:  # saved after it: in env.sim alone
-            assert not set(dataclasses.asdict(sim)) & set(data["env"]["robot"]), path
-        saved_sim = data["env"].get("sim", data["env"]["robot"])
-        # each trained with a 2 cm gap on the collision it names, every other setting the default
-        assert cfg_from_dict(data).env.sim == SimCfg(terrain_collision=saved_sim["terrain_collision"]), path
-    both = copy.deepcopy(old)
-    both["env"]["sim"] = {"contact_gap": 0.02}
-    with pytest.raises(ValueError, match=r"^config: both env.robot.contact_gap and env.sim.contact_gap are given"):
-        cfg_from_dict(both)
+        if path in old:
+            refusal = f"^config: of a layout without env.sim, .*{LAST_READER_NO_LAYOUT_FIELDS}$"
+            with pytest.raises(ValueError, match=refusal):
+                cfg_from_dict(data)
+        else:  # every saved entry reads back as saved (fields added since take their defaults)
+            assert _within(data, cfg_to_dict(cfg_from_dict(data))), path
+
+
+def _within(saved, read) -> bool:
+    """Whether every entry of the nested mapping ``saved`` is in ``read`` with the same value."""
+    if isinstance(saved, dict):
+        return isinstance(read, dict) and all(k in read and _within(v, read[k]) for k, v in saved.items())
+    return saved == read
 
 
 def test_compact_checkpoint_is_small_and_resumes_on_a_fresh_simulation(smoke_training, tmp_path):
@@ -338,7 +339,7 @@ def test_a_checkpoint_of_the_old_config_layout_is_refused_in_one_line(smoke_trai
     naming the file, the layout and the commit that still reads it; nothing is written."""
     import shutil
 
-    from dominic_newton.train_cfg import LAST_LEGACY
+    from dominic_newton.train_cfg import LAST_READER_NO_ENV
 
     run_dir, _ = smoke_training
     copy = tmp_path / "run"
@@ -349,7 +350,7 @@ def test_a_checkpoint_of_the_old_config_layout_is_refused_in_one_line(smoke_trai
     torch.save(ckpt, copy / "checkpoints" / "expert.pt")
     proc = train("--resume", str(copy / "checkpoints" / "expert.pt"))
     assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0, proc.stderr[-3000:]
-    assert "expert.pt" in proc.stderr and "checkpoint version 2" in proc.stderr and LAST_LEGACY in proc.stderr
+    assert "expert.pt" in proc.stderr and "checkpoint version 2" in proc.stderr and LAST_READER_NO_ENV in proc.stderr
     assert not (copy / "config.yaml").exists() and not (copy / "metrics.jsonl").exists()
 
 
