@@ -163,7 +163,7 @@ def multiplier_step(
     e = gap / target.abs().clamp_min(1e-8).unsqueeze(-1)
     c = _per_member(clamp)
     integral = state["integral"]
-    integral.add_(_per_member(ki) * e).copy_(_clamp(integral, c))
+    integral.copy_(_clamp(integral + _per_member(ki) * e, c))
     derivative = torch.where(t > 1.0, e - state["prev_error"], torch.zeros_like(e))
     state["prev_error"].copy_(e)
     pid_mu = _per_member(kp) * e + integral + _per_member(kd) * derivative
