@@ -333,6 +333,20 @@ class LocalNavEnv:
     def _qd2(self):
         return self.sim.state_0.joint_qd.reshape((self.num_envs, -1))
 
+    def _placement_outputs(self) -> list:
+        """What a reset or a placement writes (``kresets.reset_kernel``'s and ``place_kernel``'s outputs): the joint
+        coordinates and velocities, the target, the episode step, the last actions and the PD targets."""
+        return [
+            self._q2(),
+            self._qd2(),
+            self._target_pos,
+            self._target_yaw,
+            self._episode_step,
+            self._last_actions,
+            self._target_prev,
+            self._target_curr,
+        ]
+
     def _launch_reset(self, mask: wp.array, salt: int, random_start: bool):
         wp.launch(
             kresets.reset_kernel,
@@ -352,16 +366,7 @@ class LocalNavEnv:
                 int(random_start),
                 self.max_episode_length,
             ],
-            outputs=[
-                self._q2(),
-                self._qd2(),
-                self._target_pos,
-                self._target_yaw,
-                self._episode_step,
-                self._last_actions,
-                self._target_prev,
-                self._target_curr,
-            ],
+            outputs=self._placement_outputs(),
         )
         self.sim.refresh_kinematics(mask)
 
@@ -545,16 +550,7 @@ class LocalNavEnv:
                 kresets.place_kernel,
                 dim=N,
                 inputs=[self._place_pos, self._place_yaw, self._place_target, self._place_target_yaw, self._default_q],
-                outputs=[
-                    self._q2(),
-                    self._qd2(),
-                    self._target_pos,
-                    self._target_yaw,
-                    self._episode_step,
-                    self._last_actions,
-                    self._target_prev,
-                    self._target_curr,
-                ],
+                outputs=self._placement_outputs(),
             )
             self._reset_mask.fill_(True)
             self.sim.refresh_kinematics(self._reset_mask)
