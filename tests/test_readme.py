@@ -116,11 +116,12 @@ def test_the_follow_up_commands_cover_what_a_newcomer_runs_next():
     assert not any("runs/cpu" in c and "--run-dir runs/cpu" not in c for c in readme_commands())
 
 
-def _cpu_run() -> tuple[list[dict], dict, dict]:
-    with gzip.open(CPU_RUN / "metrics.jsonl.gz", "rt") as f:
+def _cpu_run(run: Path = CPU_RUN, evals: str = "{}_16seeds") -> tuple[list[dict], dict, dict]:
+    """A committed cpu-preset run's metrics and its evaluations at the box and on tiles (``evals``: their file stem)."""
+    with gzip.open(run / "metrics.jsonl.gz", "rt") as f:
         records = [json.loads(line) for line in f]
-    evals = [json.loads((CPU_RUN / f"eval_{name}.json").read_text()) for name in ("box", "tiles")]
-    return records, *evals
+    box, tiles = (json.loads((run / f"eval_{evals.format(name)}.json").read_text()) for name in ("box", "tiles"))
+    return records, box, tiles
 
 
 def _mean(records: list[dict], key: str) -> float:
@@ -134,14 +135,17 @@ def _reached(report: dict) -> tuple[int, int]:
 
 
 def test_the_readmes_cpu_preset_figures_are_the_committed_runs():
-    """README's "On a laptop" paragraph against docs/runs/2026-12-21_cpu: the training success over the last 50
-    iterations and over the warm start (means over the iterations in which episodes ended), the diversity of psi
-    over the same spans, and the episodes that reached the target in the committed evaluations."""
+    """README's "On a laptop" paragraph against docs/runs/2026-12-21_cpu and its paper's-equation twin: the training
+    success over the last 50 iterations and over the warm start (means over the iterations in which episodes ended),
+    the diversity of psi over the same spans, and the episodes that reached the target in the committed evaluations
+    (16 seeds a skill)."""
     text = " ".join(README.split())
     m = re.search(
-        r"they reach the target in (\d+) % of their training episodes \(the expert's warm start: (\d+) %\) and in "
-        r"(\d+) of (\d+) episodes on random box tiles, with a diversity of psi of ([\d.]+) against ([\d.]+) at the "
-        r"start\. At the evaluation box they reach it in (\d+) of (\d+) episodes,",
+        r"they reach the target in (\d+) % of their training episodes \(the expert's warm start: (\d+) %\), with a "
+        r"diversity of psi of ([\d.]+) against ([\d.]+) at the start\. Evaluated with 16 seeds a skill, they reach it "
+        r"in (\d+) % of the episodes at the evaluation box \((\d+) of (\d+), against 98 % for the shipped expert\) "
+        r"and in (\d+) % on random box tiles.*? reached (\d+) % at the box and (\d+) % on the tiles, at a diversity "
+        r"of ([\d.]+) ",
         text,
     )
     assert m, "the README's cpu-preset sentence changed: update this test's pattern with it"
@@ -150,8 +154,14 @@ def test_the_readmes_cpu_preset_figures_are_the_committed_runs():
     last = [r for r in records if r["phase"] == "diversity"][-50:]
     assert int(m[1]) == round(100 * _mean(last, "success_rate"))
     assert int(m[2]) == round(100 * _mean(warm, "success_rate"))
-    assert (int(m[3]), int(m[4])) == _reached(tiles)
-    assert float(m[5]) == round(_mean(last, "diversity"), 2)
-    assert float(m[6]) == round(_mean(warm, "diversity"), 2)
-    assert (int(m[7]), int(m[8])) == _reached(box)
-    assert box["seeds"] == tiles["seeds"] == 8 and box["terrain"] == "eval_box" and tiles["terrain"] == "boxes"
+    assert float(m[3]) == round(_mean(last, "diversity"), 2)
+    assert float(m[4]) == round(_mean(warm, "diversity"), 2)
+    reached, episodes = _reached(box)
+    assert (int(m[6]), int(m[7])) == (reached, episodes) and int(m[5]) == round(100 * reached / episodes)
+    assert int(m[8]) == round(100 * _reached(tiles)[0] / _reached(tiles)[1])
+    assert box["seeds"] == tiles["seeds"] == 16 and box["terrain"] == "eval_box" and tiles["terrain"] == "boxes"
+    records, box, tiles = _cpu_run(CPU_RUN.parent / "2026-12-21_cpu_paper_eq", "{}")
+    assert int(m[9]) == round(100 * _reached(box)[0] / _reached(box)[1])
+    assert int(m[10]) == round(100 * _reached(tiles)[0] / _reached(tiles)[1])
+    assert float(m[11]) == round(_mean([r for r in records if r["phase"] == "diversity"][-50:], "diversity"), 2)
+    assert box["seeds"] == tiles["seeds"] == 16
