@@ -115,11 +115,6 @@ def _per_member(x: torch.Tensor | float) -> torch.Tensor | float:
     return x[..., None, None] if torch.is_tensor(x) else x
 
 
-def _clamp(x: torch.Tensor, c: torch.Tensor | float) -> torch.Tensor:
-    """x clamped to [-c, c], c one value or a tensor that broadcasts against x."""
-    return torch.minimum(torch.maximum(x, -c), c) if torch.is_tensor(c) else x.clamp(-c, c)
-
-
 def multiplier_step(
     mu: torch.Tensor,
     gap: torch.Tensor,
@@ -163,12 +158,12 @@ def multiplier_step(
     e = gap / target.abs().clamp_min(1e-8).unsqueeze(-1)
     c = _per_member(clamp)
     integral = state["integral"]
-    integral.copy_(_clamp(integral + _per_member(ki) * e, c))
+    integral.add_(_per_member(ki) * e).clamp_(-c, c)
     derivative = torch.where(t > 1.0, e - state["prev_error"], torch.zeros_like(e))
     state["prev_error"].copy_(e)
     pid_mu = _per_member(kp) * e + integral + _per_member(kd) * derivative
     use_pid = pid[..., None, None] if torch.is_tensor(pid) else torch.tensor(pid, device=mu.device)
-    mu.copy_(_clamp(torch.where(use_pid, pid_mu, adam), c))
+    mu.copy_(torch.where(use_pid, pid_mu, adam).clamp(-c, c))
 
 
 def _check_psi(psi: torch.Tensor, name: str) -> None:
