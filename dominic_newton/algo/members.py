@@ -111,8 +111,11 @@ class MemberSettings:
         def each(value) -> torch.Tensor:
             return torch.tensor([value(c) for c in cfgs], device=device).reshape(shape)
 
+        def each_group(value) -> torch.Tensor:  # a per-group tuple of each member [..., m]
+            return torch.tensor([value(c) for c in cfgs], dtype=torch.float32, device=device).reshape(*shape, -1)
+
         return cls(
-            alpha=torch.tensor([c.alpha for c in cfgs], dtype=torch.float32, device=device).reshape(*shape, -1),
+            alpha=each_group(lambda c: c.alpha),
             l0=each(lambda c: c.l0 if c.intrinsic == "vdw" else float("inf")).float(),
             vdw=any(c.intrinsic == "vdw" for c in cfgs),
             lagrange_lr=each(lambda c: c.lagrange_lr).float(),
@@ -124,9 +127,7 @@ class MemberSettings:
                 lambda c: entropy_coef if c.diversity_entropy_coef is None else c.diversity_entropy_coef
             ).float(),
             mu_clamp=each(lambda c: c.mu_clamp).float(),
-            group_weights=torch.tensor([c.group_weights for c in cfgs], dtype=torch.float32, device=device).reshape(
-                *shape, -1
-            ),
+            group_weights=each_group(lambda c: c.group_weights),
             intrinsic_weight=each(lambda c: c.intrinsic_weight).float(),
         )
 
