@@ -134,6 +134,12 @@ def _reached(report: dict) -> tuple[int, int]:
     return sum(e["outcome"] == "reached" for e in episodes), len(episodes)
 
 
+def _reached_pct(report: dict) -> int:
+    """The share of the evaluation's episodes that reached the target, in whole percent."""
+    reached, episodes = _reached(report)
+    return round(100 * reached / episodes)
+
+
 def test_the_readmes_cpu_preset_figures_are_the_committed_runs():
     """README's "On a laptop" paragraph against docs/runs/2026-12-21_cpu and its paper's-equation twin: the training
     success over the last 50 iterations and over the warm start (means over the iterations in which episodes ended),
@@ -156,12 +162,11 @@ def test_the_readmes_cpu_preset_figures_are_the_committed_runs():
     assert int(m[2]) == round(100 * _mean(warm, "success_rate"))
     assert float(m[3]) == round(_mean(last, "diversity"), 2)
     assert float(m[4]) == round(_mean(warm, "diversity"), 2)
-    reached, episodes = _reached(box)
-    assert (int(m[6]), int(m[7])) == (reached, episodes) and int(m[5]) == round(100 * reached / episodes)
-    assert int(m[8]) == round(100 * _reached(tiles)[0] / _reached(tiles)[1])
+    assert (int(m[6]), int(m[7])) == _reached(box) and int(m[5]) == _reached_pct(box)
+    assert int(m[8]) == _reached_pct(tiles)
     assert box["seeds"] == tiles["seeds"] == 16 and box["terrain"] == "eval_box" and tiles["terrain"] == "boxes"
     records, box, tiles = _cpu_run(CPU_RUN.parent / "2026-12-21_cpu_paper_eq", "{}")
-    assert int(m[9]) == round(100 * _reached(box)[0] / _reached(box)[1])
-    assert int(m[10]) == round(100 * _reached(tiles)[0] / _reached(tiles)[1])
+    assert int(m[9]) == _reached_pct(box)
+    assert int(m[10]) == _reached_pct(tiles)
     assert float(m[11]) == round(_mean([r for r in records if r["phase"] == "diversity"][-50:], "diversity"), 2)
     assert box["seeds"] == tiles["seeds"] == 16
