@@ -205,9 +205,10 @@ def plot_run_comparison(runs: dict[str, tuple[list[dict], list[float]]], out_dir
         smooth: moving-average window (iterations) of the noisy episode statistics.
 
     Figures: ``compare_navigation.png`` (success rate, final distance, diversity of psi), ``compare_returns.png``
-    (episode return per group), ``compare_policy.png`` (the policy's action std and, where a run has multipliers,
-    sigma(mu) per group averaged over the skills) and, where a run has per-skill values, ``compare_constraints.png``
-    (the worst skill's vbar / (alpha v*) per group, each run against its own alpha: >= 1 is met).
+    (episode return per group), ``compare_policy.png`` (the policy's action std on a log axis and, where a run has
+    multipliers, sigma(mu) per group averaged over the skills) and, where a run has per-skill values,
+    ``compare_constraints.png`` (the worst skill's vbar / (alpha v*) per group, each run against its own alpha: >= 1
+    is met).
     """
     import matplotlib.pyplot as plt
 
@@ -264,6 +265,8 @@ def plot_run_comparison(runs: dict[str, tuple[list[dict], list[float]]], out_dir
             ax[j].set_ylabel(ylabel)
             if name == "compare_constraints.png":
                 ax[j].axhline(1.0, color="black", lw=1.0, ls="--")
+        if name == "compare_policy.png":  # a scale: a run whose noise diverges stays on the axis beside the others
+            ax[0].set_yscale("log")
         ax[0].legend(fontsize="x-small", loc="best")
         fig.tight_layout()
         fig.savefig(out / name, dpi=100)
