@@ -90,6 +90,16 @@ class Checkpoint:
         return int(self.state["iteration"])
 
     @property
+    def expert_end(self) -> int | None:
+        """The iteration the expert phase ended at: saved, or for a checkpoint of a fixed-length expert that did not
+        save it, its config's expert_iterations once the checkpoint is past it; None while the expert runs."""
+        if "expert_end" in self.state:
+            end = self.state["expert_end"]
+            return None if end is None else int(end)
+        fixed = int(self.state["cfg"]["schedule"]["expert_iterations"])
+        return fixed if self.iteration >= fixed else None
+
+    @property
     def cfg(self) -> TrainCfg:
         """The resolved configuration the checkpoint was trained with (a new ``TrainCfg`` at each call). ValueError
         naming the file when it does not load."""
@@ -110,8 +120,7 @@ class Checkpoint:
         saved = self.cfg.env.features
         if saved == features:
             return False
-        end = self.state.get("expert_end")
-        if end is None or self.iteration != int(end):
+        if self.iteration != self.expert_end:
             raise ValueError(
                 f"{self.path}: checkpoint has --env.features {saved!r}, this run {features!r}: only an expert at its "
                 f"end (expert.pt, its successor features not yet trained) starts a run of other features"
@@ -141,16 +150,19 @@ class Checkpoint:
 
     def check_cfg(self, cfg: TrainCfg, *, resume: bool) -> None:
         """Compare the sizes the checkpoint was trained with to ``cfg``'s before anything is built: the number of
-        skills, the feature map (feature_dim), the hidden layers and, for ``resume``, num_envs (the simulation and
-        the rollout in flight belong to that many worlds). ValueError naming the file, the flag and both values."""
+        skills, the hidden layers, the feature map (feature_dim; a new run may change it from an expert at its end,
+        ``check_features``) and, for ``resume``, num_envs (the simulation and the rollout in flight belong to that
+        many worlds). ValueError naming the file, the flag and both values."""
         saved = self.cfg
         pairs = [
             ("dominic.num-skills", saved.dominic.num_skills, cfg.dominic.num_skills),
-            ("env.features", saved.env.features, cfg.env.features),
             ("network.hidden", list(saved.network.hidden), list(cfg.network.hidden)),
         ]
         if resume:
+            pairs.append(("env.features", saved.env.features, cfg.env.features))
             pairs.append(("env.num-envs", saved.env.num_envs, cfg.env.num_envs))
+        else:
+            self.check_features(cfg.env.features)
         for flag, was, now in pairs:
             if was != now:
                 raise ValueError(

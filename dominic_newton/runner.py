@@ -219,15 +219,6 @@ key -> the env's tensor [N]), in the run's world order. An entry a checkpoint do
 fresh simulation set it."""
 
 
-def _expert_end(ckpt: dict) -> int | None:
-    """The iteration a checkpoint's expert phase ended at: saved, or for a checkpoint of a fixed-length expert that
-    did not save it, its config's expert_iterations once the checkpoint is past it; None while the expert runs."""
-    if "expert_end" in ckpt:
-        return ckpt["expert_end"]
-    fixed = int(ckpt["cfg"]["schedule"]["expert_iterations"])
-    return fixed if int(ckpt["iteration"]) >= fixed else None
-
-
 LATEST_RUN = Path("runs") / "latest"
 """The link to the newest run of the default directory, ``runs/<UTC date-time>``: what the README's follow-up
 commands name."""
@@ -416,7 +407,7 @@ class Run:
             self._take_curriculum(curriculum)
         self.alg.load_state_dict(state["alg"], member=self.member)
         self.iteration = ckpt.iteration
-        self.expert_end, self.expert_history = _expert_end(state), [tuple(h) for h in state.get("expert_history", [])]
+        self.expert_end, self.expert_history = ckpt.expert_end, [tuple(h) for h in state.get("expert_history", [])]
         set_rng_state(state["rng"])
         if self.iteration < self.total_iterations:
             self.alg.phase = self.phase_at(self.iteration)
@@ -441,7 +432,7 @@ class Run:
         if not self.alg.v_star_set:
             self.alg.finish_expert()
         self.iteration = ckpt.iteration
-        self.expert_end = _expert_end(state) or self.iteration
+        self.expert_end = ckpt.expert_end or self.iteration
         if ckpt.cfg.env.terrain_cfg() == self.cfg.env.terrain_cfg():  # rows and columns of the same tiles
             self._take_curriculum({name: state[key] for key, name in CURRICULUM_STATE.items() if key in state})
 

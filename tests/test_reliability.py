@@ -362,8 +362,13 @@ def bad_checkpoints(reference, tmp_path_factory):
         (["--resume", "{run}", "--dominic.num-skills", "3"], ["latest.pt", "--dominic.num-skills 2", "this run 3"]),
         (["--resume", "{run}", "--env.num-envs", "8"], ["latest.pt", "--env.num-envs 4", "this run 8"]),
         (
-            ["--preset", "smoke", "--expert", "{run}/checkpoints/expert.pt", "--env.features", "velocity_joints"],
-            ["--expert", "expert.pt", "--env.features 'velocity_direction'", "'velocity_joints'"],
+            # a checkpoint whose successor features trained (an expert at its end may start other features)
+            ["--preset", "smoke", "--expert", "{run}/checkpoints/latest.pt", "--env.features", "velocity_joints"],
+            ["--expert", "latest.pt", "--env.features 'velocity_direction'", "'velocity_joints'"],
+        ),
+        (
+            ["--resume", "{run}", "--env.features", "velocity_joints"],
+            ["--resume", "latest.pt", "--env.features 'velocity_direction'", "this run 'velocity_joints'"],
         ),
     ],
     ids=[
@@ -372,7 +377,8 @@ def bad_checkpoints(reference, tmp_path_factory):
         "expert-truncated",
         "resume-num-skills",
         "resume-num-envs",
-        "expert-features",
+        "expert-features-trained",
+        "resume-features",
     ],
 )
 def test_truncated_or_mismatched_checkpoint_is_a_one_line_error(run_main, bad_checkpoints, args, needles):
