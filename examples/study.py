@@ -2,15 +2,21 @@
 
 Each panel fixes two optimality ratios and varies the third over {0.5, 0.7, 0.9}: alpha_t [*, 0.7, 0.9], alpha_r
 [0.5, *, 0.7], alpha_s [0.5, 0.7, *]; every alpha runs at each l0 (VdW intrinsic reward). All members start from one
-shared expert (its networks, normaliser and v*) and run on one shared simulation, N worlds each
-(``dominic_newton.population``); ``--population-size`` splits the grid into populations run back to back. The
-members' diversity features are the paper's for the study, base velocity and joint angles (``--features
-velocity_joints``, 15-d), whatever the expert's: an expert's successor features are still untrained, so they start
-afresh for the members' feature map (``Checkpoint.for_features``).
+shared checkpoint (--from) and run on one shared simulation, N worlds each (``dominic_newton.population``);
+``--population-size`` splits the grid into populations run back to back. The members' diversity features are the
+paper's for the study, base velocity and joint angles (``--features velocity_joints``, 15-d).
 
-  python examples/study.py --expert runs/paper/checkpoints/expert.pt --out runs/study
-  python examples/study.py --expert EXPERT.pt --out runs/study --panel alpha_t --l0 10 40 --preset smoke --device cpu
-  torchrun --nproc-per-node 4 examples/study.py --expert EXPERT.pt --out runs/study   # the grid over 4 GPUs
+--from is an expert (expert.pt: its networks, normaliser and v*; its successor features are still untrained, so they
+start afresh for the members' feature map, ``Checkpoint.for_features``, and every member runs its own warm start) or a
+run of the study's features at the end of its warm start, which depends on neither alpha nor l0 (nor the intrinsic
+reward), so that the members spend the study on the diversity phase alone:
+
+  python examples/study.py --from runs/paper/checkpoints/expert.pt --out runs/study
+  python examples/train_solo.py --expert EXPERT.pt --env.features velocity_joints --env.num-envs 512 \
+      --schedule.diversity-iterations 0 --run-dir runs/study_warm_start          # the warm start, once
+  python examples/study.py --from runs/study_warm_start/checkpoints/compact.pt --out runs/study --panel alpha_t
+  python examples/study.py --from EXPERT.pt --out runs/study --panel alpha_t --l0 10 40 --preset smoke --device cpu
+  torchrun --nproc-per-node 4 examples/study.py --from EXPERT.pt --out runs/study   # the grid over 4 GPUs
 
 STUDY_DIR holds one run directory per member (config.yaml, metrics.jsonl, checkpoints/compact.pt) and study.json;
 running the same command again resumes every unfinished member: exactly where the population's first member holds
@@ -53,7 +59,9 @@ MEMBER_WORLDS = {"paper": 512, "cpu": 16, "smoke": 4}  # worlds per member
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--expert", required=True, help="the shared expert checkpoint (e.g. <run>/checkpoints/expert.pt)")
+    p.add_argument(
+        "--from", dest="start", required=True, help="the shared start: an expert.pt, or a warm start's compact.pt"
+    )
     p.add_argument("--out", required=True, help="the study directory")
     p.add_argument("--panel", choices=(*PANELS, "all"), default="all", help="which ratio to vary (default: all)")
     p.add_argument("--l0", type=float, nargs="+", default=[10.0, 20.0, 30.0, 40.0], help="VdW distances l0 > 0")
@@ -61,6 +69,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
         "--features", choices=FEATURE_KINDS, default="velocity_joints", help="diversity features (default: the paper's)"
     )
     p.add_argument("--preset", choices=tuple(PRESETS), default=None, help="schedule (default: paper on CUDA, else cpu)")
+    p.add_argument("--diversity-iterations", type=int, default=None, help="the diversity phase (default: the preset's)")
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda:0 when available)")
     p.add_argument("--population-size", type=int, default=None, help="members per population (default: all)")
     p.add_argument("--until", type=int, default=None, help="stop after this many completed iterations (resumable)")
@@ -84,13 +93,23 @@ def grid(panel: str, l0s: list[float]) -> list[dict]:
 
 
 def member_cfg(
-    expert: TrainCfg, preset: str, device: str | None, alpha: list[float], l0: float, run_dir: Path, features: str
+    start: TrainCfg,
+    preset: str,
+    device: str | None,
+    alpha: list[float],
+    l0: float,
+    run_dir: Path,
+    features: str,
+    diversity_iterations: int | None = None,
 ):
-    """A member's configuration: the expert's env with the study's features, the expert's networks and PPO, the
-    preset's schedule, the member's alpha and l0."""
+    """A member's configuration: the start's env with the study's features, the start's networks and PPO, the
+    preset's schedule (its diversity phase ``diversity_iterations`` long where given), the member's alpha and l0."""
     base = PRESETS[preset]()
+    schedule = base.schedule
+    if diversity_iterations is not None:
+        schedule = dataclasses.replace(schedule, diversity_iterations=diversity_iterations)
     cfg = dataclasses.replace(
-        expert,
+        start,
         preset=preset,
         device=device,
         run_dir=str(run_dir),
@@ -98,9 +117,9 @@ def member_cfg(
         expert=None,
         viz="none",
         torch_threads=base.torch_threads,
-        env=dataclasses.replace(expert.env, num_envs=MEMBER_WORLDS[preset], features=features),
-        dominic=dataclasses.replace(expert.dominic, alpha=tuple(alpha), l0=l0, intrinsic="vdw"),
-        schedule=base.schedule,
+        env=dataclasses.replace(start.env, num_envs=MEMBER_WORLDS[preset], features=features),
+        dominic=dataclasses.replace(start.dominic, alpha=tuple(alpha), l0=l0, intrinsic="vdw"),
+        schedule=schedule,
     )
     cfg.validate()
     return cfg
@@ -127,45 +146,57 @@ def main(argv: list[str] | None = None) -> int:
     for flag, value in (("--population-size", args.population_size), ("--until", args.until)):
         if value is not None and value < 1:
             return _fail(f"{flag}: got {value}, allowed: an integer >= 1")
+    if args.diversity_iterations is not None and args.diversity_iterations < 1:
+        return _fail(f"--diversity-iterations: got {args.diversity_iterations}, allowed: an integer >= 1")
     try:
         check_device(args.device, launched_ranks())
     except ValueError as e:
         return _fail(str(e))
     try:
-        expert = Checkpoint.open(args.expert)
-        expert_cfg = expert.cfg
-        expert.check_features(args.features)
+        start = Checkpoint.open(args.start)
+        start_cfg = start.cfg
+        start.check_features(args.features)
+        if start.expert_end is None:
+            raise ValueError(f"{args.start}: its expert phase has not ended (no v* yet): start from its expert.pt")
     except (FileNotFoundError, ValueError) as e:
-        return _fail(f"--expert: {e}")
+        return _fail(f"--from: {e}")
     ranks = Ranks.start(args.device) if launched_ranks() > 1 else None
-    code = _run(args, preset, expert, expert_cfg, ranks)
+    code = _run(args, preset, start, start_cfg, ranks)
     if ranks is not None and code < 128:  # 128 + a signal: the ranks stand at different points, no barrier
         ranks.stop()
     return code
 
 
-def _run(args: argparse.Namespace, preset: str, expert: Checkpoint, expert_cfg: TrainCfg, ranks: Ranks | None) -> int:
+def _run(args: argparse.Namespace, preset: str, start: Checkpoint, start_cfg: TrainCfg, ranks: Ranks | None) -> int:
     device = args.device if ranks is None else str(ranks.device)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     members = grid(args.panel, args.l0)
+    diversity = args.diversity_iterations
     try:
         cfgs = [
-            member_cfg(expert_cfg, preset, device, m["alpha"], m["l0"], out / m["name"], args.features) for m in members
+            member_cfg(start_cfg, preset, device, m["alpha"], m["l0"], out / m["name"], args.features, diversity)
+            for m in members
         ]
     except ValueError as e:
         return _fail(str(e))
-    study = dict(expert=str(args.expert), preset=preset, panels=list(PANELS), members=members)
+    study = dict(start=str(args.start), preset=preset, panels=list(PANELS), members=members)
 
     from dominic_newton.population import Population
 
     # This process's members (rank r of G: k mod G = r), grouped by the iteration their compact checkpoint stands at
-    # (None: from the expert), so that the unfinished ones resume.
+    # (None: from --from), so that the unfinished ones resume.
     mine = range(len(cfgs)) if ranks is None else range(ranks.rank, len(cfgs), ranks.size)
     tag = "" if ranks is None else f"rank {ranks.rank}: "
     groups: dict[int | None, list[int]] = {}
-    s = cfgs[0].schedule  # every member starts where the expert ended
-    total = expert.iteration + s.warm_start_iterations + s.diversity_iterations
+    s = cfgs[0].schedule  # every member's expert ended where the start's did
+    warm_start_end = start.expert_end + s.warm_start_iterations
+    if start.iteration > warm_start_end:
+        return _fail(
+            f"--from: {args.start} stands at iteration {start.iteration}, past the end of its warm start "
+            f"({warm_start_end}); allowed: an expert.pt or a checkpoint up to its warm start's end"
+        )
+    total = warm_start_end + s.diversity_iterations
     stop = total if args.until is None else min(args.until, total)
     for k in mine:
         ckpt = Path(cfgs[k].run_dir) / "checkpoints" / "compact.pt"
@@ -175,11 +206,11 @@ def _run(args: argparse.Namespace, preset: str, expert: Checkpoint, expert_cfg: 
     size = args.population_size or len(cfgs)
     env_steps_per_s = None
     for it, ks in groups.items():
-        for start in range(0, len(ks), size):
-            batch = ks[start : start + size]
+        for first in range(0, len(ks), size):
+            batch = ks[first : first + size]
             pop = Population([cfgs[k] for k in batch], device=device)
             if it is None:
-                pop.start_from(expert)
+                pop.start_from(start)
             else:
                 pop.load()
             print(f"{PROG}: {tag}{len(batch)} members from iteration {pop.iteration} / {total}", flush=True)

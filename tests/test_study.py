@@ -23,7 +23,7 @@ def run(script: str, *args: str) -> subprocess.CompletedProcess:
 
 def study_args(smoke_run: Path, out: Path) -> list[str]:
     """A smoke panel: 3 alphas x 2 l0, as populations of 4 and 2 members."""
-    args = ["--expert", str(smoke_run / "checkpoints" / "expert.pt"), "--out", str(out)]
+    args = ["--from", str(smoke_run / "checkpoints" / "expert.pt"), "--out", str(out)]
     return args + [
         "--panel",
         "alpha_t",
@@ -127,18 +127,54 @@ def test_study_stopped_with_until_resumes_to_the_uninterrupted_study(smoke_run, 
     assert member_records(out) == member_records(study[0])
 
 
+def test_a_shared_warm_start_of_the_study_features_starts_the_members_diversity_phase(smoke_run, tmp_path):
+    """The warm start trained once (train_solo.py from the 3-d expert with the 15-d features, no diversity phase)
+    starts every member at its end: they run the diversity phase alone, with its v*, its 15-d psi, their own alpha."""
+    warm = tmp_path / "warm"
+    expert = str(smoke_run / "checkpoints" / "expert.pt")
+    args = ("--preset", "smoke", "--expert", expert, "--env.features", "velocity_joints", "--run-dir", str(warm))
+    proc = run("train_solo.py", *args, "--schedule.diversity-iterations", "0")
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    start = Checkpoint.open(warm / "checkpoints" / "compact.pt")
+    assert (start.iteration, start.expert_end) == (3, 2)  # the smoke schedule: 2 expert, 1 warm-start iteration
+
+    out = tmp_path / "study"
+    args = ("--from", str(start.path), "--out", str(out), "--panel", "alpha_t", "--l0", "1")
+    proc = run("study.py", *args, "--preset", "smoke", "--device", "cpu")
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "3 members from iteration 3 / 5" in proc.stdout
+    mu = {}
+    for m in json.loads((out / "study.json").read_text())["members"]:
+        records = [json.loads(line) for line in (out / m["name"] / "metrics.jsonl").read_text().splitlines()]
+        assert [(r["iteration"], r["phase"]) for r in records] == [(3, "diversity"), (4, "diversity")]
+        member = Checkpoint.open(out / m["name"] / "checkpoints" / "compact.pt").state["alg"]
+        assert member["psi"].shape[-1] == 15 and torch.equal(member["v_star"], start.state["alg"]["v_star"])
+        mu[m["alpha"][0]] = member["mu"][0]  # the task group's multipliers [skills], of the varied alpha_t
+    assert not torch.equal(mu[0.5], mu[0.9])
+
+
 def test_only_an_expert_at_its_end_starts_members_of_other_features(run_main, smoke_run, tmp_path):
     """A checkpoint whose successor features have trained (the smoke run's end) cannot start the 15-d study: one line
     naming the file and both feature maps; with its own features it would."""
     compact = smoke_run / "checkpoints" / "compact.pt"
-    args = ("--expert", str(compact), "--out", str(tmp_path / "s"), "--panel", "alpha_t", "--l0", "1")
+    args = ("--from", str(compact), "--out", str(tmp_path / "s"), "--panel", "alpha_t", "--l0", "1")
     proc = run_main("study", *args, "--preset", "smoke", "--device", "cpu", "--until", "1")
     assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0, proc.stderr[-2000:]
     assert str(compact) in proc.stderr and "'velocity_direction', this run 'velocity_joints'" in proc.stderr
 
 
+def test_a_start_past_its_warm_start_is_refused_in_one_line(run_main, smoke_run, tmp_path):
+    """The smoke run's end (its diversity phase trained) with its own features: the members would not start their
+    diversity phase where a warm start ends."""
+    compact = smoke_run / "checkpoints" / "compact.pt"
+    args = ("--from", str(compact), "--out", str(tmp_path / "s"), "--features", "velocity_direction")
+    proc = run_main("study", *args, "--preset", "smoke", "--device", "cpu")
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0, proc.stderr[-2000:]
+    assert "--from" in proc.stderr and "past the end of its warm start (3)" in proc.stderr
+
+
 def test_study_rejects_a_bad_l0_in_one_line(run_main, smoke_run, tmp_path):
     proc = run_main(
-        "study", "--expert", str(smoke_run / "checkpoints" / "expert.pt"), "--out", str(tmp_path), "--l0", "0"
+        "study", "--from", str(smoke_run / "checkpoints" / "expert.pt"), "--out", str(tmp_path), "--l0", "0"
     )
     assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0 and "--l0" in proc.stderr
