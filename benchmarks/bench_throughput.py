@@ -187,9 +187,9 @@ def bench_training(env: LocalNavEnv, iterations: int, device: str, num_steps: in
 
 def update_variants(alg, device: str, repeats: int) -> dict:
     """Seconds per update on the last rollout's data (update() leaves the buffers as they are): again as configured,
-    eagerly (ppo.cuda_graph off), to see what the recorded minibatch graph is worth, and as configured under bf16
-    autocast (fp32 weights, gradients and Adam; bf16 matrix products), to see what that lever would be worth in time
-    (its effect on the learning is not measured here)."""
+    eagerly (ppo.cuda_graph off), to see what the recorded minibatch graph is worth, and with
+    ``ppo.update_precision`` bfloat16 (bf16 matrix products; fp32 weights, gradients and Adam), to see what that lever
+    is worth in time (its effect on the learning is not measured here)."""
     import dataclasses
 
     def timed() -> float:
@@ -205,13 +205,13 @@ def update_variants(alg, device: str, repeats: int) -> dict:
     cfg = alg.pcfg
     alg.pcfg = dataclasses.replace(cfg, cuda_graph=not cfg.cuda_graph)
     out["update_s_graph" if alg.pcfg.cuda_graph else "update_s_eager"] = timed()
-    alg.pcfg = cfg
+    alg.pcfg = dataclasses.replace(cfg, update_precision="bfloat16")
     alg._drop_update_graph()
-    try:  # autocast's weight cache must be off for graph capture
-        with torch.autocast("cuda", dtype=torch.bfloat16, cache_enabled=False):
-            out["update_s_bf16"] = timed()
+    try:
+        out["update_s_bf16"] = timed()
     except RuntimeError as e:
         out["update_s_bf16"] = f"failed: {e}"[:200]
+    alg.pcfg = cfg
     alg._drop_update_graph()
     return out
 

@@ -136,6 +136,10 @@ class PPOCfg:
     cuda_graph: bool = True
     """On CUDA, record the update's minibatch step once per phase as a CUDA graph and replay it (same arithmetic,
     without the per-kernel launch overhead that otherwise dominates the update); no effect on the CPU."""
+    update_precision: Literal["float32", "bfloat16"] = "float32"
+    """The arithmetic of the update's network passes: float32 (the paper's), or bfloat16 autocast (the matrix
+    products in bf16; weights, gradients and Adam in float32), a third off the update's time on an H200
+    (docs/performance.md). The rollout's forward passes stay float32."""
 
 
 @dataclass(kw_only=True)

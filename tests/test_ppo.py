@@ -210,6 +210,38 @@ def test_the_diversity_entropy_coefficient_replaces_the_entropy_bonus_in_the_div
     assert not same(trained("diversity", 0.03, 0.0), trained("diversity", 0.03, None))
 
 
+def test_a_bfloat16_update_keeps_float32_parameters_and_takes_the_float32_steps_to_bf16_precision():
+    """--ppo.update-precision bfloat16 (autocast, here on the CPU): from one seed and the same rollouts in every
+    phase, the parameters stay float32 and differ from the float32 update's (the products are bf16), its losses agree
+    within 2 % and each critic and successor-feature parameter's change from the start within 5 % of the float32
+    one's. The policy's steps differ more (12-24 % at its first layer, where Adam scales a noisy surrogate gradient):
+    what a learning run decides, not this test."""
+
+    def trained(precision):
+        ppo = PPOCfg(num_epochs=2, num_minibatches=2, update_precision=precision)
+        alg, env = make_alg(num_envs=16, num_steps=8, ppo=ppo, seed=3), Chain(num_envs=16, reward_seed=0)
+        start = {n: p.detach().clone() for n, p in alg.nets.named_parameters()}
+        obs, losses = env.obs(), []
+        for it, phase in enumerate(("expert", "warm_start", "diversity")):
+            alg.phase = phase
+            if phase == "warm_start":
+                alg.finish_expert()
+            torch.manual_seed(it)  # the same action noise in both learners
+            obs, stats = run_iteration(alg, env, obs)
+            losses.append({k: stats[k] for k in ("surrogate", "entropy", "value", "sf")})
+        steps = {n: p.detach() - start[n] for n, p in alg.nets.named_parameters()}
+        return steps, losses, {n: p.dtype for n, p in alg.nets.named_parameters()}
+
+    (steps32, losses32, _), (steps16, losses16, dtypes16) = trained("float32"), trained("bfloat16")
+    assert set(dtypes16.values()) == {torch.float32}
+    assert not all(torch.equal(steps16[n], steps32[n]) for n in steps32)
+    for a, b in zip(losses16, losses32, strict=True):
+        for k in a:
+            torch.testing.assert_close(a[k], b[k], rtol=2e-2, atol=1e-4, msg=k)
+    for name in (n for n in steps32 if n.startswith(("critics.", "sf."))):
+        assert (steps16[name] - steps32[name]).norm() <= 0.05 * steps32[name].norm(), name
+
+
 def test_state_dict_round_trip():
     env = Chain(num_envs=4)
     a = make_alg()

@@ -456,13 +456,16 @@ class DominicPPO:
             v.zero_()
         use_graph = p.cuda_graph and self.device.type == "cuda"
         num_updates = 0
-        for _ in range(p.num_epochs):
-            for idx in s.minibatch_indices(p.num_minibatches, self.generators):
-                if use_graph:
-                    self._graphed_minibatch_step(idx)
-                else:
-                    self._minibatch_step(idx)
-                num_updates += 1
+        # bf16 autocast: its weight cache off, as a CUDA graph capture under it requires
+        bf16 = p.update_precision == "bfloat16"
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16, cache_enabled=False):
+            for _ in range(p.num_epochs):
+                for idx in s.minibatch_indices(p.num_minibatches, self.generators):
+                    if use_graph:
+                        self._graphed_minibatch_step(idx)
+                    else:
+                        self._minibatch_step(idx)
+                    num_updates += 1
 
         if self.phase != "expert":
             self.update_feature_expectations()
