@@ -203,7 +203,7 @@ def test_num_envs_that_the_ranks_cannot_split_is_one_line():
 
 def test_study_spreads_its_members_over_the_ranks(smoke_run, tmp_path):
     out = tmp_path / "study"
-    args = ["examples/study.py", "--expert", smoke_run / "checkpoints" / "expert.pt", "--out", out]
+    args = ["examples/study.py", "--from", smoke_run / "checkpoints" / "expert.pt", "--out", out]
     args += ["--panel", "alpha_t", "--l0", "1", "--preset", "smoke", "--device", "cpu"]
     proc = torchrun(*args)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
