@@ -234,6 +234,16 @@ class Solo12Sim:
         keep = (box_column < 0) | (np.abs(box_column - world_columns[pair_world]) <= reach)
         return wp.array(pairs[keep].astype(np.int32), dtype=wp.vec2i)
 
+    def _triangle_pairs(self, kind: str) -> int | None:
+        """``CollisionPipeline(max_triangle_pairs=)``: the flag's pairs per collider and world, else Newton's estimate
+        (None) on the mesh and the height field. The boxes route no pair through the triangle-pair buffer, which Newton
+        then does not allocate, but its estimate still costs 0.8 s of start-up at 4096 worlds and warns of half a GB:
+        they get one pair per collider and world."""
+        per_collider = self.cfg.triangle_pairs_per_collider
+        if per_collider is None and kind == "boxes":
+            per_collider = 1
+        return None if per_collider is None else per_collider * len(self._robot_shapes) * self.world_count
+
     def _build(self, terrain, friction, added_base_mass, world_columns):
         robot_builder = self._robot_builder()
         main = newton.ModelBuilder()
@@ -294,9 +304,7 @@ class Solo12Sim:
             rigid_contact_max=None
             if kind == "mesh" and self.cfg.contacts_per_world is None
             else nconmax * self.world_count,
-            max_triangle_pairs=None
-            if self.cfg.triangle_pairs_per_collider is None
-            else self.cfg.triangle_pairs_per_collider * len(self._robot_shapes) * self.world_count,
+            max_triangle_pairs=self._triangle_pairs(kind),
         )
         self.contacts = self.collision.contacts()
         self.solver = newton.solvers.SolverMuJoCo(

@@ -74,8 +74,8 @@ class SimCfg:
     height field, in [1, 4096] (``CollisionPipeline(max_triangle_pairs=)`` is this times the colliders and worlds), or
     None for Newton's estimate (128, and at least 1 M pairs in all: 6.8 M and 474 MiB at 4096 worlds). On the
     hardest box tiles under random actions the 104 colliders of 8 worlds used at most 1.4 each, and 2 gave Newton's
-    estimate's contacts to the bit (1 did not). An overflow makes Newton print "Triangle pair buffer overflowed"; the
-    boxes use none."""
+    estimate's contacts to the bit (1 did not). An overflow makes Newton print "Triangle pair buffer overflowed". The
+    boxes use none: Newton allocates no such buffer for them, and None gives them 1 instead of its estimate."""
     solver_iterations: Annotated[int, Check(ge=1, le=1000), FIXED] = 10
     """Iterations of MuJoCo Warp's Newton solver per substep (``SolverMuJoCo(iterations=)``), in [1, 1000]."""
     ls_iterations: Annotated[int, Check(ge=1, le=1000), FIXED] = 10

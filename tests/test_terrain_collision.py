@@ -225,6 +225,19 @@ def test_the_triangle_pair_buffer_sized_per_collider_keeps_newtons_contacts():
     assert sum(c for c, _, _ in one) < sum(c for c, _, _ in estimate)
 
 
+def test_the_boxes_need_no_triangle_pair_estimate():
+    """The box path skips Newton's triangle-pair estimate (0.8 s of start-up at 4096 worlds, and a warning of half a
+    GB there): one pair per collider and world, and it steps as with Newton's 128 per collider, the contacts, rewards
+    and base positions to the bit (Newton routes none of the boxes' pairs through that buffer)."""
+    env, default = random_steps(SimCfg(terrain_collision="boxes"), terrain_cols=2)
+    assert env.sim.collision.narrow_phase.max_triangle_pairs == 13 * 8
+    _, generous = random_steps(SimCfg(terrain_collision="boxes", triangle_pairs_per_collider=128), terrain_cols=2)
+    for (c_def, r_def, x_def), (c_gen, r_gen, x_gen) in zip(default, generous, strict=True):
+        assert c_def == c_gen
+        np.testing.assert_array_equal(r_def, r_gen)
+        np.testing.assert_array_equal(x_def, x_gen)
+
+
 @pytest.mark.parametrize(
     ("sim", "bit"),
     [
