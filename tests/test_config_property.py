@@ -326,6 +326,13 @@ def train_own_fields(p: dict) -> list:
         ),  # noqa: E501
         ("ppo.cuda_graph", "ppo.cuda-graph", st.booleans(), WIDE_BOOL, lambda v, c: isinstance(v, bool)),
         (
+            "ppo.update_precision",
+            "ppo.update-precision",
+            st.sampled_from(["float32", "bfloat16"]),
+            WIDE_STR,
+            one_of("float32", "bfloat16"),
+        ),
+        (
             "network.hidden",
             "network.hidden",
             st.lists(st.integers(1, 512), min_size=1, max_size=4).map(tuple),
