@@ -154,6 +154,14 @@ def random_steps(sim: SimCfg, terrain_cols: int):
     return env, steps
 
 
+def assert_same_steps(a, b) -> None:
+    """Two ``random_steps`` rollouts step alike: each step's contact count, rewards and base positions to the bit."""
+    for (c_a, r_a, x_a), (c_b, r_b, x_b) in zip(a, b, strict=True):
+        assert c_a == c_b
+        np.testing.assert_array_equal(r_a, r_b)
+        np.testing.assert_array_equal(x_a, x_b)
+
+
 @pytest.fixture(scope="module")
 def rollouts():
     """Each representation's contact count and reward-group sums over ``random_steps`` on 2 columns (3 of the robots
@@ -205,10 +213,7 @@ def test_box_pairs_near_the_world_column_give_every_box_pairs_contacts():
     assert len(pairs) < len(every.sim.collision.shape_pairs_filtered)
     on_box = t.height_at(near.base_pos_w[:, :2].numpy()) > 0.0
     assert on_box.sum() >= 2
-    for (c_near, r_near, x_near), (c_every, r_every, x_every) in zip(near_steps, every_steps, strict=True):
-        assert c_near == c_every
-        np.testing.assert_array_equal(r_near, r_every)
-        np.testing.assert_array_equal(x_near, x_every)
+    assert_same_steps(near_steps, every_steps)
 
 
 def test_the_triangle_pair_buffer_sized_per_collider_keeps_newtons_contacts():
@@ -218,10 +223,7 @@ def test_the_triangle_pair_buffer_sized_per_collider_keeps_newtons_contacts():
     _, estimate = random_steps(SimCfg(terrain_collision="mesh"), terrain_cols=2)
     _, two = random_steps(SimCfg(terrain_collision="mesh", triangle_pairs_per_collider=2), terrain_cols=2)
     _, one = random_steps(SimCfg(terrain_collision="mesh", triangle_pairs_per_collider=1), terrain_cols=2)
-    for (c_two, r_two, x_two), (c_est, r_est, x_est) in zip(two, estimate, strict=True):
-        assert c_two == c_est
-        np.testing.assert_array_equal(r_two, r_est)
-        np.testing.assert_array_equal(x_two, x_est)
+    assert_same_steps(two, estimate)
     assert sum(c for c, _, _ in one) < sum(c for c, _, _ in estimate)
 
 
@@ -232,10 +234,7 @@ def test_the_boxes_need_no_triangle_pair_estimate():
     env, default = random_steps(SimCfg(terrain_collision="boxes"), terrain_cols=2)
     assert env.sim.collision.narrow_phase.max_triangle_pairs == 13 * 8
     _, generous = random_steps(SimCfg(terrain_collision="boxes", triangle_pairs_per_collider=128), terrain_cols=2)
-    for (c_def, r_def, x_def), (c_gen, r_gen, x_gen) in zip(default, generous, strict=True):
-        assert c_def == c_gen
-        np.testing.assert_array_equal(r_def, r_gen)
-        np.testing.assert_array_equal(x_def, x_gen)
+    assert_same_steps(default, generous)
 
 
 @pytest.mark.parametrize(
