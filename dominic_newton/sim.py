@@ -237,8 +237,8 @@ class Solo12Sim:
     def _triangle_pairs(self, kind: str) -> int | None:
         """``CollisionPipeline(max_triangle_pairs=)``: the flag's pairs per collider and world, else Newton's estimate
         (None) on the mesh and the height field. The boxes route no pair through the triangle-pair buffer, which Newton
-        then does not allocate, but its estimate still costs 0.8 s of start-up at 4096 worlds and warns of half a GB:
-        they get one pair per collider and world."""
+        then does not allocate, but its estimate still cost 0.87 s of building 4096 worlds (2-core CPU) and warned of
+        779 MiB at 6144 worlds: they get one pair per collider and world."""
         per_collider = self.cfg.triangle_pairs_per_collider
         if per_collider is None and kind == "boxes":
             per_collider = 1
