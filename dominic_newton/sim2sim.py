@@ -3,9 +3,9 @@
 The MuJoCo scene is built from the same URDF by MuJoCo's own URDF importer (``MjSpec``; visuals and STL colliders
 dropped, fixed joints fused, a free joint on the base), with the colliders of ``Solo12.colliders()``, the joint
 armature of ``Solo12Cfg`` and the terrain's ground and boxes as MuJoCo primitives (a plane and boxes: the evaluation
-terrain is exactly that). Solver settings mirror ``Solo12Sim``'s ``SolverMuJoCo`` (Newton solver, implicitfast,
-10 iterations and line-search iterations, pyramidal cone) and its contact parameters (solref 0.02 1, the default
-solimp, friction 1 / 0.005 / 0.0001, contacts from zero distance on).
+terrain is exactly that). Solver settings mirror ``Solo12Sim``'s ``SolverMuJoCo`` (Newton solver, implicitfast, the
+run's solver and line-search iterations from its ``SimCfg``, pyramidal cone) and its contact parameters (solref 0.02
+1, the default solimp, friction 1 / 0.005 / 0.0001, contacts from zero distance on).
 
 ``MujocoSolo12`` runs N independent worlds (one ``MjData`` each) behind the part of ``LocalNavEnv``'s interface that
 the evaluation rollouts use (``reset_to``, ``step``, ``base_pos_w``, ``base_quat_w``), so one
@@ -65,13 +65,17 @@ def _urdf_without_meshes(urdf_path) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
-def solo12_mjspec(robot, terrain, *, sim_dt: float, friction: float = 1.0) -> mujoco.MjSpec:
+def solo12_mjspec(
+    robot, terrain, *, sim_dt: float, solver_iterations: int, ls_iterations: int, friction: float = 1.0
+) -> mujoco.MjSpec:
     """The MuJoCo scene: Solo12 from its URDF with ``robot.colliders()``, on ``terrain``'s ground and boxes.
 
     Args:
         robot: the ``Solo12`` (URDF, colliders, armature).
         terrain: a ``Terrain`` made of a flat ground at z = 0 and ``terrain.boxes`` (all terrains here are).
         sim_dt: physics step [s].
+        solver_iterations: Newton solver iterations per step (``SimCfg.solver_iterations``).
+        ls_iterations: line-search iterations per solver iteration (``SimCfg.ls_iterations``).
         friction: sliding friction of every collider (MuJoCo takes the larger of the two geoms').
     """
     spec = mujoco.MjSpec.from_string(_urdf_without_meshes(robot.urdf_path))
@@ -80,8 +84,8 @@ def solo12_mjspec(robot, terrain, *, sim_dt: float, friction: float = 1.0) -> mu
     opt.timestep = sim_dt
     opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
-    opt.iterations = 10
-    opt.ls_iterations = 10
+    opt.iterations = solver_iterations
+    opt.ls_iterations = ls_iterations
     opt.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
     opt.impratio = 1.0
     base = spec.body("base_link")
@@ -155,7 +159,15 @@ class MujocoSolo12:
         self.cfg = env_cfg
         self.robot = robot
         self.terrain = terrain
-        self.spec = solo12_mjspec(robot, terrain, sim_dt=env_cfg.sim_dt, friction=friction)
+        sim = env_cfg.sim
+        self.spec = solo12_mjspec(
+            robot,
+            terrain,
+            sim_dt=env_cfg.sim_dt,
+            solver_iterations=sim.solver_iterations,
+            ls_iterations=sim.ls_iterations,
+            friction=friction,
+        )
         self.model = self.spec.compile()
         self.data = [mujoco.MjData(self.model) for _ in range(num_worlds)]
         self.num_envs = num_worlds

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -96,6 +97,17 @@ def test_mujoco_scene_matches_newtons_mujoco_model(sims):
     for field in ("integrator", "solver", "iterations", "ls_iterations", "cone", "impratio"):
         assert getattr(ours.opt, field) == getattr(theirs.opt, field), field
     assert ours.opt.timestep == newton.cfg.sim_dt
+
+
+def test_mujoco_scene_takes_the_runs_solver_iterations(sims):
+    """A run trained with other solver settings (``--env.sim.solver-iterations``, ``--env.sim.ls-iterations``) is
+    replayed in MuJoCo with its own, not the defaults: the iterations reach ``mjOption`` as they reach
+    ``SolverMuJoCo``."""
+    newton, _ = sims
+    sim = dataclasses.replace(newton.cfg.sim, solver_iterations=20, ls_iterations=50)
+    cfg = dataclasses.replace(newton.cfg, sim=sim)
+    opt = MujocoSolo12(cfg, newton.robot, newton.terrain, num_worlds=1).model.opt
+    assert (opt.iterations, opt.ls_iterations) == (20, 50)
 
 
 def test_observation_matches_newton_after_placement(sims):
