@@ -143,11 +143,14 @@ def main(argv: list[str] | None = None) -> int:
     preset = args.preset or ("paper" if torch.cuda.is_available() else "cpu")
     if any(not 0 < l0 <= 1e9 for l0 in args.l0):
         return _fail(f"--l0: got {args.l0}, allowed: numbers in (0, 1e9]")
-    for flag, value in (("--population-size", args.population_size), ("--until", args.until)):
+    counts = (
+        ("--population-size", args.population_size),
+        ("--until", args.until),
+        ("--diversity-iterations", args.diversity_iterations),
+    )
+    for flag, value in counts:
         if value is not None and value < 1:
             return _fail(f"{flag}: got {value}, allowed: an integer >= 1")
-    if args.diversity_iterations is not None and args.diversity_iterations < 1:
-        return _fail(f"--diversity-iterations: got {args.diversity_iterations}, allowed: an integer >= 1")
     try:
         check_device(args.device, launched_ranks())
     except ValueError as e:
