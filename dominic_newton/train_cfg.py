@@ -74,6 +74,11 @@ class DominicCfg:
     """lagrange_update 'pid': integral gain, per multiplier step (20 a PPO iteration)."""
     pid_kd: Annotated[float, NONNEGATIVE] = 0.0
     """lagrange_update 'pid': derivative gain, on the change of e over one multiplier step."""
+    constraint_margin: Annotated[float, Check(ge=0.0, le=0.5)] = 0.0
+    """Where the multipliers aim, above each bound, as a fraction of it, in [0, 0.5]: either update acts on the
+    violation of (1 + margin) alpha^j v*_j (the PID on e + margin) while a constraint still counts as met at
+    alpha^j v*_j. 0 is the paper's (the multipliers aim at the bound itself). A multiplier that settles at the bound
+    leaves its constraint met in about half the iterations: docs/results.md measures that and a margin."""
     diversity_entropy_coef: Annotated[float | None, NONNEGATIVE] = None
     """Entropy bonus coefficient of the diversity phase, >= 0, or None for ``ppo.entropy_coef`` in every phase (the
     paper's 0.03). In the sweep of docs/results.md the action std rose from 0.61 to 0.85-0.93 once the multipliers let

@@ -245,6 +245,13 @@ def train_own_fields(p: dict) -> list:
             for k in ("kp", "ki", "kd")
         ],
         (
+            "dominic.constraint_margin",
+            "dominic.constraint-margin",
+            f(min_value=0.0, max_value=0.5),
+            WIDE_FLOAT,
+            num_in(0, 0.5),
+        ),
+        (
             "dominic.lagrange_lr",
             "dominic.lagrange-lr",
             f(min_value=1e-8, max_value=1.0),

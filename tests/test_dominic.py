@@ -170,6 +170,33 @@ def test_learner_multiplier_step_direction():
     assert float(alg.mu.detach().max()) <= 3.0  # clamped to [-3, 3]
 
 
+def test_constraint_margin_moves_the_bound_the_multipliers_aim_at():
+    """--dominic.constraint-margin m: the learner's PID acts on e + m, e = (alpha v* - vbar) / (alpha v*), so a skill
+    sitting exactly on its bound (met, and left alone at the paper's margin 0) raises its multiplier to kp m + ki m."""
+    from dominic_newton.algo.ppo import DominicPPO
+    from dominic_newton.train_cfg import DominicCfg, NetworkCfg, PPOCfg
+
+    alpha, v_star = np.array([0.9, 0.8, 0.7]), np.array([28.0, 36.0, 52.0])
+    vbar = np.stack([alpha * v_star, alpha * v_star * 1.1], axis=-1)  # skill 0 on its bounds, skill 1 10 % above
+    mus = {}
+    for margin in (0.0, 0.05, 0.2):
+        alg = DominicPPO(
+            num_obs=4, num_actions=2, num_groups=3, feature_dim=3, num_envs=4, num_steps=2,
+            dominic=DominicCfg(num_skills=2, lagrange_update="pid", pid_kp=10.0, pid_ki=0.5, constraint_margin=margin),
+            ppo=PPOCfg(), network=NetworkCfg(hidden=(8,)), device="cpu",
+        )  # fmt: skip
+        alg.v_star.copy_(t(v_star))
+        alg.vbar.copy_(t(vbar))
+        alg._update_multipliers()
+        mus[margin] = alg.mu.detach().numpy()
+        e = (alpha * v_star)[:, None] - vbar
+        e = e / (alpha * v_star)[:, None] + margin
+        np.testing.assert_allclose(mus[margin], np.clip(10.0 * e + 0.5 * e, -3.0, 3.0), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(mus[0.0][:, 0], 0.0, atol=1e-5)  # on the bound: no push at the paper's margin
+    assert np.all(mus[0.05][:, 0] > 0.5) and np.all(mus[0.05][:, 1] < 0)  # 10 % above a 5 % margin: still let go
+    assert np.all(mus[0.2][:, 1] > 0)  # ... but not above a 20 % one
+
+
 def fresh_multiplier_state(shape):
     state = {k: torch.zeros(shape) for k in ("exp_avg", "exp_avg_sq", "integral", "prev_error")}
     state["step"] = torch.zeros(())

@@ -47,6 +47,7 @@ MEMBER_FIELDS: tuple[str, ...] = (
     "pid_kp",
     "pid_ki",
     "pid_kd",
+    "constraint_margin",
     "diversity_entropy_coef",
     "mu_clamp",
     "group_weights",
@@ -97,6 +98,7 @@ class MemberSettings:
     kp: torch.Tensor  # [...]
     ki: torch.Tensor  # [...]
     kd: torch.Tensor  # [...]
+    constraint_margin: torch.Tensor  # [...]: the multipliers' setpoint above each bound, relative to it
     diversity_entropy_coef: torch.Tensor  # [...]: the entropy bonus's coefficient in the diversity phase
     mu_clamp: torch.Tensor  # [...]: |mu| bound
     group_weights: torch.Tensor  # [..., m]: w_j of the aggregate advantage
@@ -123,6 +125,7 @@ class MemberSettings:
             kp=each(lambda c: c.pid_kp).float(),
             ki=each(lambda c: c.pid_ki).float(),
             kd=each(lambda c: c.pid_kd).float(),
+            constraint_margin=each(lambda c: c.constraint_margin).float(),
             diversity_entropy_coef=each(
                 lambda c: entropy_coef if c.diversity_entropy_coef is None else c.diversity_entropy_coef
             ).float(),

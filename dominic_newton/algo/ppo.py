@@ -598,11 +598,13 @@ class DominicPPO:
     @torch.no_grad()
     def _update_multipliers(self) -> torch.Tensor:
         """One step of mu ascending L_mu = sum_z sum_j mu^{j,z} (alpha^j v*_j - vbar^{j,z}) [lm_loss] (per member, by
-        its lagrange_update), clamped to [-c, c]; returns L_mu before the step [...]."""
+        its lagrange_update), clamped to [-c, c]; returns L_mu before the step [...]. A member's constraint_margin
+        moves the bound the step acts on to (1 + margin) alpha^j v*_j; L_mu is the paper's."""
         st = self.settings
         loss = lagrange_loss(self.mu, self.vbar, self.v_star, st.alpha)
         target = st.alpha * self.v_star  # alpha^j v*_j [..., m]
-        gap = target.unsqueeze(-1) - self.vbar  # d L_mu / d mu^{j,z}
+        margin = st.constraint_margin[..., None, None] * target.abs().unsqueeze(-1)
+        gap = target.unsqueeze(-1) - self.vbar + margin  # d L_mu / d mu^{j,z}, at the margin's bound
         multiplier_step(
             self.mu, gap, target, self.mu_state, lr=st.lagrange_lr, pid=st.pid, kp=st.kp, ki=st.ki, kd=st.kd,
             clamp=st.mu_clamp,
