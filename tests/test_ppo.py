@@ -424,15 +424,16 @@ def assert_member_is(stacked, k, single):
 
 
 def test_population_learner_members_learn_as_their_single_learners(one_thread):
-    """Three members with other seeds, alpha, l0, intrinsic rewards and multiplier updates in one stacked learner end
-    every phase exactly where each one's single learner does (networks, optimiser moments, normaliser, mu and its
-    update's state, vbar, psi, initial states, generator, every logged statistic): nothing of one member reaches the
-    other."""
+    """Three members with other seeds, alpha, l0, intrinsic rewards, multiplier updates and constraint margins in one
+    stacked learner end every phase exactly where each one's single learner does (networks, optimiser moments,
+    normaliser, mu and its update's state, vbar, psi, initial states, generator, every logged statistic): nothing of
+    one member reaches the other."""
     specs = [
         dict(seed=3, alpha=(0.9, 0.8, 0.7), intrinsic="vdw", l0=1.0),
-        dict(seed=4, alpha=(0.5, 0.7, 0.9), intrinsic="vdw", l0=0.3, lagrange_lr=1e-3),
-        dict(seed=5, alpha=(0.9, 0.8, 0.7), intrinsic="repulsive", lagrange_update="pid", pid_kp=4.0, pid_kd=1.0),
-    ]
+        dict(seed=4, alpha=(0.5, 0.7, 0.9), intrinsic="vdw", l0=0.3, lagrange_lr=1e-3, constraint_margin=0.05),
+        dict(seed=5, alpha=(0.9, 0.8, 0.7), intrinsic="repulsive", lagrange_update="pid", pid_kp=4.0, pid_kd=1.0,
+             constraint_margin=0.1),
+    ]  # fmt: skip
     stacked, singles = make_population(specs)
     envs = [Chain(num_envs=4, reward_seed=k) for k in range(3)]
     together = Chains([Chain(num_envs=4, reward_seed=k) for k in range(3)])
