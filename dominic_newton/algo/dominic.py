@@ -127,6 +127,7 @@ def multiplier_step(
     kd: torch.Tensor | float,
     pid: torch.Tensor | bool,
     clamp: torch.Tensor | float,
+    margin: torch.Tensor | float = 0.0,
 ) -> None:
     """One step of the Lagrange multipliers, in place (``mu`` and ``state``), then mu clamped to [-clamp, clamp].
 
@@ -139,22 +140,26 @@ def multiplier_step(
     - the PID Lagrangian of Stooke et al. 2020, on the violation relative to the bound, e = gap / |alpha v*|:
       I <- clip(I + ki e, -clamp, clamp), mu = kp e + I + kd (e - e_prev) (no derivative at the first step).
 
+    ``margin`` m (``--dominic.constraint-margin``; 0, the paper's, by default) moves the bound both act on to
+    (1 + m) alpha^j v*_j: Adam steps on gap + m |alpha v*|, the PID on e + m.
+
     Args:
         mu: unbounded multipliers [..., m, n]; gap: [..., m, n]; target: alpha^j v*_j [..., m].
         state: ``exp_avg``, ``exp_avg_sq``, ``integral``, ``prev_error`` [..., m, n] and ``step`` (0-d, the number of
             steps so far, shared by the members), all updated in place.
         lr, kp, ki, kd: per member [...] (tensors) or one value; pid: bool [...] or one value.
-        clamp: |mu| bound, per member [...] or one value.
+        clamp: |mu| bound, per member [...] or one value; margin: per member [...] or one value.
     No host sync (``step`` stays on the device), so the step can be recorded in a CUDA graph.
     """
     b1, b2 = ADAM_BETAS
+    gap = gap + _per_member(margin) * target.abs().unsqueeze(-1)
     state["step"].add_(1.0)
     t = state["step"]
     m, v = state["exp_avg"], state["exp_avg_sq"]
     m.lerp_(gap, 1.0 - b1)
     v.mul_(b2).addcmul_(gap, gap, value=1.0 - b2)
     adam = mu + _per_member(lr) / (1.0 - b1**t) * m / ((v / (1.0 - b2**t)).sqrt() + ADAM_EPS)
-    # PID on the relative violation e = (alpha v* - vbar) / |alpha v*|
+    # PID on the relative violation e = (alpha v* - vbar) / |alpha v*|, plus the margin
     e = gap / target.abs().clamp_min(1e-8).unsqueeze(-1)
     c = _per_member(clamp)
     integral = state["integral"]

@@ -603,11 +603,10 @@ class DominicPPO:
         st = self.settings
         loss = lagrange_loss(self.mu, self.vbar, self.v_star, st.alpha)
         target = st.alpha * self.v_star  # alpha^j v*_j [..., m]
-        margin = st.constraint_margin[..., None, None] * target.abs().unsqueeze(-1)
-        gap = target.unsqueeze(-1) - self.vbar + margin  # d L_mu / d mu^{j,z}, at the margin's bound
+        gap = target.unsqueeze(-1) - self.vbar  # d L_mu / d mu^{j,z}
         multiplier_step(
             self.mu, gap, target, self.mu_state, lr=st.lagrange_lr, pid=st.pid, kp=st.kp, ki=st.ki, kd=st.kd,
-            clamp=st.mu_clamp,
+            clamp=st.mu_clamp, margin=st.constraint_margin,
         )  # fmt: skip
         return loss
 
