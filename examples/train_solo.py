@@ -61,6 +61,7 @@ def parse_cfg(argv: list[str]) -> tuple[TrainCfg, Checkpoint | None]:
             base = resumed.cfg
         except (FileNotFoundError, ValueError) as e:
             raise ValueError(f"--resume: {e}") from None
+        base.expert = None  # how the run started (its --expert) is in the checkpoint already
         if resumed.run_dir is not None:  # the run's own directory, also when named through runs/latest
             run_dir = resumed.run_dir
             base.run_dir = str(run_dir.parent / os.readlink(run_dir) if run_dir.is_symlink() else run_dir)

@@ -164,6 +164,13 @@ def test_start_from_saved_expert_skips_phase_one(smoke_training, tmp_path):
     assert recs[0]["iteration"] == smoke_cfg().schedule.expert_iterations and recs[0]["phase"] == "warm_start"
     expert_v = Checkpoint.open(run_dir / "checkpoints" / "expert.pt").state["alg"]["v_star"]
     assert torch.allclose(Checkpoint.open(out / "checkpoints" / "latest.pt").state["alg"]["v_star"], expert_v)
+    # a run started from an expert resumes like any other (its config names the expert it started from)
+    total = smoke_cfg().schedule.total_iterations
+    mid = min(out.glob("checkpoints/model_*.pt"))
+    assert Checkpoint.open(mid).state["iteration"] < total
+    proc = train("--resume", str(mid))
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert [r["iteration"] for r in records(out)] == list(range(smoke_cfg().schedule.expert_iterations, total))
 
 
 def test_a_new_run_into_a_finished_runs_dir_is_refused_and_leaves_it_as_it_was(run_main, smoke_training):
