@@ -395,6 +395,7 @@ class ProgressDisplay:
         self.live = None
         self.run = run
         self.first = 0  # the iteration this process started at: the time left is from this process's pace
+        self.first_end: float | None = None  # elapsed_s at the end of its first iteration (kernel compiles, warm-up)
         self.last: dict | None = None
 
     def start(self, total: int, completed: int) -> None:
@@ -440,8 +441,12 @@ class ProgressDisplay:
                 soft_wrap=True,
             )
         self.last = m
-        done = m["iteration"] + 1 - self.first
-        eta = m["elapsed_s"] / done * (total - m["iteration"] - 1) if done > 0 else None
+        # the pace of the iterations after this process's first, which also pays the compiles and the warm-up
+        since_first = m["iteration"] - self.first
+        if self.first_end is None or since_first <= 0:
+            self.first_end, eta = m["elapsed_s"], None
+        else:
+            eta = (m["elapsed_s"] - self.first_end) / since_first * (total - m["iteration"] - 1)
         if self.live is None:
             self.console.print(progress_line(m, total=total, eta_s=eta), highlight=False, soft_wrap=True)
             return

@@ -9,11 +9,13 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import torch
 
 from dominic_newton.checkpoint import Checkpoint
+from dominic_newton.metrics import ProgressDisplay
 from dominic_newton.presets import smoke_cfg
 from dominic_newton.runner import Runner
 
@@ -74,9 +76,10 @@ def test_the_log_says_how_the_skills_are_doing_and_what_to_run_next(smoke_traini
     total = cfg.schedule.total_iterations
     recs = records(run_dir)
     progress = [
-        line for line in lines if re.match(r"(expert|warm_start|diversity) +it \d+/\d+ eta \d+:\d\d:\d\d ", line)
+        line for line in lines if re.match(r"(expert|warm_start|diversity) +it \d+/\d+ eta (\d+:\d\d:\d\d|-) ", line)
     ]
     assert [line.split()[0] for line in progress] == [r["phase"] for r in recs]
+    assert [line.split()[4] == "-" for line in progress] == [True] + [False] * (total - 1)  # no pace before the 2nd
     assert [line.split()[2] for line in progress] == [f"{k}/{total}" for k in range(1, total + 1)]
     for line, r in zip(progress, recs, strict=True):
         assert " | success " in line and " dist " in line and f"({r['episodes']} episodes)" in line
@@ -105,6 +108,19 @@ def test_the_log_says_how_the_skills_are_doing_and_what_to_run_next(smoke_traini
             line.split()[-2:] == [f"examples/{script}", str(run_dir)] or f"examples/{script} {run_dir} " in line
             for line in summary
         ), script
+
+
+def test_the_time_left_is_paced_by_the_iterations_after_the_first(smoke_training, capsys):
+    """A process's first iteration also pays the kernel compiles and the warm-up (a minute on a fresh GPU host,
+    against a quarter of a second for each after it): the time left comes from the iterations after the first."""
+    run_dir, _ = smoke_training
+    rec = records(run_dir)[0]
+    display = ProgressDisplay(run=SimpleNamespace(total_iterations=1000))
+    display.start(1000, 0)
+    for it, elapsed in enumerate([60.0, 60.5, 61.0]):
+        display.update(dict(rec, iteration=it, elapsed_s=elapsed))
+    etas = [line.split()[4] for line in capsys.readouterr().out.splitlines() if " eta " in line]
+    assert etas == ["-", "0:08:19", "0:08:18"]  # 998 and 997 iterations left at 0.5 s each
 
 
 def test_config_yaml_holds_the_resolved_run_dir_device_and_preset(smoke_training):
