@@ -27,6 +27,7 @@ members each have their own records, read from the stacked learner in the same s
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 import sys
@@ -276,6 +277,20 @@ def constraint_summary(
 
 def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
+
+
+def read_records(run_dir: str | Path) -> list[dict]:
+    """A run directory's records: its ``metrics.jsonl``, or an archived run's ``metrics.jsonl.gz`` (as the committed
+    runs of docs/runs keep them); none where it has neither."""
+    run_dir = Path(run_dir)
+    metrics, archived = run_dir / "metrics.jsonl", run_dir / "metrics.jsonl.gz"
+    if metrics.is_file():
+        text = metrics.read_text()
+    elif archived.is_file():
+        text = gzip.decompress(archived.read_bytes()).decode()
+    else:
+        return []
+    return [json.loads(line) for line in text.splitlines() if line.strip()]
 
 
 class MetricsLog:

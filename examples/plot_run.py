@@ -11,8 +11,6 @@ the figures.
 
 from __future__ import annotations
 
-import gzip
-import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,14 +34,11 @@ class PlotArgs:
 def read_run(run: Path) -> tuple[list[dict], list[float]]:
     """A run directory's metrics.jsonl (or an archived run's metrics.jsonl.gz) records and its alpha (1 per group
     where config.yaml is missing)."""
-    metrics, archived = run / "metrics.jsonl", run / "metrics.jsonl.gz"
-    if metrics.is_file():
-        text = metrics.read_text()
-    elif archived.is_file():
-        text = gzip.decompress(archived.read_bytes()).decode()
-    else:
+    from dominic_newton.metrics import read_records
+
+    records = read_records(run)
+    if not records:
         raise ValueError(f"run_dirs: {run} has no metrics.jsonl (pass run directories)")
-    records = [json.loads(line) for line in text.splitlines() if line.strip()]
     config = run / "config.yaml"
     alpha = yaml.safe_load(config.read_text())["dominic"]["alpha"] if config.is_file() else [1.0, 1.0, 1.0]
     return records, alpha

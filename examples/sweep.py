@@ -150,25 +150,12 @@ def _given(value, default):
 
 
 def summary(run_dir: Path, cfg: TrainCfg, window: int) -> dict | None:
-    """A member's last record (success, diversity, constraint ratios) and how its constraints held over the last
-    ``window`` iterations (``viz.curves.constraint_settling``)."""
-    from dominic_newton.viz.curves import constraint_ratios, constraint_settling
+    """A member's training in brief (``viz.curves.training_summary`` of its records; None before its first)."""
+    from dominic_newton.metrics import read_records
+    from dominic_newton.viz.curves import training_summary
 
-    path = run_dir / "metrics.jsonl"
-    records = [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
-    if not records:
-        return None
-    last = records[-1]
-    diversity = [r for r in records if r["phase"] == "diversity"][-window:]
-    successes = [r["success_rate"] for r in records[-50:] if r["success_rate"] is not None]
-    ratios = constraint_ratios(diversity, cfg.dominic.alpha) if diversity else None
-    return dict(
-        iteration=last["iteration"],
-        success_rate_last_50=sum(successes) / len(successes) if successes else None,
-        diversity=last["diversity"],
-        constraint_min=last["constraint_min"],
-        settling=None if ratios is None else constraint_settling(ratios, window),
-    )
+    records = read_records(run_dir)
+    return training_summary(records, cfg.dominic.alpha, window) if records else None
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,6 +1,8 @@
-"""A sweep's members side by side, as the markdown table of docs/results.md: the training summary of sweep.py's
-sweep.json and each member's CPU evaluation, read from ``MEMBER/eval_eval_box.json`` and ``MEMBER/eval_boxes.json``
-(play_skills.py's eval.json at the evaluation box and on random tiles; a missing one leaves its cells empty).
+"""A sweep's members side by side, as the markdown table of docs/results.md: each member's training summary, from its
+records (``MEMBER/metrics.jsonl`` or ``.jsonl.gz``; sweep.json's summary where a member has none) over the
+iterations sweep.json's summary covered, and its CPU evaluation, read from ``MEMBER/eval_eval_box.json`` and
+``MEMBER/eval_boxes.json`` (play_skills.py's eval.json at the evaluation box and on random tiles; a missing one leaves
+its cells empty).
 
     for m in rep pid; do
       python examples/play_skills.py runs/sweep/$m/checkpoints/compact.pt --seeds 16 --out-dir /tmp/e
@@ -17,9 +19,15 @@ import json
 import sys
 from pathlib import Path
 
+import yaml
+
 from dominic_newton.evaluation.reports import sweep_table
+from dominic_newton.metrics import read_records
+from dominic_newton.viz.curves import training_summary
 
 TERRAINS = ("eval_box", "boxes")
+SETTLE_WINDOW = 300
+"""The iterations of the constraint summary where sweep.json does not say (sweep.py's --settle-window default)."""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,8 +43,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     evaluations = {}
     for member in sweep["members"]:
-        found = {t: sweep_dir / member["name"] / f"eval_{t}.json" for t in TERRAINS}
+        run_dir = sweep_dir / member["name"]
+        found = {t: run_dir / f"eval_{t}.json" for t in TERRAINS}
         evaluations[member["name"]] = {t: json.loads(p.read_text()) for t, p in found.items() if p.is_file()}
+        records = read_records(run_dir)
+        if records and (run_dir / "config.yaml").is_file():
+            alpha = yaml.safe_load((run_dir / "config.yaml").read_text())["dominic"]["alpha"]
+            window = ((member.get("result") or {}).get("settling") or {}).get("records", SETTLE_WINDOW)
+            member["result"] = training_summary(records, alpha, window)
     print(sweep_table(sweep, evaluations))
     return 0
 

@@ -3,10 +3,13 @@ sweep.json summarises them, the same command resumes, and bad input is one line 
 
 from __future__ import annotations
 
+import gzip
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
+import yaml
 
 TIMING = ("env_steps_per_s", "collection_s", "learn_s", "elapsed_s")
 
@@ -38,6 +41,8 @@ def test_a_sweep_trains_its_members_from_one_expert_and_summarises_them(smoke_ru
         assert result["iteration"] == records(out / member["name"])[-1]["iteration"]
         settling = result["settling"]
         assert settling["records"] == 3 and len(settling["met_share"]) == 2 and len(settling["worst_swing"]) == 3
+        # a skill that meets all three meets each: no group's lowest share is below the lowest all-three share
+        assert len(settling["group_met_share"]) == 3 and min(settling["group_met_share"]) >= min(settling["met_share"])
 
     base, pid = records(out / "base"), records(out / "pid")
     warm = [r for r in base if r["phase"] == "warm_start"]
@@ -101,6 +106,16 @@ def test_the_report_of_the_committed_sweep_reads_its_evaluations_and_summary(run
         assert row[5] == f"{100 * sum(on_tiles) / len(on_tiles):.0f} %"
         met = member["result"]["settling"]["met_share"]
         assert row[8] == f"{100 * min(met):.0f} % / {100 * max(met):.0f} % of 300"
+        # each group's lowest share of a skill meeting it, counted from the member's archived records
+        alpha = yaml.safe_load((sweep_dir / member["name"] / "config.yaml").read_text())["dominic"]["alpha"]
+        recs = [json.loads(line) for line in gzip.open(sweep_dir / member["name"] / "metrics.jsonl.gz", "rt")]
+        last = [r for r in recs if r["phase"] == "diversity"][-300:]
+        groups = ("task", "regularizer", "style")
+        shares = [
+            min(np.mean([r["vbar_per_skill"][g][z] >= a * r["v_star"][g] for r in last]) for z in range(8))
+            for g, a in zip(groups, alpha, strict=True)
+        ]
+        assert row[9] == " / ".join(f"{100 * x:.0f} %" for x in shares)
     rep = rows[0]  # the base's own configuration: one skill left of the box in all 16 episodes, one right in 10
     assert rep[3] == "1 / 1" and rep[1] == "(the start's configuration)"
     bad = run_main("sweep_report", str(tmp_path))

@@ -98,14 +98,34 @@ def constraint_settling(ratios: np.ndarray, last: int = 300) -> dict:
     """How well the constraints held over the last ``last`` records of ``constraint_ratios`` [records, m, n]:
     ``met_share`` [n], each skill's share of the records in which it met all m constraints (ratio >= 1), and
     ``worst_swing`` [m], the peak-to-peak range of the worst skill's ratio per group (max - min over the records of
-    min over skills). A record with a NaN ratio counts as not met, and is left out of the swing."""
+    min over skills), and ``group_met_share`` [m], per group the lowest share of the records in which a skill met
+    that group's constraint (which group keeps the worst skill from meeting all). A record with a NaN ratio counts as
+    not met, and is left out of the swing."""
     window = ratios[-last:]
-    met = np.all(np.nan_to_num(window, nan=-np.inf) >= 1.0, axis=1)  # [records, n]
+    met_group = np.nan_to_num(window, nan=-np.inf) >= 1.0  # [records, m, n]
     worst = np.nanmin(window, axis=2)  # [records, m]
     return dict(
         records=len(window),
-        met_share=met.mean(axis=0).tolist(),
+        met_share=met_group.all(axis=1).mean(axis=0).tolist(),
         worst_swing=(np.nanmax(worst, axis=0) - np.nanmin(worst, axis=0)).tolist(),
+        group_met_share=met_group.mean(axis=0).min(axis=1).tolist(),
+    )
+
+
+def training_summary(records: list[dict], alpha, window: int = 300) -> dict:
+    """A run's records in brief: its last iteration, the training success over its last 50 records, its last
+    diversity and worst-skill constraint ratios, and how its constraints held over the last ``window`` diversity
+    iterations (``constraint_settling``; None before the diversity phase)."""
+    last = records[-1]
+    diversity = [r for r in records if r["phase"] == "diversity"][-window:]
+    successes = [r["success_rate"] for r in records[-50:] if r["success_rate"] is not None]
+    ratios = constraint_ratios(diversity, alpha) if diversity else None
+    return dict(
+        iteration=last["iteration"],
+        success_rate_last_50=sum(successes) / len(successes) if successes else None,
+        diversity=last["diversity"],
+        constraint_min=last["constraint_min"],
+        settling=None if ratios is None else constraint_settling(ratios, window),
     )
 
 

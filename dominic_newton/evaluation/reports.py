@@ -144,8 +144,8 @@ def sweep_table(sweep: dict, evaluations: dict[str, dict[str, dict]]) -> str:
     (``evaluations[member][terrain]``, the eval.json of 'eval_box' and 'boxes' where given) the success over every
     episode and of the worst skill, the skills that pass the box left or right in most of their episodes and the
     discounted returns in % of v*; and from ``sweep.json``'s summary the training success, the diversity, the share of
-    the last iterations in which the worst and the best skill met all their constraints, and the worst skill's swing
-    of each group's ratio vbar / (alpha v*)."""
+    the last iterations in which the worst and the best skill met all their constraints, per group the lowest share
+    of a skill meeting that group's, and the worst skill's swing of each group's ratio vbar / (alpha v*)."""
 
     def pct(x) -> str:
         return "-" if x is None else f"{100 * x:.0f} %"
@@ -160,6 +160,7 @@ def sweep_table(sweep: dict, evaluations: dict[str, dict[str, dict]]) -> str:
         "training success",
         "diversity",
         "all constraints met: worst / best skill",
+        "each group met: lowest skill (task / reg. / style)",
         "worst swing (task / reg. / style)",
     )
     rows = []
@@ -182,9 +183,11 @@ def sweep_table(sweep: dict, evaluations: dict[str, dict[str, dict]]) -> str:
         if settling:
             met = settling["met_share"]
             cells.append(f"{pct(min(met))} / {pct(max(met))} of {settling['records']}")
+            by_group = settling.get("group_met_share")  # not in the sweep.json of sweeps before 2026-12-23
+            cells.append(" / ".join(pct(x) for x in by_group) if by_group else "-")
             cells.append(" / ".join(f"{s:.2f}" for s in settling["worst_swing"]))
         else:
-            cells += ["-", "-"]
+            cells += ["-", "-", "-"]
         rows.append(cells)
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     return "\n".join([*lines, *("| " + " | ".join(r) + " |" for r in rows)])
