@@ -15,6 +15,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
+import tyro
 import yaml
 
 from dominic_newton import evaluation as ev
@@ -229,15 +230,20 @@ def test_play_skills_on_a_smoke_checkpoint(smoke_run_with_env_flags):
     assert expert.returncode == 0, expert.stdout[-3000:] + expert.stderr[-3000:]
     title = " ".join(expert.stdout.split("\n\n")[0].split())  # an expert checkpoint is named the expert
     assert title.startswith(f"{run_dir / 'checkpoints' / 'expert.pt'}: the expert (iteration 2) under each"), title
-    bad_flags = (("--min-base-height", "2"), ("--terrain-collision", "spheres"), ("--box-height", "0"))
-    for flag, value in bad_flags:  # one line, naming the flag
-        bad = subprocess.run(
-            [sys.executable, str(ROOT / "examples" / "play_skills.py"), str(run_dir), flag, value],
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
-        assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and flag in bad.stderr, bad.stderr
+    # bad input: exit 2 with one line naming the flag (the command once; the other flags' checks in this process)
+    bad = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "play_skills.py"), str(run_dir), "--terrain-collision", "spheres"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
+    assert "--terrain-collision" in bad.stderr, bad.stderr
+    play = _play_module()
+    for flag, value in (("--min-base-height", "2"), ("--box-height", "0")):
+        with pytest.raises(ValueError) as err:
+            play.main(tyro.cli(play.PlayArgs, args=[str(run_dir), flag, value]))
+        assert "\n" not in str(err.value) and flag in str(err.value), err.value
     verify = subprocess.run(
         [Path(sys.executable).with_name("rerun"), "rrd", "verify", eval_dir / "eval.rrd"], capture_output=True
     )

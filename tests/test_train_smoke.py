@@ -171,7 +171,7 @@ def test_resume_continues_from_the_checkpoint_iteration(smoke_training):
             assert r[key] == first[r["iteration"]][key], (r["iteration"], key)
 
 
-def test_start_from_saved_expert_skips_phase_one(smoke_training, tmp_path):
+def test_start_from_saved_expert_skips_phase_one(smoke_training, tmp_path, run_main):
     run_dir, _ = smoke_training
     out = tmp_path / "from_expert"
     proc = train("--preset", "smoke", "--run-dir", str(out), "--expert", str(run_dir / "checkpoints" / "expert.pt"))
@@ -184,7 +184,7 @@ def test_start_from_saved_expert_skips_phase_one(smoke_training, tmp_path):
     total = smoke_cfg().schedule.total_iterations
     mid = min(out.glob("checkpoints/model_*.pt"))
     assert Checkpoint.open(mid).state["iteration"] < total
-    proc = train("--resume", str(mid))
+    proc = run_main("train_solo", "--resume", str(mid))
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert [r["iteration"] for r in records(out)] == list(range(smoke_cfg().schedule.expert_iterations, total))
 
