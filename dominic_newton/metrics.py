@@ -290,6 +290,11 @@ def read_records(run_dir: str | Path) -> list[dict]:
         text = gzip.decompress(archived.read_bytes()).decode()
     else:
         return []
+    return _parse_records(text)
+
+
+def _parse_records(text: str) -> list[dict]:
+    """The records of a metrics.jsonl text, one a line (blank lines skipped)."""
     return [json.loads(line) for line in text.splitlines() if line.strip()]
 
 
@@ -318,7 +323,7 @@ class MetricsLog:
         """Every record written so far (none while the file does not exist)."""
         if not self.path.is_file():
             return []
-        return [json.loads(line) for line in self.path.read_text().splitlines() if line.strip()]
+        return _parse_records(self.path.read_text())
 
     def truncate(self, iteration: int) -> None:
         """Keep the records of the iterations before ``iteration``: a run resumed from a checkpoint of that iteration
