@@ -179,9 +179,54 @@ def bench_training(env: LocalNavEnv, iterations: int, device: str, num_steps: in
         "update_s": t_upd / iterations,
     }
     if device.startswith("cuda"):
+        out.update(rollout_variants(alg, env, rollout, obs, device, iterations))
         out.update(update_variants(alg, device, iterations))
     if profile:
         out["profile"] = profile_iteration(alg, rollout, obs, device, profile)
+    return out
+
+
+LAUNCHES = {"cudaLaunchKernel", "cudaLaunchKernelExC", "cuLaunchKernel", "cuLaunchKernelEx", "cudaGraphLaunch"}
+LAUNCHES |= {"cudaMemcpyAsync", "cudaMemsetAsync"}  # what starts device work from the host
+
+
+def learner_launches(alg, env, obs) -> int:
+    """The launches (kernels, copies, memsets, graph launches: CUDA runtime and driver calls, by torch.profiler) of
+    the learner's part of one rollout step: ``act`` and ``process_env_step``, the env step between them not counted."""
+    from torch.profiler import ProfilerActivity, profile
+
+    count = 0
+    with profile(activities=[ProfilerActivity.CPU, ProfilerActivity.CUDA]) as prof:
+        alg.act(obs)
+    count += sum(e.name in LAUNCHES for e in prof.events())
+    obs, rewards, dones, info = env.step(alg.storage.actions.select(alg.storage.time_dim, 0))
+    with profile(activities=[ProfilerActivity.CPU, ProfilerActivity.CUDA]) as prof:
+        alg.process_env_step(rewards, dones, info)
+    count += sum(e.name in LAUNCHES for e in prof.events())
+    alg.storage.clear()
+    return count
+
+
+def rollout_variants(alg, env, rollout, obs, device: str, repeats: int) -> dict:
+    """Seconds per rollout and the launches of the learner's part of one step, with the learner's step recorded as
+    CUDA graphs (``ppo.rollout_cuda_graph``, as configured) and eagerly, to see what the recording is worth."""
+    recorded = (alg._act_step, alg._store_step)
+    out = {}
+    for name, steps in (("graph", recorded), ("eager", (None, None))):
+        if name == "graph" and recorded[0] is None:
+            continue
+        alg._act_step, alg._store_step = steps
+        obs = rollout(obs)  # warm-up (and the recording)
+        alg.storage.clear()
+        sync(device)
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            obs = rollout(obs)
+            alg.storage.clear()
+        sync(device)
+        out[f"rollout_s_{name}"] = (time.perf_counter() - t0) / repeats
+        out[f"learner_launches_{name}"] = learner_launches(alg, env, obs)
+    alg._act_step, alg._store_step = recorded
     return out
 
 
@@ -470,6 +515,16 @@ def main():
         split = split or f"{'-':>10} {'-':>9}"
         physics = f"{r['ls_iterations']:>4} {100 * r['solver_limit_share']:8.3f} {100 * r['dropped_share']:9.3f}"
         print(f"{r['worlds']:>7} {kind:>17} {c:>12.0f} {step} {tr} {mem} {split} {physics}")
+    learner = [r for r in rows if "rollout_s_eager" in r]
+    if learner:
+        print("\nthe learner's rollout step: launches per step and seconds per rollout, recorded / eager")
+        for r in learner:
+            graph = (
+                "not recorded"
+                if "rollout_s_graph" not in r
+                else (f"{r['learner_launches_graph']:>4} launches {r['rollout_s_graph']:.3f} s")
+            )
+            print(f"{r['worlds']:>7} {graph} / {r['learner_launches_eager']:>4} launches {r['rollout_s_eager']:.3f} s")
 
 
 def write_json(path: str | None, device: str, name: str, rows: list[dict]) -> None:

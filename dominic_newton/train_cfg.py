@@ -141,6 +141,11 @@ class PPOCfg:
     cuda_graph: bool = True
     """On CUDA, record the update's minibatch step once per phase as a CUDA graph and replay it (same arithmetic,
     without the per-kernel launch overhead that otherwise dominates the update); no effect on the CPU."""
+    rollout_cuda_graph: bool = True
+    """On CUDA, record the learner's part of each rollout step (the normaliser, the initial-state buffer, the policy
+    and critics' forward, the action draw, the storage writes, the skill draws at episode ends) as two CUDA graphs
+    and replay them: the same arithmetic and random streams, one launch each instead of about a hundred kernels; no
+    effect on the CPU or in a data-parallel run."""
     update_precision: Literal["float32", "bfloat16"] = "float32"
     """The arithmetic of the update's network passes: float32 (the paper's), or bfloat16 autocast (the matrix
     products in bf16; weights, gradients and Adam in float32), a third off the update's time on an H200

@@ -333,6 +333,13 @@ def train_own_fields(p: dict) -> list:
         ),  # noqa: E501
         ("ppo.cuda_graph", "ppo.cuda-graph", st.booleans(), WIDE_BOOL, lambda v, c: isinstance(v, bool)),
         (
+            "ppo.rollout_cuda_graph",
+            "ppo.rollout-cuda-graph",
+            st.booleans(),
+            WIDE_BOOL,
+            lambda v, c: isinstance(v, bool),
+        ),
+        (
             "ppo.update_precision",
             "ppo.update-precision",
             st.sampled_from(["float32", "bfloat16"]),

@@ -367,6 +367,43 @@ def test_graphed_update_matches_eager_update_on_cuda():
     torch.testing.assert_close(graphed.psi, eager.psi, rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_recorded_rollout_step_matches_the_eager_one_on_cuda():
+    """The learner's rollout step replayed from its CUDA graphs stores what the eager one stores (observations,
+    actions from the same random stream, skills redrawn at episode ends, values) and trains to the same parameters,
+    over iterations of every phase; the recording is kept across phases."""
+    dev = torch.device("cuda:0")
+    learners = [
+        make_alg(
+            num_envs=64, num_steps=8, ppo=PPOCfg(num_minibatches=4, rollout_cuda_graph=g), device=dev, seed=5,
+            num_skills=4, skill_assignment="resample",
+        )
+        for g in (False, True)
+    ]  # fmt: skip
+    envs = [Chain(num_envs=64, device=dev, reward_seed=0) for _ in learners]
+    obs = [env.obs() for env in envs]
+    for phase in ("expert", "expert", "warm_start", "diversity", "diversity"):
+        for i, (alg, env) in enumerate(zip(learners, envs, strict=True)):
+            alg.phase = phase
+            if phase == "warm_start" and not alg.v_star_set:
+                alg.finish_expert()
+            for _ in range(alg.num_steps):
+                alg.act(obs[i])
+                obs[i], rew, dones, info = env.step()
+                alg.process_env_step(rew, dones, info)
+            alg.compute_returns(obs[i])
+        eager, graphed = (alg.storage for alg in learners)
+        for name in ("obs", "initial", "skills", "actions", "log_probs", "values", "rewards", "dones", "returns"):
+            torch.testing.assert_close(getattr(graphed, name), getattr(eager, name), msg=f"{phase}: {name}")
+        assert torch.equal(learners[1].skills, learners[0].skills)
+        for alg in learners:
+            alg.update()
+    assert learners[1]._act_step.graph is not None and learners[1]._store_step.graph is not None
+    assert learners[0]._act_step is None
+    for (name, a), (_, b) in zip(*(alg.nets.named_parameters() for alg in learners), strict=True):
+        torch.testing.assert_close(b, a, msg=name)
+
+
 # ---- a population's stacked learner --------------------------------------------------------------------------------
 @pytest.fixture
 def one_thread():

@@ -61,6 +61,7 @@ from .dominic import (
     skill_mean,
     vdw_reward,
 )
+from .graphs import RecordedStep
 from .members import (
     MemberSettings,
     clip_grad_norm_,
@@ -224,6 +225,14 @@ class DominicPPO:
         self.nets = self._build_networks(weight_offset=0)
         self.normalizer = EmpiricalNormalizer(num_obs, members=members, combine_moments=self.ranks.combine_moments)
         self.normalizer.to(dev)
+        self.generators = [torch.Generator(device=dev).manual_seed(s + 1) for s in seeds]  # one per member
+        # The learner's rollout step (act, then store) as CUDA graphs: one run on one process only (a data-parallel
+        # run's normaliser update is a collective).
+        record = ppo.rollout_cuda_graph and self.device.type == "cuda" and self.ranks.size == 1
+        self._act_step = RecordedStep(self._act, generators=self.generators, what="the policy step") if record else None
+        self._store_step = (
+            RecordedStep(self._store, generators=self.generators, what="the storage step") if record else None
+        )
         self._build_optimizers()
 
         # Lagrange multipliers mu [..., m, n]; sigma(mu) weighs the extrinsic advantage of group j for skill z. Their
@@ -253,7 +262,10 @@ class DominicPPO:
         )
         capacity = -(-self.dcfg.initial_state_buffer // self.ranks.size)  # this rank's share
         self.initial_states = InitialStateBuffer(capacity, num_obs, dev, members=members)
-        self.generators = [torch.Generator(device=dev).manual_seed(s + 1) for s in seeds]  # one per member
+        # each world's skill z and whether its next observation is an episode's first (changed in place, so a
+        # recorded rollout step reads and writes the same tensors)
+        self.skills = torch.zeros(*members, num_envs, dtype=torch.long, device=dev)
+        self.initial = torch.ones(*members, num_envs, dtype=torch.bool, device=dev)
         self.reset_skills()
         # Buffers the update's minibatch step reads and writes in place (so a recorded CUDA graph can replay it).
         self._adv = torch.zeros(*members, num_steps * num_envs, m + 1, device=dev)
@@ -323,7 +335,7 @@ class DominicPPO:
         kw = dict(fused=True, capturable=True) if cuda else {}
         self.optimizer = torch.optim.Adam(params, lr=self.pcfg.learning_rate, **kw)
         self.sf_optimizer = torch.optim.Adam(self.nets.sf.parameters(), lr=self.dcfg.sf_lr, **kw)
-        self._drop_update_graph()
+        self._drop_graphs()
 
     def reinitialize_networks(self) -> None:
         """Fresh weights (same masks) and optimisers: phase 2 from scratch after a separate expert."""
@@ -336,10 +348,10 @@ class DominicPPO:
         initial."""
         if self.dcfg.skill_assignment == "fixed":
             envs = torch.arange(self.run_envs, device=self.device)[self._rows]
-            self.skills = (envs % self.num_skills).repeat(*self.members, 1)
+            self.skills.copy_((envs % self.num_skills).expand_as(self.skills))
         else:
-            self.skills = self._draw_skills()
-        self.initial = torch.ones(*self.members, self.num_envs, dtype=torch.bool, device=self.device)
+            self.skills.copy_(self._draw_skills())
+        self.initial.fill_(True)
 
     def _draw(self, sample: Callable[[torch.Generator], torch.Tensor]) -> torch.Tensor:
         """``sample(generator)`` [the run's worlds, ...] from each member's own generator, and this learner's rows of
@@ -361,7 +373,11 @@ class DominicPPO:
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor) -> torch.Tensor:
-        """Sample actions [..., N, A] for raw observations obs [..., N, D] (updates the normaliser)."""
+        """Sample actions [..., N, A] for raw observations obs [..., N, D] (updates the normaliser). On CUDA
+        (``ppo.rollout_cuda_graph``) a replay of the recorded step: the returned tensor is overwritten by the next."""
+        return self._act(obs) if self._act_step is None else self._act_step(obs)
+
+    def _act(self, obs: torch.Tensor) -> torch.Tensor:
         self.normalizer.update(obs)
         self.initial_states.add(obs, self.skills, self.initial)
         x = self.normalizer(obs)
@@ -395,11 +411,20 @@ class DominicPPO:
     def process_env_step(self, rewards: torch.Tensor, dones: torch.Tensor, info: dict) -> None:
         """Store the transition started by the last ``act``: rewards [..., N, m], dones [..., N], info["features"]
         [..., N, d]."""
-        self.storage.add(**self._step, rewards=rewards, features=info["features"], dones=dones)
+        self.storage.reserve()
+        args = (rewards, dones, info["features"])
+        # recorded only behind a recorded policy step: the storage graph reads that graph's outputs
+        if self._store_step is None or self._act_step.graph is None:
+            self._store(*args)
+        else:
+            self._store_step(*args)
+
+    def _store(self, rewards: torch.Tensor, dones: torch.Tensor, features: torch.Tensor) -> None:
+        self.storage.write(**self._step, rewards=rewards, features=features, dones=dones)
         # The observation after a done is the next episode's first: an initial state s_0, possibly of a new skill.
-        self.initial = dones.clone()
+        self.initial.copy_(dones)
         if self.dcfg.skill_assignment == "resample":
-            self.skills = torch.where(dones, self._draw_skills(), self.skills)
+            self.skills.copy_(torch.where(dones, self._draw_skills(), self.skills))
 
     def intrinsic_reward(self, features: torch.Tensor, skills: torch.Tensor) -> torch.Tensor:
         """r_i [..., B] of features phi(s') [..., B, d] under the current psi^z (repulsive or VdW,
@@ -534,8 +559,16 @@ class DominicPPO:
 
     _GRAPH_WARMUP = 3  # eager minibatch steps (on a side stream) before a capture, as CUDA graph capture requires
 
+    def _drop_graphs(self) -> None:
+        """Forget every recording: the update's minibatch graph and the rollout step (new parameters or optimiser
+        state: they would read and update stale tensors)."""
+        self._drop_update_graph()
+        for step in (self._act_step, self._store_step):
+            if step is not None:
+                step.drop()
+
     def _drop_update_graph(self) -> None:
-        """Forget the recorded minibatch graph (new parameters or optimiser state: it would update stale tensors)."""
+        """Forget the recorded minibatch graph."""
         self._graph = None
         self._graph_key = None
         self._graph_warmup = 0
@@ -708,7 +741,7 @@ class DominicPPO:
                     self.mu_state[key].copy_(value)  # the members step together: one count
                 else:
                     into(self.mu_state[key], value)
-        self._drop_update_graph()
+        self._drop_graphs()
         into(self.vbar, state["vbar"])
         into(self.vbar_seen, state["vbar_seen"])
         into(self.v_star, state["v_star"])

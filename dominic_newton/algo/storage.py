@@ -61,9 +61,21 @@ class RolloutStorage:
         self.advantages = z(t, n, num_groups + 1)
         self.returns = z(t, n, num_groups + 1)
         self.sf_targets = z(t, n, feature_dim)
-        self.step = 0
+        self.step = 0  # the steps stored, counted on the host
+        self.cursor = torch.zeros((), dtype=torch.long, device=device)  # the same count on the device
 
-    def add(
+    def add(self, **step: torch.Tensor) -> None:
+        """Store one step: ``reserve`` then ``write``."""
+        self.reserve()
+        self.write(**step)
+
+    def reserve(self) -> None:
+        """Count one more step on the host (RuntimeError when the buffer is full)."""
+        if self.step >= self.num_steps:
+            raise RuntimeError("RolloutStorage.add: the buffer is full; call clear() after the update")
+        self.step += 1
+
+    def write(
         self,
         *,
         obs: torch.Tensor,
@@ -76,26 +88,19 @@ class RolloutStorage:
         features: torch.Tensor,
         dones: torch.Tensor,
     ) -> None:
-        """Write step ``self.step`` (all arguments [..., N, ...]) and advance."""
-        if self.step >= self.num_steps:
-            raise RuntimeError("RolloutStorage.add: the buffer is full; call clear() after the update")
-        t = self.step
-        for name, value in (
-            ("obs", obs),
-            ("initial", initial),
-            ("skills", skills),
-            ("actions", actions),
-            ("log_probs", log_probs),
-            ("values", values),
-            ("rewards", rewards),
-            ("features", features),
-            ("dones", dones),
-        ):
-            self.at(name, t).copy_(value)
-        self.step += 1
+        """Write one step (all arguments [..., N, ...]) at the device's ``cursor`` and advance it: device work alone,
+        so a recorded rollout step (``dominic_newton.algo.graphs``) can replay it."""
+        t, d = self.cursor.view(1), self.time_dim
+        step = dict(obs=obs, initial=initial, skills=skills, actions=actions, log_probs=log_probs, values=values)
+        step.update(rewards=rewards, features=features, dones=dones)
+        for name, value in step.items():
+            buffer = getattr(self, name)
+            buffer.index_copy_(d, t, value.to(buffer.dtype).unsqueeze(d))
+        self.cursor.add_(1)
 
     def clear(self) -> None:
         self.step = 0
+        self.cursor.zero_()
 
     def at(self, name: str, t: int) -> torch.Tensor:
         """Step t of a buffer: [..., N, ...] (a view)."""
