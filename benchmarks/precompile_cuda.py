@@ -11,13 +11,17 @@ of Warp's kernel cache:
     WARP_CACHE_PATH=/tmp/wcache python -c "import warp; warp.config.cuda_output = 'cubin'; ..."
 
 Warp only uses a CUBIN when its module hash matches, so a stale or missing entry costs a compile, never a wrong
-kernel. Modules that a run launches only on CUDA (or with a launch-time block_dim) are not covered and still
-compile on the GPU host. Extra scripts can be exercised in-process with --run "path args ...".
+kernel. A tiled launch (MuJoCo Warp's solver, Newton's contact kernels) runs with one thread a tile on the CPU and
+with the block_dim it asks for on CUDA, where each block_dim is a module variant of its own: the script records the
+block_dims the exercised launches ask for and compiles those variants too. Modules that a run launches only on
+CUDA are not covered and still compile on the GPU host. Extra scripts can be exercised in-process with
+--run "path args ...".
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import runpy
 import shlex
@@ -73,6 +77,28 @@ def exercise(runs: list[str]):
             sys.argv = saved
 
 
+@contextlib.contextmanager
+def tiled_block_dims():
+    """While active, record the block_dim each ``wp.launch_tiled`` asks for, per module: {module: {block_dim}}."""
+    from warp._src import context  # launch_tiled calls the module's own name, so both bindings are wrapped
+
+    asked: dict = {}
+    original = context.launch_tiled
+
+    def launch_tiled(*args, **kwargs):
+        kernel = kwargs.get("kernel", args[0] if args else None)
+        block_dim = kwargs.get("block_dim")
+        if kernel is not None and block_dim is not None:
+            asked.setdefault(kernel.module, set()).add(int(block_dim))
+        return original(*args, **kwargs)
+
+    wp.launch_tiled = context.launch_tiled = launch_tiled
+    try:
+        yield asked
+    finally:
+        wp.launch_tiled = context.launch_tiled = original
+
+
 def loaded_modules():
     """Every Warp module that has been loaded on some device in this process."""
     from warp._src import context  # the module registry has no public accessor
@@ -90,9 +116,11 @@ def main():
         raise SystemExit(f"--arch: {a.arch} is not an SM architecture (50..130)")
     wp.config.log_level = wp.LOG_WARNING
     t0 = time.perf_counter()
-    exercise(a.run)
+    with tiled_block_dims() as asked:
+        exercise(a.run)
     mods = loaded_modules()
-    print(f"exercised in {time.perf_counter() - t0:.0f} s: {len(mods)} modules", flush=True)
+    variants = [(m, b) for m, dims in asked.items() for b in sorted(dims) if b != m.options["block_dim"]]
+    print(f"exercised in {time.perf_counter() - t0:.0f} s: {len(mods)} modules, {len(variants)} block_dim variants")
     t0 = time.perf_counter()
     done = failed = 0
     root = os.path.join(a.out, wp.config.version)
@@ -104,6 +132,15 @@ def main():
         except Exception as e:  # a module that cannot be compiled ahead of time simply compiles on the GPU host
             failed += 1
             print(f"  skipped {m.name}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}")
+    for m, block_dim in variants:  # compile_aot_module builds the default block_dim only
+        ident = m.get_module_identifier(block_dim)
+        try:
+            options = m.resolve_options(wp.config, block_dim)
+            m._compile(None, os.path.join(root, ident), output_arch=a.arch, use_ptx=False, options=options)
+            done += 1
+        except Exception as e:
+            failed += 1
+            print(f"  skipped {m.name} (block_dim {block_dim}): {type(e).__name__}")
     print(f"compiled {done} modules for sm_{a.arch} in {time.perf_counter() - t0:.0f} s into {root}; {failed} skipped")
 
 

@@ -402,6 +402,9 @@ def test_recorded_rollout_step_matches_the_eager_one_on_cuda():
     assert learners[0]._act_step is None
     for (name, a), (_, b) in zip(*(alg.nets.named_parameters() for alg in learners), strict=True):
         torch.testing.assert_close(b, a, msg=name)
+    # a checkpoint's round trip (the generators registered with the graphs included) drops the recordings
+    learners[1].load_state_dict(learners[1].state_dict())
+    assert learners[1]._act_step.graph is None and learners[1]._store_step.graph is None
 
 
 # ---- a population's stacked learner --------------------------------------------------------------------------------
