@@ -183,7 +183,7 @@ def smoke_run_with_env_flags(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_play_skills_on_a_smoke_checkpoint(smoke_run_with_env_flags):
+def test_play_skills_on_a_smoke_checkpoint(smoke_run_with_env_flags, capsys):
     run_dir = smoke_run_with_env_flags
     # the flags are in the saved configuration, and play_skills evaluates with them (next test)
     from dominic_newton.checkpoint import Checkpoint
@@ -219,16 +219,11 @@ def test_play_skills_on_a_smoke_checkpoint(smoke_run_with_env_flags):
     for skill in report["skills"]:  # every episode's ending, two per skill
         assert [e["outcome"] in ("reached", "fell", "short") for e in skill["episodes"]] == [True, True]
         assert sum(e["outcome"] == "fell" for e in skill["episodes"]) == skill["terminated"]
-    expert = subprocess.run(
-        [sys.executable, str(ROOT / "examples" / "play_skills.py"), str(run_dir / "checkpoints" / "expert.pt")]
-        + ["--seeds", "1", "--steps", "2", "--no-robot", "--out-dir", str(run_dir / "eval_expert")],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env=env,
-    )
-    assert expert.returncode == 0, expert.stdout[-3000:] + expert.stderr[-3000:]
-    title = " ".join(expert.stdout.split("\n\n")[0].split())  # an expert checkpoint is named the expert
+    play = _play_module()  # the expert's evaluation in this process (one subprocess above is the command's check)
+    expert_args = [str(run_dir / "checkpoints" / "expert.pt"), "--seeds", "1", "--steps", "2", "--no-robot"]
+    capsys.readouterr()
+    play.main(tyro.cli(play.PlayArgs, args=[*expert_args, "--out-dir", str(run_dir / "eval_expert")]))
+    title = " ".join(capsys.readouterr().out.split("\n\n")[0].split())  # an expert checkpoint is named the expert
     assert title.startswith(f"{run_dir / 'checkpoints' / 'expert.pt'}: the expert (iteration 2) under each"), title
     # bad input: exit 2 with one line naming the flag (the command once; the other flags' checks in this process)
     bad = subprocess.run(
@@ -239,7 +234,6 @@ def test_play_skills_on_a_smoke_checkpoint(smoke_run_with_env_flags):
     )
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
     assert "--terrain-collision" in bad.stderr, bad.stderr
-    play = _play_module()
     for flag, value in (("--min-base-height", "2"), ("--box-height", "0")):
         with pytest.raises(ValueError) as err:
             play.main(tyro.cli(play.PlayArgs, args=[str(run_dir), flag, value]))
