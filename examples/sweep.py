@@ -34,8 +34,10 @@ from pathlib import Path
 from dominic_newton.algo.members import MEMBER_FIELDS
 from dominic_newton.checkpoint import Checkpoint, atomic_write
 from dominic_newton.cli import flags_cfg
+from dominic_newton.metrics import read_records
 from dominic_newton.preemption import exit_status, stop_on_signals
 from dominic_newton.train_cfg import TrainCfg
+from dominic_newton.viz.curves import SETTLE_WINDOW, training_summary
 
 PROG = "sweep.py"
 NAME_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789._-")
@@ -52,7 +54,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[tuple[str, lis
     p.add_argument("--save-interval", type=int, default=None, help="default: the checkpoint's schedule")
     p.add_argument("--until", type=int, default=None, help="stop after this many completed iterations (resumable)")
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda:0 when available)")
-    p.add_argument("--settle-window", type=int, default=300, help="iterations of the constraint summary")
+    p.add_argument("--settle-window", type=int, default=SETTLE_WINDOW, help="iterations of the constraint summary")
     p.add_argument("--member", nargs=argparse.REMAINDER, default=None, help="NAME [FLAGS ...], repeated")
     first = argv.index("--member") if "--member" in argv else len(argv)
     args = p.parse_args(argv[:first])
@@ -151,9 +153,6 @@ def _given(value, default):
 
 def summary(run_dir: Path, cfg: TrainCfg, window: int) -> dict | None:
     """A member's training in brief (``viz.curves.training_summary`` of its records; None before its first)."""
-    from dominic_newton.metrics import read_records
-    from dominic_newton.viz.curves import training_summary
-
     records = read_records(run_dir)
     return training_summary(records, cfg.dominic.alpha, window) if records else None
 

@@ -23,11 +23,9 @@ import yaml
 
 from dominic_newton.evaluation.reports import sweep_table
 from dominic_newton.metrics import read_records
-from dominic_newton.viz.curves import training_summary
+from dominic_newton.viz.curves import SETTLE_WINDOW, training_summary
 
 TERRAINS = ("eval_box", "boxes")
-SETTLE_WINDOW = 300
-"""The iterations of the constraint summary where sweep.json does not say (sweep.py's --settle-window default)."""
 
 
 def main(argv: list[str] | None = None) -> int:

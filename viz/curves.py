@@ -94,7 +94,11 @@ def constraint_ratios(records: list[dict], alpha) -> np.ndarray | None:
     return out
 
 
-def constraint_settling(ratios: np.ndarray, last: int = 300) -> dict:
+SETTLE_WINDOW = 300
+"""The late iterations a constraint summary covers by default (the issue's and the sweeps' last 300)."""
+
+
+def constraint_settling(ratios: np.ndarray, last: int = SETTLE_WINDOW) -> dict:
     """How well the constraints held over the last ``last`` records of ``constraint_ratios`` [records, m, n]:
     ``met_share`` [n], each skill's share of the records in which it met all m constraints (ratio >= 1), and
     ``worst_swing`` [m], the peak-to-peak range of the worst skill's ratio per group (max - min over the records of
@@ -112,7 +116,7 @@ def constraint_settling(ratios: np.ndarray, last: int = 300) -> dict:
     )
 
 
-def training_summary(records: list[dict], alpha, window: int = 300) -> dict:
+def training_summary(records: list[dict], alpha, window: int = SETTLE_WINDOW) -> dict:
     """A run's records in brief: its last iteration, the training success over its last 50 records, its last
     diversity and worst-skill constraint ratios, and how its constraints held over the last ``window`` diversity
     iterations (``constraint_settling``; None before the diversity phase)."""
