@@ -18,9 +18,9 @@ __all__ = ["RolloutStorage", "InitialStateBuffer"]
 class RolloutStorage:
     """Owns the [..., T, N, ...] tensors of one rollout (T steps per env, N envs per member) on ``device``.
 
-    Per step t (filled by ``add``): ``obs`` the *normalised* observation s_t the policy saw [T, N, D], ``initial``
-    whether s_t is an episode's first state [T, N], ``skills`` z [T, N], ``actions`` [T, N, A], ``log_probs`` [T, N],
-    ``rewards`` extrinsic r_e [T, N, m], ``features`` phi(s_{t+1}) [T, N, d],
+    Per step t (filled by ``reserve`` and ``write``): ``obs`` the *normalised* observation s_t the policy saw
+    [T, N, D], ``initial`` whether s_t is an episode's first state [T, N], ``skills`` z [T, N], ``actions``
+    [T, N, A], ``log_probs`` [T, N], ``rewards`` extrinsic r_e [T, N, m], ``features`` phi(s_{t+1}) [T, N, d],
     ``dones`` [T, N], ``values`` V(s_t) [T, N, m+1] (m extrinsic groups, then the intrinsic value).
     Filled by the algorithm after the rollout: ``next_obs`` s_{t+1} [T, N, D] (pre-reset successors are not needed:
     done cuts every bootstrap), ``intrinsic`` r_i [T, N], ``advantages`` and ``returns`` [T, N, m+1], ``sf_targets``
@@ -64,15 +64,10 @@ class RolloutStorage:
         self.step = 0  # the steps stored, counted on the host
         self.cursor = torch.zeros((), dtype=torch.long, device=device)  # the same count on the device
 
-    def add(self, **step: torch.Tensor) -> None:
-        """Store one step: ``reserve`` then ``write``."""
-        self.reserve()
-        self.write(**step)
-
     def reserve(self) -> None:
         """Count one more step on the host (RuntimeError when the buffer is full)."""
         if self.step >= self.num_steps:
-            raise RuntimeError("RolloutStorage.add: the buffer is full; call clear() after the update")
+            raise RuntimeError("RolloutStorage.reserve: the buffer is full; call clear() after the update")
         self.step += 1
 
     def write(
