@@ -251,13 +251,13 @@ def update_variants(alg, device: str, repeats: int) -> dict:
     alg.pcfg = dataclasses.replace(cfg, cuda_graph=not cfg.cuda_graph)
     out["update_s_graph" if alg.pcfg.cuda_graph else "update_s_eager"] = timed()
     alg.pcfg = dataclasses.replace(cfg, update_precision="bfloat16")
-    alg._drop_update_graph()
+    alg._update_step.drop()
     try:
         out["update_s_bf16"] = timed()
     except RuntimeError as e:
         out["update_s_bf16"] = f"failed: {e}"[:200]
     alg.pcfg = cfg
-    alg._drop_update_graph()
+    alg._update_step.drop()
     return out
 
 

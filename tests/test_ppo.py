@@ -122,7 +122,7 @@ def assert_every_phase_runs_without_host_sync(alg, env):
         if phase == "warm_start":
             alg.finish_expert()
         obs, _ = run_iteration(alg, env, obs)
-        assert alg._graph is not None
+        assert alg._update_step.graph is not None
         torch.cuda.synchronize()
         torch.cuda.set_sync_debug_mode("error")
         try:
@@ -359,7 +359,7 @@ def test_graphed_update_matches_eager_update_on_cuda():
         for k in stats[0]:
             torch.testing.assert_close(stats[1][k], stats[0][k], rtol=1e-4, atol=1e-5, msg=f"{phase}: {k}")
     eager, graphed = learners
-    assert graphed._graph is not None and eager._graph is None
+    assert graphed._update_step.graph is not None and eager._update_step.graph is None
     for (name, a), (_, b) in zip(eager.nets.named_parameters(), graphed.nets.named_parameters(), strict=True):
         torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-5, msg=name)
     torch.testing.assert_close(graphed.mu, eager.mu, rtol=1e-4, atol=1e-5)

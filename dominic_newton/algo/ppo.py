@@ -40,8 +40,6 @@ member's (``state_dict(member=k)``).
 
 from __future__ import annotations
 
-import dataclasses
-import warnings
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Literal
 
@@ -229,10 +227,29 @@ class DominicPPO:
         # The learner's rollout step (act, then store) as CUDA graphs: one run on one process only (a data-parallel
         # run's normaliser update is a collective).
         record = ppo.rollout_cuda_graph and self.device.type == "cuda" and self.ranks.size == 1
-        self._act_step = RecordedStep(self._act, generators=self.generators, what="the policy step") if record else None
-        self._store_step = (
-            RecordedStep(self._store, generators=self.generators, what="the storage step") if record else None
+        flag = "ppo.rollout_cuda_graph"
+        self._act_step = (
+            RecordedStep(self._act, what="the policy step", flag=flag, generators=self.generators) if record else None
         )
+        self._store_step = (
+            RecordedStep(self._store, what="the storage step", flag=flag, generators=self.generators)
+            if record
+            else None
+        )
+        # The update's minibatch step as a CUDA graph (``ppo.cuda_graph``, read at each update), recorded per phase and
+        # minibatch size after a few eager steps; its gradients are then allocated (and kept) in the graph's pool.
+        self._update_step = (
+            RecordedStep(
+                self._minibatch_step,
+                what="the update's minibatch step",
+                flag="ppo.cuda_graph",
+                eager_calls=3,
+                before_capture=self._zero_grads,
+            )
+            if self.device.type == "cuda"
+            else None
+        )
+        self._update_key: tuple[str, int] | None = None
         self._build_optimizers()
 
         # Lagrange multipliers mu [..., m, n]; sigma(mu) weighs the extrinsic advantage of group j for skill z. Their
@@ -479,7 +496,7 @@ class DominicPPO:
         self._adv.copy_(normalize_advantages(s.flat("advantages"), combine_moments=self.ranks.combine_moments))
         for v in self._stats.values():
             v.zero_()
-        use_graph = p.cuda_graph and self.device.type == "cuda"
+        use_graph = p.cuda_graph and self._update_step is not None
         num_updates = 0
         # bf16 autocast: its weight cache off, as a CUDA graph capture under it requires
         bf16 = p.update_precision == "bfloat16"
@@ -557,63 +574,24 @@ class DominicPPO:
             clip_grad_norm_(net.parameters(), self.pcfg.max_grad_norm, self.lead)
         optimizer.step()
 
-    _GRAPH_WARMUP = 3  # eager minibatch steps (on a side stream) before a capture, as CUDA graph capture requires
+    def _zero_grads(self) -> None:
+        for opt in (self.optimizer, self.sf_optimizer):
+            opt.zero_grad(set_to_none=True)
 
     def _drop_graphs(self) -> None:
-        """Forget every recording: the update's minibatch graph and the rollout step (new parameters or optimiser
+        """Forget every recording, the update's minibatch step and the rollout step (new parameters or optimiser
         state: they would read and update stale tensors)."""
-        self._drop_update_graph()
-        for step in (self._act_step, self._store_step):
+        for step in (self._update_step, self._act_step, self._store_step):
             if step is not None:
                 step.drop()
 
-    def _drop_update_graph(self) -> None:
-        """Forget the recorded minibatch graph."""
-        self._graph = None
-        self._graph_key = None
-        self._graph_warmup = 0
-        self._graph_idx = None
-
     def _graphed_minibatch_step(self, idx: torch.Tensor) -> None:
-        """``_minibatch_step`` through a CUDA graph: a few eager steps on a side stream, then one capture (per phase
-        and minibatch size), then replays with the minibatch's indices copied into the graph's index buffer. Every
-        call, warm-up and capture included, performs exactly one real minibatch step."""
+        """``_minibatch_step`` through its CUDA graph, recorded afresh for each phase and minibatch size."""
         key = (self.phase, idx.numel())
-        if self._graph_key != key:
-            self._drop_update_graph()
-            self._graph_key = key
-        if self._graph is not None:
-            self._graph_idx.copy_(idx)
-            self._graph.replay()
-            return
-        if self._graph_warmup < self._GRAPH_WARMUP:
-            side = torch.cuda.Stream(self.device)
-            side.wait_stream(torch.cuda.current_stream(self.device))
-            with torch.cuda.stream(side):
-                self._minibatch_step(idx)
-            torch.cuda.current_stream(self.device).wait_stream(side)
-            self._graph_warmup += 1
-            return
-        self._graph_idx = idx.clone()
-        for opt in (self.optimizer, self.sf_optimizer):
-            opt.zero_grad(set_to_none=True)  # gradients are then allocated (and kept) in the graph's memory pool
-        graph = torch.cuda.CUDAGraph()
-        try:
-            with torch.cuda.graph(graph):
-                self._minibatch_step(self._graph_idx)
-        except RuntimeError as e:  # e.g. a driver without graph support for some op: keep training, eagerly
-            warnings.warn(
-                f"DominicPPO: recording the update's minibatch step as a CUDA graph failed ({e}); "
-                "the update runs eagerly from now on (set ppo.cuda_graph=False to skip the attempt)",
-                RuntimeWarning,
-                stacklevel=3,
-            )
-            self.pcfg = dataclasses.replace(self.pcfg, cuda_graph=False)
-            self._drop_update_graph()
-            self._minibatch_step(idx)  # a failed capture ran nothing: this is the step
-            return
-        self._graph = graph
-        graph.replay()  # capture only records: this replay is the step itself
+        if self._update_key != key:
+            self._update_step.drop()
+            self._update_key = key
+        self._update_step(idx)
 
     # -- DOMiNiC state -----------------------------------------------------------------------------------------
     @torch.no_grad()
