@@ -261,10 +261,13 @@ def update_variants(alg, device: str, repeats: int) -> dict:
     return out
 
 
-def bench_population(worlds: int, size: int, iterations: int, device: str, terrain: str, num_steps: int) -> float:
-    """env-steps/s of a population of ``size`` members sharing ``worlds`` worlds: the median over the diversity
-    iterations after the first (which records the update's CUDA graph; the last one if ``iterations`` is 1), after one
-    expert iteration whose v* they start from; run dirs in a temporary folder."""
+def bench_population(
+    worlds: int, size: int, iterations: int, device: str, terrain: str, sim: SimCfg, num_steps: int
+) -> float:
+    """env-steps/s of a population of ``size`` members sharing ``worlds`` worlds on ``sim``'s solver and collision
+    settings, as the single runs' rows: the median over the diversity iterations after the first (which records the
+    update's CUDA graph; the last one if ``iterations`` is 1), after one expert iteration whose v* they start from; run
+    dirs in a temporary folder."""
     import tempfile
 
     from dominic_newton.population import Population
@@ -278,7 +281,7 @@ def bench_population(worlds: int, size: int, iterations: int, device: str, terra
         for k in range(size):
             cfg = paper_cfg()
             cfg.device, cfg.run_dir = device, f"{tmp}/member{k}"
-            cfg.env = LocalNavEnvCfg(num_envs=worlds // size, terrain=terrain)
+            cfg.env = LocalNavEnvCfg(num_envs=worlds // size, terrain=terrain, sim=sim)
             cfg.schedule = ScheduleCfg(
                 num_steps_per_env=num_steps, expert_iterations=1, warm_start_iterations=0,
                 diversity_iterations=iterations, save_interval=10**6,
@@ -450,17 +453,20 @@ def main():
             print(f"{line} {r['update_cpu_s']:>7.3f}")
         return
     if a.population:
-        for n in worlds:
-            for size in a.population:
-                r = {"worlds": n, "population": size, "member_worlds": n // size, "terrain": a.terrain}
-                r["training"] = bench_population(n, size, iterations, device, a.terrain, a.num_steps_per_env)
-                keep(r)
+        for n, collision, ls, size in itertools.product(worlds, a.terrain_collision, a.ls_iterations, a.population):
+            sim = SimCfg(terrain_collision=collision, ls_iterations=ls, **sim_overrides)
+            r = {"worlds": n, "population": size, "member_worlds": n // size, "terrain": a.terrain}
+            r.update(terrain_collision=collision, ls_iterations=ls)
+            r["training"] = bench_population(n, size, iterations, device, a.terrain, sim, a.num_steps_per_env)
+            keep(r)
         print(f"\n{name} ({device}), terrain {a.terrain}: DOMiNiC populations, env-steps/s (ratio to P = 1)")
-        print(f"{'worlds':>7} {'P':>4} {'worlds/P':>9} {'training':>18}")
+        print(f"{'worlds':>7} {'collision':>9} {'ls':>3} {'P':>4} {'worlds/P':>9} {'training':>18}")
+        same = ("worlds", "terrain_collision", "ls_iterations")
         for r in rows:
-            base = next((b["training"] for b in rows if b["worlds"] == r["worlds"] and b["population"] == 1), None)
+            base = next((b["training"] for b in rows if b["population"] == 1 and all(b[k] == r[k] for k in same)), None)
             ratio = f"({r['training'] / base:4.0%})" if base else ""
-            print(f"{r['worlds']:>7} {r['population']:>4} {r['member_worlds']:>9} {r['training']:>10.0f} {ratio}")
+            line = f"{r['worlds']:>7} {r['terrain_collision']:>9} {r['ls_iterations']:>3} {r['population']:>4}"
+            print(f"{line} {r['member_worlds']:>9} {r['training']:>10.0f} {ratio}")
         return
     for n, collision, ls in itertools.product(worlds, a.terrain_collision, a.ls_iterations):
         t0 = time.perf_counter()
