@@ -125,16 +125,33 @@ def member_cfg(
     return cfg
 
 
-def summary(run_dir: Path) -> dict | None:
-    """The last record's diversity and each group's vbar as a percentage of v* (mean over skills)."""
+RESULT_WINDOW = 100  # records a member's result averages: vbar, a moving average, still swings by ~10 % of v*
+
+
+def summary(run_dir: Path, window: int = RESULT_WINDOW) -> dict | None:
+    """A member's result: the means over its last ``window`` records (all, if it has fewer) of the diversity, each
+    group's vbar as a percentage of v* and its ratio vbar / (alpha v*) (each a mean over skills); ``iteration`` is the
+    last record's, ``records`` how many were averaged."""
     path = run_dir / "metrics.jsonl"
     if not path.is_file() or not path.read_text().strip():
         return None
-    last = json.loads(path.read_text().splitlines()[-1])
-    v_star = last["v_star"] or {}
-    percent = {g: (100.0 * v / v_star[g] if v is not None and v_star.get(g) else None) for g, v in last["vbar"].items()}
+    records = [json.loads(line) for line in path.read_text().splitlines()[-window:]]
+
+    def mean(values: list) -> float | None:
+        values = [v for v in values if v is not None]
+        return sum(values) / len(values) if values else None
+
+    def percent(r: dict, g: str) -> float | None:
+        v, v_star = r["vbar"].get(g), (r["v_star"] or {}).get(g)
+        return 100.0 * v / v_star if v is not None and v_star else None
+
+    groups = records[-1]["vbar"]
     return dict(
-        iteration=last["iteration"], diversity=last["diversity"], return_percent=percent, constraint=last["constraint"]
+        iteration=records[-1]["iteration"],
+        records=len(records),
+        diversity=mean([r["diversity"] for r in records]),
+        return_percent={g: mean([percent(r, g) for r in records]) for g in groups},
+        constraint={g: mean([(r["constraint"] or {}).get(g) for r in records]) for g in groups},
     )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -88,6 +89,34 @@ def test_study_runs_a_smoke_panel_resumes_and_plots(smoke_run, study):
     assert (out / "study.png").stat().st_size > 10_000
     assert "alpha_0.9_0.7_0.9_l0_2" in plot.stdout and "diversity" in plot.stdout
     check_recording(out / "study.rrd", study_json)
+
+
+def test_a_members_result_averages_its_last_records(tmp_path):
+    """study.json's result of a member: the means over its last RESULT_WINDOW records (all of a shorter run) of the
+    diversity, vbar / v* in percent and vbar / (alpha v*), records without v* left out of the percentage."""
+    spec = importlib.util.spec_from_file_location("study_script", ROOT / "examples" / "study.py")
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    window = study.RESULT_WINDOW
+    n = window + 50
+
+    def record(i: int) -> dict:
+        v_star = None if i == n - 1 else {"task": 200.0, "style": 50.0}
+        return dict(iteration=i, diversity=float(i), vbar={"task": float(i), "style": 10.0}, v_star=v_star,
+                    constraint={"task": i / 100, "style": 0.5})  # fmt: skip
+
+    path = tmp_path / "metrics.jsonl"
+    path.write_text("".join(json.dumps(record(i)) + "\n" for i in range(n)))
+    last = range(n - window, n)
+    result = study.summary(tmp_path)
+    assert (result["iteration"], result["records"]) == (n - 1, window)
+    assert result["diversity"] == pytest.approx(sum(last) / window)
+    with_v_star = [i for i in last if i != n - 1]
+    assert result["return_percent"]["task"] == pytest.approx(100 * sum(with_v_star) / len(with_v_star) / 200)
+    assert result["return_percent"]["style"] == pytest.approx(20.0)
+    assert result["constraint"]["task"] == pytest.approx(sum(last) / window / 100)
+    path.write_text("".join(json.dumps(record(i)) + "\n" for i in range(5)))
+    assert study.summary(tmp_path)["records"] == 5 and study.summary(tmp_path)["diversity"] == pytest.approx(2.0)
 
 
 def check_recording(path: Path, study_json: dict) -> None:
