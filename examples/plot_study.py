@@ -82,7 +82,7 @@ def plot(study: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     points = panels(study)
-    fig, axes = plt.subplots(1, len(points), figsize=(5 * len(points), 4.2), squeeze=False)
+    fig, axes = plt.subplots(1, len(points), figsize=(5 * len(points), 4.2), squeeze=False, layout="constrained")
     markers = pie_markers()
     for ax, (panel, runs) in zip(axes[0], points.items(), strict=True):
         for m, x, y in runs:
@@ -93,6 +93,7 @@ def plot(study: dict, path: Path) -> None:
         ax.set_xlabel("diversity")
         ax.set_ylabel(f"{GROUPS[PANELS_VARIED[panel]]} return [% of expert]")
         ax.grid(alpha=0.3)
+        ax.margins(0.12)  # room for the pies at the panel's edges
     sm = plt.cm.ScalarMappable(cmap=plt.get_cmap("viridis"), norm=plt.Normalize(0.4, 1.0))
     fig.colorbar(sm, ax=axes[0].tolist(), label="alpha (sectors: task, regularizer, style)")
     fig.savefig(path, dpi=120)
