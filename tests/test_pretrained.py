@@ -8,7 +8,6 @@ import dataclasses
 import gzip
 import json
 import math
-import subprocess
 import sys
 from pathlib import Path
 
@@ -79,10 +78,19 @@ def test_the_gpu_runs_learner_resumes_whole_on_the_cpu():
 
 
 def test_pretrained_skills_play_on_the_cpu_and_head_for_the_target(tmp_path):
-    """One on-axis episode per skill, the whole 6 s: the command a user runs straight after the install."""
-    cmd = [sys.executable, str(ROOT / "examples" / "play_skills.py"), str(PRETRAINED), "--seeds", "1"]
-    res = subprocess.run([*cmd, "--out-dir", str(tmp_path), "--no-robot"], capture_output=True, text=True, timeout=900)
-    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    """One on-axis episode per skill, the whole 6 s: the command a user runs straight after the install
+    (``play_skills.py pretrained/paper --seeds 1``, its main in this process: the command itself is
+    tests/test_play_skills.py's)."""
+    import importlib.util
+
+    import tyro
+
+    if "play_skills" not in sys.modules:  # registered before it runs: its dataclasses look their module up
+        spec = importlib.util.spec_from_file_location("play_skills", ROOT / "examples" / "play_skills.py")
+        sys.modules["play_skills"] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(sys.modules["play_skills"])
+    play = sys.modules["play_skills"]
+    play.main(tyro.cli(play.PlayArgs, args=[str(PRETRAINED), "--seeds", "1", "--out-dir", str(tmp_path), "--no-robot"]))
     report = json.loads((tmp_path / "eval.json").read_text())
     skills = report["skills"]
     assert [s["skill"] for s in skills] == list(range(paper_cfg().dominic.num_skills))

@@ -59,7 +59,7 @@ def study(smoke_run, tmp_path_factory):
     return out, proc
 
 
-def test_study_runs_a_smoke_panel_resumes_and_plots(smoke_run, study):
+def test_study_runs_a_smoke_panel_resumes_and_plots(smoke_run, study, run_main):
     out, proc = study
     study_json = json.loads((out / "study.json").read_text())
     assert len(study_json["members"]) == 6  # 3 alphas x 2 l0, run as populations of 4 and 2
@@ -79,12 +79,12 @@ def test_study_runs_a_smoke_panel_resumes_and_plots(smoke_run, study):
     assert expert.state["alg"]["psi"].shape[-1] == 3 and member.state["alg"]["psi"].shape[-1] == 15
     assert torch.equal(member.state["alg"]["v_star"], expert.state["alg"]["v_star"])
 
-    again = run("study.py", *study_args(smoke_run, out))  # every member done: nothing reruns, nothing is appended
+    again = run_main("study", *study_args(smoke_run, out))  # every member done: nothing reruns, nothing is appended
     assert again.returncode == 0, again.stderr[-3000:]
     assert "members from" not in again.stdout
     assert {m: (out / m / "metrics.jsonl").read_text() for m in lines} == lines
 
-    plot = run("plot_study.py", str(out))
+    plot = run_main("plot_study", str(out))
     assert plot.returncode == 0, plot.stderr[-3000:]
     assert (out / "study.png").stat().st_size > 10_000
     assert "alpha_0.9_0.7_0.9_l0_2" in plot.stdout and "diversity" in plot.stdout
@@ -156,20 +156,20 @@ def test_study_stopped_with_until_resumes_to_the_uninterrupted_study(smoke_run, 
     assert member_records(out) == member_records(study[0])
 
 
-def test_a_shared_warm_start_of_the_study_features_starts_the_members_diversity_phase(smoke_run, tmp_path):
+def test_a_shared_warm_start_of_the_study_features_starts_the_members_diversity_phase(smoke_run, tmp_path, run_main):
     """The warm start trained once (train_solo.py from the 3-d expert with the 15-d features, no diversity phase)
     starts every member at its end: they run the diversity phase alone, with its v*, its 15-d psi, their own alpha."""
     warm = tmp_path / "warm"
     expert = str(smoke_run / "checkpoints" / "expert.pt")
     args = ("--preset", "smoke", "--expert", expert, "--env.features", "velocity_joints", "--run-dir", str(warm))
-    proc = run("train_solo.py", *args, "--schedule.diversity-iterations", "0")
+    proc = run_main("train_solo", *args, "--schedule.diversity-iterations", "0")
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     start = Checkpoint.open(warm / "checkpoints" / "compact.pt")
     assert (start.iteration, start.expert_end) == (3, 2)  # the smoke schedule: 2 expert, 1 warm-start iteration
 
     out = tmp_path / "study"
     args = ("--from", str(start.path), "--out", str(out), "--panel", "alpha_t", "--l0", "1")
-    proc = run("study.py", *args, "--preset", "smoke", "--device", "cpu")
+    proc = run_main("study", *args, "--preset", "smoke", "--device", "cpu")
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "3 members from iteration 3 / 5" in proc.stdout
     mu = {}
