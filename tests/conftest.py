@@ -34,20 +34,15 @@ def run_main(capsys):
     """``run_main("train_solo", *args)``: ``main(args)`` of examples/train_solo.py (or another example with a
     ``main(argv) -> int``) in this process, as a finished command: a ``subprocess.CompletedProcess`` of its exit
     status, stdout and stderr. For the error cases: they pay no Python and Warp start-up."""
-    import importlib.util
     import subprocess
-    import sys
-    from pathlib import Path
+
+    from example_scripts import example
 
     def run(name: str, *args: str) -> subprocess.CompletedProcess:
-        if name not in sys.modules:
-            path = Path(__file__).resolve().parents[1] / "examples" / f"{name}.py"
-            spec = importlib.util.spec_from_file_location(name, path)
-            sys.modules[name] = importlib.util.module_from_spec(spec)
-            spec.loader.exec_module(sys.modules[name])
+        module = example(name)
         capsys.readouterr()  # what came before is not this command's
         try:
-            code = sys.modules[name].main(list(args))
+            code = module.main(list(args))
         except SystemExit as e:  # argparse's own errors
             code = e.code
         out, err = capsys.readouterr()

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 import os
 import subprocess
@@ -17,6 +16,7 @@ import pytest
 import torch
 import tyro
 import yaml
+from example_scripts import example
 
 from dominic_newton import evaluation as ev
 from dominic_newton.checkpoint import load_learner
@@ -160,15 +160,6 @@ def test_training_logger_writes_curves_and_skill_rollouts(tmp_path, eval_env):
     assert "/training/eval/success_rate" in entities and "/world/terrain" in entities
 
 
-def _play_module():
-    """examples/play_skills.py as a module (its main() runs in this process)."""
-    if "play_skills" not in sys.modules:
-        spec = importlib.util.spec_from_file_location("play_skills", ROOT / "examples" / "play_skills.py")
-        sys.modules["play_skills"] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules["play_skills"])
-    return sys.modules["play_skills"]
-
-
 @pytest.fixture(scope="module")
 def smoke_run_with_env_flags(tmp_path_factory):
     """A smoke run trained with two env fields off their defaults (the issue's command line)."""
@@ -219,7 +210,9 @@ def test_play_skills_on_a_smoke_checkpoint(smoke_run_with_env_flags, capsys):
     for skill in report["skills"]:  # every episode's ending, two per skill
         assert [e["outcome"] in ("reached", "fell", "short") for e in skill["episodes"]] == [True, True]
         assert sum(e["outcome"] == "fell" for e in skill["episodes"]) == skill["terminated"]
-    play = _play_module()  # the expert's evaluation in this process (one subprocess above is the command's check)
+    play = example(
+        "play_skills"
+    )  # the expert's evaluation in this process (one subprocess above is the command's check)
     expert_args = [str(run_dir / "checkpoints" / "expert.pt"), "--seeds", "1", "--steps", "2", "--no-robot"]
     capsys.readouterr()
     play.main(tyro.cli(play.PlayArgs, args=[*expert_args, "--out-dir", str(run_dir / "eval_expert")]))
@@ -254,7 +247,7 @@ def test_an_old_run_is_evaluated_in_its_own_env_after_a_default_changes(
     from dominic_newton.checkpoint import Checkpoint
     from dominic_newton.env_cfg import LocalNavEnvCfg
 
-    play = _play_module()
+    play = example("play_skills")
     ckpt_path = smoke_run_with_env_flags / "checkpoints" / "latest.pt"
 
     def evaluate(path, name):

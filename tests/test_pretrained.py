@@ -8,11 +8,11 @@ import dataclasses
 import gzip
 import json
 import math
-import sys
 from pathlib import Path
 
 import pytest
 import torch
+from example_scripts import example
 
 from dominic_newton.checkpoint import Checkpoint
 from dominic_newton.presets import paper_cfg
@@ -81,15 +81,9 @@ def test_pretrained_skills_play_on_the_cpu_and_head_for_the_target(tmp_path):
     """One on-axis episode per skill, the whole 6 s: the command a user runs straight after the install
     (``play_skills.py pretrained/paper --seeds 1``, its main in this process: the command itself is
     tests/test_play_skills.py's)."""
-    import importlib.util
-
     import tyro
 
-    if "play_skills" not in sys.modules:  # registered before it runs: its dataclasses look their module up
-        spec = importlib.util.spec_from_file_location("play_skills", ROOT / "examples" / "play_skills.py")
-        sys.modules["play_skills"] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules["play_skills"])
-    play = sys.modules["play_skills"]
+    play = example("play_skills")
     play.main(tyro.cli(play.PlayArgs, args=[str(PRETRAINED), "--seeds", "1", "--out-dir", str(tmp_path), "--no-robot"]))
     report = json.loads((tmp_path / "eval.json").read_text())
     skills = report["skills"]

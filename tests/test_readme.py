@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import gzip
-import importlib.util
 import json
 import os
 import re
@@ -14,6 +13,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from example_scripts import example
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
@@ -55,15 +55,6 @@ def follow_ups() -> list[str]:
     ]
 
 
-def _example(script: str):
-    name = f"readme_{script.removesuffix('.py')}"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, ROOT / "examples" / script)
-        sys.modules[name] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules[name])
-    return sys.modules[name]
-
-
 @pytest.fixture(scope="module")
 def newcomer(tmp_path_factory):
     """A fresh directory in which the README's main command has run (with ``SMOKE``): ``(cwd, stdout)``."""
@@ -101,7 +92,7 @@ def test_every_readme_follow_up_command_works_after_the_main_command(newcomer, c
     monkeypatch.chdir(cwd)
     argv = shlex.split(command)
     script = Path(argv[1]).name
-    module = _example(script)
+    module = example(script.removesuffix(".py"))
     args = [*argv[2:], *FAST.get(script, ())]
     if script == "train_solo.py":
         assert module.main(args) == 0

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -10,6 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from example_scripts import example
 
 from dominic_newton.checkpoint import Checkpoint
 
@@ -94,9 +94,7 @@ def test_study_runs_a_smoke_panel_resumes_and_plots(smoke_run, study, run_main):
 def test_a_members_result_averages_its_last_records(tmp_path):
     """study.json's result of a member: the means over its last RESULT_WINDOW records (all of a shorter run) of the
     diversity, vbar / v* in percent and vbar / (alpha v*), records without v* left out of the percentage."""
-    spec = importlib.util.spec_from_file_location("study_script", ROOT / "examples" / "study.py")
-    study = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(study)
+    study = example("study")
     window = study.RESULT_WINDOW
     n = window + 50
 
