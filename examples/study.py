@@ -43,6 +43,7 @@ import torch
 from dominic_newton.checkpoint import Checkpoint, atomic_write
 from dominic_newton.distributed import Ranks, check_device, launched_ranks, print_main
 from dominic_newton.env_cfg import FEATURE_KINDS
+from dominic_newton.metrics import read_records
 from dominic_newton.preemption import exit_status, stop_on_signals
 from dominic_newton.presets import PRESETS
 from dominic_newton.train_cfg import TrainCfg
@@ -129,13 +130,12 @@ RESULT_WINDOW = 100  # records a member's result averages: vbar, a moving averag
 
 
 def summary(run_dir: Path, window: int = RESULT_WINDOW) -> dict | None:
-    """A member's result: the means over its last ``window`` records (all, if it has fewer) of the diversity, each
-    group's vbar as a percentage of v* and its ratio vbar / (alpha v*) (each a mean over skills); ``iteration`` is the
-    last record's, ``records`` how many were averaged."""
-    path = run_dir / "metrics.jsonl"
-    if not path.is_file() or not path.read_text().strip():
+    """A member's result: the means over its last ``window`` records (``metrics.read_records``; all, if it has fewer)
+    of the diversity, each group's vbar as a percentage of v* and its ratio vbar / (alpha v*) (each a mean over
+    skills); ``iteration`` is the last record's, ``records`` how many were averaged."""
+    records = read_records(run_dir)[-window:]
+    if not records:
         return None
-    records = [json.loads(line) for line in path.read_text().splitlines()[-window:]]
 
     def mean(values: list) -> float | None:
         values = [v for v in values if v is not None]
