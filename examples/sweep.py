@@ -14,13 +14,17 @@ of its warm start (e.g. train_solo.py --schedule.diversity-iterations 0). Every 
 that checkpoint, with its own flags (``--dominic.*`` of ``algo.members.MEMBER_FIELDS`` and ``--seed``, which seeds the
 member's action noise, minibatches and skills, while the members share the simulation's seed; anything else the
 members must share) and the sweep's --member-worlds and schedule flags on top. A member's first flag list may be
-empty: the checkpoint's own configuration, the baseline.
+empty: the checkpoint's own configuration, the baseline. Training flags given before the first --member edit what the
+members share, for all of them (a sweep of seeds under another update precision, say):
+
+  python examples/sweep.py --from runs/base/checkpoints/compact.pt --out runs/bf16 --member-worlds 2048 \
+      --diversity-iterations 400 --ppo.update-precision bfloat16 --member seed0 --member seed1 --seed 1
 
 OUT holds one run directory per member (config.yaml, metrics.jsonl, checkpoints/compact.pt) and sweep.json (the
-members, their flags and a summary of each: success, diversity and how well the constraints held over the last
---settle-window iterations; the population's env-steps/s). Running the same command again resumes the members
-(exactly from the first member's checkpoints/population.pt where it stands at their iteration), --until K stops them
-after K completed iterations, and Ctrl-C, SIGTERM or SIGUSR1 saves them first.
+shared flags, the members, their flags and a summary of each: success, diversity and how well the constraints held
+over the last --settle-window iterations; the population's env-steps/s). Running the same command again resumes the
+members (exactly from the first member's checkpoints/population.pt where it stands at their iteration), --until K
+stops them after K completed iterations, and Ctrl-C, SIGTERM or SIGUSR1 saves them first.
 """
 
 from __future__ import annotations
@@ -57,7 +61,9 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[tuple[str, lis
     p.add_argument("--settle-window", type=int, default=SETTLE_WINDOW, help="iterations of the constraint summary")
     p.add_argument("--member", nargs=argparse.REMAINDER, default=None, help="NAME [FLAGS ...], repeated")
     first = argv.index("--member") if "--member" in argv else len(argv)
-    args = p.parse_args(argv[:first])
+    args, args.shared = p.parse_known_args(argv[:first])
+    if args.shared and not args.shared[0].startswith("--"):
+        p.error(f"unrecognized arguments: {' '.join(args.shared)}")
     members, rest = [], argv[first:]
     while rest:
         nxt = rest.index("--member", 1) if "--member" in rest[1:] else len(rest)
@@ -78,6 +84,14 @@ def member_cfgs(args: argparse.Namespace, members: list[tuple[str, list[str]]], 
         save_interval=_given(args.save_interval, s.save_interval),
     )
     worlds = args.member_worlds or base.env.num_envs // len(members)
+    for tok in args.shared:
+        flag = tok.replace("_", "-").split("=")[0]
+        if flag in SWEEP_FLAGS:
+            raise ValueError(f"got {flag} before the first --member, allowed: the sweep's own {SWEEP_FLAGS[flag]}")
+    try:
+        base = flags_cfg(args.shared, default=dataclasses.replace(base, run_dir=None), prog=PROG)
+    except ValueError as e:
+        raise ValueError(f"the members' shared flags: {e}") from None
     common = dataclasses.replace(
         base,
         device=args.device,
@@ -218,6 +232,7 @@ def main(argv: list[str] | None = None) -> int:
         return exit_status(e)
     record = dict(
         start=str(args.start),
+        shared_flags=args.shared,
         member_worlds=cfgs[0].env.num_envs,
         env_steps_per_s=pop.env_steps_per_s,
         members=[

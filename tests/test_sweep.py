@@ -23,7 +23,7 @@ def test_a_sweep_trains_its_members_from_one_expert_and_summarises_them(smoke_ru
     out = tmp_path / "sweep"
     args = (
         "--from", str(smoke_run / "checkpoints" / "expert.pt"), "--out", str(out), "--member-worlds", "2",
-        "--device", "cpu", "--diversity-iterations", "3",
+        "--device", "cpu", "--diversity-iterations", "3", "--ppo.update-precision", "bfloat16",
         "--member", "base",
         "--member", "pid", "--dominic.lagrange-update", "pid", "--dominic.pid-kp", "3",
         "--member", "seed1", "--seed", "1",
@@ -36,6 +36,9 @@ def test_a_sweep_trains_its_members_from_one_expert_and_summarises_them(smoke_ru
     assert [m["name"] for m in summary["members"]] == ["base", "pid", "seed1"]
     assert summary["members"][1]["flags"] == ["--dominic.lagrange-update", "pid", "--dominic.pid-kp", "3"]
     assert summary["member_worlds"] == 2 and summary["env_steps_per_s"] > 0
+    assert summary["shared_flags"] == ["--ppo.update-precision", "bfloat16"]
+    for name in ("base", "pid", "seed1"):  # the flags before the first --member are every member's
+        assert yaml.safe_load((out / name / "config.yaml").read_text())["ppo"]["update_precision"] == "bfloat16"
     for member in summary["members"]:
         result = member["result"]
         assert result["iteration"] == records(out / member["name"])[-1]["iteration"]
@@ -72,6 +75,11 @@ def test_a_sweep_trains_its_members_from_one_expert_and_summarises_them(smoke_ru
         (("--member", "a b"), "--member: got 'a b', allowed: a name of"),
         (("--member", "a", "--member", "a"), "--member: got the names ['a', 'a'], allowed: distinct names"),
         (("--member-worlds", "0", "--member", "a"), "--member-worlds: got 0, allowed: an integer >= 1"),
+        (
+            ("--env.num-envs", "8", "--member", "a"),
+            "got --env.num-envs before the first --member, allowed: the sweep's own --member-worlds",
+        ),
+        (("--ppo.update-precision", "fp8", "--member", "a"), "the members' shared flags: "),
         (("--member", "a"), "--diversity-iterations: the schedule ends at iteration"),
     ],
 )
