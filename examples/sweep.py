@@ -75,15 +75,8 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[tuple[str, lis
 
 
 def member_cfgs(args: argparse.Namespace, members: list[tuple[str, list[str]]], base: TrainCfg) -> list[TrainCfg]:
-    """Each member's configuration: the checkpoint's, the sweep's worlds and schedule, the member's flags."""
-    s = base.schedule
-    schedule = dataclasses.replace(
-        s,
-        warm_start_iterations=_given(args.warm_start_iterations, s.warm_start_iterations),
-        diversity_iterations=_given(args.diversity_iterations, s.diversity_iterations),
-        save_interval=_given(args.save_interval, s.save_interval),
-    )
-    worlds = args.member_worlds or base.env.num_envs // len(members)
+    """Each member's configuration: the checkpoint's, edited by the shared flags, the sweep's worlds and schedule,
+    then the member's flags."""
     for tok in args.shared:
         flag = tok.replace("_", "-").split("=")[0]
         if flag in SWEEP_FLAGS:
@@ -92,6 +85,14 @@ def member_cfgs(args: argparse.Namespace, members: list[tuple[str, list[str]]], 
         base = flags_cfg(args.shared, default=dataclasses.replace(base, run_dir=None), prog=PROG)
     except ValueError as e:
         raise ValueError(f"the members' shared flags: {e}") from None
+    s = base.schedule
+    schedule = dataclasses.replace(
+        s,
+        warm_start_iterations=_given(args.warm_start_iterations, s.warm_start_iterations),
+        diversity_iterations=_given(args.diversity_iterations, s.diversity_iterations),
+        save_interval=_given(args.save_interval, s.save_interval),
+    )
+    worlds = args.member_worlds or base.env.num_envs // len(members)
     common = dataclasses.replace(
         base,
         device=args.device,

@@ -24,6 +24,7 @@ def test_a_sweep_trains_its_members_from_one_expert_and_summarises_them(smoke_ru
     args = (
         "--from", str(smoke_run / "checkpoints" / "expert.pt"), "--out", str(out), "--member-worlds", "2",
         "--device", "cpu", "--diversity-iterations", "3", "--ppo.update-precision", "bfloat16",
+        "--schedule.keep-checkpoints", "1",
         "--member", "base",
         "--member", "pid", "--dominic.lagrange-update", "pid", "--dominic.pid-kp", "3",
         "--member", "seed1", "--seed", "1",
@@ -36,9 +37,10 @@ def test_a_sweep_trains_its_members_from_one_expert_and_summarises_them(smoke_ru
     assert [m["name"] for m in summary["members"]] == ["base", "pid", "seed1"]
     assert summary["members"][1]["flags"] == ["--dominic.lagrange-update", "pid", "--dominic.pid-kp", "3"]
     assert summary["member_worlds"] == 2 and summary["env_steps_per_s"] > 0
-    assert summary["shared_flags"] == ["--ppo.update-precision", "bfloat16"]
+    assert summary["shared_flags"] == ["--ppo.update-precision", "bfloat16", "--schedule.keep-checkpoints", "1"]
     for name in ("base", "pid", "seed1"):  # the flags before the first --member are every member's
-        assert yaml.safe_load((out / name / "config.yaml").read_text())["ppo"]["update_precision"] == "bfloat16"
+        cfg = yaml.safe_load((out / name / "config.yaml").read_text())
+        assert cfg["ppo"]["update_precision"] == "bfloat16" and cfg["schedule"]["keep_checkpoints"] == 1
     for member in summary["members"]:
         result = member["result"]
         assert result["iteration"] == records(out / member["name"])[-1]["iteration"]
