@@ -77,8 +77,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[tuple[str, lis
 def member_cfgs(args: argparse.Namespace, members: list[tuple[str, list[str]]], base: TrainCfg) -> list[TrainCfg]:
     """Each member's configuration: the checkpoint's, edited by the shared flags, the sweep's worlds and schedule,
     then the member's flags."""
-    for tok in args.shared:
-        flag = tok.replace("_", "-").split("=")[0]
+    for flag in map(_flag_name, args.shared):
         if flag in SWEEP_FLAGS:
             raise ValueError(f"got {flag} before the first --member, allowed: the sweep's own {SWEEP_FLAGS[flag]}")
     try:
@@ -116,7 +115,7 @@ def member_cfgs(args: argparse.Namespace, members: list[tuple[str, list[str]]], 
         if shared != dataclasses.replace(common, run_dir=None):
             allowed = ", ".join(f"--dominic.{f.replace('_', '-')}" for f in MEMBER_FIELDS)
             flag = _changed_flags(shared, dataclasses.replace(common, run_dir=None))[0]
-            given = next((k for k, tok in enumerate(flags) if tok.replace("_", "-").split("=")[0] == flag), None)
+            given = next((k for k, tok in enumerate(flags) if _flag_name(tok) == flag), None)
             if given is not None:  # the flag with its values, as given
                 end = next((k for k in range(given + 1, len(flags)) if flags[k].startswith("--")), len(flags))
                 flag = " ".join(flags[given:end])
@@ -156,6 +155,12 @@ def _changed_flags(cfg, base, prefix: str = "") -> list[str]:
         elif a != b:
             out.append(f"--{prefix}{f.name}".replace("_", "-"))
     return out
+
+
+def _flag_name(token: str) -> str:
+    """The flag a command-line token names, as ``_changed_flags`` spells it: ``--ppo.update_precision=x`` is
+    ``--ppo.update-precision``."""
+    return token.replace("_", "-").split("=")[0]
 
 
 def _member_fields(dominic) -> dict:
