@@ -51,6 +51,7 @@ __all__ = [
     "RecordLayout",
     "constraint_summary",
     "iteration_values",
+    "mean_present",
     "metrics_record",
     "phase_end_line",
     "progress_line",
@@ -497,6 +498,12 @@ class ProgressDisplay:
         self.live.update(Group(self.progress, table, extra))
 
 
+def mean_present(values: list[float | None]) -> float | None:
+    """The mean of the values that are not None (a record's None: nothing measured that iteration); None if none is."""
+    present = [v for v in values if v is not None]
+    return sum(present) / len(present) if present else None
+
+
 def run_summary(records: list[dict], *, alpha: tuple[float, ...], window: int = 50) -> list[str]:
     """How a run's skills are doing, from its metrics.jsonl ``records`` (host values, read after training): over the
     last ``window`` iterations of its last phase, the training success and final distance (means over the
@@ -510,8 +517,7 @@ def run_summary(records: list[dict], *, alpha: tuple[float, ...], window: int = 
     tail = [r for r in records if r["phase"] == last["phase"]][-window:]
 
     def mean(key: str) -> float | None:
-        xs = [r[key] for r in tail if r[key] is not None]
-        return sum(xs) / len(xs) if xs else None
+        return mean_present([r[key] for r in tail])
 
     success, dist, div = mean("success_rate"), mean("final_distance"), mean("diversity")
     lines = [

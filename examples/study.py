@@ -43,7 +43,7 @@ import torch
 from dominic_newton.checkpoint import Checkpoint, atomic_write
 from dominic_newton.distributed import Ranks, check_device, launched_ranks, print_main
 from dominic_newton.env_cfg import FEATURE_KINDS
-from dominic_newton.metrics import read_records
+from dominic_newton.metrics import mean_present, read_records
 from dominic_newton.preemption import exit_status, stop_on_signals
 from dominic_newton.presets import PRESETS
 from dominic_newton.train_cfg import TrainCfg
@@ -137,10 +137,6 @@ def summary(run_dir: Path, window: int = RESULT_WINDOW) -> dict | None:
     if not records:
         return None
 
-    def mean(values: list) -> float | None:
-        values = [v for v in values if v is not None]
-        return sum(values) / len(values) if values else None
-
     def percent(r: dict, g: str) -> float | None:
         v, v_star = r["vbar"].get(g), (r["v_star"] or {}).get(g)
         return 100.0 * v / v_star if v is not None and v_star else None
@@ -149,9 +145,9 @@ def summary(run_dir: Path, window: int = RESULT_WINDOW) -> dict | None:
     return dict(
         iteration=records[-1]["iteration"],
         records=len(records),
-        diversity=mean([r["diversity"] for r in records]),
-        return_percent={g: mean([percent(r, g) for r in records]) for g in groups},
-        constraint={g: mean([(r["constraint"] or {}).get(g) for r in records]) for g in groups},
+        diversity=mean_present([r["diversity"] for r in records]),
+        return_percent={g: mean_present([percent(r, g) for r in records]) for g in groups},
+        constraint={g: mean_present([(r["constraint"] or {}).get(g) for r in records]) for g in groups},
     )
 
 
