@@ -210,9 +210,8 @@ def test_play_skills_on_a_smoke_checkpoint(smoke_run_with_env_flags, capsys):
     for skill in report["skills"]:  # every episode's ending, two per skill
         assert [e["outcome"] in ("reached", "fell", "short") for e in skill["episodes"]] == [True, True]
         assert sum(e["outcome"] == "fell" for e in skill["episodes"]) == skill["terminated"]
-    play = example(
-        "play_skills"
-    )  # the expert's evaluation in this process (one subprocess above is the command's check)
+    # the expert's evaluation in this process (one subprocess above is the command's check)
+    play = example("play_skills")
     expert_args = [str(run_dir / "checkpoints" / "expert.pt"), "--seeds", "1", "--steps", "2", "--no-robot"]
     capsys.readouterr()
     play.main(tyro.cli(play.PlayArgs, args=[*expert_args, "--out-dir", str(run_dir / "eval_expert")]))
