@@ -115,11 +115,11 @@ def member_cfgs(args: argparse.Namespace, members: list[tuple[str, list[str]]], 
         if shared != dataclasses.replace(common, run_dir=None):
             allowed = ", ".join(f"--dominic.{f.replace('_', '-')}" for f in MEMBER_FIELDS)
             flag = _changed_flags(shared, dataclasses.replace(common, run_dir=None))[0]
+            own = SWEEP_FLAGS.get(flag)
             given = next((k for k, tok in enumerate(flags) if _flag_name(tok) == flag), None)
             if given is not None:  # the flag with its values, as given
                 end = next((k for k in range(given + 1, len(flags)) if flags[k].startswith("--")), len(flags))
                 flag = " ".join(flags[given:end])
-            own = SWEEP_FLAGS.get(flag.split()[0].split("=")[0])
             where = (
                 f"the members share it: give the sweep's own {own} before the first --member"
                 if own
