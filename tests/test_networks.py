@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from dominic_newton.algo.networks import DominicNetworks, MaskedMLP
+from dominic_newton.algo.networks import DominicNetworks, MaskedMLP, aligned_rows
 from dominic_newton.algo.normalizer import EmpiricalNormalizer
 
 
@@ -167,3 +167,12 @@ def test_normalizer_members_keep_their_own_statistics():
         for key, value in single.state_dict().items():
             assert torch.equal(stacked.state_dict()[key][k], value), (k, key)
         assert torch.equal(stacked(x)[k], single(x[k]))
+
+
+def test_aligned_rows_keeps_the_values_and_starts_each_row_at_16_bytes():
+    x = torch.randn(2, 5, 171, generator=torch.Generator().manual_seed(0))
+    a = aligned_rows(x)
+    assert a.shape == x.shape and torch.equal(a, x)
+    assert a.stride(-1) == 1 and a.stride(-2) % 4 == 0 and a.data_ptr() % 16 == 0
+    already = torch.zeros(6, 8)
+    assert aligned_rows(already).data_ptr() == already.data_ptr()  # nothing copied where the rows are aligned

@@ -22,7 +22,18 @@ from torch import nn
 
 from .members import gather_rows, per_member
 
-__all__ = ["MaskedMLP", "GaussianPolicy", "DominicNetworks"]
+__all__ = ["MaskedMLP", "GaussianPolicy", "DominicNetworks", "aligned_rows"]
+
+
+def aligned_rows(x: torch.Tensor) -> torch.Tensor:
+    """``x`` [..., B, D] as a view whose rows start every 4 floats (16 bytes), padded (a copy) if they do not.
+
+    cuBLAS's fast float32 kernels need an aligned leading dimension; rows of the 171-float observation have none, and
+    every product with the first layer's weights (forward and weight gradient) then runs in its slow fallback
+    (docs/performance.md, "Where the time goes"). The values are unchanged: only where each row starts in memory."""
+    if x.stride(-1) == 1 and x.stride(-2) % 4 == 0 and x.data_ptr() % 16 == 0:
+        return x
+    return torch.nn.functional.pad(x, (0, -x.shape[-1] % 4))[..., : x.shape[-1]]
 
 
 class MaskedMLP(nn.Module):
@@ -105,8 +116,11 @@ class MaskedMLP(nn.Module):
         Returns:
             [..., B, K, out_dim].
         """
-        # First layer shares the input across heads: [B, in] x [K, in, h] -> [B, K, h] (per member).
-        h = torch.einsum("...bi,...kio->...bko", x, self.weights[0]) + self.biases[0].unsqueeze(-3)
+        # First layer shares the input across heads: one product [B, in] x [in, K h] -> [B, K, h] (per member), on
+        # rows that start at multiples of 16 bytes.
+        w = self.weights[0]
+        h = torch.matmul(aligned_rows(x), w.movedim(-3, -2).flatten(-2)).unflatten(-1, (w.shape[-3], w.shape[-1]))
+        h = h + self.biases[0].unsqueeze(-3)
         for i, mask in enumerate(self.masks()):
             h = torch.nn.functional.elu(h) * gather_rows(mask, skill)  # masked units: zero activation, zero gradient
             h = torch.einsum("...bki,...kio->...bko", h, self.weights[i + 1]) + self.biases[i + 1].unsqueeze(-3)
