@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from dominic_newton.algo.members import gather_rows
 from dominic_newton.algo.networks import DominicNetworks, MaskedMLP, aligned_rows
 from dominic_newton.algo.normalizer import EmpiricalNormalizer
 
@@ -176,3 +177,37 @@ def test_aligned_rows_keeps_the_values_and_starts_each_row_at_16_bytes():
     assert a.stride(-1) == 1 and a.stride(-2) % 4 == 0 and a.data_ptr() % 16 == 0
     already = torch.zeros(6, 8)
     assert aligned_rows(already).data_ptr() == already.data_ptr()  # nothing copied where the rows are aligned
+
+
+def test_split_weight_gradients_are_the_gradients_of_the_whole_minibatch():
+    """grad_splits sums each weight gradient as partial sums over slices of the batch: the outputs and every gradient
+    are those of one reduction (single networks and stacked members, 1 and 4 heads, a split that does not divide the
+    batch), and the output layer's weight gradient is the NumPy sum over all samples sum_b h_b^T g_b."""
+    kw = dict(num_obs=9, num_actions=3, num_groups=3, feature_dim=4, num_skills=3, hidden=(16, 8), mask_seed=2)
+    g = torch.Generator().manual_seed(0)
+    for seed, lead in ((3, ()), ((3, 4), (2,))):
+        nets = DominicNetworks(weight_seed=seed, **kw).double()
+        x, z = torch.randn(*lead, 24, 9, generator=g).double(), torch.randint(3, (*lead, 24), generator=g)
+        for net in (nets.policy.mean_net, nets.critics):
+            c = torch.randn(*lead, 24, net.num_heads, net.biases[-1].shape[-1], generator=g).double()
+            grads = {}
+            for splits in (1, 4, 6, 9):  # 9: gcd(9, 24) = 3 slices
+                net.zero_grad(set_to_none=True)
+                out = net(x, z, splits)
+                (out * c).sum().backward()
+                grads[splits] = (out.detach(), [p.grad.clone() for p in net.parameters()], net.weights[-1].grad.clone())
+            for splits in (4, 6, 9):
+                torch.testing.assert_close(grads[splits][0], grads[1][0], rtol=1e-12, atol=1e-12)
+                for a, b in zip(grads[splits][1], grads[1][1], strict=True):
+                    torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+            # the last hidden activations by hand, then dL/dW_out[k] = sum_b h[b, k]^T c[b, k]
+            h = x.numpy()
+            ws, bs = [w.detach().numpy() for w in net.weights], [b.detach().numpy() for b in net.biases]
+            masks = [gather_rows(m, z).numpy() for m in net.masks()]
+            h = np.einsum("...bi,...kio->...bko", h, ws[0]) + bs[0][..., None, :, :]
+            for i, mask in enumerate(masks):
+                h = np.where(h > 0, h, np.expm1(h)) * mask
+                if i + 1 < len(masks):
+                    h = np.einsum("...bki,...kio->...bko", h, ws[i + 1]) + bs[i + 1][..., None, :, :]
+            expected = np.einsum("...bki,...bko->...kio", h, c.numpy())
+            np.testing.assert_allclose(grads[6][2].numpy(), expected, rtol=1e-10, atol=1e-12)

@@ -242,6 +242,33 @@ def test_a_bfloat16_update_keeps_float32_parameters_and_takes_the_float32_steps_
         assert (steps16[name] - steps32[name]).norm() <= 0.05 * steps32[name].norm(), name
 
 
+def test_split_weight_gradients_train_as_the_whole_minibatch_reductions():
+    """--ppo.weight-grad-splits 4 (each weight gradient as 4 partial sums over the minibatch, then their sum): from one
+    seed and the same rollouts in every phase, the losses and every parameter's change agree with one reduction's to
+    float32 rounding."""
+
+    def trained(splits):
+        ppo = PPOCfg(num_epochs=2, num_minibatches=2, weight_grad_splits=splits)
+        alg, env = make_alg(num_envs=16, num_steps=8, ppo=ppo, seed=3), Chain(num_envs=16, reward_seed=0)
+        start = {n: p.detach().clone() for n, p in alg.nets.named_parameters()}
+        obs, losses = env.obs(), []
+        for it, phase in enumerate(("expert", "warm_start", "diversity")):
+            alg.phase = phase
+            if phase == "warm_start":
+                alg.finish_expert()
+            torch.manual_seed(it)  # the same action noise in both learners
+            obs, stats = run_iteration(alg, env, obs)
+            losses.append({k: stats[k] for k in ("surrogate", "entropy", "value", "sf")})
+        return {n: p.detach() - start[n] for n, p in alg.nets.named_parameters()}, losses
+
+    (steps1, losses1), (steps4, losses4) = trained(1), trained(4)
+    for a, b in zip(losses4, losses1, strict=True):
+        for k in a:
+            torch.testing.assert_close(a[k], b[k], rtol=1e-5, atol=1e-6, msg=k)
+    for name, step in steps1.items():
+        assert (steps4[name] - step).norm() <= 1e-4 * step.norm() + 1e-7, name
+
+
 def test_state_dict_round_trip():
     env = Chain(num_envs=4)
     a = make_alg()

@@ -106,24 +106,41 @@ class MaskedMLP(nn.Module):
         """The masks of each hidden layer, [..., n, K, h_l] each."""
         return [getattr(self, f"mask_{i}") for i in range(self.num_hidden)]
 
-    def forward(self, x: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, skill: torch.Tensor, grad_splits: int = 1) -> torch.Tensor:
         """Evaluate all heads (and members) for a batch of mixed skills.
 
         Args:
             x: input [..., B, in_dim] (each member's own batch).
             skill: skill of each sample [..., B] (int64).
+            grad_splits: S, how the backward pass sums each weight gradient sum_b h_b^T g_b over the B samples: as
+                S partial sums over B / S samples each, then their sum (split-K; S = gcd(S, B)). The same outputs
+                and the same gradient in another order of summation; on a GPU S x the output tiles of one long
+                reduction (docs/performance.md).
 
         Returns:
             [..., B, K, out_dim].
         """
-        # First layer shares the input across heads: one product [B, in] x [in, K h] -> [B, K, h] (per member), on
-        # rows that start at multiples of 16 bytes.
+        B = x.shape[-2]
+        S = math.gcd(B, grad_splits)
         w = self.weights[0]
-        h = torch.matmul(aligned_rows(x), w.movedim(-3, -2).flatten(-2)).unflatten(-1, (w.shape[-3], w.shape[-1]))
-        h = h + self.biases[0].unsqueeze(-3)
+        K, hidden = w.shape[-3], w.shape[-1]
+        w = w.movedim(-3, -2).flatten(-2)  # [..., in, K h]: the first layer shares the input across heads
+        x = aligned_rows(x)  # rows that start at multiples of 16 bytes
+        if S == 1:
+            h = torch.matmul(x, w)  # [..., B, K h]
+        else:  # [..., S, B/S, in] x [..., S, in, K h]: the weight's gradient, one per split, summed by the expand
+            h = torch.matmul(x.unflatten(-2, (S, B // S)), w.unsqueeze(-3).expand(*w.shape[:-2], S, *w.shape[-2:]))
+            h = h.flatten(-3, -2)
+        h = h.unflatten(-1, (K, hidden)) + self.biases[0].unsqueeze(-3)
         for i, mask in enumerate(self.masks()):
             h = torch.nn.functional.elu(h) * gather_rows(mask, skill)  # masked units: zero activation, zero gradient
-            h = torch.einsum("...bki,...kio->...bko", h, self.weights[i + 1]) + self.biases[i + 1].unsqueeze(-3)
+            w = self.weights[i + 1]
+            if S == 1:
+                h = torch.einsum("...bki,...kio->...bko", h, w)
+            else:
+                ws = w.unsqueeze(-4).expand(*w.shape[:-3], S, *w.shape[-3:])
+                h = torch.einsum("...snki,...skio->...snko", h.unflatten(-3, (S, B // S)), ws).flatten(-4, -3)
+            h = h + self.biases[i + 1].unsqueeze(-3)
         return h
 
 
@@ -137,10 +154,10 @@ class GaussianPolicy(nn.Module):
         members = masked_mlp.biases[0].shape[:-2]
         self.log_std = nn.Parameter(torch.full((*members, num_actions), float(init_log_std)))
 
-    def distribution(self, obs: torch.Tensor, skill: torch.Tensor) -> torch.distributions.Normal:
+    def distribution(self, obs: torch.Tensor, skill: torch.Tensor, grad_splits: int = 1) -> torch.distributions.Normal:
         """The action distribution pi^z(.|s) [..., B, A] for normalised observations [..., B, D] and skills
-        [..., B]."""
-        mean = self.mean_net(obs, skill)[..., 0, :]
+        [..., B] (``grad_splits``: ``MaskedMLP.forward``'s)."""
+        mean = self.mean_net(obs, skill, grad_splits)[..., 0, :]
         # validate_args=False: argument validation would sync with the host on every call.
         return torch.distributions.Normal(mean, self.log_std.exp().unsqueeze(-2).expand_as(mean), validate_args=False)
 
@@ -194,10 +211,11 @@ class DominicNetworks(nn.Module):
         self.critics = MaskedMLP(num_obs, 1, num_heads=num_groups + 1, **common)
         self.sf = MaskedMLP(num_obs, feature_dim, num_heads=1, **common)
 
-    def values(self, obs: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
-        """Critic values [..., B, m + 1]: the m extrinsic groups, then the intrinsic value."""
-        return self.critics(obs, skill)[..., 0]
+    def values(self, obs: torch.Tensor, skill: torch.Tensor, grad_splits: int = 1) -> torch.Tensor:
+        """Critic values [..., B, m + 1]: the m extrinsic groups, then the intrinsic value (``grad_splits``:
+        ``MaskedMLP.forward``'s)."""
+        return self.critics(obs, skill, grad_splits)[..., 0]
 
-    def successor_features(self, obs: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
-        """psi^z(s) [..., B, feature_dim]."""
-        return self.sf(obs, skill)[..., 0, :]
+    def successor_features(self, obs: torch.Tensor, skill: torch.Tensor, grad_splits: int = 1) -> torch.Tensor:
+        """psi^z(s) [..., B, feature_dim] (``grad_splits``: ``MaskedMLP.forward``'s)."""
+        return self.sf(obs, skill, grad_splits)[..., 0, :]
