@@ -346,6 +346,7 @@ def train_own_fields(p: dict) -> list:
             WIDE_STR,
             one_of("float32", "bfloat16"),
         ),
+        ("ppo.weight_grad_splits", "ppo.weight-grad-splits", st.integers(1, 1024), WIDE_INT, int_in(1, 1024)),
         (
             "network.hidden",
             "network.hidden",
