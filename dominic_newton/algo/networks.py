@@ -115,7 +115,7 @@ class MaskedMLP(nn.Module):
             grad_splits: S, how the backward pass sums each weight gradient sum_b h_b^T g_b over the B samples: as
                 S partial sums over B / S samples each, then their sum (split-K; S = gcd(S, B)). The same outputs
                 and the same gradient in another order of summation; on a GPU S x the output tiles of one long
-                reduction (docs/performance.md).
+                reduction (docs/performance.md, "Where the time goes").
 
         Returns:
             [..., B, K, out_dim].
