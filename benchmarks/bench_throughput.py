@@ -234,8 +234,9 @@ def update_variants(alg, device: str, repeats: int) -> dict:
     """Seconds per update on the last rollout's data (update() leaves the buffers as they are): again as configured,
     eagerly (ppo.cuda_graph off), to see what the recorded minibatch graph is worth, and with
     ``ppo.update_precision`` bfloat16 (bf16 matrix products; fp32 weights, gradients and Adam), to see what that lever
-    is worth in time (its effect on the learning is not measured here), and with ``ppo.weight_grad_splits`` 16 (each
-    weight gradient as 16 partial sums: the same gradient in another order)."""
+    is worth in time (its effect on the learning is not measured here), and with ``ppo.weight_grad_splits`` 1 (each
+    weight gradient one reduction over the minibatch, where the default on CUDA sums 32 partial sums: the same
+    gradient in another order), to see what the split is worth."""
     import dataclasses
 
     def timed() -> float:
@@ -257,9 +258,9 @@ def update_variants(alg, device: str, repeats: int) -> dict:
         out["update_s_bf16"] = timed()
     except RuntimeError as e:
         out["update_s_bf16"] = f"failed: {e}"[:200]
-    alg.pcfg = dataclasses.replace(cfg, weight_grad_splits=16)
+    alg.pcfg = dataclasses.replace(cfg, weight_grad_splits=1)
     alg._update_step.drop()
-    out["update_s_split16"] = timed()
+    out["update_s_one_reduction"] = timed()
     alg.pcfg = cfg
     alg._update_step.drop()
     return out

@@ -150,10 +150,11 @@ class PPOCfg:
     """The arithmetic of the update's network passes: float32 (the paper's), or bfloat16 autocast (the matrix
     products in bf16; weights, gradients and Adam in float32), a third off the update's time on an H200
     (docs/performance.md). The rollout's forward passes stay float32."""
-    weight_grad_splits: Annotated[int, Check(ge=1, le=1024)] = 1
+    weight_grad_splits: Annotated[int | None, Check(ge=1, le=1024)] = None
     """How the update sums each weight gradient over a minibatch's samples: as this many partial sums, then their
     sum (split-K). The same gradient in another order of summation; on a GPU more output tiles for its matrix
-    products than one reduction over the whole minibatch. 1: one reduction."""
+    products than one reduction over the whole minibatch. None: 32 on CUDA (the paper preset's update 11 % shorter on
+    an H200), 1 on the CPU (where the partial sums are slower); docs/performance.md, The weight gradients' split."""
 
 
 @dataclass(kw_only=True)

@@ -346,7 +346,13 @@ def train_own_fields(p: dict) -> list:
             WIDE_STR,
             one_of("float32", "bfloat16"),
         ),
-        ("ppo.weight_grad_splits", "ppo.weight-grad-splits", st.integers(1, 1024), WIDE_INT, int_in(1, 1024)),
+        (
+            "ppo.weight_grad_splits",
+            "ppo.weight-grad-splits",
+            st.one_of(st.none(), st.integers(1, 1024)),
+            WIDE_INT,
+            lambda v, c: v is None or int_in(1, 1024)(v),
+        ),
         (
             "network.hidden",
             "network.hidden",

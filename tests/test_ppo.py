@@ -245,7 +245,7 @@ def test_a_bfloat16_update_keeps_float32_parameters_and_takes_the_float32_steps_
 def test_split_weight_gradients_train_as_the_whole_minibatch_reductions():
     """--ppo.weight-grad-splits 4 (each weight gradient as 4 partial sums over the minibatch, then their sum): from one
     seed and the same rollouts in every phase, the losses and every parameter's change agree with one reduction's to
-    float32 rounding."""
+    float32 rounding; the default (None) on the CPU is one reduction, to the bit."""
 
     def trained(splits):
         ppo = PPOCfg(num_epochs=2, num_minibatches=2, weight_grad_splits=splits)
@@ -261,7 +261,8 @@ def test_split_weight_gradients_train_as_the_whole_minibatch_reductions():
             losses.append({k: stats[k] for k in ("surrogate", "entropy", "value", "sf")})
         return {n: p.detach() - start[n] for n, p in alg.nets.named_parameters()}, losses
 
-    (steps1, losses1), (steps4, losses4) = trained(1), trained(4)
+    (steps1, losses1), (steps4, losses4), (steps_default, _) = trained(1), trained(4), trained(None)
+    assert all(torch.equal(steps_default[n], step) for n, step in steps1.items())
     for a, b in zip(losses4, losses1, strict=True):
         for k in a:
             torch.testing.assert_close(a[k], b[k], rtol=1e-5, atol=1e-6, msg=k)

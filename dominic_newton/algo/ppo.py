@@ -528,17 +528,18 @@ class DominicPPO:
         adv = gather_rows(self._adv, idx)
         sigma = gather_rows(self.sigma_mu().transpose(-1, -2), z)  # [..., B, m]: sigma(mu^{j, z(b)})
         st = self.settings
+        splits = p.weight_grad_splits or (32 if self.device.type == "cuda" else 1)  # PPOCfg.weight_grad_splits
         agg = aggregate_advantage(
             adv[..., m], adv[..., :m], sigma, group_weights=st.group_weights, intrinsic_weight=st.intrinsic_weight
         )
         # PPO: the clipped surrogate of a^z, each stream's value loss (the intrinsic one in the diversity phase only)
         # and the entropy bonus
-        dist = self.nets.policy.distribution(x, z, p.weight_grad_splits)
+        dist = self.nets.policy.distribution(x, z, splits)
         log_prob = dist.log_prob(s.gather("actions", idx)).sum(dim=-1)
         entropy = dist.entropy().sum(dim=-1).mean(dim=-1)
         surrogate = clipped_surrogate_loss(log_prob, s.gather("log_probs", idx), agg, p.clip_coef)
         returns = s.gather("returns", idx)
-        values = self.nets.values(x, z, p.weight_grad_splits)
+        values = self.nets.values(x, z, splits)
         value_losses = clipped_value_loss(
             values, s.gather("values", idx), returns, p.clip_coef if p.use_clipped_value_loss else None
         )
@@ -548,7 +549,7 @@ class DominicPPO:
 
         # L_psi = ||phi(s') + gamma_sf psi^z(s') - psi^z(s)||^2   [sf_loss]: in the warm start and the diversity phase
         if self.phase != "expert":
-            psi_s = self.nets.successor_features(x, z, p.weight_grad_splits)
+            psi_s = self.nets.successor_features(x, z, splits)
             sf_loss = sf_td_loss(
                 psi_s, s.gather("features", idx), s.gather("sf_targets", idx), s.gather("dones", idx), gamma=d.gamma_sf
             )
