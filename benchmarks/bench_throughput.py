@@ -232,9 +232,9 @@ def rollout_variants(alg, env, rollout, obs, device: str, repeats: int) -> dict:
 
 def update_variants(alg, device: str, repeats: int) -> dict:
     """Seconds per update on the last rollout's data (update() leaves the buffers as they are): again as configured,
-    eagerly (ppo.cuda_graph off), to see what the recorded minibatch graph is worth, and with
-    ``ppo.update_precision`` bfloat16 (bf16 matrix products; fp32 weights, gradients and Adam), to see what that lever
-    is worth in time (its effect on the learning is not measured here), and with ``ppo.weight_grad_splits`` 1 (each
+    eagerly (ppo.cuda_graph off), to see what the recorded minibatch graph is worth, with ``ppo.update_precision``
+    tfloat32 and bfloat16 (TF32 or bf16 matrix products; fp32 weights, gradients and Adam), to see what those levers
+    are worth in time (their effect on the learning is not measured here), and with ``ppo.weight_grad_splits`` 1 (each
     weight gradient one reduction over the minibatch, where the default on CUDA sums 32 partial sums: the same
     gradient in another order), to see what the split is worth."""
     import dataclasses
@@ -252,12 +252,13 @@ def update_variants(alg, device: str, repeats: int) -> dict:
     cfg = alg.pcfg
     alg.pcfg = dataclasses.replace(cfg, cuda_graph=not cfg.cuda_graph)
     out["update_s_graph" if alg.pcfg.cuda_graph else "update_s_eager"] = timed()
-    alg.pcfg = dataclasses.replace(cfg, update_precision="bfloat16")
-    alg._update_step.drop()
-    try:
-        out["update_s_bf16"] = timed()
-    except RuntimeError as e:
-        out["update_s_bf16"] = f"failed: {e}"[:200]
+    for precision, key in (("tfloat32", "update_s_tf32"), ("bfloat16", "update_s_bf16")):
+        alg.pcfg = dataclasses.replace(cfg, update_precision=precision)
+        alg._update_step.drop()
+        try:
+            out[key] = timed()
+        except RuntimeError as e:
+            out[key] = f"failed: {e}"[:200]
     alg.pcfg = dataclasses.replace(cfg, weight_grad_splits=1)
     alg._update_step.drop()
     out["update_s_one_reduction"] = timed()

@@ -146,9 +146,10 @@ class PPOCfg:
     and critics' forward, the action draw, the storage writes, the skill draws at episode ends) as two CUDA graphs
     and replay them: the same arithmetic and random streams, one launch each instead of about a hundred kernels; no
     effect on the CPU or in a data-parallel run."""
-    update_precision: Literal["float32", "bfloat16"] = "float32"
-    """The arithmetic of the update's network passes: float32 (the paper's), or bfloat16 autocast (the matrix
-    products in bf16; weights, gradients and Adam in float32), a third off the update's time on an H200
+    update_precision: Literal["float32", "tfloat32", "bfloat16"] = "float32"
+    """The arithmetic of the update's network passes: float32 (the paper's); tfloat32, the float32 matrix products on
+    a GPU's TF32 tensor cores (10-bit mantissa; no effect on the CPU), or bfloat16 autocast (the matrix products in
+    bf16; weights, gradients and Adam in float32 in both), each about a third off the update's time on an H200
     (docs/performance.md). The rollout's forward passes stay float32."""
     weight_grad_splits: Annotated[int | None, Check(ge=1, le=1024)] = None
     """How the update sums each weight gradient over a minibatch's samples: as this many partial sums, then their

@@ -342,9 +342,9 @@ def train_own_fields(p: dict) -> list:
         (
             "ppo.update_precision",
             "ppo.update-precision",
-            st.sampled_from(["float32", "bfloat16"]),
+            st.sampled_from(["float32", "tfloat32", "bfloat16"]),
             WIDE_STR,
-            one_of("float32", "bfloat16"),
+            one_of("float32", "tfloat32", "bfloat16"),
         ),
         (
             "ppo.weight_grad_splits",

@@ -210,6 +210,27 @@ def test_the_diversity_entropy_coefficient_replaces_the_entropy_bonus_in_the_div
     assert not same(trained("diversity", 0.03, 0.0), trained("diversity", 0.03, None))
 
 
+def trained_three_phases(ppo, device="cpu"):
+    """A learner of seed 3 on a rewarding chain through one iteration of each phase, the action noise seeded per
+    iteration (two calls see the same rollouts): every parameter's change from the start, each iteration's losses and
+    the parameters' dtypes."""
+    alg, env = (
+        make_alg(num_envs=16, num_steps=8, ppo=ppo, device=device, seed=3),
+        Chain(num_envs=16, device=device, reward_seed=0),
+    )
+    start = {n: p.detach().clone() for n, p in alg.nets.named_parameters()}
+    obs, losses = env.obs(), []
+    for it, phase in enumerate(("expert", "warm_start", "diversity")):
+        alg.phase = phase
+        if phase == "warm_start":
+            alg.finish_expert()
+        torch.manual_seed(it)  # the same action noise in both learners
+        obs, stats = run_iteration(alg, env, obs)
+        losses.append({k: stats[k] for k in ("surrogate", "entropy", "value", "sf")})
+    steps = {n: p.detach() - start[n] for n, p in alg.nets.named_parameters()}
+    return steps, losses, {n: p.dtype for n, p in alg.nets.named_parameters()}
+
+
 def test_a_bfloat16_update_keeps_float32_parameters_and_takes_the_float32_steps_to_bf16_precision():
     """--ppo.update-precision bfloat16 (autocast, here on the CPU): from one seed and the same rollouts in every
     phase, the parameters stay float32 and differ from the float32 update's (the products are bf16), its losses agree
@@ -218,19 +239,7 @@ def test_a_bfloat16_update_keeps_float32_parameters_and_takes_the_float32_steps_
     what a learning run decides, not this test."""
 
     def trained(precision):
-        ppo = PPOCfg(num_epochs=2, num_minibatches=2, update_precision=precision)
-        alg, env = make_alg(num_envs=16, num_steps=8, ppo=ppo, seed=3), Chain(num_envs=16, reward_seed=0)
-        start = {n: p.detach().clone() for n, p in alg.nets.named_parameters()}
-        obs, losses = env.obs(), []
-        for it, phase in enumerate(("expert", "warm_start", "diversity")):
-            alg.phase = phase
-            if phase == "warm_start":
-                alg.finish_expert()
-            torch.manual_seed(it)  # the same action noise in both learners
-            obs, stats = run_iteration(alg, env, obs)
-            losses.append({k: stats[k] for k in ("surrogate", "entropy", "value", "sf")})
-        steps = {n: p.detach() - start[n] for n, p in alg.nets.named_parameters()}
-        return steps, losses, {n: p.dtype for n, p in alg.nets.named_parameters()}
+        return trained_three_phases(PPOCfg(num_epochs=2, num_minibatches=2, update_precision=precision))
 
     (steps32, losses32, _), (steps16, losses16, dtypes16) = trained("float32"), trained("bfloat16")
     assert set(dtypes16.values()) == {torch.float32}
@@ -242,24 +251,40 @@ def test_a_bfloat16_update_keeps_float32_parameters_and_takes_the_float32_steps_
         assert (steps16[name] - steps32[name]).norm() <= 0.05 * steps32[name].norm(), name
 
 
+def test_a_tfloat32_update_is_the_float32_update_on_the_cpu_and_leaves_the_process_setting():
+    """--ppo.update-precision tfloat32 (TF32 cuBLAS products, a GPU's): on the CPU the same steps as float32 to the
+    bit, and after each update the process's own cuBLAS setting is back."""
+    matmul = torch.backends.cuda.matmul
+    before = matmul.fp32_precision
+    steps32 = trained_three_phases(PPOCfg(num_epochs=2, num_minibatches=2))[0]
+    steps_tf32 = trained_three_phases(PPOCfg(num_epochs=2, num_minibatches=2, update_precision="tfloat32"))[0]
+    assert all(torch.equal(steps_tf32[n], step) for n, step in steps32.items())
+    assert matmul.fp32_precision == before
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_a_tfloat32_update_on_cuda_takes_the_float32_steps_to_tf32_precision():
+    """On a GPU the TF32 update differs from the float32 one (its products round to a 10-bit mantissa) and its
+    losses agree within 1 %; the process's cuBLAS setting is back after it."""
+    dev, before = torch.device("cuda:0"), torch.backends.cuda.matmul.fp32_precision
+    steps32, losses32, _ = trained_three_phases(PPOCfg(num_epochs=2, num_minibatches=2), dev)
+    steps_tf32, losses_tf32, _ = trained_three_phases(
+        PPOCfg(num_epochs=2, num_minibatches=2, update_precision="tfloat32"), dev
+    )
+    assert not all(torch.equal(steps_tf32[n], steps32[n]) for n in steps32)
+    for a, b in zip(losses_tf32, losses32, strict=True):
+        for k in a:
+            torch.testing.assert_close(a[k], b[k], rtol=1e-2, atol=1e-4, msg=k)
+    assert torch.backends.cuda.matmul.fp32_precision == before
+
+
 def test_split_weight_gradients_train_as_the_whole_minibatch_reductions():
     """--ppo.weight-grad-splits 4 (each weight gradient as 4 partial sums over the minibatch, then their sum): from one
     seed and the same rollouts in every phase, the losses and every parameter's change agree with one reduction's to
     float32 rounding; the default (None) on the CPU is one reduction, to the bit."""
 
     def trained(splits):
-        ppo = PPOCfg(num_epochs=2, num_minibatches=2, weight_grad_splits=splits)
-        alg, env = make_alg(num_envs=16, num_steps=8, ppo=ppo, seed=3), Chain(num_envs=16, reward_seed=0)
-        start = {n: p.detach().clone() for n, p in alg.nets.named_parameters()}
-        obs, losses = env.obs(), []
-        for it, phase in enumerate(("expert", "warm_start", "diversity")):
-            alg.phase = phase
-            if phase == "warm_start":
-                alg.finish_expert()
-            torch.manual_seed(it)  # the same action noise in both learners
-            obs, stats = run_iteration(alg, env, obs)
-            losses.append({k: stats[k] for k in ("surrogate", "entropy", "value", "sf")})
-        return {n: p.detach() - start[n] for n, p in alg.nets.named_parameters()}, losses
+        return trained_three_phases(PPOCfg(num_epochs=2, num_minibatches=2, weight_grad_splits=splits))[:2]
 
     (steps1, losses1), (steps4, losses4), (steps_default, _) = trained(1), trained(4), trained(None)
     assert all(torch.equal(steps_default[n], step) for n, step in steps1.items())

@@ -498,16 +498,22 @@ class DominicPPO:
             v.zero_()
         use_graph = p.cuda_graph and self._update_step is not None
         num_updates = 0
-        # bf16 autocast: its weight cache off, as a CUDA graph capture under it requires
+        # bf16 autocast: its weight cache off, as a CUDA graph capture under it requires; TF32 (or IEEE float32)
+        # cuBLAS products for the update only, the process's setting restored after it
         bf16 = p.update_precision == "bfloat16"
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16, cache_enabled=False):
-            for _ in range(p.num_epochs):
-                for idx in s.minibatch_indices(p.num_minibatches, self.generators):
-                    if use_graph:
-                        self._graphed_minibatch_step(idx)
-                    else:
-                        self._minibatch_step(idx)
-                    num_updates += 1
+        matmul, precision = torch.backends.cuda.matmul, torch.backends.cuda.matmul.fp32_precision
+        matmul.fp32_precision = "tf32" if p.update_precision == "tfloat32" else "ieee"
+        try:
+            with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16, cache_enabled=False):
+                for _ in range(p.num_epochs):
+                    for idx in s.minibatch_indices(p.num_minibatches, self.generators):
+                        if use_graph:
+                            self._graphed_minibatch_step(idx)
+                        else:
+                            self._minibatch_step(idx)
+                        num_updates += 1
+        finally:
+            matmul.fp32_precision = precision
 
         if self.phase != "expert":
             self.update_feature_expectations()
