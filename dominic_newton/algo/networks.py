@@ -28,9 +28,10 @@ __all__ = ["MaskedMLP", "GaussianPolicy", "DominicNetworks", "aligned_rows"]
 def aligned_rows(x: torch.Tensor) -> torch.Tensor:
     """``x`` [..., B, D] as a view whose rows start every 4 floats (16 bytes), padded (a copy) if they do not.
 
-    cuBLAS's fast float32 kernels need an aligned leading dimension; rows of the 171-float observation have none, and
-    every product with the first layer's weights (forward and weight gradient) then runs in its slow fallback
-    (docs/performance.md, "Where the time goes"). The values are unchanged: only where each row starts in memory."""
+    cuBLAS's vectorised float32 kernels want an aligned leading dimension, which rows of the 171-float observation do
+    not have. The values are unchanged: only where each row starts in memory. The update with this padding and split
+    weight gradients is what docs/performance.md measures ("The weight gradients' split"); with one reduction the
+    padding alone made it 1.4 % slower on an H200, not faster."""
     if x.stride(-1) == 1 and x.stride(-2) % 4 == 0 and x.data_ptr() % 16 == 0:
         return x
     return torch.nn.functional.pad(x, (0, -x.shape[-1] % 4))[..., : x.shape[-1]]
@@ -115,7 +116,7 @@ class MaskedMLP(nn.Module):
             grad_splits: S, how the backward pass sums each weight gradient sum_b h_b^T g_b over the B samples: as
                 S partial sums over B / S samples each, then their sum (split-K; S = gcd(S, B)). The same outputs
                 and the same gradient in another order of summation; on a GPU S x the output tiles of one long
-                reduction (docs/performance.md, "Where the time goes").
+                reduction (docs/performance.md, "The weight gradients' split").
 
         Returns:
             [..., B, K, out_dim].
