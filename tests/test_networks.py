@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from dominic_newton.algo.members import gather_rows
 from dominic_newton.algo.networks import DominicNetworks, MaskedMLP, aligned_rows
 from dominic_newton.algo.normalizer import EmpiricalNormalizer
 
@@ -17,20 +16,27 @@ def make_mlp(num_heads=1, num_skills=4, keep_prob=0.9, hidden=(256, 128), seed=0
     )  # fmt: skip
 
 
-def np_forward(net: MaskedMLP, x: np.ndarray, skill: np.ndarray) -> np.ndarray:
-    """Reference: loop over samples and heads, plain NumPy."""
-    ws = [w.detach().numpy().astype(np.float64) for w in net.weights]
-    bs = [b.detach().numpy().astype(np.float64) for b in net.biases]
-    masks = [m.numpy() for m in net.masks()]
-    out = np.zeros((x.shape[0], net.num_heads, ws[-1].shape[-1]))
+def np_last_hidden(net: MaskedMLP, x: np.ndarray, skill: np.ndarray, member=()) -> np.ndarray:
+    """Reference: the last hidden layer's activations [B, K, h] (the output layer's input), looping over samples and
+    heads in plain NumPy; ``member`` indexes a stacked network's member axis (``()``: a single network)."""
+    ws = [w.detach()[member].numpy().astype(np.float64) for w in net.weights]
+    bs = [b.detach()[member].numpy().astype(np.float64) for b in net.biases]
+    masks = [m[member].numpy() for m in net.masks()]
+    out = np.zeros((x.shape[0], net.num_heads, ws[-2].shape[-1]))
     elu = lambda v: np.where(v > 0, v, np.expm1(v))
     for b in range(x.shape[0]):
         for k in range(net.num_heads):
             h = x[b].astype(np.float64)
             for i in range(len(ws) - 1):
                 h = elu(h @ ws[i][k] + bs[i][k]) * masks[i][skill[b], k]
-            out[b, k] = h @ ws[-1][k] + bs[-1][k]
+            out[b, k] = h
     return out
+
+
+def np_forward(net: MaskedMLP, x: np.ndarray, skill: np.ndarray) -> np.ndarray:
+    """Reference: loop over samples and heads, plain NumPy."""
+    w, b = net.weights[-1].detach().numpy().astype(np.float64), net.biases[-1].detach().numpy().astype(np.float64)
+    return np.einsum("bki,kio->bko", np_last_hidden(net, x, skill), w) + b
 
 
 def test_masked_mlp_matches_numpy_reference_mixed_skills_and_heads():
@@ -200,14 +206,8 @@ def test_split_weight_gradients_are_the_gradients_of_the_whole_minibatch():
                 torch.testing.assert_close(grads[splits][0], grads[1][0], rtol=1e-12, atol=1e-12)
                 for a, b in zip(grads[splits][1], grads[1][1], strict=True):
                     torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
-            # the last hidden activations by hand, then dL/dW_out[k] = sum_b h[b, k]^T c[b, k]
-            h = x.numpy()
-            ws, bs = [w.detach().numpy() for w in net.weights], [b.detach().numpy() for b in net.biases]
-            masks = [gather_rows(m, z).numpy() for m in net.masks()]
-            h = np.einsum("...bi,...kio->...bko", h, ws[0]) + bs[0][..., None, :, :]
-            for i, mask in enumerate(masks):
-                h = np.where(h > 0, h, np.expm1(h)) * mask
-                if i + 1 < len(masks):
-                    h = np.einsum("...bki,...kio->...bko", h, ws[i + 1]) + bs[i + 1][..., None, :, :]
-            expected = np.einsum("...bki,...bko->...kio", h, c.numpy())
-            np.testing.assert_allclose(grads[6][2].numpy(), expected, rtol=1e-10, atol=1e-12)
+            # dL/dW_out[k] = sum_b h[b, k]^T c[b, k], h the NumPy reference's last hidden activations, per member
+            for k in np.ndindex(*lead):
+                h = np_last_hidden(net, x[k].numpy(), z[k].numpy(), k)
+                expected = np.einsum("bki,bko->kio", h, c[k].numpy())
+                np.testing.assert_allclose(grads[6][2][k].numpy(), expected, rtol=1e-10, atol=1e-12)
