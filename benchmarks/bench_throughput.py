@@ -28,6 +28,8 @@ features and dones), for each world count and each ``--population`` size (1: a s
 as the median over ``--iterations`` updates in the diversity phase, in wall-clock and in the process's CPU seconds:
 
     python benchmarks/bench_throughput.py --update-only --device cpu --worlds 32 --population 1 4 --iterations 7
+    python benchmarks/bench_throughput.py --update-only --worlds 4096 --weight-grad-splits 1 32 \
+        --update-precision float32 tfloat32   # each setting on a learner of its own, the same synthetic data
 """
 
 from __future__ import annotations
@@ -299,12 +301,14 @@ def bench_population(
         return statistics.median(rates[2:] or rates[-1:])
 
 
-def bench_update(worlds: int, size: int, repeats: int, device: str, num_steps: int) -> tuple[float, float]:
+def bench_update(
+    worlds: int, size: int, repeats: int, device: str, num_steps: int, **ppo: object
+) -> tuple[float, float]:
     """Median seconds of one update, wall-clock and this process's CPU time (on a shared CPU the steadier of the
     two), in the diversity phase (every stream, the SFs and the multipliers), of a learner of ``size`` members (1: a
-    single run, no member axis) on ``worlds // size`` worlds each, the paper preset's PPO and network settings, over a
-    synthetic rollout (drawn from a generator of its own, so every learner sees the same data); ``repeats`` timed
-    updates after one warm-up."""
+    single run, no member axis) on ``worlds // size`` worlds each, the paper preset's PPO (with the ``ppo`` fields
+    given) and network settings, over a synthetic rollout (drawn from a generator of its own, so every learner sees
+    the same data); ``repeats`` timed updates after one warm-up."""
     from dominic_newton.algo.ppo import DominicPPO
     from dominic_newton.kernels.observations import OBS_DIM
     from dominic_newton.train_cfg import DominicCfg, NetworkCfg, PPOCfg
@@ -314,7 +318,7 @@ def bench_update(worlds: int, size: int, repeats: int, device: str, num_steps: i
     n, one, m, d = worlds // size, size == 1, 3, 3
     alg = DominicPPO(
         num_obs=OBS_DIM, num_actions=12, num_groups=m, feature_dim=d, num_envs=n, num_steps=num_steps,
-        dominic=DominicCfg() if one else [DominicCfg()] * size, ppo=PPOCfg(), network=NetworkCfg(), device=device,
+        dominic=DominicCfg() if one else [DominicCfg()] * size, ppo=PPOCfg(**ppo), network=NetworkCfg(), device=device,
         seed=0 if one else list(range(size)),
     )  # fmt: skip
     gen = torch.Generator(device=device).manual_seed(0)
@@ -414,6 +418,20 @@ def main():
     p.add_argument("--skip-training", action="store_true")
     p.add_argument("--update-only", action="store_true", help="time the learner's update alone, on synthetic data")
     p.add_argument("--population", type=int, nargs="+", default=None, help="population sizes P over --worlds")
+    p.add_argument(
+        "--weight-grad-splits",
+        type=lambda v: None if v == "default" else int(v),
+        nargs="+",
+        default=[None],
+        help="with --update-only: PPOCfg.weight_grad_splits values to time, 'default' for its default",
+    )
+    p.add_argument(
+        "--update-precision",
+        nargs="+",
+        default=["float32"],
+        choices=["float32", "tfloat32", "bfloat16"],
+        help="with --update-only: PPOCfg.update_precision values to time",
+    )
     p.add_argument("--out", default=None, help="write the results as JSON here")
     p.add_argument(
         "--profile", default=None, help="profile one more training iteration: table to PROFILE.<worlds>.<collision>.txt"
@@ -448,15 +466,20 @@ def main():
 
     if a.update_only:
         repeats = a.iterations or 7
-        for n, size in itertools.product(worlds, a.population or [1]):
+        grid = itertools.product(worlds, a.population or [1], a.weight_grad_splits, a.update_precision)
+        for n, size, splits, precision in grid:
             r = {"worlds": n, "population": size, "member_worlds": n // size, "repeats": repeats}
-            r["update_s"], r["update_cpu_s"] = bench_update(n, size, repeats, device, a.num_steps_per_env)
+            r.update(weight_grad_splits=splits, update_precision=precision)
+            r["update_s"], r["update_cpu_s"] = bench_update(
+                n, size, repeats, device, a.num_steps_per_env, weight_grad_splits=splits, update_precision=precision
+            )
             keep(r)
         print(f"\n{name} ({device}), torch {torch.__version__}: one update (diversity phase), median of {repeats}")
-        print(f"{'worlds':>7} {'P':>4} {'worlds/P':>9} {'update s':>9} {'CPU s':>7}")
+        print(f"{'worlds':>7} {'P':>4} {'worlds/P':>9} {'splits':>7} {'precision':>9} {'update s':>9} {'CPU s':>7}")
         for r in rows:
-            line = f"{r['worlds']:>7} {r['population']:>4} {r['member_worlds']:>9} {r['update_s']:>9.3f}"
-            print(f"{line} {r['update_cpu_s']:>7.3f}")
+            line = f"{r['worlds']:>7} {r['population']:>4} {r['member_worlds']:>9}"
+            line += f" {str(r['weight_grad_splits'] or 'default'):>7} {r['update_precision']:>9}"
+            print(f"{line} {r['update_s']:>9.3f} {r['update_cpu_s']:>7.3f}")
         return
     if a.population:
         for n, collision, ls, size in itertools.product(worlds, a.terrain_collision, a.ls_iterations, a.population):
