@@ -47,10 +47,11 @@ import numpy as np
 import torch
 import warp as wp
 
-from dominic_newton.config import resolve_device
+from dominic_newton.config import check_fields, resolve_device
 from dominic_newton.env import LocalNavEnv, LocalNavEnvCfg
 from dominic_newton.kernels import control as kcontrol
 from dominic_newton.sim_cfg import TERRAIN_COLLISIONS, SimCfg
+from dominic_newton.train_cfg import PPOCfg
 
 
 @wp.kernel
@@ -149,7 +150,7 @@ def bench_training(env: LocalNavEnv, iterations: int, device: str, num_steps: in
     """Full DOMiNiC iterations in the diversity phase: env-steps/s, plus the seconds per iteration of the rollout
     (policy + env.step + storage, and the returns) and of the update, timed apart with a sync between them."""
     from dominic_newton.algo.ppo import DominicPPO
-    from dominic_newton.train_cfg import DominicCfg, NetworkCfg, PPOCfg
+    from dominic_newton.train_cfg import DominicCfg, NetworkCfg
 
     alg = DominicPPO.for_env(env, dominic=DominicCfg(), ppo=PPOCfg(), network=NetworkCfg(), num_steps=num_steps)
     alg.phase = "diversity"  # the most expensive phase: every stream, SFs and multipliers
@@ -311,7 +312,7 @@ def bench_update(
     the same data); ``repeats`` timed updates after one warm-up."""
     from dominic_newton.algo.ppo import DominicPPO
     from dominic_newton.kernels.observations import OBS_DIM
-    from dominic_newton.train_cfg import DominicCfg, NetworkCfg, PPOCfg
+    from dominic_newton.train_cfg import DominicCfg, NetworkCfg
 
     if worlds % size:
         raise SystemExit(f"--population: {size} does not divide --worlds {worlds}")
@@ -437,6 +438,16 @@ def main():
         "--profile", default=None, help="profile one more training iteration: table to PROFILE.<worlds>.<collision>.txt"
     )
     a = p.parse_args()
+    if not a.update_only and (a.weight_grad_splits != [None] or a.update_precision != ["float32"]):
+        raise SystemExit(
+            "--weight-grad-splits / --update-precision: settings for --update-only (the full benchmark times its own:"
+            " update_s_one_reduction, update_s_tf32, update_s_bf16)"
+        )
+    for splits, precision in itertools.product(a.weight_grad_splits, a.update_precision):
+        try:  # PPOCfg's bounds, before anything is timed: --weight-grad-splits: got 0, allowed: ...
+            check_fields(PPOCfg(weight_grad_splits=splits, update_precision=precision))
+        except ValueError as e:
+            raise SystemExit(str(e)) from None
     device = resolve_device(a.device)
     cuda = device.startswith("cuda")
     worlds = a.worlds or ([1024, 4096, 8192] if cuda else [16, 64])
