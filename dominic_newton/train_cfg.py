@@ -157,6 +157,10 @@ class PPOCfg:
     products than one reduction over the whole minibatch. None: 32 on CUDA (the paper preset's update 11 % shorter on
     an H200), 1 on the CPU (where the partial sums are slower); docs/performance.md, The weight gradients' split."""
 
+    def weight_grad_splits_on(self, device_type: str) -> int:
+        """``weight_grad_splits`` on a device of this type ("cuda", "cpu"), its default resolved."""
+        return self.weight_grad_splits or (32 if device_type == "cuda" else 1)
+
 
 @dataclass(kw_only=True)
 class NetworkCfg:

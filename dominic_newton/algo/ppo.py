@@ -534,7 +534,7 @@ class DominicPPO:
         adv = gather_rows(self._adv, idx)
         sigma = gather_rows(self.sigma_mu().transpose(-1, -2), z)  # [..., B, m]: sigma(mu^{j, z(b)})
         st = self.settings
-        splits = p.weight_grad_splits or (32 if self.device.type == "cuda" else 1)  # PPOCfg.weight_grad_splits
+        splits = p.weight_grad_splits_on(self.device.type)
         agg = aggregate_advantage(
             adv[..., m], adv[..., :m], sigma, group_weights=st.group_weights, intrinsic_weight=st.intrinsic_weight
         )
