@@ -282,9 +282,8 @@ def test_split_weight_gradients_train_as_the_whole_minibatch_reductions():
     """--ppo.weight-grad-splits 4 (each weight gradient as 4 partial sums over the minibatch, then their sum): from one
     seed and the same rollouts in every phase, the losses and every parameter's change agree with one reduction's to
     float32 rounding; the default (None) on the CPU is one reduction, to the bit, and 32 partial sums on CUDA."""
-    assert (
-        PPOCfg().weight_grad_splits_on("cuda") == 32 and PPOCfg(weight_grad_splits=4).weight_grad_splits_on("cuda") == 4
-    )
+    assert PPOCfg().weight_grad_splits_on("cuda") == 32
+    assert PPOCfg(weight_grad_splits=4).weight_grad_splits_on("cuda") == 4
 
     def trained(splits):
         return trained_three_phases(PPOCfg(num_epochs=2, num_minibatches=2, weight_grad_splits=splits))[:2]
