@@ -34,6 +34,7 @@ if TYPE_CHECKING:
     from .distributed import Ranks
 
 __all__ = [
+    "BEST_FEASIBLE",
     "CHECKPOINT_VERSION",
     "Checkpoint",
     "atomic_save",
@@ -41,6 +42,7 @@ __all__ = [
     "get_rng_state",
     "load_learner",
     "remove_stale_tmp",
+    "run_output",
     "set_rng_state",
 ]
 
@@ -48,6 +50,8 @@ CHECKPOINT_VERSION = 2
 """The layout written and read here: RNG states in plain types (loadable with ``weights_only=True``), a full and a
 compact form (the module docstring)."""
 REQUIRED_KEYS = ("version", "iteration", "cfg", "alg", "rng")
+BEST_FEASIBLE = "best_feasible.pt"
+"""The checkpoints/ file of a run's output, its best feasible iterate (``metrics.FeasibleIterate``), compact form."""
 
 
 class Checkpoint:
@@ -197,6 +201,26 @@ class Checkpoint:
         share = state["ranks"][ranks.rank]
         alg = {**state["alg"], "initial_states": share["initial_states"]}
         return Checkpoint(self.path, {**state, "alg": alg, "env": share["env"], "rollout": share["rollout"]})
+
+
+def run_output(path: str | os.PathLike, *, last: bool = False) -> tuple[Path, str]:
+    """The checkpoint that stands for a run's skills, where the tools (play_skills, export_skills, sim2sim) take them
+    from, and a phrase saying which iterate it is: for a run directory its best feasible iterate
+    (``checkpoints/best_feasible.pt``) unless ``last``, else, or where the run saved none, its last
+    (``resolve_checkpoint``); a checkpoint file as it is. FileNotFoundError when there is none."""
+    p = Path(path)
+    if not p.is_dir():
+        return resolve_checkpoint(p), "the checkpoint given"
+    folder = p / "checkpoints" if (p / "checkpoints").is_dir() else p
+    best = folder / BEST_FEASIBLE
+    if best.is_file() and not last:
+        return best, "the run's best feasible iterate (--last: its last)"
+    if last:
+        return resolve_checkpoint(p), "the run's last iterate (--last)"
+    return resolve_checkpoint(p), (
+        "the run's last iterate: it saved no feasible one (every skill meeting every bound over "
+        "--schedule.feasible-window iterations)"
+    )
 
 
 def load_learner(path: str | os.PathLike, *, device: str | torch.device = "cpu") -> tuple[Checkpoint, DominicPPO]:

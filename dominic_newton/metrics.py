@@ -45,10 +45,12 @@ if TYPE_CHECKING:
 
 __all__ = [
     "EpisodeStats",
+    "FeasibleIterate",
     "IterationTimes",
     "MetricsLog",
     "ProgressDisplay",
     "RecordLayout",
+    "best_feasible_iterate",
     "constraint_summary",
     "iteration_values",
     "mean_present",
@@ -274,6 +276,71 @@ def constraint_summary(
         mean[name] = sum(ratios) / n if ok else None
         worst[name] = min(ratios) if ok else None
     return mean, worst
+
+
+def meets_every_bound(record: dict, alpha: tuple[float, ...]) -> bool:
+    """Whether every skill of a record meets every group's bound, vbar^{j,z} >= alpha^j v*_j (a record without v*
+    or with a missing vbar meets none)."""
+    if not record.get("v_star") or not record.get("vbar_per_skill"):
+        return False
+    for j, (g, vbar) in enumerate(record["vbar_per_skill"].items()):
+        target = alpha[j] * record["v_star"][g]
+        if any(v is None or not v >= target for v in vbar):
+            return False
+    return True
+
+
+class FeasibleIterate:
+    """The run's best feasible iterate, followed record by record (``update``): an iterate of the diversity phase is
+    feasible when every skill met every group's bound (``meets_every_bound``) in each of the last ``window``
+    iterations (``ScheduleCfg.feasible_window``), and the best is the feasible one of the largest diversity.
+
+    ``state()`` / ``FeasibleIterate(window, **state)`` carry it through a checkpoint, so a resumed run goes on with
+    the same streak and best; ``best_feasible_iterate`` runs the same rule over a run's records."""
+
+    def __init__(
+        self, window: int, *, streak: int = 0, best_iteration: int | None = None, best_diversity: float | None = None
+    ):
+        self.window = window
+        self.streak = streak
+        self.best_iteration = best_iteration
+        self.best_diversity = best_diversity
+
+    def update(self, record: dict, alpha: tuple[float, ...]) -> bool:
+        """Take the next record; True when its iterate is feasible and more diverse than the best so far (it is the
+        new best: the caller saves it)."""
+        if record["phase"] != "diversity":
+            self.streak = 0
+            return False
+        self.streak = self.streak + 1 if meets_every_bound(record, alpha) else 0
+        diversity = record.get("diversity")
+        if self.streak < self.window or diversity is None:
+            return False
+        if self.best_diversity is not None and not diversity > self.best_diversity:
+            return False
+        self.best_iteration, self.best_diversity = record["iteration"], diversity
+        return True
+
+    def state(self) -> dict:
+        return dict(streak=self.streak, best_iteration=self.best_iteration, best_diversity=self.best_diversity)
+
+
+def best_feasible_iterate(records: list[dict], alpha: tuple[float, ...], window: int) -> dict | None:
+    """The best feasible iterate of a run's records (``FeasibleIterate``): ``iteration`` (0-based, the record's;
+    its checkpoint holds ``iteration + 1`` completed iterations), ``diversity``, ``feasible`` (how many iterates
+    were), ``largest_diversity`` (the diversity phase's largest, feasible or not); None where no iterate was
+    feasible."""
+    rule = FeasibleIterate(window)
+    feasible = 0
+    for r in records:
+        rule.update(r, alpha)
+        feasible += rule.streak >= window
+    if rule.best_iteration is None:
+        return None
+    largest = max(r["diversity"] for r in records if r["phase"] == "diversity" and r["diversity"] is not None)
+    return dict(
+        iteration=rule.best_iteration, diversity=rule.best_diversity, feasible=feasible, largest_diversity=largest
+    )
 
 
 def _finite(x: float) -> float | None:
@@ -504,13 +571,14 @@ def mean_present(values: list[float | None]) -> float | None:
     return sum(present) / len(present) if present else None
 
 
-def run_summary(records: list[dict], *, alpha: tuple[float, ...], window: int = 50) -> list[str]:
+def run_summary(records: list[dict], *, alpha: tuple[float, ...], feasible_window: int, window: int = 50) -> list[str]:
     """How a run's skills are doing, from its metrics.jsonl ``records`` (host values, read after training): over the
     last ``window`` iterations of its last phase, the training success and final distance (means over the
     iterations in which episodes ended) and the diversity of psi (beside the warm start's last); at the last
-    iteration, per group, how many skills meet their constraint vbar >= alpha v*; over the whole run, the world-steps
-    that dropped contacts or stopped the solver at its iteration limit, and the blow-ups. Lines without a leading
-    label."""
+    iteration, per group, how many skills meet their constraint vbar >= alpha v*; after a diversity phase, its best
+    feasible iterate (``best_feasible_iterate`` over ``feasible_window`` iterations), the run's output, or that it
+    had none; over the whole run, the world-steps that dropped contacts or stopped the solver at its iteration
+    limit, and the blow-ups. Lines without a leading label."""
     if not records:
         return ["no iteration recorded"]
     last = records[-1]
@@ -545,6 +613,8 @@ def run_summary(records: list[dict], *, alpha: tuple[float, ...], window: int = 
             f"skills meeting vbar >= alpha v* at iteration {last['iteration'] + 1}, of {n}: "
             + ", ".join(f"{g} {k}" for g, k in met.items())
         )
+    if last["phase"] == "diversity":
+        lines.append(_best_feasible_line(records, alpha, feasible_window))
     if "solver_limits" in last:
         steps = max(sum(r["env_steps"] / (r["iteration"] + 1) for r in records), 1)  # this file's iterations
         dropped = sum(r.get("contact_overflows", 0) for r in records)
@@ -555,3 +625,20 @@ def run_summary(records: list[dict], *, alpha: tuple[float, ...], window: int = 
             f"{sum(r['nonfinite_resets'] for r in records)} blow-ups"
         )
     return lines
+
+
+def _best_feasible_line(records: list[dict], alpha: tuple[float, ...], window: int) -> str:
+    """The summary's line of the run's output, its best feasible iterate (``best_feasible_iterate``)."""
+    best = best_feasible_iterate(records, alpha, window)
+    if best is None:
+        return (
+            f"no feasible iterate (every skill meeting every bound {window} iterations in a row): the tools take the "
+            "last iterate"
+        )
+    at = next(r for r in records if r["iteration"] == best["iteration"])
+    success = "-" if at["success_rate"] is None else f"{100 * at['success_rate']:.0f} %"
+    return (
+        f"best feasible iterate (the tools' default; checkpoints/best_feasible.pt): iteration {best['iteration'] + 1},"
+        f" diversity {best['diversity']:.2f} (the phase's largest {best['largest_diversity']:.2f}), training success"
+        f" {success}; {best['feasible']} of the diversity iterations feasible"
+    )

@@ -13,7 +13,9 @@ Run directory (default ``runs/<UTC date-time>``, then linked as ``runs/latest``)
   - ``checkpoints/``: ``model_<iteration>.pt`` every ``save_interval`` iterations (the newest ``keep_checkpoints``
     of them are kept) and at each phase end (all kept),
     ``latest.pt`` always the newest (full form: learner and simulation), ``compact.pt`` the newest in compact form
-    (no simulation: a few MB, resumable on any machine) and ``expert.pt`` the expert in compact form. Each is written
+    (no simulation: a few MB, resumable on any machine), ``expert.pt`` the expert in compact form and
+    ``best_feasible.pt`` the run's output, its best feasible iterate of the diversity phase (compact form;
+    ``metrics.FeasibleIterate``), written whenever it improves. Each is written
     to a temporary file and renamed (atomic); ``dominic_newton.checkpoint`` describes both forms. A checkpoint's
     ``iteration`` is the number of completed iterations, i.e. the next one to run.
 
@@ -42,6 +44,7 @@ import yaml
 
 from .algo.ppo import DominicPPO, Phase
 from .checkpoint import (
+    BEST_FEASIBLE,
     CHECKPOINT_VERSION,
     Checkpoint,
     atomic_save,
@@ -53,6 +56,7 @@ from .checkpoint import (
 from .config import resolve_device
 from .metrics import (
     EpisodeStats,
+    FeasibleIterate,
     IterationTimes,
     MetricsLog,
     ProgressDisplay,
@@ -287,6 +291,8 @@ class Run:
         # rule, the last two windows' (success rate, finished share) of the expert's iterations.
         self.expert_end: int | None = None
         self.expert_history: list[tuple[float, float]] = []
+        # The run's output: its best feasible iterate so far (``checkpoints/best_feasible.pt``)
+        self.feasible = FeasibleIterate(cfg.schedule.feasible_window)
 
     # -- schedule ------------------------------------------------------------------------------------------------
     @property
@@ -342,10 +348,15 @@ class Run:
         return np.mean(self.expert_history[:w], axis=0), np.mean(self.expert_history[w:], axis=0)
 
     def record(self, metrics: dict) -> None:
-        """Append an iteration's metrics.jsonl record (the main process) and keep it as ``last_metrics``."""
+        """Append an iteration's metrics.jsonl record (the main process) and keep it as ``last_metrics``; where the
+        record's iterate is the run's new best feasible one (``metrics.FeasibleIterate``), write it as
+        ``checkpoints/best_feasible.pt`` (data parallel: every rank holds the same record, so all take part in the
+        save's collective). Called once the run's ``iteration`` counts the record's iteration."""
         if self.is_main:
             self.metrics_log.append(metrics)
         self.last_metrics = metrics
+        if self.feasible.update(metrics, tuple(self.cfg.dominic.alpha)):
+            self.save_compact(BEST_FEASIBLE)
 
     # -- checkpoints ------------------------------------------------------------------------------------------------
     def _state(self, *, initial_states: bool) -> dict:
@@ -361,6 +372,7 @@ class Run:
             group_names=list(self.group_names),
             expert_end=self.expert_end,
             expert_history=[list(h) for h in self.expert_history],
+            feasible=self.feasible.state(),
         )
 
     def compact_state(self) -> dict:
@@ -408,6 +420,7 @@ class Run:
         self.alg.load_state_dict(state["alg"], member=self.member)
         self.iteration = ckpt.iteration
         self.expert_end, self.expert_history = ckpt.expert_end, [tuple(h) for h in state.get("expert_history", [])]
+        self.feasible = FeasibleIterate(self.cfg.schedule.feasible_window, **state.get("feasible", {}))
         set_rng_state(state["rng"])
         if self.iteration < self.total_iterations:
             self.alg.phase = self.phase_at(self.iteration)

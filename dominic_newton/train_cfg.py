@@ -206,6 +206,11 @@ class ScheduleCfg:
     """How many of the periodic ``checkpoints/model_<iteration>.pt`` to keep, the newest; each phase end's (the
     expert's, the warm start's, the last) is kept besides them, and ``latest.pt``, ``compact.pt`` and ``expert.pt``
     always. 0 keeps the phase ends' alone."""
+    feasible_window: Annotated[int, Check(ge=1, le=10**6)] = 10
+    """The run's output: an iterate of the diversity phase is feasible when every skill met every group's bound
+    vbar >= alpha v* in each of the last this many iterations, and ``checkpoints/best_feasible.pt`` keeps the feasible
+    iterate of the largest diversity, what play_skills, export_skills and sim2sim take from a run directory. 10 is
+    about five correlation times of vbar's noise (docs/method.md, "The run's output")."""
 
     @property
     def total_iterations(self) -> int:

@@ -1,6 +1,6 @@
 """Export every skill of a run as ONNX for a robot controller, with ``policy.json`` beside them.
 
-    python examples/export_skills.py runs/<run> --out exported/      # or a checkpoint file
+    python examples/export_skills.py runs/<run> --out exported/      # its best feasible iterate, or a checkpoint file
     python examples/export_skills.py runs/<run>                       # into <run-dir>/export
 
 Writes ``skill_<z>.onnx`` (raw observation [B, 171] -> action [B, 12]; normaliser and masks inside) and ``policy.json``
@@ -24,7 +24,10 @@ class ExportArgs:
     """Export the skills of a DOMiNiC checkpoint to ONNX."""
 
     run: tyro.conf.Positional[str]
-    """A run directory (its checkpoints/latest.pt) or a checkpoint file."""
+    """A run directory (its best feasible iterate, checkpoints/best_feasible.pt, or its last where it saved none) or
+    a checkpoint file."""
+    last: bool = False
+    """Export a run directory's last iterate (checkpoints/latest.pt), not its best feasible one."""
     out: str | None = None
     """Output directory (default: <run-dir>/export)."""
     check_samples: int = 1024
@@ -32,17 +35,19 @@ class ExportArgs:
 
 
 def main(args: ExportArgs) -> list[Path]:
-    from dominic_newton.checkpoint import load_learner
+    from dominic_newton.checkpoint import load_learner, run_output
     from dominic_newton.export import export_skills, onnx_max_error, run_env_cfg
     from dominic_newton.robot import Solo12
 
     if args.check_samples < 1:
         raise ValueError(f"--check-samples: got {args.check_samples}, allowed: an integer >= 1")
     try:
-        ckpt, algo = load_learner(args.run)
-    except ValueError as err:
+        path, which = run_output(args.run, last=args.last)
+        ckpt, algo = load_learner(path)
+    except (FileNotFoundError, ValueError) as err:
         raise ValueError(f"RUN: {err}") from None
     ckpt_path, cfg = ckpt.path, ckpt.cfg
+    print(f"{ckpt_path}: {which}, iteration {ckpt.iteration}", flush=True)
     run_dir = ckpt_path.parent.parent if ckpt_path.parent.name == "checkpoints" else ckpt_path.parent
     out = Path(args.out) if args.out else run_dir / "export"
     env_cfg = run_env_cfg(cfg)

@@ -1,6 +1,7 @@
 """The paper's evaluation of trained skills: every skill in front of the 1.4 m box, the target behind it.
 
-    python examples/play_skills.py runs/<run>                 # or a checkpoint file: runs/<run>/checkpoints/latest.pt
+    python examples/play_skills.py runs/<run>                 # its best feasible iterate, or a checkpoint file
+    python examples/play_skills.py runs/<run> --last          # its last iterate
     python examples/play_skills.py runs/<run> --seeds 8 --spawn
     python examples/play_skills.py runs/<run> --terrain boxes  # random tiles of the box terrain instead
 
@@ -40,7 +41,10 @@ class PlayArgs:
     """Evaluate the skills of a DOMiNiC checkpoint."""
 
     checkpoint: tyro.conf.Positional[str]
-    """A run directory (its checkpoints/latest.pt) or a checkpoint file."""
+    """A run directory (its best feasible iterate, checkpoints/best_feasible.pt, or its last where it saved none) or
+    a checkpoint file."""
+    last: bool = False
+    """Play a run directory's last iterate (checkpoints/latest.pt), not its best feasible one."""
     seeds: int = 4
     """Episodes per skill (>= 1): seed 0 starts on the axis, the others with small lateral / yaw offsets. Episode e
     starts, and draws its noise and domain randomisation, the same whatever --seeds: --seeds 8 adds 4 episodes to
@@ -81,7 +85,7 @@ def main(args: PlayArgs) -> dict:
 
     from dominic_newton import evaluation as ev
     from dominic_newton.algo.dominic import constraint_ratio
-    from dominic_newton.checkpoint import load_learner
+    from dominic_newton.checkpoint import load_learner, run_output
     from dominic_newton.config import bad, resolve_device
     from dominic_newton.sim_cfg import TERRAIN_COLLISIONS
     from dominic_newton.terrains.geometry import box_footprints, boxes_near
@@ -96,10 +100,12 @@ def main(args: PlayArgs) -> dict:
     device = resolve_device(args.device)
     console = Console(highlight=False)
     try:
-        ckpt, algo = load_learner(args.checkpoint, device=device)
-    except ValueError as err:
+        path, which = run_output(args.checkpoint, last=args.last)
+        ckpt, algo = load_learner(path, device=device)
+    except (FileNotFoundError, ValueError) as err:
         raise ValueError(f"checkpoint: {err}") from None
     ckpt_path, cfg = ckpt.path, ckpt.cfg
+    console.print(ev.fit_lines(f"{ckpt_path}: {which}, iteration {ckpt.iteration}"), soft_wrap=True, markup=False)
     num_skills = cfg.dominic.num_skills
     num_worlds = num_skills * args.seeds
     scene = {}  # the LocalNavEnvCfg fields the flags set

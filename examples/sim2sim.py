@@ -1,6 +1,6 @@
 """Sim-to-sim: every skill of a run on the 1.4 m evaluation box in MuJoCo C and in Newton, side by side.
 
-    python examples/sim2sim.py runs/<run>                  # or a checkpoint file
+    python examples/sim2sim.py runs/<run>                  # its best feasible iterate, or a checkpoint file
     python examples/sim2sim.py runs/<run> --seeds 4 --steps 150
 
 Both simulators start every skill from the same placement (the paper's evaluation: in front of the box, the target
@@ -30,7 +30,10 @@ class Sim2SimArgs:
     """Play the skills of a DOMiNiC checkpoint in MuJoCo C and in Newton."""
 
     run: tyro.conf.Positional[str]
-    """A run directory (its checkpoints/latest.pt) or a checkpoint file."""
+    """A run directory (its best feasible iterate, checkpoints/best_feasible.pt, or its last where it saved none) or
+    a checkpoint file."""
+    last: bool = False
+    """Play a run directory's last iterate (checkpoints/latest.pt), not its best feasible one."""
     seeds: int = 1
     """Episodes per skill (>= 1): seed 0 starts on the axis, the others with small lateral / yaw offsets."""
     steps: int | None = None
@@ -46,7 +49,7 @@ class Sim2SimArgs:
 
 def main(args: Sim2SimArgs) -> dict:
     from dominic_newton import evaluation as ev
-    from dominic_newton.checkpoint import load_learner
+    from dominic_newton.checkpoint import load_learner, run_output
     from dominic_newton.config import bad
     from dominic_newton.export import run_env_cfg
     from dominic_newton.sim2sim import SIM2SIM_SCENE, MujocoSolo12, format_comparison
@@ -56,10 +59,12 @@ def main(args: Sim2SimArgs) -> dict:
     if not args.distance > 1.4:
         bad("distance", args.distance, "a number > 1.4 (m, the box's side)")
     try:
-        ckpt, algo = load_learner(args.run)
-    except ValueError as err:
+        path, which = run_output(args.run, last=args.last)
+        ckpt, algo = load_learner(path)
+    except (FileNotFoundError, ValueError) as err:
         raise ValueError(f"RUN: {err}") from None
     ckpt_path, cfg = ckpt.path, ckpt.cfg
+    print(f"{ckpt_path}: {which}, iteration {ckpt.iteration}", flush=True)
     num_skills = algo.num_skills
     run_env = run_env_cfg(cfg)
     if args.steps is not None and not 1 <= args.steps <= run_env.max_episode_length:

@@ -174,7 +174,11 @@ def _given(value, default):
 def summary(run_dir: Path, cfg: TrainCfg, window: int) -> dict | None:
     """A member's training in brief (``viz.curves.training_summary`` of its records; None before its first)."""
     records = read_records(run_dir)
-    return training_summary(records, cfg.dominic.alpha, window) if records else None
+    return (
+        training_summary(records, cfg.dominic.alpha, window, feasible_window=cfg.schedule.feasible_window)
+        if records
+        else None
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -23,6 +23,7 @@ import yaml
 
 from dominic_newton.evaluation.reports import sweep_table
 from dominic_newton.metrics import read_records
+from dominic_newton.train_cfg import ScheduleCfg
 from dominic_newton.viz.curves import SETTLE_WINDOW, training_summary
 
 TERRAINS = ("eval_box", "boxes")
@@ -46,9 +47,10 @@ def main(argv: list[str] | None = None) -> int:
         evaluations[member["name"]] = {t: json.loads(p.read_text()) for t, p in found.items() if p.is_file()}
         records = read_records(run_dir)
         if records and (run_dir / "config.yaml").is_file():
-            alpha = yaml.safe_load((run_dir / "config.yaml").read_text())["dominic"]["alpha"]
+            cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
             window = ((member.get("result") or {}).get("settling") or {}).get("records", SETTLE_WINDOW)
-            member["result"] = training_summary(records, alpha, window)
+            feasible = cfg["schedule"].get("feasible_window", ScheduleCfg().feasible_window)
+            member["result"] = training_summary(records, cfg["dominic"]["alpha"], window, feasible_window=feasible)
     print(sweep_table(sweep, evaluations))
     return 0
 

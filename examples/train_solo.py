@@ -192,7 +192,12 @@ def _closing_summary(runner) -> str:
     link = f" (also {latest})" if latest.is_symlink() and os.readlink(latest) == run_dir.name else ""
     q = shlex.quote(str(run_dir))
     out = [f"{PROG}: done, {runner.iteration} iterations, run dir {run_dir}{link}"]
-    out += [f"  {line}" for line in run_summary(records, alpha=tuple(runner.cfg.dominic.alpha))]
+    out += [
+        f"  {line}"
+        for line in run_summary(
+            records, alpha=tuple(runner.cfg.dominic.alpha), feasible_window=runner.cfg.schedule.feasible_window
+        )
+    ]
     out += [
         "next:",
         f"  look at the skills  python examples/play_skills.py {q}",

@@ -116,10 +116,13 @@ def constraint_settling(ratios: np.ndarray, last: int = SETTLE_WINDOW) -> dict:
     )
 
 
-def training_summary(records: list[dict], alpha, window: int = SETTLE_WINDOW) -> dict:
+def training_summary(records: list[dict], alpha, window: int = SETTLE_WINDOW, *, feasible_window: int) -> dict:
     """A run's records in brief: its last iteration, the training success over its last 50 records, its last
-    diversity and worst-skill constraint ratios, and how its constraints held over the last ``window`` diversity
-    iterations (``constraint_settling``; None before the diversity phase)."""
+    diversity and worst-skill constraint ratios, how its constraints held over the last ``window`` diversity
+    iterations (``constraint_settling``; None before the diversity phase) and its best feasible iterate
+    (``metrics.best_feasible_iterate`` over ``feasible_window`` iterations; None where it had none)."""
+    from dominic_newton.metrics import best_feasible_iterate
+
     last = records[-1]
     diversity = [r for r in records if r["phase"] == "diversity"][-window:]
     successes = [r["success_rate"] for r in records[-50:] if r["success_rate"] is not None]
@@ -130,6 +133,7 @@ def training_summary(records: list[dict], alpha, window: int = SETTLE_WINDOW) ->
         diversity=last["diversity"],
         constraint_min=last["constraint_min"],
         settling=None if ratios is None else constraint_settling(ratios, window),
+        best_feasible=best_feasible_iterate(records, tuple(alpha), feasible_window),
     )
 
 

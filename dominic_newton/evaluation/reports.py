@@ -143,7 +143,8 @@ def sweep_table(sweep: dict, evaluations: dict[str, dict[str, dict]]) -> str:
     """A sweep's members in one markdown table: their flags; from each member's ``play_skills`` evaluations
     (``evaluations[member][terrain]``, the eval.json of 'eval_box' and 'boxes' where given) the success over every
     episode and of the worst skill, the skills that pass the box left or right in most of their episodes and the
-    discounted returns in % of v*; and from ``sweep.json``'s summary the training success, the diversity, the share of
+    discounted returns in % of v*; and from ``sweep.json``'s summary the training success, the diversity, the best
+    feasible iterate (its iteration and diversity, "none" where it had none), the share of
     the last iterations in which the worst and the best skill met all their constraints, per group the lowest share
     of a skill meeting that group's, and the worst skill's swing of each group's ratio vbar / (alpha v*)."""
 
@@ -159,6 +160,7 @@ def sweep_table(sweep: dict, evaluations: dict[str, dict[str, dict]]) -> str:
         "tiles: success",
         "training success",
         "diversity",
+        "best feasible iterate (diversity)",
         "all constraints met: worst / best skill",
         "each group met: lowest skill (task / reg. / style)",
         "worst swing (task / reg. / style)",
@@ -179,6 +181,10 @@ def sweep_table(sweep: dict, evaluations: dict[str, dict[str, dict]]) -> str:
         cells.append(pct(_mean_over_episodes(tiles["skills"])) if tiles else "-")
         cells.append(pct(result.get("success_rate_last_50")))
         cells.append("-" if result.get("diversity") is None else f"{result['diversity']:.2f}")
+        best = result.get("best_feasible", "-")  # not in the sweep.json of sweeps before 2026-12-24
+        if best not in ("-", None):
+            best = f"{best['iteration'] + 1} ({best['diversity']:.2f})"
+        cells.append(best or "none")
         settling = result.get("settling")
         if settling:
             met = settling["met_share"]
