@@ -284,6 +284,8 @@ def meets_every_bound(record: dict, alpha: tuple[float, ...]) -> bool:
     if not record.get("v_star") or not record.get("vbar_per_skill"):
         return False
     for j, (g, vbar) in enumerate(record["vbar_per_skill"].items()):
+        if record["v_star"].get(g) is None:  # a non-finite v* (written as None)
+            return False
         target = alpha[j] * record["v_star"][g]
         if any(v is None or not v >= target for v in vbar):
             return False
@@ -314,7 +316,7 @@ class FeasibleIterate:
             return False
         self.streak = self.streak + 1 if meets_every_bound(record, alpha) else 0
         diversity = record.get("diversity")
-        if self.streak < self.window or diversity is None:
+        if self.streak < self.window or diversity is None or not math.isfinite(diversity):
             return False
         if self.best_diversity is not None and not diversity > self.best_diversity:
             return False
@@ -337,7 +339,8 @@ def best_feasible_iterate(records: list[dict], alpha: tuple[float, ...], window:
         feasible += rule.streak >= window
     if rule.best_iteration is None:
         return None
-    largest = max(r["diversity"] for r in records if r["phase"] == "diversity" and r["diversity"] is not None)
+    diversities = [r["diversity"] for r in records if r["phase"] == "diversity" and r["diversity"] is not None]
+    largest = max(d for d in diversities if math.isfinite(d))
     return dict(
         iteration=rule.best_iteration, diversity=rule.best_diversity, feasible=feasible, largest_diversity=largest
     )
@@ -632,8 +635,8 @@ def _best_feasible_line(records: list[dict], alpha: tuple[float, ...], window: i
     best = best_feasible_iterate(records, alpha, window)
     if best is None:
         return (
-            f"no feasible iterate (every skill meeting every bound {window} iterations in a row): the tools take the "
-            "last iterate"
+            f"no feasible iterate (every skill meeting every bound in {window} iteration{'s' * (window > 1)} in a "
+            "row): the tools take the last iterate"
         )
     at = next(r for r in records if r["iteration"] == best["iteration"])
     success = "-" if at["success_rate"] is None else f"{100 * at['success_rate']:.0f} %"

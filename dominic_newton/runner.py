@@ -421,12 +421,33 @@ class Run:
         self.iteration = ckpt.iteration
         self.expert_end, self.expert_history = ckpt.expert_end, [tuple(h) for h in state.get("expert_history", [])]
         self.feasible = FeasibleIterate(self.cfg.schedule.feasible_window, **state.get("feasible", {}))
+        self._drop_future_best()
         set_rng_state(state["rng"])
         if self.iteration < self.total_iterations:
             self.alg.phase = self.phase_at(self.iteration)
         if self.is_main:
             self.metrics_log.truncate(self.iteration)
         return state
+
+    def _drop_future_best(self) -> None:
+        """A ``best_feasible.pt`` written past the iteration this run resumes at belongs to iterations the resumed run
+        drops (a continuation that ended without saving, killed, say): it is removed, and the best restarts from
+        the resumed iterations on, since the iterate that was best at the resumed iteration was overwritten."""
+        path = self.checkpoint_dir / BEST_FEASIBLE
+        saved = Checkpoint.open(path).iteration if self.is_main and path.is_file() else None
+        stale = torch.tensor(float(saved is not None and saved > self.iteration), device=self.alg.device)
+        if self.ranks is not None:  # the main process's finding, on every rank: they keep one rule
+            self.ranks.sum_(stale)
+        if not stale.item():
+            return
+        self.feasible = FeasibleIterate(self.cfg.schedule.feasible_window, streak=self.feasible.streak)
+        if self.is_main:
+            path.unlink()
+            print(
+                f"{path}: iteration {saved}, past this run's {self.iteration}: removed; the best feasible iterate "
+                "restarts",
+                file=sys.stderr,
+            )
 
     def start_from(self, ckpt: Checkpoint) -> None:
         """Start from a saved learner: an expert (``expert.pt``, so that phase 1 is skipped) or any compact checkpoint
