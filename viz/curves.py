@@ -116,6 +116,82 @@ def constraint_settling(ratios: np.ndarray, last: int = SETTLE_WINDOW) -> dict:
     )
 
 
+def _sigma_per_skill(records: list[dict], groups: list[str]) -> np.ndarray:
+    """sigma(mu^{j,z}) of every record [records, groups, skills] (NaN where a record has none)."""
+    n = len(next(r for r in records if r.get("sigma_mu_per_skill"))["sigma_mu_per_skill"][groups[0]])
+    out = np.full((len(records), len(groups), n), np.nan)
+    for t, r in enumerate(records):
+        if r.get("sigma_mu_per_skill"):
+            out[t] = np.asarray([r["sigma_mu_per_skill"][g] for g in groups], dtype=np.float64)
+    return out
+
+
+LOOP_TREND = 21
+"""The centred moving average [iterations] that ``constraint_loop`` takes as a constraint ratio's trend."""
+
+
+def constraint_loop(
+    records: list[dict], alpha, *, last: int = SETTLE_WINDOW, trend: int = LOOP_TREND, max_lag: int = 80
+) -> dict[str, dict]:
+    """The constraint loop of a run's diversity phase, measured per group from its records: what the multiplier sees
+    and how the policy answers it. Per group (a dict keyed by the record's group names):
+
+    - ``noise``: the standard deviation of each skill's ratio vbar / (alpha v*) about its trend (a centred
+      ``trend``-iteration moving average) over the last ``last`` diversity iterations, the mean over skills;
+    - ``correlation_time``: the first lag [iterations] at which that residual's autocorrelation falls below 1/e
+      (mean over skills), how long one noisy reading persists;
+    - ``response_lag`` and ``response_correlation``: the lag k in [0, ``max_lag``] at which the change of sigma(mu)
+      over one iteration correlates best with the change of the (5-iteration smoothed) ratio k iterations later, over
+      the whole phase (mean over skills), how long the policy takes to answer the multiplier;
+    - ``ratio_mean``, ``ratio_min``, ``sigma_mean``, ``sigma_min``, ``sigma_max`` over the last ``last``.
+
+    None for a group where the run has no diversity phase long enough (``trend`` + 2 records)."""
+    diversity = [r for r in records if r["phase"] == "diversity"]
+    groups = _groups(records)
+    if len(diversity) < trend + 2:
+        return {g: None for g in groups}
+    ratios = constraint_ratios(diversity, alpha)  # [T, m, n]
+    sigma = _sigma_per_skill(diversity, groups)
+    out = {}
+    half = trend // 2
+    for j, g in enumerate(groups):
+        r, s = ratios[:, j, :], sigma[:, j, :]
+        late = r[-last:]
+        kernel = np.ones(trend) / trend
+        smooth = np.stack([np.convolve(late[:, z], kernel, mode="same") for z in range(late.shape[1])], axis=1)
+        resid = (late - smooth)[half:-half]  # where the trend's window is whole
+        resid = resid - resid.mean(axis=0)
+        lags = np.arange(1, min(len(resid) // 2, 50))
+        ac = np.array([np.mean([_corr(resid[:-k, z], resid[k:, z]) for z in range(resid.shape[1])]) for k in lags])
+        below = np.nonzero(ac < np.exp(-1.0))[0]
+        rs = np.stack([_smooth(r[:, z], 5) for z in range(r.shape[1])], axis=1)
+        ds, dr = np.diff(s, axis=0), np.diff(rs, axis=0)
+        cc = [
+            np.nanmean([_corr(ds[: len(ds) - k, z], dr[k:, z]) for z in range(ds.shape[1])])
+            for k in range(min(max_lag, len(ds) - 2) + 1)
+        ]
+        best = int(np.nanargmax(cc)) if np.isfinite(cc).any() else 0
+        out[g] = dict(
+            noise=float(resid.std(axis=0).mean()),
+            correlation_time=int(lags[below[0]]) if len(below) else None,
+            response_lag=best,
+            response_correlation=float(cc[best]),
+            ratio_mean=float(np.nanmean(late)),
+            ratio_min=float(np.nanmin(late)),
+            sigma_mean=float(np.nanmean(s[-last:])),
+            sigma_min=float(np.nanmin(s[-last:])),
+            sigma_max=float(np.nanmax(s[-last:])),
+        )
+    return out
+
+
+def _corr(a: np.ndarray, b: np.ndarray) -> float:
+    """Pearson's correlation of two series; NaN where either is constant or has NaN."""
+    a, b = a - np.mean(a), b - np.mean(b)
+    den = np.sqrt((a * a).sum() * (b * b).sum())
+    return float((a * b).sum() / den) if den > 0 else float("nan")
+
+
 def training_summary(records: list[dict], alpha, window: int = SETTLE_WINDOW, *, feasible_window: int) -> dict:
     """A run's records in brief: its last iteration, the training success over its last 50 records, its last
     diversity and worst-skill constraint ratios, how its constraints held over the last ``window`` diversity
