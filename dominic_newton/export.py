@@ -13,6 +13,7 @@ The environment configuration of a run is the one saved with it (``TrainCfg.env`
 from __future__ import annotations
 
 import json
+import logging
 import math
 import warnings
 from pathlib import Path
@@ -177,12 +178,19 @@ def policy_manifest(env_cfg, robot, *, num_skills: int, files: list[str], source
     )
 
 
+ONNX_REGISTRATION_LOGGER = "torch.onnx._internal.exporter._registration"
+"""The logger of torch's ONNX exporter that notes each operator registry it skips (torchvision's, when absent)."""
+
+
 def export_skills(algo, env_cfg, robot, out_dir: str | Path, *, source: dict) -> list[Path]:
     """Write ``skill_<z>.onnx`` for every skill and ``policy.json`` into ``out_dir``; returns the written paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files, written = [], []
     example = torch.zeros(2, OBS_DIM)
+    # the ONNX exporter logs, once per export, that it skips torchvision's operators where torchvision is not
+    # installed: these policies use none of them
+    logging.getLogger(ONNX_REGISTRATION_LOGGER).setLevel(logging.ERROR)
     for z in range(algo.num_skills):
         policy = SkillPolicy(algo, z).eval()
         path = out / f"skill_{z}.onnx"

@@ -106,6 +106,12 @@ def test_export_skills_script_on_a_smoke_run(smoke_run, tmp_path):
         [sys.executable, str(script), str(smoke_run), "--out", str(out)], capture_output=True, text=True, timeout=600
     )
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    # the first line says which iterate of the run it took (its 2 diversity iterations are fewer than the feasible
+    # window: the last); then one line per skill and the manifest, and no library's notes on either stream
+    lines = res.stdout.splitlines()
+    assert "the run's last iterate" in lines[0] and lines[0].startswith(str(smoke_run))
+    assert all(line.startswith(("skill ", "wrote ")) for line in lines[1:]), lines
+    assert "torchvision" not in res.stdout + res.stderr and not res.stderr.strip(), res.stderr[-2000:]
     errors = [float(e) for e in re.findall(r"max \|onnx - torch\| = (\S+)", res.stdout)]
     assert len(errors) == 2 and max(errors) < 1e-5
     manifest = json.loads((out / "policy.json").read_text())
