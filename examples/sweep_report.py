@@ -1,14 +1,17 @@
 """A sweep's members side by side, as the markdown table of docs/results.md: each member's training summary, from its
 records (``MEMBER/metrics.jsonl`` or ``.jsonl.gz``; sweep.json's summary where a member has none) over the
 iterations sweep.json's summary covered, and its CPU evaluation, read from ``MEMBER/eval_eval_box.json`` and
-``MEMBER/eval_boxes.json`` (play_skills.py's eval.json at the evaluation box and on random tiles; a missing one leaves
-its cells empty).
+``MEMBER/eval_boxes.json`` (play_skills.py's eval.json of the member's output, its best feasible iterate, at the
+evaluation box and on random tiles) and ``MEMBER/eval_last_eval_box.json`` (its last iterate at the box); a missing
+one leaves its cells empty.
 
     for m in rep pid; do
-      python examples/play_skills.py runs/sweep/$m/checkpoints/compact.pt --seeds 16 --out-dir /tmp/e
+      python examples/play_skills.py runs/sweep/$m --seeds 16 --out-dir /tmp/e
       cp /tmp/e/eval.json runs/sweep/$m/eval_eval_box.json
-      python examples/play_skills.py runs/sweep/$m/checkpoints/compact.pt --seeds 16 --terrain boxes --out-dir /tmp/e
+      python examples/play_skills.py runs/sweep/$m --seeds 16 --terrain boxes --out-dir /tmp/e
       cp /tmp/e/eval.json runs/sweep/$m/eval_boxes.json
+      python examples/play_skills.py runs/sweep/$m --last --seeds 16 --out-dir /tmp/e
+      cp /tmp/e/eval.json runs/sweep/$m/eval_last_eval_box.json
     done
     python examples/sweep_report.py runs/sweep
 """
@@ -26,7 +29,7 @@ from dominic_newton.metrics import read_records
 from dominic_newton.train_cfg import ScheduleCfg
 from dominic_newton.viz.curves import SETTLE_WINDOW, training_summary
 
-TERRAINS = ("eval_box", "boxes")
+TERRAINS = ("eval_box", "boxes", "last_eval_box")
 
 
 def main(argv: list[str] | None = None) -> int:

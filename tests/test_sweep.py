@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 import yaml
 
+from dominic_newton.metrics import best_feasible_iterate
+
 TIMING = ("env_steps_per_s", "collection_s", "learn_s", "elapsed_s")
 
 
@@ -114,8 +116,9 @@ def test_the_report_of_the_committed_sweep_reads_its_evaluations_and_summary(run
         assert row[3] == f"{sides.count('left')} / {sides.count('right')}"
         on_tiles = [e["outcome"] == "reached" for s in tiles["skills"] for e in s["episodes"]]
         assert row[5] == f"{100 * sum(on_tiles) / len(on_tiles):.0f} %"
+        assert row[6] == "-"  # no evaluation of the last iterate beside the output's
         met = member["result"]["settling"]["met_share"]
-        assert row[8] == f"{100 * min(met):.0f} % / {100 * max(met):.0f} % of 300"
+        assert row[10] == f"{100 * min(met):.0f} % / {100 * max(met):.0f} % of 300"
         # each group's lowest share of a skill meeting it, counted from the member's archived records
         alpha = yaml.safe_load((sweep_dir / member["name"] / "config.yaml").read_text())["dominic"]["alpha"]
         recs = [json.loads(line) for line in gzip.open(sweep_dir / member["name"] / "metrics.jsonl.gz", "rt")]
@@ -125,7 +128,10 @@ def test_the_report_of_the_committed_sweep_reads_its_evaluations_and_summary(run
             min(np.mean([r["vbar_per_skill"][g][z] >= a * r["v_star"][g] for r in last]) for z in range(8))
             for g, a in zip(groups, alpha, strict=True)
         ]
-        assert row[9] == " / ".join(f"{100 * x:.0f} %" for x in shares)
+        assert row[11] == " / ".join(f"{100 * x:.0f} %" for x in shares)
+        # the member's best feasible iterate, from its records (the rule's own tests: test_feasible_iterate.py)
+        best = best_feasible_iterate(recs, tuple(alpha), 10)
+        assert row[9] == f"{best['iteration'] + 1} ({best['diversity']:.2f})"
     rep = rows[0]  # the base's own configuration: one skill left of the box in all 16 episodes, one right in 10
     assert rep[3] == "1 / 1" and rep[1] == "(the start's configuration)"
     bad = run_main("sweep_report", str(tmp_path))

@@ -141,12 +141,13 @@ def text_table(
 
 def sweep_table(sweep: dict, evaluations: dict[str, dict[str, dict]]) -> str:
     """A sweep's members in one markdown table: their flags; from each member's ``play_skills`` evaluations
-    (``evaluations[member][terrain]``, the eval.json of 'eval_box' and 'boxes' where given) the success over every
-    episode and of the worst skill, the skills that pass the box left or right in most of their episodes and the
-    discounted returns in % of v*; and from ``sweep.json``'s summary the training success, the diversity, the best
-    feasible iterate (its iteration and diversity, "none" where it had none), the share of
-    the last iterations in which the worst and the best skill met all their constraints, per group the lowest share
-    of a skill meeting that group's, and the worst skill's swing of each group's ratio vbar / (alpha v*)."""
+    (``evaluations[member][terrain]``, the eval.json of 'eval_box' and 'boxes' where given, and of 'last_eval_box',
+    the last iterate at the box) the success over every episode and of the worst skill, the skills that pass the box
+    left or right in most of their episodes and the discounted returns in % of v*; and from ``sweep.json``'s summary
+    the training success, the diversity, the best feasible iterate (its iteration and diversity, "none" where it had
+    none), the share of the last iterations in which the worst and the best skill met all their constraints, per
+    group the lowest share of a skill meeting that group's, and the worst skill's swing of each group's ratio
+    vbar / (alpha v*)."""
 
     def pct(x) -> str:
         return "-" if x is None else f"{100 * x:.0f} %"
@@ -158,6 +159,7 @@ def sweep_table(sweep: dict, evaluations: dict[str, dict[str, dict]]) -> str:
         "box: skills left / right",
         "box: return % (task / reg. / style)",
         "tiles: success",
+        "box, last iterate: success (worst skill)",
         "training success",
         "diversity",
         "best feasible iterate (diversity)",
@@ -179,6 +181,12 @@ def sweep_table(sweep: dict, evaluations: dict[str, dict[str, dict]]) -> str:
         else:
             cells += ["-", "-", "-"]
         cells.append(pct(_mean_over_episodes(tiles["skills"])) if tiles else "-")
+        last = evaluations.get(name, {}).get("last_eval_box")
+        if last:
+            rates = [s["success_rate"] for s in last["skills"]]
+            cells.append(f"{pct(_mean_over_episodes(last['skills']))} ({pct(min(rates))})")
+        else:
+            cells.append("-")
         cells.append(pct(result.get("success_rate_last_50")))
         cells.append("-" if result.get("diversity") is None else f"{result['diversity']:.2f}")
         best = result.get("best_feasible", "-")  # not in the sweep.json of sweeps before 2026-12-24
