@@ -218,8 +218,8 @@ def run_output(path: str | os.PathLike, *, last: bool = False) -> tuple[Path, st
     if last:
         return resolve_checkpoint(p), "the run's last iterate (--last)"
     return resolve_checkpoint(p), (
-        "the run's last iterate: it saved no feasible one (every skill meeting every bound over "
-        "--schedule.feasible-window iterations)"
+        "the run's last iterate (it saved no feasible one, in which every skill met every bound, "
+        "--schedule.feasible-window iterations in a row)"
     )
 
 

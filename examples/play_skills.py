@@ -105,7 +105,6 @@ def main(args: PlayArgs) -> dict:
     except (FileNotFoundError, ValueError) as err:
         raise ValueError(f"checkpoint: {err}") from None
     ckpt_path, cfg = ckpt.path, ckpt.cfg
-    console.print(ev.fit_lines(f"{ckpt_path}: {which}, iteration {ckpt.iteration}"), soft_wrap=True, markup=False)
     num_skills = cfg.dominic.num_skills
     num_worlds = num_skills * args.seeds
     scene = {}  # the LocalNavEnvCfg fields the flags set
@@ -142,6 +141,8 @@ def main(args: PlayArgs) -> dict:
         what = f"the expert (iteration {ckpt.iteration}) under each of its {num_skills} skill masks"
     else:
         what = f"{num_skills} skills at iteration {ckpt.iteration} ({algo.phase})"
+    if Path(args.checkpoint).is_dir():  # which of the run's iterates (checkpoint.run_output)
+        what = f"{which}; {what}"
     title = f"{what}, {args.seeds} seeds each, on '{args.terrain}', device {device}"
     out(f"{ckpt_path}: {title}" if len(f"{ckpt_path}: {what},") <= 80 else f"{ckpt_path}:\n  {title}")
     evaluation = evaluator.evaluate(algo.act_inference, num_steps=args.steps, record_bodies=args.robot)

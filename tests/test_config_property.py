@@ -386,6 +386,7 @@ def train_own_fields(p: dict) -> list:
         ),
         ("schedule.save_interval", "schedule.save-interval", st.integers(1, 10**6), WIDE_INT, int_in(1)),
         ("schedule.keep_checkpoints", "schedule.keep-checkpoints", st.integers(0, 10**6), WIDE_INT, int_in(0, 10**6)),
+        ("schedule.feasible_window", "schedule.feasible-window", st.integers(1, 10**6), WIDE_INT, int_in(1, 10**6)),
         (
             "schedule.expert_stop",
             "schedule.expert-stop",
