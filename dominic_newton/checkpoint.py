@@ -77,10 +77,10 @@ class Checkpoint:
         try:
             state = torch.load(p, map_location="cpu", weights_only=True)
         except Exception as e:  # truncated zip, foreign pickle, a planted object: all mean "not one we can use"
-            reason = " ".join(f"{type(e).__name__}: {e}".split())[:200]
+            # the library's own text (its advice to load with weights_only=False, say) is not ours to pass on
             raise ValueError(
                 f"{p}: not a readable checkpoint (truncated, not written by Runner.save, or holding objects that "
-                f"loading would have to run; {reason})"
+                f"loading would have to run; torch.load raised {type(e).__name__})"
             ) from None
         if not isinstance(state, dict) or any(k not in state for k in REQUIRED_KEYS):
             raise ValueError(f"{p}: not a training checkpoint (expected the entries {', '.join(REQUIRED_KEYS)})")

@@ -35,11 +35,15 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     header = ("run", "group", "noise", "corr. time", "response lag (corr.)", "ratio mean / min", "sigma mean [range]")
     rows = []
-    for run in map(Path, args.runs):
+    runs = [run for run in map(Path, args.runs) if read_records(run) and (run / "config.yaml").is_file()]
+    if not runs:
+        print(f"constraint_loop.py: error: RUN: none of {' '.join(args.runs)} holds metrics.jsonl(.gz) and config.yaml",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    for other in sorted(set(map(Path, args.runs)) - set(runs)):  # a sweep's plots/ beside its members, say
+        print(f"constraint_loop.py: {other} holds no run (metrics.jsonl and config.yaml): left out", file=sys.stderr)
+    for run in runs:
         records = read_records(run)
-        if not records or not (run / "config.yaml").is_file():
-            print(f"constraint_loop.py: error: RUN: {run} has no metrics.jsonl(.gz) or config.yaml", file=sys.stderr)
-            return 2
         alpha = yaml.safe_load((run / "config.yaml").read_text())["dominic"]["alpha"]
         for g, m in constraint_loop(records, alpha, last=args.last, trend=args.trend).items():
             if m is None:

@@ -1,6 +1,6 @@
 """Export every skill of a run as ONNX for a robot controller, with ``policy.json`` beside them.
 
-    python examples/export_skills.py runs/<run> --out exported/      # its best feasible iterate, or a checkpoint file
+    python examples/export_skills.py runs/<run> --out /path/to/robot  # its best feasible iterate, or a checkpoint file
     python examples/export_skills.py runs/<run>                       # into <run-dir>/export
 
 Writes ``skill_<z>.onnx`` (raw observation [B, 171] -> action [B, 12]; normaliser and masks inside) and ``policy.json``
@@ -68,5 +68,5 @@ if __name__ == "__main__":
     try:
         main(tyro.cli(ExportArgs))
     except ValueError as err:
-        print(f"export_skills.py: {err}", file=sys.stderr)
+        print(f"export_skills.py: error: {err}", file=sys.stderr)
         sys.exit(2)

@@ -11,7 +11,8 @@ to the evaluation scene: the terrain, the number of worlds, no curriculum, no pu
 defaults are.
 
 Writes ``eval.rrd`` (Rerun: top-down paths with yaw arrows, the robots in 3D, time series), ``eval.png`` (the
-paper's top-down figure) and ``eval.json`` into ``--out-dir`` (default: ``<run-dir>/eval``) and prints, per skill:
+paper's top-down figure) and ``eval.json`` into ``--out-dir`` (default: ``<run-dir>/eval/<scene>``, ``scene_name``)
+and prints, per skill:
 success rate (final distance within the run's reach radius), final distance, the value per reward group as a
 percentage of the expert's v*, the side it passed the box on (over / left / right / none) and its psi's distance to
 the nearest other skill, then how the episodes ended (reached the target and when; fell, over a box or elsewhere;
@@ -71,7 +72,9 @@ class PlayArgs:
     device: str = "cpu"
     """Torch / Warp device ('cpu', 'cuda' or 'cuda:N'); a few dozen worlds run well on the CPU."""
     out_dir: str | None = None
-    """Where eval.rrd, eval.png and eval.json go (default: <run-dir>/eval)."""
+    """Where eval.rrd, eval.png and eval.json go (default: <run-dir>/eval/<scene>, named after the scene and the
+    settings that differ from the defaults, e.g. eval_box_seeds16 or eval_box_seeds4_box_height0.18_last, so that
+    one evaluation does not overwrite another)."""
     robot: bool = True
     """Record the Solo12 links for the 3D view."""
     spawn: bool = False
@@ -166,7 +169,7 @@ def main(args: PlayArgs) -> dict:
     )
     group_names = tuple(env.reward_group_names)
 
-    out_dir = Path(args.out_dir) if args.out_dir else _run_dir(ckpt_path) / "eval"
+    out_dir = Path(args.out_dir) if args.out_dir else _run_dir(ckpt_path) / "eval" / scene_name(args)
     out_dir.mkdir(parents=True, exist_ok=True)
     if scenario.boxes is not None:
         boxes = scenario.boxes[:1]
@@ -293,6 +296,23 @@ def main(args: PlayArgs) -> dict:
     return report
 
 
+SCENE_SETTINGS = ("distance", "box_height", "steps", "seed", "pushes", "terrain_collision", "min_base_height")
+"""The flags that change what an evaluation plays, beside --terrain, --seeds and --last: each one given another value
+than its default is part of the default output folder's name (``scene_name``)."""
+
+
+def scene_name(args: PlayArgs) -> str:
+    """The default output folder of an evaluation: its terrain, its seeds, each of ``SCENE_SETTINGS`` that differs
+    from its default (``box_height0.18``, ``pushes``) and ``last`` for a run's last iterate."""
+    defaults = PlayArgs(checkpoint="")
+    parts = [args.terrain, f"seeds{args.seeds}"]
+    for name in SCENE_SETTINGS:
+        value = getattr(args, name)
+        if value != getattr(defaults, name):
+            parts.append(name if value is True else f"{name}{value}")
+    return "_".join([*parts, *(["last"] if args.last else [])])
+
+
 def _has(module: str) -> bool:
     """Whether an optional module is importable (the GPU host has neither rerun-sdk nor matplotlib)."""
     import importlib.util
@@ -318,5 +338,5 @@ if __name__ == "__main__":
     try:
         main(tyro.cli(PlayArgs))
     except ValueError as err:
-        print(f"play_skills.py: {err}", file=sys.stderr)
+        print(f"play_skills.py: error: {err}", file=sys.stderr)
         sys.exit(2)

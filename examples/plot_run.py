@@ -73,5 +73,5 @@ if __name__ == "__main__":
     try:
         main(tyro.cli(PlotArgs))
     except ValueError as err:
-        print(f"plot_run.py: {err}", file=sys.stderr)
+        print(f"plot_run.py: error: {err}", file=sys.stderr)
         sys.exit(2)

@@ -144,5 +144,5 @@ if __name__ == "__main__":
     try:
         main(tyro.cli(Sim2SimArgs))
     except ValueError as err:
-        print(f"sim2sim.py: {err}", file=sys.stderr)
+        print(f"sim2sim.py: error: {err}", file=sys.stderr)
         sys.exit(2)

@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sweep = json.loads((sweep_dir / "sweep.json").read_text())
     except (OSError, ValueError) as e:
-        print(f"sweep_report.py: SWEEP_DIR: {sweep_dir} has no readable sweep.json ({e})", file=sys.stderr)
+        print(f"sweep_report.py: error: SWEEP_DIR: {sweep_dir} has no readable sweep.json ({e})", file=sys.stderr)
         return 2
     evaluations = {}
     for member in sweep["members"]:

@@ -202,7 +202,7 @@ def _closing_summary(runner) -> str:
         "next:",
         f"  look at the skills  python examples/play_skills.py {q}",
         f"  plot the run        python examples/plot_run.py {q}",
-        f"  export (ONNX)       python examples/export_skills.py {q} --out {shlex.quote(str(run_dir / 'exported'))}",
+        f"  export (ONNX)       python examples/export_skills.py {q}",
     ]
     return "\n".join(out)
 

@@ -80,3 +80,10 @@ def test_the_script_tables_each_run_and_refuses_a_bad_flag(tmp_path):
     assert len(rows) == 3 and all(f"| {g} |" in proc.stdout for g in GROUPS)
     bad = subprocess.run([*script, str(run), "--last", "5"], capture_output=True, text=True, cwd=ROOT)
     assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0 and "--last: got 5" in bad.stderr
+    # a folder that holds no run beside one that does (a sweep's plots/) is left out with a note; alone, an error
+    (tmp_path / "plots").mkdir()
+    both = subprocess.run([*script, str(run), str(tmp_path / "plots")], capture_output=True, text=True, cwd=ROOT)
+    assert both.returncode == 0 and "plots holds no run" in both.stderr
+    assert sum(line.startswith("| run | ") for line in both.stdout.splitlines()) == 1 + 3  # the header, 3 groups
+    alone = subprocess.run([*script, str(tmp_path / "plots")], capture_output=True, text=True, cwd=ROOT)
+    assert alone.returncode == 2 and alone.stderr.strip().count("\n") == 0 and "RUN: none of" in alone.stderr

@@ -203,7 +203,7 @@ def test_play_skills_on_a_smoke_checkpoint(smoke_run_with_env_flags, capsys):
     assert "2 skills at iteration 5 (diversity)" in res.stdout and "mean final distance [m];" in res.stdout
     assert "Could not find or load the NVIDIA CUDA driver" not in res.stderr
     assert any(line.startswith("episodes: ") and " of 4 reached the target" in line for line in out)
-    eval_dir = run_dir / "eval"
+    eval_dir = run_dir / "eval" / "eval_box_seeds2_steps30"  # the scene and the settings that differ, by name
     for name in ("eval.rrd", "eval.png", "eval.json"):
         assert (eval_dir / name).stat().st_size > 0
     report = json.loads((eval_dir / "eval.json").read_text())

@@ -13,11 +13,14 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 from example_scripts import example
+
+from dominic_newton.metrics import meets_every_bound
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
-CPU_RUN = ROOT / "docs" / "runs" / "2026-12-21_cpu"
+CPU_RUN = ROOT / "docs" / "runs" / "2026-12-24_cpu"
 
 SMOKE = ("--preset", "smoke", "--schedule.save-interval", "1", "--schedule.keep-checkpoints", "1")
 """What the test adds to the main command: seconds instead of minutes, and a checkpoint every iteration."""
@@ -131,24 +134,25 @@ def _reached_pct(report: dict) -> int:
     return round(100 * reached / episodes)
 
 
-def test_the_readmes_cpu_preset_figures_are_the_committed_runs():
-    """README's "On a laptop" paragraph against docs/runs/2026-12-21_cpu and its paper's-equation twin: the training
-    success over the last 50 iterations and over the warm start (means over the iterations in which episodes ended),
-    the diversity of psi over the same spans, and the episodes that reached the target in the committed evaluations
-    (16 seeds a skill)."""
+def test_the_readmes_cpu_preset_figures_are_the_committed_run():
+    """README's "On a laptop" paragraph against docs/runs/2026-12-24_cpu: the training success over the last 50
+    iterations and over the warm start (means over the iterations in which episodes ended), the diversity of psi over
+    the same spans, the episodes that reached the target in the committed evaluations (16 seeds a skill) and the
+    diversity iterations in which every skill met every bound."""
     text = " ".join(README.split())
     m = re.search(
-        r"they reach the target in (\d+) % of their training episodes \(the expert's warm start: (\d+) %\), with a "
-        r"diversity of psi of ([\d.]+) against ([\d.]+) at the start\. Evaluated with 16 seeds a skill, they reach it "
-        r"in (\d+) % of the episodes at the evaluation box \((\d+) of (\d+), against 98 % for the shipped expert\) "
-        r"and in (\d+) % on random box tiles.*? reached (\d+) % at the box and (\d+) % on the tiles, at a diversity "
-        r"of ([\d.]+) ",
+        r"they reach the target in (\d+) % of their training episodes \(the expert's warm start: (\d+) %\), at a "
+        r"diversity of psi of ([\d.]+) against the warm start's ([\d.]+)\. Evaluated with 16 seeds a skill, they "
+        r"reach it in (\d+) % of the episodes at the evaluation box \((\d+) of (\d+), against 98 % for the shipped "
+        r"expert\) and in (\d+) % on random box tiles\. .*?every skill met every bound in (\d+) of the (\d+) diversity "
+        r"iterations",
         text,
     )
     assert m, "the README's cpu-preset sentence changed: update this test's pattern with it"
     records, box, tiles = _cpu_run()
     warm = [r for r in records if r["phase"] == "warm_start"]
-    last = [r for r in records if r["phase"] == "diversity"][-50:]
+    diversity = [r for r in records if r["phase"] == "diversity"]
+    last = diversity[-50:]
     assert int(m[1]) == round(100 * _mean(last, "success_rate"))
     assert int(m[2]) == round(100 * _mean(warm, "success_rate"))
     assert float(m[3]) == round(_mean(last, "diversity"), 2)
@@ -156,8 +160,5 @@ def test_the_readmes_cpu_preset_figures_are_the_committed_runs():
     assert (int(m[6]), int(m[7])) == _reached(box) and int(m[5]) == _reached_pct(box)
     assert int(m[8]) == _reached_pct(tiles)
     assert box["seeds"] == tiles["seeds"] == 16 and box["terrain"] == "eval_box" and tiles["terrain"] == "boxes"
-    records, box, tiles = _cpu_run(CPU_RUN.parent / "2026-12-21_cpu_paper_eq", "{}")
-    assert int(m[9]) == _reached_pct(box)
-    assert int(m[10]) == _reached_pct(tiles)
-    assert float(m[11]) == round(_mean([r for r in records if r["phase"] == "diversity"][-50:], "diversity"), 2)
-    assert box["seeds"] == tiles["seeds"] == 16
+    alpha = tuple(yaml.safe_load((CPU_RUN / "config.yaml").read_text())["dominic"]["alpha"])
+    assert (int(m[9]), int(m[10])) == (sum(meets_every_bound(r, alpha) for r in diversity), len(diversity))

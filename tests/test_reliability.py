@@ -350,6 +350,7 @@ def bad_checkpoints(reference, tmp_path_factory):
     data = (run_dir / "checkpoints" / "latest.pt").read_bytes()
     (out / "truncated.pt").write_bytes(data[: len(data) * 2 // 3])
     (out / "empty.pt").write_bytes(b"")
+    (out / "notes.md").write_text("# a text file, not a checkpoint\n")
     return run_dir, out
 
 
@@ -358,6 +359,8 @@ def bad_checkpoints(reference, tmp_path_factory):
     [
         (["--resume", "{bad}/truncated.pt"], ["--resume", "truncated.pt", "not a readable checkpoint"]),
         (["--resume", "{bad}/empty.pt"], ["--resume", "empty.pt", "not a readable checkpoint"]),
+        # a file that is no checkpoint at all: our sentence, not torch's advice on weights_only
+        (["--resume", "{bad}/notes.md"], ["--resume", "notes.md", "not a readable checkpoint", "torch.load raised"]),
         (["--preset", "smoke", "--expert", "{bad}/truncated.pt"], ["--expert", "truncated.pt", "not a readable"]),
         (["--resume", "{run}", "--dominic.num-skills", "3"], ["latest.pt", "--dominic.num-skills 2", "this run 3"]),
         (["--resume", "{run}", "--env.num-envs", "8"], ["latest.pt", "--env.num-envs 4", "this run 8"]),
@@ -374,6 +377,7 @@ def bad_checkpoints(reference, tmp_path_factory):
     ids=[
         "resume-truncated",
         "resume-empty",
+        "resume-not-a-checkpoint",
         "expert-truncated",
         "resume-num-skills",
         "resume-num-envs",
@@ -385,7 +389,9 @@ def test_truncated_or_mismatched_checkpoint_is_a_one_line_error(run_main, bad_ch
     run_dir, bad = bad_checkpoints
     args = [a.format(bad=bad, run=run_dir) for a in args]
     t0 = time.perf_counter()
-    assert_one_line_error(run_main("train_solo", *args), *needles)
+    res = run_main("train_solo", *args)
+    assert_one_line_error(res, *needles)
+    assert "weights_only" not in res.stderr
     assert time.perf_counter() - t0 < 60  # found before the environment is built
 
 

@@ -200,7 +200,8 @@ def test_sim2sim_script_on_a_smoke_run(smoke_run, tmp_path):
     )
     assert verify.returncode == 0, verify.stderr
     bad = subprocess.run(cmd[:3] + ["--steps", "0"], capture_output=True, text=True, timeout=600, env=env)
-    assert bad.returncode == 2 and bad.stderr.strip() == "sim2sim.py: --steps: got 0, allowed: an integer in [1, 300]"
+    assert bad.returncode == 2
+    assert bad.stderr.strip() == "sim2sim.py: error: --steps: got 0, allowed: an integer in [1, 300]"
 
 
 def test_comparison_table_is_plain_text_and_cuts_nothing():
