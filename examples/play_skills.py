@@ -281,7 +281,7 @@ def main(args: PlayArgs) -> dict:
         )
     (out_dir / "eval.json").write_text(json.dumps(report, indent=2))
     written.append(out_dir / "eval.json")
-    out("wrote " + ", ".join(str(w) for w in written))
+    out(f"wrote {', '.join(w.name for w in written)} in\n  {out_dir}")  # the folder on a line of its own
     if args.web:
         console.print("the web viewer keeps serving the recording (Ctrl-C to stop)")
         try:
