@@ -35,7 +35,8 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     header = ("run", "group", "noise", "corr. time", "response lag (corr.)", "ratio mean / min", "sigma mean [range]")
     rows = []
-    runs = [run for run in map(Path, args.runs) if read_records(run) and (run / "config.yaml").is_file()]
+    records_of = {run: read_records(run) for run in map(Path, args.runs) if (run / "config.yaml").is_file()}
+    runs = [run for run, records in records_of.items() if records]
     if not runs:
         print(f"constraint_loop.py: error: RUN: none of {' '.join(args.runs)} holds metrics.jsonl(.gz) and config.yaml",
               file=sys.stderr)  # fmt: skip
@@ -43,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     for other in sorted(set(map(Path, args.runs)) - set(runs)):  # a sweep's plots/ beside its members, say
         print(f"constraint_loop.py: {other} holds no run (metrics.jsonl and config.yaml): left out", file=sys.stderr)
     for run in runs:
-        records = read_records(run)
+        records = records_of[run]
         alpha = yaml.safe_load((run / "config.yaml").read_text())["dominic"]["alpha"]
         for g, m in constraint_loop(records, alpha, last=args.last, trend=args.trend).items():
             if m is None:
