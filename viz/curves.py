@@ -72,26 +72,33 @@ def _groups(records: list[dict]) -> list[str]:
     return next((list(r["sigma_mu"]) for r in records if r.get("sigma_mu")), ["task", "regularizer", "style"])
 
 
+def _per_skill(records: list[dict], key: str, groups: list[str]) -> np.ndarray:
+    """A per-skill field of every record, ``key`` = ``vbar_per_skill`` or ``sigma_mu_per_skill`` ({group: [n]}), as
+    [records, groups, skills] (NaN where a record has none, or a None value)."""
+    n = len(next(r for r in records if r.get(key))[key][groups[0]])
+    out = np.full((len(records), len(groups), n), np.nan)
+    for t, r in enumerate(records):
+        if r.get(key):
+            out[t] = np.asarray([r[key][g] for g in groups], dtype=np.float64)  # None -> NaN
+    return out
+
+
 def constraint_ratios(records: list[dict], alpha) -> np.ndarray | None:
     """vbar^{j,z} / (alpha^j v*_j) of every record, group j and skill z [records, groups, skills] (>= 1: the
     constraint is met; NaN where a record has no per-skill values or no v* yet), or None when no record has them."""
-    per_skill = next((r for r in records if r.get("vbar_per_skill") and r.get("v_star")), None)
-    if per_skill is None:
+    if not any(r.get("vbar_per_skill") and r.get("v_star") for r in records):
         return None
     import torch
 
     from dominic_newton.algo.dominic import constraint_ratio
 
     groups = _groups(records)
-    n = len(per_skill["vbar_per_skill"][groups[0]])
-    out = np.full((len(records), len(groups), n), np.nan)
+    vbar = _per_skill(records, "vbar_per_skill", groups)
+    v_star = np.full((len(records), len(groups)), np.nan)  # no v* yet: a NaN target, a NaN ratio
     for t, r in enumerate(records):
-        if not (r.get("vbar_per_skill") and r.get("v_star")):
-            continue
-        vbar = np.asarray([r["vbar_per_skill"][g] for g in groups], dtype=np.float64)  # [m, n], None -> NaN
-        v_star = np.asarray([r["v_star"][g] for g in groups], dtype=np.float64)
-        out[t] = constraint_ratio(torch.from_numpy(vbar), torch.from_numpy(v_star), tuple(alpha)).numpy()
-    return out
+        if r.get("v_star"):
+            v_star[t] = np.asarray([r["v_star"][g] for g in groups], dtype=np.float64)
+    return constraint_ratio(torch.from_numpy(vbar), torch.from_numpy(v_star), tuple(alpha)).numpy()
 
 
 SETTLE_WINDOW = 300
@@ -114,16 +121,6 @@ def constraint_settling(ratios: np.ndarray, last: int = SETTLE_WINDOW) -> dict:
         worst_swing=(np.nanmax(worst, axis=0) - np.nanmin(worst, axis=0)).tolist(),
         group_met_share=met_group.mean(axis=0).min(axis=1).tolist(),
     )
-
-
-def _sigma_per_skill(records: list[dict], groups: list[str]) -> np.ndarray:
-    """sigma(mu^{j,z}) of every record [records, groups, skills] (NaN where a record has none)."""
-    n = len(next(r for r in records if r.get("sigma_mu_per_skill"))["sigma_mu_per_skill"][groups[0]])
-    out = np.full((len(records), len(groups), n), np.nan)
-    for t, r in enumerate(records):
-        if r.get("sigma_mu_per_skill"):
-            out[t] = np.asarray([r["sigma_mu_per_skill"][g] for g in groups], dtype=np.float64)
-    return out
 
 
 LOOP_TREND = 21
@@ -151,7 +148,7 @@ def constraint_loop(
     if len(diversity) < trend + 2:
         return {g: None for g in groups}
     ratios = constraint_ratios(diversity, alpha)  # [T, m, n]
-    sigma = _sigma_per_skill(diversity, groups)
+    sigma = _per_skill(diversity, "sigma_mu_per_skill", groups)
     out = {}
     half = trend // 2
     for j, g in enumerate(groups):
