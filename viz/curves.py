@@ -163,8 +163,9 @@ def constraint_loop(
         below = np.nonzero(ac < np.exp(-1.0))[0]
         rs = np.stack([_smooth(r[:, z], 5) for z in range(r.shape[1])], axis=1)
         ds, dr = np.diff(s, axis=0), np.diff(rs, axis=0)
+        # a skill whose sigma(mu) never moves (at its floor, say) has no correlation: left out of the mean
         cc = [
-            np.nanmean([_corr(ds[: len(ds) - k, z], dr[k:, z]) for z in range(ds.shape[1])])
+            _finite_mean([_corr(ds[: len(ds) - k, z], dr[k:, z]) for z in range(ds.shape[1])])
             for k in range(min(max_lag, len(ds) - 2) + 1)
         ]
         best = int(np.nanargmax(cc)) if np.isfinite(cc).any() else 0
@@ -180,6 +181,12 @@ def constraint_loop(
             sigma_max=float(np.nanmax(s[-last:])),
         )
     return out
+
+
+def _finite_mean(values: list[float]) -> float:
+    """The mean of the finite values; NaN where there are none (without numpy's warning for an empty mean)."""
+    finite = [v for v in values if np.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")
 
 
 def _corr(a: np.ndarray, b: np.ndarray) -> float:
