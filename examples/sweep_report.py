@@ -26,7 +26,7 @@ import yaml
 
 from dominic_newton.evaluation.reports import sweep_table
 from dominic_newton.metrics import read_records
-from dominic_newton.train_cfg import ScheduleCfg
+from dominic_newton.train_cfg import cfg_from_dict
 from dominic_newton.viz.curves import SETTLE_WINDOW, training_summary
 
 TERRAINS = ("eval_box", "boxes", "last_eval_box")
@@ -50,10 +50,15 @@ def main(argv: list[str] | None = None) -> int:
         evaluations[member["name"]] = {t: json.loads(p.read_text()) for t, p in found.items() if p.is_file()}
         records = read_records(run_dir)
         if records and (run_dir / "config.yaml").is_file():
-            cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+            try:  # a field the config lacks takes its default
+                cfg = cfg_from_dict(yaml.safe_load((run_dir / "config.yaml").read_text()))
+            except ValueError as e:
+                print(f"sweep_report.py: error: {run_dir / 'config.yaml'}: {e}", file=sys.stderr)
+                return 2
             window = ((member.get("result") or {}).get("settling") or {}).get("records", SETTLE_WINDOW)
-            feasible = cfg["schedule"].get("feasible_window", ScheduleCfg().feasible_window)
-            member["result"] = training_summary(records, cfg["dominic"]["alpha"], window, feasible_window=feasible)
+            member["result"] = training_summary(
+                records, cfg.dominic.alpha, window, feasible_window=cfg.schedule.feasible_window
+            )
     print(sweep_table(sweep, evaluations))
     return 0
 
